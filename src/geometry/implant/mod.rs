@@ -1,0 +1,1 @@
+//! Parametric implant generators (femoral component, tibial inserts, patellar buttons).

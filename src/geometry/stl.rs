@@ -1,0 +1,1 @@
+//! STL reading (binary and ASCII) and writing.

@@ -1,0 +1,10 @@
+//! tkr: a simulator of total-knee-replacement bench tests.
+//!
+//! The library owns all physics; the CLI (`src/bin/tkr.rs`), the Lua layer and
+//! the FMU are thin front ends over it. SI units throughout (m, kg, s, N, rad).
+
+pub mod contact;
+pub mod error;
+pub mod geometry;
+pub mod math;
+pub mod model;

@@ -1,0 +1,3 @@
+//! Model files (TOML under `models/`) compiled into ready-to-use models.
+
+pub mod implant;
