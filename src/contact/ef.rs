@@ -1,0 +1,295 @@
+//! The elastic-foundation contact evaluation: spring law, friction, net
+//! wrenches, per-region summaries and the analytic contact stiffness.
+//!
+//! Contact stiffness. Perturb the target by a small twist dq = (dt, dtheta)
+//! (world frame, about the target origin o_t). The distance field moves with
+//! the target, so for a spring at world point P with distance gradient g,
+//! dx = -g . (dt + dtheta x r), r = P - o_t, exactly to first order. With
+//! lambda = -(k x + b xdot) the wrench on the target changes by
+//! dW = k a b^T dq,  a = [n; r x n], b = [g; r x g].
+//! We report K = -dW/dq = -sum k a b^T (positive semi-definite when g = -n)
+//! and the damping matrix C = -dW/du = -sum b_i a b^T for the target's twist
+//! velocity u. Friction is not linearised.
+
+use std::sync::Arc;
+
+use serde::Deserialize;
+
+use crate::contact::search::{SearchMode, SearchState, SearchStats, NO_SEED};
+use crate::contact::summary::RegionSummary;
+use crate::contact::target::TargetMesh;
+use crate::error::{require_non_negative, require_positive, Error, Result};
+use crate::geometry::springs::SpringLayer;
+use crate::math::{Mat6, Pose, Velocity, Vec3};
+
+/// Articular surface parameters of a contact pair.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ContactParams {
+    /// Coulomb friction coefficient (0 = frictionless, as in the original study).
+    #[serde(default)]
+    pub friction: f64,
+    /// Slip velocity at which regularised friction reaches ~70 % of mu lambda, m/s.
+    #[serde(default = "default_friction_velocity")]
+    pub friction_velocity: f64,
+}
+
+fn default_friction_velocity() -> f64 {
+    1e-3
+}
+
+impl Default for ContactParams {
+    fn default() -> Self {
+        ContactParams {
+            friction: 0.0,
+            friction_velocity: default_friction_velocity(),
+        }
+    }
+}
+
+impl ContactParams {
+    pub fn validate(&self, context: &str) -> Result<()> {
+        require_non_negative(context, "friction", self.friction)?;
+        require_positive(context, "friction_velocity", self.friction_velocity)?;
+        Ok(())
+    }
+}
+
+/// A spring layer on the base body against a rigid target mesh. Immutable.
+pub struct ContactPair {
+    layer: SpringLayer,
+    target: Arc<TargetMesh>,
+    params: ContactParams,
+}
+
+/// Output of one contact evaluation. Allocate once with
+/// [`ContactPair::new_result`] and reuse.
+#[derive(Clone, Debug)]
+pub struct ContactResult {
+    /// Force on the target, world frame, N.
+    pub force_on_target: Vec3,
+    /// Moment on the target about its origin, world frame, N m.
+    pub moment_on_target: Vec3,
+    /// Force on the base (= -force_on_target), world frame, N.
+    pub force_on_base: Vec3,
+    /// Moment on the base about its origin, world frame, N m.
+    pub moment_on_base: Vec3,
+    /// K = -dW_target/dq_target (world frame, about the target origin; rows
+    /// force then moment, columns translation then rotation), N/m, N, N m.
+    pub stiffness: Mat6,
+    /// C = -dW_target/du_target, same layout, N s/m ...
+    pub damping: Mat6,
+    /// Per region of the layer.
+    pub regions: Vec<RegionSummary>,
+    /// Springs in compression.
+    pub engaged: usize,
+    /// Normal force of each spring, N (0 when not in contact).
+    pub spring_force: Vec<f64>,
+    /// Penetration of each spring, m (0 when not in contact).
+    pub spring_penetration: Vec<f64>,
+    pub stats: SearchStats,
+}
+
+impl ContactPair {
+    pub fn new(layer: SpringLayer, target: Arc<TargetMesh>, params: ContactParams) -> Result<ContactPair> {
+        params.validate("contact")?;
+        if layer.is_empty() {
+            return Err(Error::parameter("contact", "springs", 0, "a spring layer with at least one spring"));
+        }
+        Ok(ContactPair { layer, target, params })
+    }
+
+    pub fn layer(&self) -> &SpringLayer {
+        &self.layer
+    }
+    pub fn target(&self) -> &TargetMesh {
+        &self.target
+    }
+    pub fn params(&self) -> &ContactParams {
+        &self.params
+    }
+
+    pub fn new_state(&self) -> SearchState {
+        SearchState::new(self.layer.len())
+    }
+
+    pub fn new_result(&self) -> ContactResult {
+        ContactResult {
+            force_on_target: Vec3::zeros(),
+            moment_on_target: Vec3::zeros(),
+            force_on_base: Vec3::zeros(),
+            moment_on_base: Vec3::zeros(),
+            stiffness: Mat6::zeros(),
+            damping: Mat6::zeros(),
+            regions: self.layer.region_names.iter().map(|n| RegionSummary::new(n)).collect(),
+            engaged: 0,
+            spring_force: vec![0.0; self.layer.len()],
+            spring_penetration: vec![0.0; self.layer.len()],
+            stats: SearchStats::default(),
+        }
+    }
+
+    /// Evaluate the contact for the given poses and world-frame velocities.
+    #[allow(clippy::too_many_arguments)]
+    pub fn evaluate(
+        &self,
+        state: &mut SearchState,
+        out: &mut ContactResult,
+        target_pose: &Pose,
+        target_vel: &Velocity,
+        base_pose: &Pose,
+        base_vel: &Velocity,
+        mode: SearchMode,
+    ) -> Result<()> {
+        check_finite("target pose", target_pose, target_vel)?;
+        check_finite("base pose", base_pose, base_vel)?;
+        if state.seed.len() != self.layer.len() {
+            return Err(Error::numerical("contact", "search state belongs to another spring layer"));
+        }
+        // Work in the base frame, where the springs are fixed.
+        let rel = base_pose.inverse() * target_pose;
+        let to_target = rel.inverse();
+        state.advance(&rel, self.target.max_radius());
+        let rb = base_pose.rotation;
+        let rb_t = rb.inverse();
+        // Velocities in the base frame, about the base origin.
+        let o_t = rel.translation.vector; // target origin in the base frame
+        let v_b = rb_t * base_vel.v;
+        let w_b = rb_t * base_vel.w;
+        let v_t = rb_t * target_vel.v;
+        let w_t = rb_t * target_vel.w;
+
+        let mut f_sum = Vec3::zeros();
+        let mut m_sum = Vec3::zeros(); // about the base origin, base frame
+        let mut k_acc = Mat6::zeros();
+        let mut c_acc = Mat6::zeros();
+        let mut stats = SearchStats::default();
+        let mut engaged = 0;
+        for r in &mut out.regions {
+            r.clear();
+        }
+        out.spring_force.fill(0.0);
+        out.spring_penetration.fill(0.0);
+        let mu = self.params.friction;
+        let v_eps2 = self.params.friction_velocity * self.params.friction_velocity;
+
+        let layer = &self.layer;
+        for i in 0..layer.len() {
+            if mode == SearchMode::Warm && state.acc < state.expiry[i] {
+                stats.skipped += 1;
+                continue;
+            }
+            let p = layer.points[i];
+            let q = to_target * p;
+            let seed = state.seed[i];
+            let closest = if mode == SearchMode::Warm && seed != NO_SEED {
+                let (c, warm) = self.target.closest_warm(&q, seed);
+                if warm {
+                    stats.warm += 1;
+                } else {
+                    stats.cold += 1;
+                }
+                c
+            } else {
+                stats.cold += 1;
+                self.target.closest_cold(&q)
+            };
+            state.seed[i] = closest.triangle;
+            let d = closest.distance;
+            let clearance = if d > 0.0 {
+                d.min(0.5 * (self.target.rim_bound(closest.triangle) - 2.0 * d))
+            } else {
+                0.0
+            };
+            state.expiry[i] = if clearance > 0.0 {
+                state.acc + clearance
+            } else {
+                f64::NEG_INFINITY
+            };
+            if d >= 0.0 {
+                continue;
+            }
+            engaged += 1;
+            let n = layer.normals[i];
+            let g = rel.rotation * closest.gradient;
+            // Material velocities at p: base point minus target point.
+            let v_base_p = v_b + w_b.cross(&p.coords);
+            let v_targ_p = v_t + w_t.cross(&(p.coords - o_t));
+            let v_rel = v_base_p - v_targ_p;
+            let k = layer.stiffness[i];
+            let b = layer.damping[i];
+            let xdot = g.dot(&v_rel);
+            let lambda = -(k * d + b * xdot);
+            let area = layer.areas[i];
+            out.spring_penetration[i] = -d;
+            if lambda <= 0.0 {
+                // Separating faster than the spring recovers: no tension.
+                out.regions[layer.region[i] as usize].add(&p, 0.0, &Vec3::zeros(), area);
+                continue;
+            }
+            let mut f = n * lambda;
+            if mu > 0.0 {
+                let slip = -v_rel;
+                let slip_t = slip - n * n.dot(&slip);
+                f -= slip_t * (mu * lambda / (slip_t.norm_squared() + v_eps2).sqrt());
+            }
+            out.spring_force[i] = lambda;
+            out.regions[layer.region[i] as usize].add(&p, lambda, &f, area);
+            f_sum += f;
+            m_sum += p.coords.cross(&f);
+
+            let r = p.coords - o_t;
+            let rn = r.cross(&n);
+            let rg = r.cross(&g);
+            let a6 = nalgebra::Vector6::new(n.x, n.y, n.z, rn.x, rn.y, rn.z);
+            let b6 = nalgebra::Vector6::new(g.x, g.y, g.z, rg.x, rg.y, rg.z);
+            let ab = a6 * b6.transpose();
+            k_acc -= ab * k;
+            c_acc -= ab * b;
+        }
+        for r in &mut out.regions {
+            r.finish();
+        }
+
+        // Back to the world frame.
+        let f_w = rb * f_sum;
+        let m_base_w = rb * m_sum;
+        let o_b_w = base_pose.translation.vector;
+        let o_t_w = target_pose.translation.vector;
+        out.force_on_target = f_w;
+        out.moment_on_target = m_base_w + (o_b_w - o_t_w).cross(&f_w);
+        out.force_on_base = -f_w;
+        out.moment_on_base = -m_base_w;
+        let rot6 = block_rotation(&rb.to_rotation_matrix().into_inner());
+        out.stiffness = rot6 * k_acc * rot6.transpose();
+        out.damping = rot6 * c_acc * rot6.transpose();
+        out.engaged = engaged;
+        out.stats = stats;
+        state.stats = stats;
+        if !(out.force_on_target.iter().chain(out.moment_on_target.iter()).all(|x| x.is_finite())) {
+            return Err(Error::numerical(
+                "contact",
+                "non-finite contact force; check spring stiffness, damping and body velocities",
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn block_rotation(r: &nalgebra::Matrix3<f64>) -> Mat6 {
+    let mut m = Mat6::zeros();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(r);
+    m.fixed_view_mut::<3, 3>(3, 3).copy_from(r);
+    m
+}
+
+fn check_finite(what: &str, pose: &Pose, vel: &Velocity) -> Result<()> {
+    let ok = pose.translation.vector.iter().all(|x| x.is_finite())
+        && pose.rotation.coords.iter().all(|x| x.is_finite())
+        && vel.v.iter().chain(vel.w.iter()).all(|x| x.is_finite());
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::numerical("contact", format!("{what} or velocity is not finite")))
+    }
+}

@@ -1,0 +1,79 @@
+//! Warm-start state of the contact search (one per simulation run).
+//!
+//! Two mechanisms make a warm evaluation cheap and still exact:
+//! * seeds: each spring remembers the triangle that answered last time; the
+//!   walk in [`crate::contact::TargetMesh::closest_warm`] starts there;
+//! * conservative skip: between two evaluations every point of the target
+//!   moves (relative to the base) by at most
+//!   `delta = |dt| + 2 sin(theta/2) r_max`, so a signed distance cannot change
+//!   by more than the sum of these bounds. A spring whose last distance `d > 0`
+//!   exceeds the motion accumulated since then cannot be in contact and is
+//!   skipped. Its clearance also keeps half the margin to the target's
+//!   boundary (`(rim - 2d)/2`), where the sign of an open surface may jump.
+
+use crate::math::Pose;
+
+/// Warm path (seeds + skip) or cold path (BVH query for every spring).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SearchMode {
+    Warm,
+    Cold,
+}
+
+/// Counters of the last evaluation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SearchStats {
+    /// Springs skipped by the motion bound.
+    pub skipped: usize,
+    /// Springs answered by the warm walk.
+    pub warm: usize,
+    /// Springs answered by a BVH query.
+    pub cold: usize,
+}
+
+/// Per-spring warm-start data; create one per run with [`SearchState::new`].
+#[derive(Clone, Debug)]
+pub struct SearchState {
+    pub(crate) seed: Vec<u32>,
+    /// Skip spring i while `acc < expiry[i]`.
+    pub(crate) expiry: Vec<f64>,
+    /// Accumulated motion bound since the state was created, m.
+    pub(crate) acc: f64,
+    last_rel: Option<Pose>,
+    pub stats: SearchStats,
+}
+
+pub(crate) const NO_SEED: u32 = u32::MAX;
+
+impl SearchState {
+    pub fn new(num_springs: usize) -> SearchState {
+        SearchState {
+            seed: vec![NO_SEED; num_springs],
+            expiry: vec![f64::NEG_INFINITY; num_springs],
+            acc: 0.0,
+            last_rel: None,
+            stats: SearchStats::default(),
+        }
+    }
+
+    /// Forget everything (next evaluation is cold).
+    pub fn reset(&mut self) {
+        let n = self.seed.len();
+        *self = SearchState::new(n);
+    }
+
+    /// Account for the motion from the previous relative pose to `rel` (target
+    /// in the base frame) of a target whose vertices lie within `r_max` of its
+    /// origin.
+    pub(crate) fn advance(&mut self, rel: &Pose, r_max: f64) {
+        if let Some(prev) = &self.last_rel {
+            let dt = (rel.translation.vector - prev.translation.vector).norm();
+            let dr = rel.rotation * prev.rotation.inverse();
+            let theta = dr.angle();
+            let delta = dt + 2.0 * (0.5 * theta).sin().abs() * r_max;
+            // Round up so the bound stays conservative in floating point.
+            self.acc += delta * (1.0 + 1e-12) + 1e-18;
+        }
+        self.last_rel = Some(*rel);
+    }
+}

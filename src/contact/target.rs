@@ -1,0 +1,427 @@
+//! The opposing (target) surface of a contact pair, prepared for fast exact
+//! closest-point queries: a BVH (parry3d-f64) for cold queries, per-triangle
+//! data and vertex rings for the warm start, angle-weighted pseudo-normals for
+//! the inside/outside sign (Baerentzen and Aanaes 2005), and two per-triangle
+//! certificates that make the warm path exact:
+//!
+//! * `sep[t]`: a lower bound on the distance from triangle t to every triangle
+//!   outside its vertex ring. If a point is at distance `a` from t and
+//!   `2a < sep[t]`, no triangle outside the ring can be closer than `a`
+//!   (triangle inequality), so the best triangle of the ring is the global one.
+//! * `rim[t]`: a lower bound on the distance from t to the mesh boundary (open
+//!   contact meshes). The sign of the distance can only jump where the closest
+//!   point is on the boundary, so the skip of far springs also keeps a margin
+//!   to the rim.
+
+use std::collections::HashMap;
+
+use parry3d_f64::math::Vector as PVec;
+use parry3d_f64::query::PointQuery;
+use parry3d_f64::shape::{CompositeShapeRef, Polyline, TriMesh};
+
+use crate::error::{Error, Result};
+use crate::geometry::Mesh;
+use crate::math::{Pt3, Vec3};
+
+/// Which feature of the mesh a closest point lies on, canonicalised so that
+/// the same point found from two neighbouring triangles is the same feature.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Feature {
+    Face(u32),
+    /// Edge between two vertices, smaller index first.
+    Edge(u32, u32),
+    Vertex(u32),
+}
+
+/// Result of a closest-point query in the target's frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Closest {
+    /// Triangle that found the point (warm start seed).
+    pub triangle: u32,
+    pub feature: Feature,
+    /// Signed distance, m: negative inside the target (behind its surface).
+    pub distance: f64,
+    /// Gradient of the signed distance at the query point (unit).
+    pub gradient: Vec3,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Tri {
+    a: Vec3,
+    ab: Vec3,
+    ac: Vec3,
+    n: Vec3,
+    centre: Vec3,
+    radius: f64,
+}
+
+/// Target mesh with its acceleration structures. Immutable.
+pub struct TargetMesh {
+    mesh: Mesh,
+    bvh: TriMesh,
+    tris: Vec<Tri>,
+    /// Vertex ring of each triangle (every triangle sharing a vertex, itself
+    /// included), compressed rows.
+    ring_start: Vec<u32>,
+    ring: Vec<u32>,
+    sep: Vec<f64>,
+    rim: Vec<f64>,
+    vertex_normals: Vec<Vec3>,
+    edge_normals: HashMap<(u32, u32), Vec3>,
+    /// Largest distance of a vertex from the target's origin, m.
+    max_radius: f64,
+}
+
+impl TargetMesh {
+    pub fn new(mesh: Mesh) -> Result<TargetMesh> {
+        let verts: Vec<PVec> = mesh.vertices().iter().map(|p| PVec::new(p.x, p.y, p.z)).collect();
+        let bvh = TriMesh::new(verts, mesh.triangles().to_vec())
+            .map_err(|e| Error::mesh(mesh.name(), "mesh", format!("cannot build the BVH: {e}")))?;
+        let tris: Vec<Tri> = (0..mesh.num_triangles())
+            .map(|t| {
+                let [a, b, c] = mesh.triangle(t);
+                let centre = (a.coords + b.coords + c.coords) / 3.0;
+                let radius = [a, b, c].iter().map(|p| (p.coords - centre).norm()).fold(0.0, f64::max);
+                Tri {
+                    a: a.coords,
+                    ab: b - a,
+                    ac: c - a,
+                    n: mesh.face_normals()[t],
+                    centre,
+                    radius,
+                }
+            })
+            .collect();
+
+        let (vstart, vfaces) = mesh.vertex_faces();
+        let mut ring_start = Vec::with_capacity(tris.len() + 1);
+        let mut ring = Vec::with_capacity(tris.len() * 13);
+        ring_start.push(0u32);
+        for tri in mesh.triangles() {
+            let first = ring.len();
+            for &v in tri {
+                for &f in &vfaces[vstart[v as usize] as usize..vstart[v as usize + 1] as usize] {
+                    if !ring[first..].contains(&f) {
+                        ring.push(f);
+                    }
+                }
+            }
+            ring[first..].sort_unstable();
+            ring_start.push(ring.len() as u32);
+        }
+
+        // Angle-weighted vertex pseudo-normals; edge pseudo-normals as the sum of
+        // the two face normals (a boundary edge keeps its one face normal).
+        let mut vertex_normals = vec![Vec3::zeros(); mesh.vertices().len()];
+        let mut edge_normals: HashMap<(u32, u32), Vec3> = HashMap::new();
+        for (t, tri) in mesh.triangles().iter().enumerate() {
+            let n = mesh.face_normals()[t];
+            for k in 0..3 {
+                let (i, j, l) = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]);
+                let p = mesh.vertices()[i as usize];
+                let e1 = (mesh.vertices()[j as usize] - p).normalize();
+                let e2 = (mesh.vertices()[l as usize] - p).normalize();
+                let angle = e1.dot(&e2).clamp(-1.0, 1.0).acos();
+                vertex_normals[i as usize] += n * angle;
+                *edge_normals.entry((i.min(j), i.max(j))).or_insert_with(Vec3::zeros) += n;
+            }
+        }
+        for n in vertex_normals.iter_mut().chain(edge_normals.values_mut()) {
+            let len = n.norm();
+            if len > 0.0 {
+                *n /= len;
+            }
+        }
+
+        let max_radius = mesh.vertices().iter().map(|p| p.coords.norm()).fold(0.0, f64::max);
+        let sep = separation_bounds(&tris, &ring_start, &ring);
+        let rim = rim_bounds(&mesh, &tris);
+        Ok(TargetMesh {
+            mesh,
+            bvh,
+            tris,
+            ring_start,
+            ring,
+            sep,
+            rim,
+            vertex_normals,
+            edge_normals,
+            max_radius,
+        })
+    }
+
+    pub fn mesh(&self) -> &Mesh {
+        &self.mesh
+    }
+
+    pub fn max_radius(&self) -> f64 {
+        self.max_radius
+    }
+
+    /// Lower bound on the distance from triangle `t` to the mesh boundary.
+    #[inline]
+    pub fn rim_bound(&self, t: u32) -> f64 {
+        self.rim[t as usize]
+    }
+
+    /// Cold query: BVH search for the closest triangle, then the exact
+    /// canonical evaluation over that triangle's ring.
+    pub fn closest_cold(&self, q: &Pt3) -> Closest {
+        let p = PVec::new(q.x, q.y, q.z);
+        let t = CompositeShapeRef(&self.bvh)
+            .project_local_point_and_get_location(p, f64::MAX, false)
+            .map(|(id, _, _)| id)
+            .unwrap_or(0);
+        let (best, _) = self.best_in_ring(t, q);
+        self.finish(best, q)
+    }
+
+    /// Warm query from a seed triangle: walk over vertex rings to a local
+    /// minimum and accept it only with the separation certificate; otherwise
+    /// fall back to the cold query. Returns the result and whether the warm
+    /// path answered.
+    #[inline]
+    pub fn closest_warm(&self, q: &Pt3, seed: u32) -> (Closest, bool) {
+        let mut t = seed;
+        for _ in 0..6 {
+            let (best, d2) = self.best_in_ring(t, q);
+            if best == t {
+                let a = d2.sqrt();
+                // Margin for rounding in the bound itself.
+                if 2.0 * a * (1.0 + 1e-9) + 1e-15 < self.sep[t as usize] {
+                    return (self.finish(t, q), true);
+                }
+                break;
+            }
+            t = best;
+        }
+        (self.closest_cold(q), false)
+    }
+
+    /// Best triangle (smallest distance; ties to the lower index) among the
+    /// ring of `t`, with its squared distance.
+    #[inline]
+    fn best_in_ring(&self, t: u32, q: &Pt3) -> (u32, f64) {
+        let ring = &self.ring[self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
+        let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
+        for &s in ring {
+            if s == t {
+                continue;
+            }
+            let tri = &self.tris[s as usize];
+            let lb = (q.coords - tri.centre).norm() - tri.radius;
+            if lb > 0.0 && lb * lb > best.1 {
+                continue;
+            }
+            let d2 = sq_dist(tri, &q.coords);
+            if d2 < best.1 || (d2 == best.1 && s < best.0) {
+                best = (s, d2);
+            }
+        }
+        best
+    }
+
+    /// Canonical closest point on triangle `t`: classify the feature, then
+    /// compute the distance from the feature itself so neighbouring triangles
+    /// agree bit for bit.
+    fn finish(&self, t: u32, q: &Pt3) -> Closest {
+        let tri = &self.tris[t as usize];
+        let idx = self.mesh.triangles()[t as usize];
+        let feature = match locate(tri, &q.coords) {
+            Loc::Face => Feature::Face(t),
+            Loc::Vertex(k) => Feature::Vertex(idx[k]),
+            Loc::Edge(k) => {
+                let (i, j) = (idx[k], idx[(k + 1) % 3]);
+                Feature::Edge(i.min(j), i.max(j))
+            }
+        };
+        let v = |i: u32| self.mesh.vertices()[i as usize].coords;
+        let (distance, gradient) = match feature {
+            Feature::Face(_) => {
+                let d = (q.coords - tri.a).dot(&tri.n);
+                (d, tri.n)
+            }
+            Feature::Edge(i, j) => {
+                let (a, b) = (v(i), v(j));
+                let ab = b - a;
+                let s = ((q.coords - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+                let c = a + ab * s;
+                signed(q.coords - c, self.edge_normals[&(i, j)])
+            }
+            Feature::Vertex(i) => signed(q.coords - v(i), self.vertex_normals[i as usize]),
+        };
+        Closest {
+            triangle: t,
+            feature,
+            distance,
+            gradient,
+        }
+    }
+}
+
+#[inline]
+fn signed(r: Vec3, pseudo: Vec3) -> (f64, Vec3) {
+    let len = r.norm();
+    let sign = if r.dot(&pseudo) < 0.0 { -1.0 } else { 1.0 };
+    if len > 1e-14 {
+        (sign * len, r * (sign / len))
+    } else {
+        (sign * len, pseudo)
+    }
+}
+
+enum Loc {
+    Face,
+    Edge(usize),
+    Vertex(usize),
+}
+
+/// Voronoi region of `p` on the triangle (Ericson 5.1.5), edge k = corners k, k+1.
+#[inline]
+fn locate(t: &Tri, p: &Vec3) -> Loc {
+    let ap = p - t.a;
+    let d1 = t.ab.dot(&ap);
+    let d2 = t.ac.dot(&ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return Loc::Vertex(0);
+    }
+    let bp = ap - t.ab;
+    let d3 = t.ab.dot(&bp);
+    let d4 = t.ac.dot(&bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return Loc::Vertex(1);
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return Loc::Edge(0);
+    }
+    let cp = ap - t.ac;
+    let d5 = t.ab.dot(&cp);
+    let d6 = t.ac.dot(&cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return Loc::Vertex(2);
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return Loc::Edge(2);
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return Loc::Edge(1);
+    }
+    Loc::Face
+}
+
+/// Squared distance from `p` to the triangle.
+#[inline]
+fn sq_dist(t: &Tri, p: &Vec3) -> f64 {
+    let ap = p - t.a;
+    let d1 = t.ab.dot(&ap);
+    let d2 = t.ac.dot(&ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return ap.norm_squared();
+    }
+    let bp = ap - t.ab;
+    let d3 = t.ab.dot(&bp);
+    let d4 = t.ac.dot(&bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return bp.norm_squared();
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return (ap - t.ab * v).norm_squared();
+    }
+    let cp = ap - t.ac;
+    let d5 = t.ab.dot(&cp);
+    let d6 = t.ac.dot(&cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return cp.norm_squared();
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return (ap - t.ac * w).norm_squared();
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return (bp - (t.ac - t.ab) * w).norm_squared();
+    }
+    let d = ap.dot(&t.n);
+    d * d
+}
+
+/// Hash grid over triangle centres with cell size `cell`.
+fn centre_grid(tris: &[Tri], cell: f64) -> HashMap<(i64, i64, i64), Vec<u32>> {
+    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
+    for (i, t) in tris.iter().enumerate() {
+        grid.entry(cell_of(&t.centre, cell)).or_default().push(i as u32);
+    }
+    grid
+}
+
+fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {
+    ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64)
+}
+
+/// `sep[t]` = min over triangles s outside ring(t) of |c_t - c_s| - r_t - r_s,
+/// searched within a radius; beyond it the bound is the search radius itself.
+fn separation_bounds(tris: &[Tri], ring_start: &[u32], ring: &[u32]) -> Vec<f64> {
+    let r_max = tris.iter().map(|t| t.radius).fold(0.0, f64::max);
+    let cell = 3.0 * r_max;
+    let grid = centre_grid(tris, cell);
+    tris.iter()
+        .enumerate()
+        .map(|(t, tri)| {
+            let own = &ring[ring_start[t] as usize..ring_start[t + 1] as usize];
+            // Everything outside the 27 cells is at least `cell` away.
+            let mut best = cell - tri.radius - r_max;
+            let k = cell_of(&tri.centre, cell);
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        if let Some(list) = grid.get(&(k.0 + dx, k.1 + dy, k.2 + dz)) {
+                            for &s in list {
+                                if own.binary_search(&s).is_ok() {
+                                    continue;
+                                }
+                                let o = &tris[s as usize];
+                                let b = (tri.centre - o.centre).norm() - tri.radius - o.radius;
+                                if b < best {
+                                    best = b;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            best.max(0.0)
+        })
+        .collect()
+}
+
+/// `rim[t]`: lower bound on the distance from triangle t to any boundary
+/// edge (infinite for a closed mesh), from a BVH over the boundary edges.
+fn rim_bounds(mesh: &Mesh, tris: &[Tri]) -> Vec<f64> {
+    let nb = mesh.edge_neighbors();
+    let mut edges: Vec<[u32; 2]> = Vec::new();
+    for (t, tri) in mesh.triangles().iter().enumerate() {
+        for k in 0..3 {
+            if nb[t][k] == crate::geometry::mesh::NONE {
+                edges.push([tri[k], tri[(k + 1) % 3]]);
+            }
+        }
+    }
+    if edges.is_empty() {
+        return vec![f64::INFINITY; tris.len()];
+    }
+    let verts: Vec<PVec> = mesh.vertices().iter().map(|p| PVec::new(p.x, p.y, p.z)).collect();
+    let rim = Polyline::new(verts, Some(edges));
+    tris.iter()
+        .map(|tri| {
+            let c = PVec::new(tri.centre.x, tri.centre.y, tri.centre.z);
+            (rim.distance_to_local_point(c, false) - tri.radius).max(0.0)
+        })
+        .collect()
+}
