@@ -232,7 +232,9 @@ fn parse_ascii(text: &str, name: &str) -> Result<Vec<[Pt3; 3]>> {
             (State::Outside, _) => return Err(unexpected("`solid`")),
             (State::Solid, "facet") => {
                 if !tok.next().is_some_and(|t| t.eq_ignore_ascii_case("normal")) {
-                    return Err(unexpected(&format!("`facet normal nx ny nz` (facet {facet})")));
+                    return Err(unexpected(&format!(
+                        "`facet normal nx ny nz` (facet {facet})"
+                    )));
                 }
                 // The stored normal is ignored (normals come from the winding).
                 state = State::Facet;
@@ -382,7 +384,14 @@ mod tests {
 
     #[test]
     fn empty_and_tiny_inputs_do_not_panic() {
-        for b in [&b""[..], b"s", b"solid", b"solid\n", &[0u8; 83][..], &[0u8; 84][..]] {
+        for b in [
+            &b""[..],
+            b"s",
+            b"solid",
+            b"solid\n",
+            &[0u8; 83][..],
+            &[0u8; 84][..],
+        ] {
             let e = parse_stl(b, "x.stl");
             assert!(e.is_err());
             assert!(e.unwrap_err().to_string().contains("x.stl"));
