@@ -9,11 +9,34 @@ pub mod implant;
 pub mod mesh;
 pub mod obj;
 pub mod regions;
+pub mod source;
 pub mod springs;
 pub mod stl;
 
 pub use mesh::Mesh;
 pub use regions::{RegionMap, RegionRule};
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Load a mesh file, choosing the reader by extension (`.stl` binary or
+/// ASCII, `.obj`; case-insensitive).
+pub fn load_mesh(path: &Path) -> Result<Mesh> {
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("stl") => stl::read_stl(path),
+        Some("obj") => obj::read_obj(path),
+        other => Err(Error::format(
+            path.display().to_string(),
+            "file name",
+            format!(
+                "unknown mesh file extension {}; expected `.stl` or `.obj`",
+                other.map_or("(none)".to_string(), |e| format!("`.{e}`"))
+            ),
+        )),
+    }
+}
 
 /// One implant part ready for simulation: its mesh in the tkr implant frame
 /// and the named regions its triangles belong to.
