@@ -10,6 +10,7 @@ pub mod mesh;
 pub mod obj;
 pub mod regions;
 pub mod source;
+pub mod shapes;
 pub mod springs;
 pub mod stl;
 
