@@ -197,7 +197,7 @@ impl ContactPair {
             state.seed[i] = closest.triangle;
             let d = closest.distance;
             let clearance = if d > 0.0 {
-                d.min(0.5 * (self.target.rim_bound(closest.triangle) - 2.0 * d))
+                self.target.clearance(&q, d, closest.triangle)
             } else {
                 0.0
             };

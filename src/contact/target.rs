@@ -9,9 +9,9 @@
 //!   `2a < sep[t]`, no triangle outside the ring can be closer than `a`
 //!   (triangle inequality), so the best triangle of the ring is the global one.
 //! * `rim[t]`: a lower bound on the distance from t to the mesh boundary (open
-//!   contact meshes). The sign of the distance can only jump where the closest
-//!   point is on the boundary, so the skip of far springs also keeps a margin
-//!   to the rim.
+//!   contact meshes), with the boundary polyline for exact queries. The sign
+//!   of the distance can only jump where the closest point is on the
+//!   boundary, so the skip of far springs also keeps a margin to the rim.
 
 use std::collections::HashMap;
 
@@ -66,6 +66,8 @@ pub struct TargetMesh {
     ring: Vec<u32>,
     sep: Vec<f64>,
     rim: Vec<f64>,
+    /// Boundary edges as a polyline with its own BVH (None for a closed mesh).
+    rim_line: Option<Polyline>,
     vertex_normals: Vec<Vec3>,
     edge_normals: HashMap<(u32, u32), Vec3>,
     /// Largest distance of a vertex from the target's origin, m.
@@ -135,7 +137,17 @@ impl TargetMesh {
 
         let max_radius = mesh.vertices().iter().map(|p| p.coords.norm()).fold(0.0, f64::max);
         let sep = separation_bounds(&tris, &ring_start, &ring);
-        let rim = rim_bounds(&mesh, &tris);
+        let rim_line = rim_polyline(&mesh);
+        let rim = match &rim_line {
+            Some(line) => tris
+                .iter()
+                .map(|tri| {
+                    let c = PVec::new(tri.centre.x, tri.centre.y, tri.centre.z);
+                    (line.distance_to_local_point(c, false) - tri.radius).max(0.0)
+                })
+                .collect(),
+            None => vec![f64::INFINITY; tris.len()],
+        };
         Ok(TargetMesh {
             mesh,
             bvh,
@@ -144,6 +156,7 @@ impl TargetMesh {
             ring,
             sep,
             rim,
+            rim_line,
             vertex_normals,
             edge_normals,
             max_radius,
@@ -158,10 +171,21 @@ impl TargetMesh {
         self.max_radius
     }
 
-    /// Lower bound on the distance from triangle `t` to the mesh boundary.
-    #[inline]
-    pub fn rim_bound(&self, t: u32) -> f64 {
-        self.rim[t as usize]
+    /// How far (in accumulated motion) a point at positive distance `d`,
+    /// whose closest point is on triangle `t`, can move before its distance
+    /// may reach zero or its sign may jump at the open boundary: `d` itself
+    /// and half the margin between `d` and the distance to the boundary.
+    pub fn clearance(&self, q: &Pt3, d: f64, t: u32) -> f64 {
+        // rim[t] - d bounds the point's distance to the boundary from below.
+        let quick = self.rim[t as usize] - d;
+        if 0.5 * (quick - d) >= d {
+            return d;
+        }
+        let u_rim = match &self.rim_line {
+            Some(line) => line.distance_to_local_point(PVec::new(q.x, q.y, q.z), false),
+            None => f64::INFINITY,
+        };
+        d.min(0.5 * (u_rim - d))
     }
 
     /// Cold query: BVH search for the closest triangle, then the exact
@@ -365,45 +389,138 @@ fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {
     ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64)
 }
 
-/// `sep[t]` = min over triangles s outside ring(t) of |c_t - c_s| - r_t - r_s,
-/// searched within a radius; beyond it the bound is the search radius itself.
+/// `sep[t]` = min over triangles s outside ring(t) of the exact distance
+/// between the two triangles, searched within a radius; beyond it the bound
+/// is the search radius minus the two bounding radii.
 fn separation_bounds(tris: &[Tri], ring_start: &[u32], ring: &[u32]) -> Vec<f64> {
     let r_max = tris.iter().map(|t| t.radius).fold(0.0, f64::max);
-    let cell = 3.0 * r_max;
+    let cell = 4.0 * r_max;
     let grid = centre_grid(tris, cell);
+    let mut cand: Vec<(f64, u32)> = Vec::new();
     tris.iter()
         .enumerate()
         .map(|(t, tri)| {
             let own = &ring[ring_start[t] as usize..ring_start[t + 1] as usize];
-            // Everything outside the 27 cells is at least `cell` away.
+            // Everything outside the 27 cells has its centre at least `cell` away.
             let mut best = cell - tri.radius - r_max;
             let k = cell_of(&tri.centre, cell);
+            cand.clear();
             for dx in -1..=1 {
                 for dy in -1..=1 {
                     for dz in -1..=1 {
                         if let Some(list) = grid.get(&(k.0 + dx, k.1 + dy, k.2 + dz)) {
                             for &s in list {
-                                if own.binary_search(&s).is_ok() {
-                                    continue;
-                                }
-                                let o = &tris[s as usize];
-                                let b = (tri.centre - o.centre).norm() - tri.radius - o.radius;
-                                if b < best {
-                                    best = b;
+                                if own.binary_search(&s).is_err() {
+                                    let o = &tris[s as usize];
+                                    cand.push(((tri.centre - o.centre).norm() - tri.radius - o.radius, s));
                                 }
                             }
                         }
                     }
                 }
             }
-            best.max(0.0)
+            cand.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for &(lb, s) in &cand {
+                if lb >= best {
+                    break;
+                }
+                best = best.min(tri_tri_distance(tri, &tris[s as usize]));
+            }
+            // Shrink slightly so rounding in the distances cannot overstate it.
+            (best * (1.0 - 1e-9)).max(0.0)
         })
         .collect()
 }
 
-/// `rim[t]`: lower bound on the distance from triangle t to any boundary
-/// edge (infinite for a closed mesh), from a BVH over the boundary edges.
-fn rim_bounds(mesh: &Mesh, tris: &[Tri]) -> Vec<f64> {
+fn corners(t: &Tri) -> [Vec3; 3] {
+    [t.a, t.a + t.ab, t.a + t.ac]
+}
+
+/// Exact distance between two triangles: 0 if they intersect, otherwise the
+/// least of the vertex-triangle and edge-edge distances.
+fn tri_tri_distance(s: &Tri, t: &Tri) -> f64 {
+    let (cs, ct) = (corners(s), corners(t));
+    for k in 0..3 {
+        if segment_hits_triangle(&cs[k], &cs[(k + 1) % 3], &ct) || segment_hits_triangle(&ct[k], &ct[(k + 1) % 3], &cs) {
+            return 0.0;
+        }
+    }
+    let mut d2 = f64::INFINITY;
+    for k in 0..3 {
+        d2 = d2.min(sq_dist(t, &cs[k])).min(sq_dist(s, &ct[k]));
+        for l in 0..3 {
+            d2 = d2.min(seg_seg_sq(&cs[k], &cs[(k + 1) % 3], &ct[l], &ct[(l + 1) % 3]));
+        }
+    }
+    d2.sqrt()
+}
+
+/// Does segment pq cross triangle `tri` (Moller-Trumbore, closed)?
+fn segment_hits_triangle(p: &Vec3, q: &Vec3, tri: &[Vec3; 3]) -> bool {
+    let dir = q - p;
+    let e1 = tri[1] - tri[0];
+    let e2 = tri[2] - tri[0];
+    let h = dir.cross(&e2);
+    let a = e1.dot(&h);
+    if a.abs() < 1e-300 {
+        return false;
+    }
+    let f = 1.0 / a;
+    let s = p - tri[0];
+    let u = f * s.dot(&h);
+    if !(0.0..=1.0).contains(&u) {
+        return false;
+    }
+    let qv = s.cross(&e1);
+    let v = f * dir.dot(&qv);
+    if v < 0.0 || u + v > 1.0 {
+        return false;
+    }
+    let t = f * e2.dot(&qv);
+    (0.0..=1.0).contains(&t)
+}
+
+/// Squared distance between segments p1q1 and p2q2 (Ericson 5.1.9).
+fn seg_seg_sq(p1: &Vec3, q1: &Vec3, p2: &Vec3, q2: &Vec3) -> f64 {
+    let d1 = q1 - p1;
+    let d2 = q2 - p2;
+    let r = p1 - p2;
+    let a = d1.norm_squared();
+    let e = d2.norm_squared();
+    let f = d2.dot(&r);
+    let (s, t);
+    if a <= 1e-300 && e <= 1e-300 {
+        return r.norm_squared();
+    }
+    if a <= 1e-300 {
+        s = 0.0;
+        t = (f / e).clamp(0.0, 1.0);
+    } else {
+        let c = d1.dot(&r);
+        if e <= 1e-300 {
+            t = 0.0;
+            s = (-c / a).clamp(0.0, 1.0);
+        } else {
+            let b = d1.dot(&d2);
+            let denom = a * e - b * b;
+            let mut s0 = if denom > 0.0 { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
+            let mut t0 = (b * s0 + f) / e;
+            if t0 < 0.0 {
+                t0 = 0.0;
+                s0 = (-c / a).clamp(0.0, 1.0);
+            } else if t0 > 1.0 {
+                t0 = 1.0;
+                s0 = ((b - c) / a).clamp(0.0, 1.0);
+            }
+            s = s0;
+            t = t0;
+        }
+    }
+    ((p1 + d1 * s) - (p2 + d2 * t)).norm_squared()
+}
+
+/// The boundary edges of an open mesh as a polyline (None if closed).
+fn rim_polyline(mesh: &Mesh) -> Option<Polyline> {
     let nb = mesh.edge_neighbors();
     let mut edges: Vec<[u32; 2]> = Vec::new();
     for (t, tri) in mesh.triangles().iter().enumerate() {
@@ -414,14 +531,8 @@ fn rim_bounds(mesh: &Mesh, tris: &[Tri]) -> Vec<f64> {
         }
     }
     if edges.is_empty() {
-        return vec![f64::INFINITY; tris.len()];
+        return None;
     }
     let verts: Vec<PVec> = mesh.vertices().iter().map(|p| PVec::new(p.x, p.y, p.z)).collect();
-    let rim = Polyline::new(verts, Some(edges));
-    tris.iter()
-        .map(|tri| {
-            let c = PVec::new(tri.centre.x, tri.centre.y, tri.centre.z);
-            (rim.distance_to_local_point(c, false) - tri.radius).max(0.0)
-        })
-        .collect()
+    Some(Polyline::new(verts, Some(edges)))
 }

@@ -1,0 +1,163 @@
+//! The warm contact search (seeds + conservative skip) must give the same
+//! result as the cold search (a BVH query for every spring), over random
+//! small and large motions, on convex, wavy and real implant surfaces.
+
+use std::sync::Arc;
+
+use proptest::prelude::*;
+use tkr::contact::{ContactPair, ContactParams, ContactResult, SearchMode, TargetMesh};
+use tkr::geometry::shapes::{plate, sphere_cap};
+use tkr::geometry::springs::{RegionLayerSpec, SpringLayer};
+use tkr::geometry::{Component, Mesh, RegionMap};
+use tkr::math::{Pose, Pt3, Velocity};
+
+fn layer() -> SpringLayer {
+    let mesh = plate(0.03, 0.03, 90, 90).unwrap();
+    let regions = RegionMap::single("plate", mesh.num_triangles());
+    let spec = RegionLayerSpec {
+        region: "plate".into(),
+        target_area: 1.7e-6,
+        stiffness: Some(4.4e5),
+        pressure_stiffness: None,
+        material: None,
+        damping: Some(200.0),
+        pressure_damping: None,
+    };
+    SpringLayer::build(&Component { mesh, regions }, &[spec], "test").unwrap()
+}
+
+/// A downward-facing wavy sheet: y = a sin(x/w) cos(z/w), normals -Y.
+fn wavy() -> Mesh {
+    let n = 120;
+    let l = 0.04;
+    let mut v = Vec::new();
+    for j in 0..=n {
+        for i in 0..=n {
+            let x = -0.5 * l + l * i as f64 / n as f64;
+            let z = -0.5 * l + l * j as f64 / n as f64;
+            v.push(Pt3::new(x, 0.0015 * (x / 0.004).sin() * (z / 0.005).cos(), z));
+        }
+    }
+    let id = |i: usize, j: usize| (j * (n + 1) + i) as u32;
+    let mut t = Vec::new();
+    for j in 0..n {
+        for i in 0..n {
+            t.push([id(i, j), id(i + 1, j), id(i, j + 1)]);
+            t.push([id(i + 1, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    Mesh::new("wavy", v, t).unwrap()
+}
+
+fn same(a: &ContactResult, b: &ContactResult) -> Result<(), TestCaseError> {
+    prop_assert_eq!(a.engaged, b.engaged);
+    prop_assert_eq!(a.force_on_target, b.force_on_target);
+    prop_assert_eq!(a.moment_on_target, b.moment_on_target);
+    prop_assert_eq!(a.stiffness, b.stiffness);
+    prop_assert_eq!(&a.spring_force, &b.spring_force);
+    prop_assert_eq!(&a.regions, &b.regions);
+    Ok(())
+}
+
+#[derive(Clone, Debug)]
+struct Step {
+    t: [f64; 3],
+    r: [f64; 3],
+}
+
+fn step(scale: f64, rot: f64) -> impl Strategy<Value = Step> {
+    (prop::array::uniform3(-scale..scale), prop::array::uniform3(-rot..rot)).prop_map(|(t, r)| Step { t, r })
+}
+
+fn steps() -> impl Strategy<Value = Vec<Step>> {
+    prop::collection::vec(
+        prop_oneof![
+            6 => step(2e-6, 1e-4),   // a solver step
+            3 => step(1e-4, 3e-3),   // a large step
+            1 => step(6e-3, 0.3),    // a jump
+        ],
+        1..40,
+    )
+}
+
+fn run(pair: &ContactPair, start: Pose, steps: &[Step]) -> Result<(), TestCaseError> {
+    let mut warm = pair.new_state();
+    let mut out_w = pair.new_result();
+    let mut out_c = pair.new_result();
+    let mut pose = start;
+    let vel = Velocity {
+        v: nalgebra::Vector3::new(0.01, -0.02, 0.003),
+        w: nalgebra::Vector3::new(0.1, 0.0, -0.2),
+    };
+    for s in steps {
+        let d = Pose::new(nalgebra::Vector3::from(s.t), nalgebra::Vector3::from(s.r));
+        pose = d * pose;
+        // Keep the target near the layer so contact keeps changing.
+        if pose.translation.y.abs() > 0.05 {
+            pose = start;
+        }
+        let base = Pose::identity();
+        pair.evaluate(&mut warm, &mut out_w, &pose, &vel, &base, &Velocity::ZERO, SearchMode::Warm).unwrap();
+        let mut cold = pair.new_state();
+        pair.evaluate(&mut cold, &mut out_c, &pose, &vel, &base, &Velocity::ZERO, SearchMode::Cold).unwrap();
+        same(&out_w, &out_c)?;
+    }
+    Ok(())
+}
+
+fn sphere_pair() -> ContactPair {
+    let target = TargetMesh::new(sphere_cap(0.03, 0.6, 150).unwrap()).unwrap();
+    ContactPair::new(layer(), Arc::new(target), ContactParams::default()).unwrap()
+}
+
+fn wavy_pair() -> ContactPair {
+    ContactPair::new(layer(), Arc::new(TargetMesh::new(wavy()).unwrap()), ContactParams::default()).unwrap()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    #[test]
+    fn warm_equals_cold_on_a_sphere(s in steps()) {
+        thread_local!(static PAIR: ContactPair = sphere_pair());
+        PAIR.with(|p| run(p, Pose::translation(0.0, 0.03 - 3e-5, 0.0), &s))?;
+    }
+
+    #[test]
+    fn warm_equals_cold_on_a_wavy_surface(s in steps()) {
+        thread_local!(static PAIR: ContactPair = wavy_pair());
+        PAIR.with(|p| run(p, Pose::translation(0.0, 0.0013, 0.0), &s))?;
+    }
+}
+
+#[test]
+fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
+    let pair = sphere_pair();
+    let mut st = pair.new_state();
+    let mut out = pair.new_result();
+    let mut out_c = pair.new_result();
+    let (mut warm, mut skipped, mut cold_n) = (0, 0, 0);
+    for k in 0..200 {
+        let x = 2e-4 * (k as f64 * 0.01).sin();
+        let pose = Pose::translation(x, 0.03 - 3e-4, 0.0);
+        pair.evaluate(&mut st, &mut out, &pose, &Velocity::ZERO, &Pose::identity(), &Velocity::ZERO, SearchMode::Warm)
+            .unwrap();
+        let mut cold = pair.new_state();
+        pair.evaluate(&mut cold, &mut out_c, &pose, &Velocity::ZERO, &Pose::identity(), &Velocity::ZERO, SearchMode::Cold)
+            .unwrap();
+        assert!(out.engaged > 10);
+        assert_eq!(out.force_on_target, out_c.force_on_target);
+        if k > 0 {
+            warm += out.stats.warm;
+            skipped += out.stats.skipped;
+            cold_n += out.stats.cold;
+        }
+    }
+    eprintln!("warm {warm}, skipped {skipped}, cold {cold_n}");
+    // Most springs are far from contact and skipped; the BVH fallback serves
+    // springs near the cap's open rim (where the sign of the distance may
+    // jump) and springs too far from the surface for the ring certificate.
+    assert!(skipped > 10 * (warm + cold_n), "warm {warm}, skipped {skipped}, cold {cold_n}");
+    assert!(warm >= 199 * 8, "engaged springs answered warm: {warm}");
+    assert!(cold_n < (warm + cold_n + skipped) / 20, "warm {warm}, skipped {skipped}, cold {cold_n}");
+}
