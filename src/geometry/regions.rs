@@ -284,7 +284,7 @@ impl Test {
                 }
                 let d = Vec3::from(*direction);
                 let len = d.norm();
-                if !(len > 0.0 && len.is_finite()) {
+                if len <= 0.0 || !len.is_finite() {
                     return Err(Error::parameter(
                         &ctx,
                         "direction",
