@@ -24,7 +24,10 @@ use crate::error::{Error, Result};
 /// Load a mesh file, choosing the reader by extension (`.stl` binary or
 /// ASCII, `.obj`; case-insensitive).
 pub fn load_mesh(path: &Path) -> Result<Mesh> {
-    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
     match ext.as_deref() {
         Some("stl") => stl::read_stl(path),
         Some("obj") => obj::read_obj(path),
