@@ -15,6 +15,8 @@
 
 use std::collections::HashMap;
 
+use rayon::prelude::*;
+
 use parry3d_f64::math::Vector as PVec;
 use parry3d_f64::query::PointQuery;
 use parry3d_f64::shape::{CompositeShapeRef, Polyline, TriMesh};
@@ -376,51 +378,62 @@ fn sq_dist(t: &Tri, p: &Vec3) -> f64 {
     d * d
 }
 
-/// Hash grid over triangle centres with cell size `cell`.
-fn centre_grid(tris: &[Tri], cell: f64) -> HashMap<(i64, i64, i64), Vec<u32>> {
-    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
-    for (i, t) in tris.iter().enumerate() {
-        grid.entry(cell_of(&t.centre, cell)).or_default().push(i as u32);
-    }
-    grid
-}
-
 fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {
     ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64)
 }
 
 /// `sep[t]` = min over triangles s outside ring(t) of the exact distance
-/// between the two triangles, searched within a radius; beyond it the bound
-/// is the search radius minus the two bounding radii.
+/// between the two triangles, capped at a query radius `reach` (three
+/// median triangle radii): triangles are hashed into every grid cell their
+/// bounding box touches, so any triangle not found near t is farther than
+/// `reach` from it.
 fn separation_bounds(tris: &[Tri], ring_start: &[u32], ring: &[u32]) -> Vec<f64> {
-    let r_max = tris.iter().map(|t| t.radius).fold(0.0, f64::max);
-    let cell = 4.0 * r_max;
-    let grid = centre_grid(tris, cell);
-    let mut cand: Vec<(f64, u32)> = Vec::new();
-    tris.iter()
-        .enumerate()
-        .map(|(t, tri)| {
+    let mut radii: Vec<f64> = tris.iter().map(|t| t.radius).collect();
+    radii.sort_by(f64::total_cmp);
+    let median = radii[radii.len() / 2];
+    let reach = 3.0 * median;
+    let cell = 2.0 * median;
+    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
+    for (i, t) in tris.iter().enumerate() {
+        let c = corners(t);
+        let lo = c[0].inf(&c[1]).inf(&c[2]);
+        let hi = c[0].sup(&c[1]).sup(&c[2]);
+        let (a, b) = (cell_of(&lo, cell), cell_of(&hi, cell));
+        for x in a.0..=b.0 {
+            for y in a.1..=b.1 {
+                for z in a.2..=b.2 {
+                    grid.entry((x, y, z)).or_default().push(i as u32);
+                }
+            }
+        }
+    }
+    (0..tris.len())
+        .into_par_iter()
+        .map_init(|| (vec![u32::MAX; tris.len()], Vec::<(f64, u32)>::new()), |(stamp, cand), t| {
+            let tri = &tris[t];
             let own = &ring[ring_start[t] as usize..ring_start[t + 1] as usize];
-            // Everything outside the 27 cells has its centre at least `cell` away.
-            let mut best = cell - tri.radius - r_max;
-            let k = cell_of(&tri.centre, cell);
+            let half = Vec3::repeat(tri.radius + reach);
+            let (a, b) = (cell_of(&(tri.centre - half), cell), cell_of(&(tri.centre + half), cell));
             cand.clear();
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    for dz in -1..=1 {
-                        if let Some(list) = grid.get(&(k.0 + dx, k.1 + dy, k.2 + dz)) {
+            for x in a.0..=b.0 {
+                for y in a.1..=b.1 {
+                    for z in a.2..=b.2 {
+                        if let Some(list) = grid.get(&(x, y, z)) {
                             for &s in list {
-                                if own.binary_search(&s).is_err() {
-                                    let o = &tris[s as usize];
-                                    cand.push(((tri.centre - o.centre).norm() - tri.radius - o.radius, s));
+                                if stamp[s as usize] == t as u32 || own.binary_search(&s).is_ok() {
+                                    continue;
                                 }
+                                stamp[s as usize] = t as u32;
+                                let o = &tris[s as usize];
+                                cand.push(((tri.centre - o.centre).norm() - tri.radius - o.radius, s));
                             }
                         }
                     }
                 }
             }
             cand.sort_by(|a, b| a.0.total_cmp(&b.0));
-            for &(lb, s) in &cand {
+            let mut best = reach;
+            for &(lb, s) in cand.iter() {
                 if lb >= best {
                     break;
                 }
@@ -440,16 +453,17 @@ fn corners(t: &Tri) -> [Vec3; 3] {
 /// least of the vertex-triangle and edge-edge distances.
 fn tri_tri_distance(s: &Tri, t: &Tri) -> f64 {
     let (cs, ct) = (corners(s), corners(t));
-    for k in 0..3 {
-        if segment_hits_triangle(&cs[k], &cs[(k + 1) % 3], &ct) || segment_hits_triangle(&ct[k], &ct[(k + 1) % 3], &cs) {
-            return 0.0;
-        }
-    }
     let mut d2 = f64::INFINITY;
     for k in 0..3 {
         d2 = d2.min(sq_dist(t, &cs[k])).min(sq_dist(s, &ct[k]));
         for l in 0..3 {
             d2 = d2.min(seg_seg_sq(&cs[k], &cs[(k + 1) % 3], &ct[l], &ct[(l + 1) % 3]));
+        }
+    }
+    // Only intersecting triangles can be closer than the feature distances say.
+    for k in 0..3 {
+        if segment_hits_triangle(&cs[k], &cs[(k + 1) % 3], &ct) || segment_hits_triangle(&ct[k], &ct[(k + 1) % 3], &cs) {
+            return 0.0;
         }
     }
     d2.sqrt()

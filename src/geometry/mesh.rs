@@ -64,7 +64,7 @@ impl Mesh {
             let [a, b, c] = tri.map(|i| vertices[i as usize]);
             let cr = (b - a).cross(&(c - a));
             let area = 0.5 * cr.norm();
-            if !(area > min_area) || tri[0] == tri[1] || tri[1] == tri[2] || tri[0] == tri[2] {
+            if area.is_nan() || area <= min_area || tri[0] == tri[1] || tri[1] == tri[2] || tri[0] == tri[2] {
                 return Err(Error::mesh(
                     &name,
                     format!("triangle {t}"),

@@ -1,2 +1,215 @@
-//! Implant model: femoral component, tibial insert and optional patellar
-//! button (parametric or from meshes), and the spring layer on the insert.
+//! Implant model (`models/implants/*.toml`): femoral component, tibial
+//! insert and optional patellar button, each parametric or from a mesh file,
+//! and the spring layers on the insert (and button) that press against the
+//! femoral component. Compiling a model builds every mesh, the spring layers
+//! and the contact targets; the result is immutable and cheap to share.
+//!
+//! Schema (SI units; see models/implants/ps_medium.toml):
+//! ```toml
+//! name = "ps_medium"
+//! description = "..."
+//! [femoral]  source = "parametric" | "mesh", then the generator's or MeshSource's fields
+//! [insert]   source = ...
+//! [patella]  source = ...                      (optional)
+//! flexion_axis = { point = [x, y, z], direction = [0, 0, 1] }   (mesh femurs; parametric ones report theirs)
+//! [contact]  friction = 0.0                    (optional)
+//! [[springs.insert]]  region = "medial", target_area = 1.7e-6, stiffness = 4.4e5, damping = 200.0
+//! [[springs.patella]] region = "button", ...
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use serde::Deserialize;
+
+use crate::contact::{ContactPair, ContactParams, TargetMesh};
+use crate::error::{Error, Result};
+use crate::geometry::implant::{FemoralParams, InsertParams, PatellaParams};
+use crate::geometry::source::MeshSource;
+use crate::geometry::springs::{RegionLayerSpec, SpringLayer};
+use crate::geometry::Component;
+use crate::math::{Pt3, Vec3};
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(tag = "source", rename_all = "snake_case")]
+enum FemoralSpec {
+    Mesh(MeshSource),
+    Parametric(FemoralParams),
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(tag = "source", rename_all = "snake_case")]
+enum InsertSpec {
+    Mesh(MeshSource),
+    Parametric(InsertParams),
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(tag = "source", rename_all = "snake_case")]
+enum PatellaSpec {
+    Mesh(MeshSource),
+    Parametric(PatellaParams),
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AxisSpec {
+    point: [f64; 3],
+    direction: [f64; 3],
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SpringsSpec {
+    insert: Vec<RegionLayerSpec>,
+    #[serde(default)]
+    patella: Vec<RegionLayerSpec>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ImplantFile {
+    name: String,
+    #[serde(default)]
+    description: String,
+    femoral: FemoralSpec,
+    insert: InsertSpec,
+    patella: Option<PatellaSpec>,
+    flexion_axis: Option<AxisSpec>,
+    #[serde(default)]
+    contact: ContactParams,
+    springs: SpringsSpec,
+}
+
+/// A compiled implant model.
+pub struct Implant {
+    pub name: String,
+    pub description: String,
+    /// The model file it came from.
+    pub source: PathBuf,
+    /// Femoral component (tkr implant frame, 0 deg flexion).
+    pub femoral: Component,
+    pub insert: Component,
+    pub patella: Option<Component>,
+    /// Point and unit direction of the flexion axis in the femoral frame;
+    /// flexion is a positive rotation about it.
+    pub flexion_axis: (Pt3, Vec3),
+    /// Insert springs against the femoral component.
+    pub tibiofemoral: ContactPair,
+    /// Patellar-button springs against the femoral component.
+    pub patellofemoral: Option<ContactPair>,
+}
+
+impl Implant {
+    /// Load and compile a model file.
+    pub fn load(path: &Path) -> Result<Implant> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Implant::from_toml(&text, path)
+    }
+
+    /// Compile a model from TOML text; `path` names it in errors and anchors
+    /// relative mesh paths.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Implant> {
+        let file = path.display().to_string();
+        let spec: ImplantFile = toml::from_str(text).map_err(|e| Error::Model {
+            file: file.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let ctx = |part: &str| format!("{file}: [{part}]");
+        let (femoral, axis) = match &spec.femoral {
+            FemoralSpec::Mesh(m) => (m.build_with_default(base, &ctx("femoral"), "femoral")?, None),
+            FemoralSpec::Parametric(p) => (p.generate(&format!("{}/femoral", spec.name))?, Some(p.flexion_axis())),
+        };
+        let insert = match &spec.insert {
+            InsertSpec::Mesh(m) => m.build_with_default(base, &ctx("insert"), "insert")?,
+            InsertSpec::Parametric(p) => p.generate(&format!("{}/insert", spec.name))?,
+        };
+        let patella = match &spec.patella {
+            None => None,
+            Some(PatellaSpec::Mesh(m)) => Some(m.build_with_default(base, &ctx("patella"), "button")?),
+            Some(PatellaSpec::Parametric(p)) => Some(p.generate(&format!("{}/patella", spec.name))?),
+        };
+        let flexion_axis = match (&spec.flexion_axis, axis) {
+            (Some(a), _) => {
+                let d = Vec3::from(a.direction);
+                let n = d.norm();
+                if !(n.is_finite() && n > 0.0) || a.point.iter().any(|x| !x.is_finite()) {
+                    return Err(Error::parameter(&file, "flexion_axis", format!("{:?}", a.direction), "a finite point and a non-zero direction"));
+                }
+                (Pt3::from(a.point), d / n)
+            }
+            (None, Some(axis)) => axis,
+            (None, None) => (Pt3::origin(), Vec3::z()),
+        };
+        spec.contact.validate(&format!("{file}: [contact]"))?;
+        let target = Arc::new(TargetMesh::new(femoral.mesh.clone())?);
+        let layer = SpringLayer::build(&insert, &spec.springs.insert, &format!("{file}: [springs.insert]"))?;
+        let tibiofemoral = ContactPair::new(layer, target.clone(), spec.contact)?;
+        let patellofemoral = match (&patella, spec.springs.patella.is_empty()) {
+            (Some(p), false) => {
+                let layer = SpringLayer::build(p, &spec.springs.patella, &format!("{file}: [springs.patella]"))?;
+                Some(ContactPair::new(layer, target, spec.contact)?)
+            }
+            (None, false) => {
+                return Err(Error::parameter(&file, "springs.patella", "given", "a [patella] table for the patellar springs"))
+            }
+            _ => None,
+        };
+        Ok(Implant {
+            name: spec.name,
+            description: spec.description,
+            source: path.to_path_buf(),
+            femoral,
+            insert,
+            patella,
+            flexion_axis,
+            tibiofemoral,
+            patellofemoral,
+        })
+    }
+}
+
+/// Folder of the built-in models (`models/` of the source tree, or
+/// `$TKR_MODELS`).
+pub fn models_dir() -> PathBuf {
+    std::env::var_os("TKR_MODELS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("models"))
+}
+
+/// Resolve an implant name (`ps_medium`) or a path to a model file.
+pub fn resolve_implant(name_or_path: &str) -> Result<PathBuf> {
+    let p = Path::new(name_or_path);
+    if p.extension().is_some() || p.components().count() > 1 {
+        return Ok(p.to_path_buf());
+    }
+    let dir = models_dir().join("implants");
+    let candidate = dir.join(format!("{name_or_path}.toml"));
+    if candidate.exists() {
+        return Ok(candidate);
+    }
+    let known = list_implants();
+    Err(Error::parameter(
+        "implant",
+        "name",
+        name_or_path,
+        format!("one of {known:?} (in {}) or a path to a .toml model file", dir.display()),
+    ))
+}
+
+/// Names of the built-in implant models.
+pub fn list_implants() -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(models_dir().join("implants"))
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter_map(|e| {
+                    let p = e.path();
+                    (p.extension()? == "toml").then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
