@@ -28,16 +28,28 @@ pub fn arc_normal(theta: f64) -> P2 {
 pub enum Segment {
     /// Circular arc: points `centre + radius n(theta)`, theta from `from` to
     /// `to` (radians, either direction).
-    Arc { centre: P2, radius: f64, from: f64, to: f64 },
+    Arc {
+        centre: P2,
+        radius: f64,
+        from: f64,
+        to: f64,
+    },
     /// Straight line from `start` along unit `dir` for `length`, outward
     /// normal `normal`.
-    Line { start: P2, dir: P2, length: f64, normal: P2 },
+    Line {
+        start: P2,
+        dir: P2,
+        length: f64,
+        normal: P2,
+    },
 }
 
 impl Segment {
     pub fn length(&self) -> f64 {
         match *self {
-            Segment::Arc { radius, from, to, .. } => radius * (to - from).abs(),
+            Segment::Arc {
+                radius, from, to, ..
+            } => radius * (to - from).abs(),
             Segment::Line { length, .. } => length,
         }
     }
@@ -45,11 +57,21 @@ impl Segment {
     /// Point and outward normal at fraction `t` in [0, 1] of the segment.
     pub fn eval(&self, t: f64) -> (P2, P2) {
         match *self {
-            Segment::Arc { centre, radius, from, to } => {
+            Segment::Arc {
+                centre,
+                radius,
+                from,
+                to,
+            } => {
                 let n = arc_normal(from + t * (to - from));
                 (centre + radius * n, n)
             }
-            Segment::Line { start, dir, length, normal } => (start + t * length * dir, normal),
+            Segment::Line {
+                start,
+                dir,
+                length,
+                normal,
+            } => (start + t * length * dir, normal),
         }
     }
 }
@@ -197,8 +219,16 @@ impl SurfaceBuilder {
                     let m = ptaus.len();
                     let (mut i, mut j) = (0usize, 0usize);
                     while i < m || j < n {
-                        let next_in = if i + 1 < m { ptaus[i + 1] } else { 1.0 + ptaus[0] };
-                        let next_out = if j + 1 < n { taus[j + 1] } else { 1.0 + taus[0] };
+                        let next_in = if i + 1 < m {
+                            ptaus[i + 1]
+                        } else {
+                            1.0 + ptaus[0]
+                        };
+                        let next_out = if j + 1 < n {
+                            taus[j + 1]
+                        } else {
+                            1.0 + taus[0]
+                        };
                         let inner = pstart + (i % m) as u32;
                         let outer = start + (j % n) as u32;
                         if j < n && (i >= m || next_out <= next_in) {
@@ -232,7 +262,12 @@ pub const UNLABELLED: u16 = NO_REGION;
 pub fn check_source(context: &str, source: &Option<String>) -> Result<()> {
     match source.as_deref() {
         None | Some("parametric") => Ok(()),
-        Some(other) => Err(Error::parameter(context, "source", other, "\"parametric\" for a generated implant")),
+        Some(other) => Err(Error::parameter(
+            context,
+            "source",
+            other,
+            "\"parametric\" for a generated implant",
+        )),
     }
 }
 
@@ -241,7 +276,12 @@ pub fn require_range(context: &str, name: &str, value: f64, lo: f64, hi: f64) ->
     if value.is_finite() && value > lo && value < hi {
         Ok(value)
     } else {
-        Err(Error::parameter(context, name, value, format!("a finite value in ({lo}, {hi})")))
+        Err(Error::parameter(
+            context,
+            name,
+            value,
+            format!("a finite value in ({lo}, {hi})"),
+        ))
     }
 }
 

@@ -19,7 +19,10 @@
 
 use serde::Deserialize;
 
-use super::build::{arc_normal, check_source, require_element_size, require_range, spaced, Profile, Segment, SurfaceBuilder, P2};
+use super::build::{
+    arc_normal, check_source, require_element_size, require_range, spaced, Profile, Segment,
+    SurfaceBuilder, P2,
+};
 use crate::error::{require_positive, Error, Result};
 use crate::geometry::Component;
 use crate::math::{Pt3, Vec3};
@@ -196,7 +199,8 @@ impl FemoralParams {
     /// from `trochlea_start_deg`, trochlear arc to -90 deg, vertical flange.
     pub fn trochlea_profile(&self) -> Profile {
         let a = self.condyle_anterior_end_deg.to_radians();
-        let ctr = self.distal_centre() + (self.distal_radius - self.trochlear_radius) * arc_normal(a);
+        let ctr =
+            self.distal_centre() + (self.distal_radius - self.trochlear_radius) * arc_normal(a);
         let top = ctr + self.trochlear_radius * arc_normal(-std::f64::consts::FRAC_PI_2);
         Profile {
             segments: vec![
@@ -230,7 +234,11 @@ impl FemoralParams {
     /// Depth of the trochlear groove below the lateral facet edge, m.
     pub fn groove_depth(&self) -> f64 {
         let half = 0.5 * self.trochlea_width;
-        facet_rise(half - self.groove_z, self.groove_radius, self.lateral_facet_deg.to_radians())
+        facet_rise(
+            half - self.groove_z,
+            self.groove_radius,
+            self.lateral_facet_deg.to_radians(),
+        )
     }
 
     /// Check every parameter; `context` names the model file and table.
@@ -255,18 +263,44 @@ impl FemoralParams {
                 context,
                 "posterior_radius",
                 self.posterior_radius,
-                format!("less than distal_radius = {} (a J-curve)", self.distal_radius),
+                format!(
+                    "less than distal_radius = {} (a J-curve)",
+                    self.distal_radius
+                ),
             ));
         }
-        require_range(context, "posterior_arc_start_deg", self.posterior_arc_start_deg, 0.0, 90.0)?;
-        require_range(context, "posterior_arc_end_deg", self.posterior_arc_end_deg, self.posterior_arc_start_deg, 180.0)?;
-        require_range(context, "condyle_anterior_end_deg", self.condyle_anterior_end_deg, -90.0, 0.0)?;
-        if !(self.trochlea_start_deg >= self.condyle_anterior_end_deg && self.trochlea_start_deg < 0.0) {
+        require_range(
+            context,
+            "posterior_arc_start_deg",
+            self.posterior_arc_start_deg,
+            0.0,
+            90.0,
+        )?;
+        require_range(
+            context,
+            "posterior_arc_end_deg",
+            self.posterior_arc_end_deg,
+            self.posterior_arc_start_deg,
+            180.0,
+        )?;
+        require_range(
+            context,
+            "condyle_anterior_end_deg",
+            self.condyle_anterior_end_deg,
+            -90.0,
+            0.0,
+        )?;
+        if !(self.trochlea_start_deg >= self.condyle_anterior_end_deg
+            && self.trochlea_start_deg < 0.0)
+        {
             return Err(Error::parameter(
                 context,
                 "trochlea_start_deg",
                 self.trochlea_start_deg,
-                format!("in [condyle_anterior_end_deg = {}, 0)", self.condyle_anterior_end_deg),
+                format!(
+                    "in [condyle_anterior_end_deg = {}, 0)",
+                    self.condyle_anterior_end_deg
+                ),
             ));
         }
         if self.condyle_width >= 2.0 * self.coronal_radius {
@@ -274,7 +308,10 @@ impl FemoralParams {
                 context,
                 "condyle_width",
                 self.condyle_width,
-                format!("less than 2 * coronal_radius = {}", 2.0 * self.coronal_radius),
+                format!(
+                    "less than 2 * coronal_radius = {}",
+                    2.0 * self.coronal_radius
+                ),
             ));
         }
         // The coronal arc's edge must keep a positive sagittal radius on the
@@ -296,28 +333,57 @@ impl FemoralParams {
                 context,
                 "condyle_width",
                 self.condyle_width,
-                format!("less than condyle_spacing = {} (condyles must not overlap)", self.condyle_spacing),
+                format!(
+                    "less than condyle_spacing = {} (condyles must not overlap)",
+                    self.condyle_spacing
+                ),
             ));
         }
         let half = 0.5 * self.trochlea_width;
         if self.groove_z.abs() >= 0.5 * half || !self.groove_z.is_finite() {
-            return Err(Error::parameter(context, "groove_z", self.groove_z, format!("|groove_z| < trochlea_width / 4 = {}", 0.5 * half)));
+            return Err(Error::parameter(
+                context,
+                "groove_z",
+                self.groove_z,
+                format!("|groove_z| < trochlea_width / 4 = {}", 0.5 * half),
+            ));
         }
-        require_range(context, "lateral_facet_deg", self.lateral_facet_deg, 0.0, 45.0)?;
-        require_range(context, "medial_facet_deg", self.medial_facet_deg, 0.0, self.lateral_facet_deg + 1e-9)?;
+        require_range(
+            context,
+            "lateral_facet_deg",
+            self.lateral_facet_deg,
+            0.0,
+            45.0,
+        )?;
+        require_range(
+            context,
+            "medial_facet_deg",
+            self.medial_facet_deg,
+            0.0,
+            self.lateral_facet_deg + 1e-9,
+        )?;
         if self.groove_depth() >= 0.8 * self.trochlear_radius {
             return Err(Error::parameter(
                 context,
                 "trochlea_width",
                 self.trochlea_width,
-                format!("a groove depth ({} m) below 0.8 * trochlear_radius = {}", self.groove_depth(), 0.8 * self.trochlear_radius),
+                format!(
+                    "a groove depth ({} m) below 0.8 * trochlear_radius = {}",
+                    self.groove_depth(),
+                    0.8 * self.trochlear_radius
+                ),
             ));
         }
         if let Some(cam) = &self.cam {
             require_positive(context, "cam.radius", cam.radius)?;
             require_positive(context, "cam.width", cam.width)?;
             if !(cam.centre_x.is_finite() && cam.centre_y.is_finite()) {
-                return Err(Error::parameter(context, "cam.centre_x/centre_y", format!("({}, {})", cam.centre_x, cam.centre_y), "finite coordinates"));
+                return Err(Error::parameter(
+                    context,
+                    "cam.centre_x/centre_y",
+                    format!("({}, {})", cam.centre_x, cam.centre_y),
+                    "finite coordinates",
+                ));
             }
             let notch = self.condyle_spacing - self.condyle_width;
             if cam.width > notch + 1e-12 {
@@ -346,8 +412,13 @@ impl FemoralParams {
         let phi_max = self.coronal_half_angle();
         // Even, so the centreline (phi = 0) is a grid line.
         let nphi = (((2.0 * phi_max * rc) / h / 2.0).ceil().max(1.0) as usize) * 2;
-        let phis: Vec<f64> = (0..=nphi).map(|j| -phi_max + 2.0 * phi_max * j as f64 / nphi as f64).collect();
-        for (label, zc) in [(0u16, -0.5 * self.condyle_spacing), (1u16, 0.5 * self.condyle_spacing)] {
+        let phis: Vec<f64> = (0..=nphi)
+            .map(|j| -phi_max + 2.0 * phi_max * j as f64 / nphi as f64)
+            .collect();
+        for (label, zc) in [
+            (0u16, -0.5 * self.condyle_spacing),
+            (1u16, 0.5 * self.condyle_spacing),
+        ] {
             b.grid(
                 &ss,
                 &phis,
@@ -368,11 +439,19 @@ impl FemoralParams {
         let half = 0.5 * self.trochlea_width;
         let zg = self.groove_z;
         let depth = self.groove_depth();
-        let (al, am) = (self.lateral_facet_deg.to_radians(), self.medial_facet_deg.to_radians());
+        let (al, am) = (
+            self.lateral_facet_deg.to_radians(),
+            self.medial_facet_deg.to_radians(),
+        );
         let rg = self.groove_radius;
         let recess = |z: f64| {
             let d = z - zg;
-            depth - if d >= 0.0 { facet_rise(d, rg, al) } else { facet_rise(d, rg, am) }
+            depth
+                - if d >= 0.0 {
+                    facet_rise(d, rg, al)
+                } else {
+                    facet_rise(d, rg, am)
+                }
         };
         let zs = spaced(&[-half, zg, half], h);
         b.grid(
@@ -391,7 +470,9 @@ impl FemoralParams {
         if let Some(cam) = &self.cam {
             let circ = 2.0 * std::f64::consts::PI * cam.radius;
             let npsi = (circ / h).ceil().max(8.0) as usize;
-            let psis: Vec<f64> = (0..npsi).map(|i| 2.0 * std::f64::consts::PI * i as f64 / npsi as f64).collect();
+            let psis: Vec<f64> = (0..npsi)
+                .map(|i| 2.0 * std::f64::consts::PI * i as f64 / npsi as f64)
+                .collect();
             let zs = spaced(&[-0.5 * cam.width, 0.5 * cam.width], h);
             // A cylinder: orient each half separately by its own outward side
             // would be ambiguous, so orient by a sample: the grid's summed
@@ -401,7 +482,13 @@ impl FemoralParams {
                 &psis,
                 &zs,
                 true,
-                |psi, z| Pt3::new(cam.centre_x + cam.radius * psi.cos(), cam.centre_y + cam.radius * psi.sin(), z),
+                |psi, z| {
+                    Pt3::new(
+                        cam.centre_x + cam.radius * psi.cos(),
+                        cam.centre_y + cam.radius * psi.sin(),
+                        z,
+                    )
+                },
                 3,
                 Vec3::zeros(),
             );
@@ -409,7 +496,11 @@ impl FemoralParams {
             // direction at its centroid.
             let [a, bb, c] = cb.triangles[0].map(|i| cb.vertices[i as usize]);
             let nrm = (bb - a).cross(&(c - a));
-            let radial = Vec3::new((a.x + bb.x + c.x) / 3.0 - cam.centre_x, (a.y + bb.y + c.y) / 3.0 - cam.centre_y, 0.0);
+            let radial = Vec3::new(
+                (a.x + bb.x + c.x) / 3.0 - cam.centre_x,
+                (a.y + bb.y + c.y) / 3.0 - cam.centre_y,
+                0.0,
+            );
             let flip = nrm.dot(&radial) < 0.0;
             let off = b.vertices.len() as u32;
             b.vertices.extend(cb.vertices);
@@ -442,7 +533,10 @@ mod tests {
         // theta = 0 on the distal arc is the distal-most point.
         let s0 = -p.condyle_anterior_end_deg.to_radians() * p.distal_radius;
         let (c, n) = prof.eval(s0);
-        assert!(c.norm() < 1e-12 && (n - P2::new(0.0, -1.0)).norm() < 1e-12, "{c:?} {n:?}");
+        assert!(
+            c.norm() < 1e-12 && (n - P2::new(0.0, -1.0)).norm() < 1e-12,
+            "{c:?} {n:?}"
+        );
         assert!(br.len() == 3);
     }
 
@@ -458,12 +552,20 @@ mod tests {
             coronal_radius: -1.0,
             ..Default::default()
         };
-        assert!(p.generate("t").unwrap_err().to_string().contains("coronal_radius"));
+        assert!(p
+            .generate("t")
+            .unwrap_err()
+            .to_string()
+            .contains("coronal_radius"));
         let p = FemoralParams {
             condyle_width: 0.05,
             ..Default::default()
         };
-        assert!(p.generate("t").unwrap_err().to_string().contains("condyle_width"));
+        assert!(p
+            .generate("t")
+            .unwrap_err()
+            .to_string()
+            .contains("condyle_width"));
     }
 
     #[test]

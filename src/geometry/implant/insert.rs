@@ -15,7 +15,10 @@
 
 use serde::Deserialize;
 
-use super::build::{check_source, require_element_size, require_range, spaced, Profile, Segment, SurfaceBuilder, UNLABELLED, P2};
+use super::build::{
+    check_source, require_element_size, require_range, spaced, Profile, Segment, SurfaceBuilder,
+    P2, UNLABELLED,
+};
 use crate::error::{require_positive, Error, Result};
 use crate::geometry::Component;
 use crate::math::{rot_z, Pt3, Vec3};
@@ -66,9 +69,9 @@ pub struct InsertParams {
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SpineParams {
-    /// AP position of the (vertical) posterior face, m. Default -0.006.
+    /// AP position of the (vertical) posterior face, m. Default -0.008.
     pub posterior_x: f64,
-    /// Height of the top above the dish junction level, m. Default 0.021.
+    /// Height of the top above the dish junction level, m. Default 0.023.
     pub height: f64,
     /// Radius of the rounded top, m. Default 0.005.
     pub top_radius: f64,
@@ -81,8 +84,8 @@ pub struct SpineParams {
 impl Default for SpineParams {
     fn default() -> Self {
         SpineParams {
-            posterior_x: -0.006,
-            height: 0.021,
+            posterior_x: -0.008,
+            height: 0.023,
             top_radius: 0.005,
             anterior_angle_deg: 25.0,
             width: 0.015,
@@ -112,7 +115,11 @@ impl Default for InsertParams {
 impl InsertParams {
     /// Sagittal height of the dish at construction-frame x.
     fn sagittal(&self, x: f64) -> f64 {
-        let r = if x >= 0.0 { self.anterior_sagittal_radius } else { self.posterior_sagittal_radius };
+        let r = if x >= 0.0 {
+            self.anterior_sagittal_radius
+        } else {
+            self.posterior_sagittal_radius
+        };
         r - (r * r - x * x).sqrt()
     }
 
@@ -133,7 +140,11 @@ impl InsertParams {
     pub fn placement(&self) -> (nalgebra::UnitQuaternion<f64>, Vec3) {
         let s = self.posterior_slope_deg.to_radians();
         let rot = rot_z(s);
-        let r = if s >= 0.0 { self.posterior_sagittal_radius } else { self.anterior_sagittal_radius };
+        let r = if s >= 0.0 {
+            self.posterior_sagittal_radius
+        } else {
+            self.anterior_sagittal_radius
+        };
         let bottom = Vec3::new(-r * s.sin(), r * (1.0 - s.cos()), 0.0);
         (rot, -(rot * bottom))
     }
@@ -154,13 +165,22 @@ impl InsertParams {
             require_positive(context, name, v)?;
         }
         require_element_size(context, self.element_size)?;
-        require_range(context, "posterior_slope_deg", self.posterior_slope_deg, -15.0, 15.0)?;
+        require_range(
+            context,
+            "posterior_slope_deg",
+            self.posterior_slope_deg,
+            -15.0,
+            15.0,
+        )?;
         if self.anterior_sagittal_radius < 1.2 * self.ap_anterior {
             return Err(Error::parameter(
                 context,
                 "anterior_sagittal_radius",
                 self.anterior_sagittal_radius,
-                format!("at least 1.2 * ap_anterior = {} (the dish arc must span the surface)", 1.2 * self.ap_anterior),
+                format!(
+                    "at least 1.2 * ap_anterior = {} (the dish arc must span the surface)",
+                    1.2 * self.ap_anterior
+                ),
             ));
         }
         if self.posterior_sagittal_radius < 1.2 * self.ap_posterior {
@@ -181,7 +201,12 @@ impl InsertParams {
             ));
         }
         if 0.5 * self.ml_width <= zc {
-            return Err(Error::parameter(context, "ml_width", self.ml_width, format!("more than condyle_spacing = {}", self.condyle_spacing)));
+            return Err(Error::parameter(
+                context,
+                "ml_width",
+                self.ml_width,
+                format!("more than condyle_spacing = {}", self.condyle_spacing),
+            ));
         }
         let dmax = (0.5 * self.ml_width - zc).max(zc - 0.5 * self.eminence_width);
         if dmax >= 0.9 * self.coronal_radius {
@@ -196,11 +221,24 @@ impl InsertParams {
             require_positive(context, "spine.height", sp.height)?;
             require_positive(context, "spine.top_radius", sp.top_radius)?;
             require_positive(context, "spine.width", sp.width)?;
-            require_range(context, "spine.anterior_angle_deg", sp.anterior_angle_deg, -1e-9, 60.0)?;
+            require_range(
+                context,
+                "spine.anterior_angle_deg",
+                sp.anterior_angle_deg,
+                -1e-9,
+                60.0,
+            )?;
             if sp.width >= self.eminence_width {
-                return Err(Error::parameter(context, "spine.width", sp.width, format!("less than eminence_width = {}", self.eminence_width)));
+                return Err(Error::parameter(
+                    context,
+                    "spine.width",
+                    sp.width,
+                    format!("less than eminence_width = {}", self.eminence_width),
+                ));
             }
-            if !(sp.posterior_x > -self.ap_posterior + 0.002 && sp.posterior_x < self.ap_anterior - 0.01) {
+            if !(sp.posterior_x > -self.ap_posterior + 0.002
+                && sp.posterior_x < self.ap_anterior - 0.01)
+            {
                 return Err(Error::parameter(context, "spine.posterior_x", sp.posterior_x, "inside the insert, 2 mm from the posterior edge and 10 mm from the anterior edge"));
             }
             let base = self.construction_height(sp.posterior_x, 0.0);
@@ -209,7 +247,10 @@ impl InsertParams {
                     context,
                     "spine.height",
                     sp.height,
-                    format!("more than top_radius + the strip height at the posterior face + 1 mm = {}", sp.top_radius + base + 0.001),
+                    format!(
+                        "more than top_radius + the strip height at the posterior face + 1 mm = {}",
+                        sp.top_radius + base + 0.001
+                    ),
                 ));
             }
         }
@@ -234,7 +275,12 @@ impl InsertParams {
         };
         let (mut lo, mut hi) = (0.0, 0.1);
         if f(lo) <= 0.0 || f(hi) >= 0.0 {
-            return Err(Error::parameter("insert spine", "spine.anterior_angle_deg", sp.anterior_angle_deg, "an anterior face that meets the strip inside the insert"));
+            return Err(Error::parameter(
+                "insert spine",
+                "spine.anterior_angle_deg",
+                sp.anterior_angle_deg,
+                "an anterior face that meets the strip inside the insert",
+            ));
         }
         for _ in 0..80 {
             let m = 0.5 * (lo + hi);
@@ -247,7 +293,12 @@ impl InsertParams {
         let length = 0.5 * (lo + hi);
         let base_x = (tangent + length * dir).x;
         if base_x >= self.ap_anterior - 0.002 {
-            return Err(Error::parameter("insert spine", "spine.anterior_angle_deg", sp.anterior_angle_deg, format!("a spine ending 2 mm before the anterior edge (it ends at x = {base_x})")));
+            return Err(Error::parameter(
+                "insert spine",
+                "spine.anterior_angle_deg",
+                sp.anterior_angle_deg,
+                format!("a spine ending 2 mm before the anterior edge (it ends at x = {base_x})"),
+            ));
         }
         let yb = strip(sp.posterior_x);
         // Arc angles: normal angle a maps to theta = -(a + 90 deg).
@@ -306,7 +357,8 @@ impl InsertParams {
         let nz = zs.len();
         for &x in &xs {
             for &z in &zs {
-                b.vertices.push(Pt3::new(x, self.construction_height(x, z), z));
+                b.vertices
+                    .push(Pt3::new(x, self.construction_height(x, z), z));
             }
         }
         let idx = |i: usize, j: usize| (i * nz + j) as u32;
@@ -343,7 +395,11 @@ impl InsertParams {
                 }
             }
         }
-        let regions: &[&str] = if spine.is_some() { &INSERT_REGIONS_PS } else { &INSERT_REGIONS_CR };
+        let regions: &[&str] = if spine.is_some() {
+            &INSERT_REGIONS_PS
+        } else {
+            &INSERT_REGIONS_CR
+        };
         if let Some((sp, (prof, base_x))) = &spine {
             let ss = spaced(&prof.breakpoints(), h);
             let hws = 0.5 * sp.width;
@@ -378,7 +434,11 @@ impl InsertParams {
                 for ring in 1..=k {
                     let f = ring as f64 / k as f64;
                     let pts: Vec<(f64, Pt3)> = if ring == k {
-                        boundary.iter().zip(&taus).map(|(p, &t)| (t, Pt3::new(p.x, p.y, z))).collect()
+                        boundary
+                            .iter()
+                            .zip(&taus)
+                            .map(|(p, &t)| (t, Pt3::new(p.x, p.y, z)))
+                            .collect()
                     } else {
                         let n = ((boundary.len() as f64) * f).ceil().max(6.0) as usize;
                         (0..n)
@@ -407,7 +467,8 @@ impl InsertParams {
 fn append(b: &mut SurfaceBuilder, other: SurfaceBuilder) {
     let off = b.vertices.len() as u32;
     b.vertices.extend(other.vertices);
-    b.triangles.extend(other.triangles.into_iter().map(|t| t.map(|i| i + off)));
+    b.triangles
+        .extend(other.triangles.into_iter().map(|t| t.map(|i| i + off)));
     b.labels.extend(other.labels);
 }
 
@@ -426,7 +487,10 @@ fn polygon_centre_and_taus(poly: &[P2]) -> (P2, Vec<f64>) {
         lens.push(lens[i] + (q - p).norm());
     }
     let total = lens[n];
-    (P2::new(cx / (3.0 * a), cy / (3.0 * a)), lens[..n].iter().map(|l| l / total).collect())
+    (
+        P2::new(cx / (3.0 * a), cy / (3.0 * a)),
+        lens[..n].iter().map(|l| l / total).collect(),
+    )
 }
 
 /// Point on the closed polygon at boundary fraction `t`.
@@ -460,7 +524,10 @@ mod tests {
                     best = (v.y, v.x);
                 }
             }
-            assert!(best.0.abs() < 1e-8 && best.1.abs() < 2e-5, "{slope}: {best:?}");
+            assert!(
+                best.0.abs() < 1e-8 && best.1.abs() < 2e-5,
+                "{slope}: {best:?}"
+            );
         }
     }
 
@@ -470,7 +537,11 @@ mod tests {
             coronal_radius: 0.01,
             ..Default::default()
         };
-        assert!(p.generate("t").unwrap_err().to_string().contains("coronal_radius"));
+        assert!(p
+            .generate("t")
+            .unwrap_err()
+            .to_string()
+            .contains("coronal_radius"));
         let p = InsertParams {
             spine: Some(SpineParams {
                 width: 0.03,
@@ -478,6 +549,10 @@ mod tests {
             }),
             ..Default::default()
         };
-        assert!(p.generate("t").unwrap_err().to_string().contains("spine.width"));
+        assert!(p
+            .generate("t")
+            .unwrap_err()
+            .to_string()
+            .contains("spine.width"));
     }
 }

@@ -100,7 +100,11 @@ impl PatellaParams {
                     return self.skirt_height;
                 }
                 let zc = -self.crest_offset * zr / a;
-                let u = if z >= zc { (z - zc) / (zr - zc) } else { (zc - z) / (zr + zc) };
+                let u = if z >= zc {
+                    (z - zc) / (zr - zc)
+                } else {
+                    (zc - z) / (zr + zc)
+                };
                 let u = u.clamp(0.0, 1.0);
                 let f = 1.0 - 0.5 * u - 0.5 * u * u;
                 self.skirt_height + meridian(y * y).max(0.0) * f
@@ -116,7 +120,12 @@ impl PatellaParams {
         crate::error::require_non_negative(context, "skirt_height", self.skirt_height)?;
         require_element_size(context, self.element_size)?;
         if self.skirt_height >= self.thickness {
-            return Err(Error::parameter(context, "skirt_height", self.skirt_height, format!("less than thickness = {}", self.thickness)));
+            return Err(Error::parameter(
+                context,
+                "skirt_height",
+                self.skirt_height,
+                format!("less than thickness = {}", self.thickness),
+            ));
         }
         if self.shape == PatellaShape::Anatomic {
             crate::error::require_non_negative(context, "crest_offset", self.crest_offset)?;
@@ -125,7 +134,10 @@ impl PatellaParams {
                     context,
                     "crest_offset",
                     self.crest_offset,
-                    format!("less than 0.35 * diameter = {} (the medial facet needs room)", 0.35 * self.diameter),
+                    format!(
+                        "less than 0.35 * diameter = {} (the medial facet needs room)",
+                        0.35 * self.diameter
+                    ),
                 ));
             }
         }
@@ -147,7 +159,11 @@ impl PatellaParams {
         for ring in 1..=k {
             let n = 6 * ring;
             let r = a * ring as f64 / k as f64;
-            rings.push((0..n).map(|i| (i as f64 / n as f64, tau_pt(r, i as f64 / n as f64))).collect::<Vec<_>>());
+            rings.push(
+                (0..n)
+                    .map(|i| (i as f64 / n as f64, tau_pt(r, i as f64 / n as f64)))
+                    .collect::<Vec<_>>(),
+            );
         }
         // Skirt: rings of the rim's size stepping down to the base plane.
         let n = 6 * k;
@@ -165,7 +181,12 @@ impl PatellaParams {
             );
         }
         let mut b = SurfaceBuilder::default();
-        b.rings(Pt3::new(-self.protrusion(0.0, 0.0), 0.0, 0.0), &rings, 0, -Vec3::x());
+        b.rings(
+            Pt3::new(-self.protrusion(0.0, 0.0), 0.0, 0.0),
+            &rings,
+            0,
+            -Vec3::x(),
+        );
         b.finish(name, &["button"])
     }
 }
@@ -193,6 +214,10 @@ mod tests {
             skirt_height: 0.02,
             ..Default::default()
         };
-        assert!(p.generate("t").unwrap_err().to_string().contains("skirt_height"));
+        assert!(p
+            .generate("t")
+            .unwrap_err()
+            .to_string()
+            .contains("skirt_height"));
     }
 }
