@@ -721,3 +721,38 @@ fn print_statistics() {
         }
     }
 }
+
+#[test]
+fn serde_defaults_are_the_ps_medium_design() {
+    use tkr::geometry::implant::{CamParams, SpineParams};
+    let ps = load("ps_medium.toml");
+    let f = FemoralParams {
+        source: None,
+        ..ps.femoral
+    };
+    let f_default = FemoralParams {
+        cam: Some(CamParams::default()),
+        ..Default::default()
+    };
+    assert_eq!(format!("{f:?}"), format!("{f_default:?}"));
+    let i = InsertParams {
+        source: None,
+        ..ps.insert
+    };
+    let i_default = InsertParams {
+        spine: Some(SpineParams::default()),
+        ..Default::default()
+    };
+    assert_eq!(format!("{i:?}"), format!("{i_default:?}"));
+    let p = PatellaParams {
+        source: None,
+        ..ps.patella
+    };
+    assert_eq!(format!("{p:?}"), format!("{:?}", PatellaParams::default()));
+    // An empty table gives the defaults too.
+    let empty: FemoralParams = toml::from_str("").unwrap();
+    assert_eq!(
+        format!("{empty:?}"),
+        format!("{:?}", FemoralParams::default())
+    );
+}
