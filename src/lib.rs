@@ -8,3 +8,4 @@ pub mod error;
 pub mod geometry;
 pub mod math;
 pub mod model;
+pub mod report;

@@ -11,6 +11,7 @@
 //! See docs/contact.md for the derivation of the contact stiffness.
 
 pub mod ef;
+pub mod press;
 pub mod search;
 pub mod summary;
 pub mod target;

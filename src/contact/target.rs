@@ -12,6 +12,8 @@
 //!   contact meshes), with the boundary polyline for exact queries. The sign
 //!   of the distance can only jump where the closest point is on the
 //!   boundary, so the skip of far springs also keeps a margin to the rim.
+//!   A point whose closest feature is on the rim counts as outside: beyond the
+//!   edge of a contact surface there is nothing to press against.
 
 use std::collections::HashMap;
 
@@ -72,6 +74,9 @@ pub struct TargetMesh {
     rim_line: Option<Polyline>,
     vertex_normals: Vec<Vec3>,
     edge_normals: HashMap<(u32, u32), Vec3>,
+    /// Vertices and edges on the open boundary (the rim).
+    rim_vertex: Vec<bool>,
+    rim_edge: std::collections::HashSet<(u32, u32)>,
     /// Largest distance of a vertex from the target's origin, m.
     max_radius: f64,
 }
@@ -140,6 +145,19 @@ impl TargetMesh {
         let max_radius = mesh.vertices().iter().map(|p| p.coords.norm()).fold(0.0, f64::max);
         let sep = separation_bounds(&tris, &ring_start, &ring);
         let rim_line = rim_polyline(&mesh);
+        let mut rim_vertex = vec![false; mesh.vertices().len()];
+        let mut rim_edge = std::collections::HashSet::new();
+        let nb = mesh.edge_neighbors();
+        for (t, tri) in mesh.triangles().iter().enumerate() {
+            for k in 0..3 {
+                if nb[t][k] == crate::geometry::mesh::NONE {
+                    let (i, j) = (tri[k], tri[(k + 1) % 3]);
+                    rim_vertex[i as usize] = true;
+                    rim_vertex[j as usize] = true;
+                    rim_edge.insert((i.min(j), i.max(j)));
+                }
+            }
+        }
         let rim = match &rim_line {
             Some(line) => tris
                 .iter()
@@ -159,6 +177,8 @@ impl TargetMesh {
             sep,
             rim,
             rim_line,
+            rim_vertex,
+            rim_edge,
             vertex_normals,
             edge_normals,
             max_radius,
@@ -272,9 +292,9 @@ impl TargetMesh {
                 let ab = b - a;
                 let s = ((q.coords - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
                 let c = a + ab * s;
-                signed(q.coords - c, self.edge_normals[&(i, j)])
+                signed(q.coords - c, self.edge_normals[&(i, j)], self.rim_edge.contains(&(i, j)))
             }
-            Feature::Vertex(i) => signed(q.coords - v(i), self.vertex_normals[i as usize]),
+            Feature::Vertex(i) => signed(q.coords - v(i), self.vertex_normals[i as usize], self.rim_vertex[i as usize]),
         };
         Closest {
             triangle: t,
@@ -285,10 +305,13 @@ impl TargetMesh {
     }
 }
 
+/// Signed distance and gradient from the offset `r` to a vertex or edge
+/// feature. Beyond the rim of an open surface there is no material to press
+/// against: a point whose closest feature is on the rim is outside.
 #[inline]
-fn signed(r: Vec3, pseudo: Vec3) -> (f64, Vec3) {
+fn signed(r: Vec3, pseudo: Vec3, on_rim: bool) -> (f64, Vec3) {
     let len = r.norm();
-    let sign = if r.dot(&pseudo) < 0.0 { -1.0 } else { 1.0 };
+    let sign = if !on_rim && r.dot(&pseudo) < 0.0 { -1.0 } else { 1.0 };
     if len > 1e-14 {
         (sign * len, r * (sign / len))
     } else {

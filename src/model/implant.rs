@@ -69,6 +69,8 @@ struct SpringsSpec {
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ImplantFile {
+    /// Defaults to the file stem.
+    #[serde(default)]
     name: String,
     #[serde(default)]
     description: String,
@@ -115,6 +117,10 @@ impl Implant {
             file: file.clone(),
             message: e.to_string().trim_end().to_string(),
         })?;
+        let mut spec = spec;
+        if spec.name.is_empty() {
+            spec.name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        }
         let base = path.parent().unwrap_or(Path::new("."));
         let ctx = |part: &str| format!("{file}: [{part}]");
         let (femoral, axis) = match &spec.femoral {
