@@ -42,8 +42,12 @@ fn press(pair: &ContactPair, target_pose: Pose, vel: Velocity) -> tkr::contact::
 /// Sphere of radius R, centre at height R - d over the plate, shifted by
 /// `dx` along x.
 fn sphere_force(r: f64, d: f64, dx: f64, target_area: f64) -> (f64, f64) {
+    // One fine cap (180k triangles) shared by every case.
+    static CAP: std::sync::OnceLock<Arc<TargetMesh>> = std::sync::OnceLock::new();
+    assert_eq!(r, 0.040);
+    let cap = CAP.get_or_init(|| Arc::new(TargetMesh::new(sphere_cap(0.040, 0.2, 300).unwrap()).unwrap()));
     let l = 0.016;
-    let p = pair(plate_layer(l, 160, target_area, None), sphere_cap(r, 0.2, 300).unwrap());
+    let p = ContactPair::new(plate_layer(l, 160, target_area, None), cap.clone(), ContactParams::default()).unwrap();
     let out = press(&p, Pose::translation(dx, r - d, 0.0), Velocity::ZERO);
     (out.force_on_base.y.abs(), out.moment_on_base.norm())
 }
