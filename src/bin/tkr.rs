@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use tkr::contact::press::press;
+use tkr::contact::press::{press, press_free_vv};
 use tkr::error::Result;
 use tkr::model::implant::{list_implants, resolve_implant, Implant};
 use tkr::report;
@@ -31,6 +31,9 @@ enum Command {
         /// Axial compressive load, newtons.
         #[arg(long, default_value_t = 700.0)]
         load: f64,
+        /// Also let the femur settle in varus-valgus (two-DOF seat).
+        #[arg(long)]
+        free_vv: bool,
         /// Output folder.
         #[arg(long, default_value = "results/contact")]
         out: PathBuf,
@@ -68,7 +71,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Contact { implant, flexion, load, out } => contact(&implant, flexion, load, &out),
+        Command::Contact { implant, flexion, load, free_vv, out } => contact(&implant, flexion, load, free_vv, &out),
         Command::Implant { action: ImplantAction::List } => {
             for name in list_implants() {
                 println!("{name}");
@@ -85,7 +88,7 @@ fn load(name: &str) -> Result<Implant> {
     Implant::load(&path)
 }
 
-fn contact(name: &str, flexion_deg: f64, load_n: f64, out: &std::path::Path) -> Result<()> {
+fn contact(name: &str, flexion_deg: f64, load_n: f64, free_vv: bool, out: &std::path::Path) -> Result<()> {
     let implant = load(name)?;
     let pair = &implant.tibiofemoral;
     eprintln!(
@@ -94,7 +97,13 @@ fn contact(name: &str, flexion_deg: f64, load_n: f64, out: &std::path::Path) -> 
         pair.layer().len(),
         implant.femoral.mesh.num_triangles()
     );
-    let seated = press(pair, &implant.flexion_axis, flexion_deg.to_radians(), load_n)?;
+    let seated = if free_vv {
+        let (s, vv) = press_free_vv(pair, &implant.flexion_axis, flexion_deg.to_radians(), load_n)?;
+        println!("varus-valgus settled at {:.3} deg", vv.to_degrees());
+        s
+    } else {
+        press(pair, &implant.flexion_axis, flexion_deg.to_radians(), load_n)?
+    };
     let c = &seated.contact;
     println!(
         "{} at {flexion_deg} deg flexion, {load_n} N axial: femur SI offset {:.4} mm, {} springs engaged ({} iterations)",

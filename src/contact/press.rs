@@ -82,3 +82,50 @@ pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) ->
     }
     Err(Error::numerical("press", format!("no equilibrium after 200 iterations (bracket {lo} .. {hi} m)")))
 }
+
+/// Like [`press`], with the femur also free in varus-valgus (rotation about
+/// the AP axis X through the femur's origin, where the load acts): the
+/// two-DOF equilibrium F_y = load, M_x = 0, by Newton iterations on the 2x2
+/// block of the analytic contact stiffness, started from the SI seat.
+/// Returns the seat and the VV angle (rad) it settled at.
+pub fn press_free_vv(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) -> Result<(Seated, f64)> {
+    let first = press(pair, axis, flexion, load)?;
+    let mut pose = first.pose;
+    let mut vv = 0.0;
+    let mut state = pair.new_state();
+    let mut out = pair.new_result();
+    let base = Pose::identity();
+    let tol_f = 1e-6 * load.max(1.0);
+    let tol_m = tol_f * 1e-2;
+    for it in 0..200 {
+        pair.evaluate(&mut state, &mut out, &pose, &Velocity::ZERO, &base, &Velocity::ZERO, SearchMode::Warm)?;
+        let rf = out.force_on_target.y - load;
+        let rm = out.moment_on_target.x;
+        if rf.abs() <= tol_f && rm.abs() <= tol_m {
+            let y = pose.translation.y;
+            return Ok((Seated { y, pose, contact: out, iterations: first.iterations + it + 1 }, vv));
+        }
+        let k = &out.stiffness;
+        let (a, b, c, d) = (k[(1, 1)], k[(1, 3)], k[(3, 1)], k[(3, 3)]);
+        let det = a * d - b * c;
+        if !(det.is_finite() && det.abs() > 0.0) {
+            return Err(Error::numerical(
+                "press (SI + VV)",
+                format!("contact has no varus-valgus stiffness at {:.2} deg flexion (one condyle or none in contact)", flexion.to_degrees()),
+            ));
+        }
+        // -K dq = target - W  =>  dq = K^-1 r, limited to keep Newton inside
+        // the contact's linear range.
+        let mut dy = (d * rf - b * rm) / det;
+        let mut dphi = (-c * rf + a * rm) / det;
+        let scale = (2e-4 / dy.abs().max(1e-300)).min(0.01 / dphi.abs().max(1e-300)).min(1.0);
+        dy *= scale;
+        dphi *= scale;
+        let o = pose.translation.vector;
+        let rot = crate::math::rot_x(dphi);
+        let about = Pose::from_parts(nalgebra::Translation3::from(o - rot * o), rot);
+        pose = about * Pose::translation(0.0, dy, 0.0) * pose;
+        vv += dphi;
+    }
+    Err(Error::numerical("press (SI + VV)", "no equilibrium after 200 Newton iterations"))
+}

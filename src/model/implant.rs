@@ -149,18 +149,21 @@ impl Implant {
             (None, None) => (Pt3::origin(), Vec3::z()),
         };
         spec.contact.validate(&format!("{file}: [contact]"))?;
-        let target = Arc::new(TargetMesh::new(femoral.mesh.clone())?);
+        // Spring layers first: bad layer parameters fail before the costly
+        // target preparation.
         let layer = SpringLayer::build(&insert, &spec.springs.insert, &format!("{file}: [springs.insert]"))?;
-        let tibiofemoral = ContactPair::new(layer, target.clone(), spec.contact)?;
-        let patellofemoral = match (&patella, spec.springs.patella.is_empty()) {
-            (Some(p), false) => {
-                let layer = SpringLayer::build(p, &spec.springs.patella, &format!("{file}: [springs.patella]"))?;
-                Some(ContactPair::new(layer, target, spec.contact)?)
-            }
+        let patella_layer = match (&patella, spec.springs.patella.is_empty()) {
+            (Some(p), false) => Some(SpringLayer::build(p, &spec.springs.patella, &format!("{file}: [springs.patella]"))?),
             (None, false) => {
                 return Err(Error::parameter(&file, "springs.patella", "given", "a [patella] table for the patellar springs"))
             }
             _ => None,
+        };
+        let target = Arc::new(TargetMesh::new(femoral.mesh.clone())?);
+        let tibiofemoral = ContactPair::new(layer, target.clone(), spec.contact)?;
+        let patellofemoral = match patella_layer {
+            Some(l) => Some(ContactPair::new(l, target, spec.contact)?),
+            None => None,
         };
         Ok(Implant {
             name: spec.name,
