@@ -295,6 +295,41 @@ fn time_case(case: &Case, n_warm: usize, n_cold: usize) -> Timing {
     }
 }
 
+/// Why springs are evaluated on the warm path: classify every spring at the
+/// seated pose by its clearance (the skip margin of docs/contact.md 8).
+fn diagnose(case: &Case) {
+    let pair = case.pair();
+    let target = pair.target();
+    let to_target = case.poses[0].inverse();
+    let (mut engaged, mut rim_closest, mut rim_limited, mut free) = (0, 0, 0, 0);
+    let mut rim_d = Vec::new();
+    for p in &pair.layer().points {
+        let q = to_target * p;
+        let c = target.closest_cold(&q);
+        if c.distance < 0.0 {
+            engaged += 1;
+            continue;
+        }
+        let cl = target.clearance(&q, c.distance, c.triangle);
+        if cl <= 0.0 {
+            rim_closest += 1;
+            rim_d.push(c.distance);
+        } else if cl < c.distance {
+            rim_limited += 1;
+        } else {
+            free += 1;
+        }
+    }
+    rim_d.sort_by(f64::total_cmp);
+    let med = rim_d.get(rim_d.len() / 2).copied().unwrap_or(0.0);
+    println!(
+        "{}: {} springs: {engaged} engaged, {free} with clearance = d, {rim_limited} with clearance < d (rim margin), {rim_closest} with clearance <= 0 (closest point at the rim: evaluated every time; median distance {:.2} mm)",
+        case.name,
+        case.springs,
+        med * 1e3
+    );
+}
+
 fn pass(ok: bool) -> &'static str {
     if ok {
         "PASS"
@@ -352,6 +387,10 @@ fn summary() {
                 ratio
             ));
         }
+    }
+    println!();
+    for case in cases {
+        diagnose(case);
     }
     println!();
     if verdicts.is_empty() {
