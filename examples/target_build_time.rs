@@ -10,8 +10,19 @@ fn main() {
     println!("target: {:?}", t0.elapsed());
     let t0 = std::time::Instant::now();
     let n = ins.num_triangles();
-    let comp = tkr::geometry::Component { mesh: ins, regions: tkr::geometry::RegionMap::single("all", n) };
-    let spec = tkr::geometry::springs::RegionLayerSpec { region: "all".into(), target_area: 1.7e-6, stiffness: Some(4.4e5), pressure_stiffness: None, material: None, damping: None, pressure_damping: None };
+    let comp = tkr::geometry::Component {
+        mesh: ins,
+        regions: tkr::geometry::RegionMap::single("all", n),
+    };
+    let spec = tkr::geometry::springs::RegionLayerSpec {
+        region: "all".into(),
+        target_area: 1.7e-6,
+        stiffness: Some(4.4e5),
+        pressure_stiffness: None,
+        material: None,
+        damping: None,
+        pressure_damping: None,
+    };
     let l = tkr::geometry::springs::SpringLayer::build(&comp, &[spec], "x").unwrap();
     println!("layer ({} springs): {:?}", l.len(), t0.elapsed());
 }

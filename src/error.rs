@@ -114,12 +114,7 @@ pub fn require_positive(context: &str, name: &str, value: f64) -> Result<f64> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(Error::parameter(
-            context,
-            name,
-            value,
-            "a finite value > 0",
-        ))
+        Err(Error::parameter(context, name, value, "a finite value > 0"))
     }
 }
 

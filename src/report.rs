@@ -17,7 +17,13 @@ const COLUMNS: [Column; 8] = [
     ("normal_force", "N", |r| r.normal_force),
     ("contact_area", "m^2", |r| r.area),
     ("peak_pressure", "Pa", |r| r.peak_pressure),
-    ("mean_pressure", "Pa", |r| if r.area > 0.0 { r.normal_force / r.area } else { 0.0 }),
+    ("mean_pressure", "Pa", |r| {
+        if r.area > 0.0 {
+            r.normal_force / r.area
+        } else {
+            0.0
+        }
+    }),
     ("cop_x", "m", |r| r.centre_of_pressure.x),
     ("cop_y", "m", |r| r.centre_of_pressure.y),
     ("cop_z", "m", |r| r.centre_of_pressure.z),
@@ -68,7 +74,12 @@ pub fn region_table(result: &ContactResult) -> String {
 /// z (lateral) to the right; one disc per spring of its area, coloured by
 /// pressure, with a colour bar in MPa.
 pub fn pressure_map_svg(layer: &SpringLayer, result: &ContactResult, title: &str) -> String {
-    let (mut xmin, mut xmax, mut zmin, mut zmax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut xmin, mut xmax, mut zmin, mut zmax) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for p in &layer.points {
         xmin = xmin.min(p.x);
         xmax = xmax.max(p.x);
@@ -91,7 +102,11 @@ pub fn pressure_map_svg(layer: &SpringLayer, result: &ContactResult, title: &str
         w + 110.0,
         h + 40.0
     );
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/><text x="4" y="14">{}</text>"#, xml_escape(title));
+    let _ = writeln!(
+        s,
+        r#"<rect width="100%" height="100%" fill="white"/><text x="4" y="14">{}</text>"#,
+        xml_escape(title)
+    );
     let _ = writeln!(s, r#"<g transform="translate(0,24)">"#);
     for i in 0..layer.len() {
         let p = layer.points[i];
@@ -99,12 +114,28 @@ pub fn pressure_map_svg(layer: &SpringLayer, result: &ContactResult, title: &str
         let cy = (xmax + pad - p.x) * scale;
         let r = (layer.areas[i] / std::f64::consts::PI).sqrt() * scale;
         let pr = result.spring_force[i] / layer.areas[i];
-        let fill = if pr > 0.0 { colour(pr / peak) } else { "#e4e4e4".to_string() };
-        let _ = writeln!(s, r#"<circle cx="{cx:.2}" cy="{cy:.2}" r="{r:.2}" fill="{fill}"/>"#);
+        let fill = if pr > 0.0 {
+            colour(pr / peak)
+        } else {
+            "#e4e4e4".to_string()
+        };
+        let _ = writeln!(
+            s,
+            r#"<circle cx="{cx:.2}" cy="{cy:.2}" r="{r:.2}" fill="{fill}"/>"#
+        );
     }
     // Orientation labels and the colour bar.
-    let _ = writeln!(s, r#"<text x="{:.0}" y="12" text-anchor="middle">anterior</text>"#, 0.5 * w);
-    let _ = writeln!(s, r#"<text x="{:.0}" y="{:.0}" text-anchor="end">lateral &#8594;</text>"#, w - 4.0, h - 4.0);
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.0}" y="12" text-anchor="middle">anterior</text>"#,
+        0.5 * w
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.0}" y="{:.0}" text-anchor="end">lateral &#8594;</text>"#,
+        w - 4.0,
+        h - 4.0
+    );
     for k in 0..=20 {
         let f = k as f64 / 20.0;
         let y = h - f * h * 0.8 - 0.1 * h;
@@ -117,10 +148,21 @@ pub fn pressure_map_svg(layer: &SpringLayer, result: &ContactResult, title: &str
             colour(f)
         );
         if k % 5 == 0 {
-            let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}">{:.1}</text>"#, w + 40.0, y, f * peak * 1e-6);
+            let _ = writeln!(
+                s,
+                r#"<text x="{:.1}" y="{:.1}">{:.1}</text>"#,
+                w + 40.0,
+                y,
+                f * peak * 1e-6
+            );
         }
     }
-    let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}">MPa</text>"#, w + 40.0, 0.06 * h);
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.1}" y="{:.1}">MPa</text>"#,
+        w + 40.0,
+        0.06 * h
+    );
     s.push_str("</g></svg>\n");
     s
 }
@@ -128,17 +170,30 @@ pub fn pressure_map_svg(layer: &SpringLayer, result: &ContactResult, title: &str
 /// Blue-green-yellow-red ramp for f in [0, 1].
 fn colour(f: f64) -> String {
     let f = f.clamp(0.0, 1.0);
-    let stops = [(0.0, [49, 54, 149]), (0.35, [69, 170, 120]), (0.7, [254, 224, 70]), (1.0, [215, 25, 28])];
-    let k = stops.iter().rposition(|(x, _)| *x <= f).unwrap_or(0).min(stops.len() - 2);
+    let stops = [
+        (0.0, [49, 54, 149]),
+        (0.35, [69, 170, 120]),
+        (0.7, [254, 224, 70]),
+        (1.0, [215, 25, 28]),
+    ];
+    let k = stops
+        .iter()
+        .rposition(|(x, _)| *x <= f)
+        .unwrap_or(0)
+        .min(stops.len() - 2);
     let (x0, c0) = stops[k];
     let (x1, c1) = stops[k + 1];
     let t = (f - x0) / (x1 - x0);
-    let c: Vec<u8> = (0..3).map(|i| (c0[i] as f64 + t * (c1[i] as f64 - c0[i] as f64)).round() as u8).collect();
+    let c: Vec<u8> = (0..3)
+        .map(|i| (c0[i] as f64 + t * (c1[i] as f64 - c0[i] as f64)).round() as u8)
+        .collect();
     format!("#{:02x}{:02x}{:02x}", c[0], c[1], c[2])
 }
 
 fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 /// Write `text` to `dir/name`, creating `dir`.

@@ -8,7 +8,7 @@ use tkr::contact::{ContactPair, ContactParams, SearchMode, TargetMesh};
 use tkr::geometry::shapes::{plate, sphere_cap};
 use tkr::geometry::springs::{RegionLayerSpec, SpringLayer};
 use tkr::geometry::{Component, Mesh, RegionMap};
-use tkr::math::{rot_z, Pose, Velocity, Vec3};
+use tkr::math::{rot_z, Pose, Vec3, Velocity};
 
 const KP: f64 = 2.6e11; // N/m^3: 4.4e5 N/m over 1.7 mm^2 (MODEL_SPEC table)
 
@@ -28,14 +28,27 @@ fn plate_layer(l: f64, n: usize, target_area: f64, c_p: Option<f64>) -> SpringLa
 }
 
 fn pair(layer: SpringLayer, target: Mesh) -> ContactPair {
-    ContactPair::new(layer, Arc::new(TargetMesh::new(target).unwrap()), ContactParams::default()).unwrap()
+    ContactPair::new(
+        layer,
+        Arc::new(TargetMesh::new(target).unwrap()),
+        ContactParams::default(),
+    )
+    .unwrap()
 }
 
 fn press(pair: &ContactPair, target_pose: Pose, vel: Velocity) -> tkr::contact::ContactResult {
     let mut st = pair.new_state();
     let mut out = pair.new_result();
-    pair.evaluate(&mut st, &mut out, &target_pose, &vel, &Pose::identity(), &Velocity::ZERO, SearchMode::Cold)
-        .unwrap();
+    pair.evaluate(
+        &mut st,
+        &mut out,
+        &target_pose,
+        &vel,
+        &Pose::identity(),
+        &Velocity::ZERO,
+        SearchMode::Cold,
+    )
+    .unwrap();
     out
 }
 
@@ -45,9 +58,15 @@ fn sphere_force(r: f64, d: f64, dx: f64, target_area: f64) -> (f64, f64) {
     // One fine cap (180k triangles) shared by every case.
     static CAP: std::sync::OnceLock<Arc<TargetMesh>> = std::sync::OnceLock::new();
     assert_eq!(r, 0.040);
-    let cap = CAP.get_or_init(|| Arc::new(TargetMesh::new(sphere_cap(0.040, 0.2, 300).unwrap()).unwrap()));
+    let cap = CAP
+        .get_or_init(|| Arc::new(TargetMesh::new(sphere_cap(0.040, 0.2, 300).unwrap()).unwrap()));
     let l = 0.016;
-    let p = ContactPair::new(plate_layer(l, 160, target_area, None), cap.clone(), ContactParams::default()).unwrap();
+    let p = ContactPair::new(
+        plate_layer(l, 160, target_area, None),
+        cap.clone(),
+        ContactParams::default(),
+    )
+    .unwrap();
     let out = press(&p, Pose::translation(dx, r - d, 0.0), Velocity::ZERO);
     (out.force_on_base.y.abs(), out.moment_on_base.norm())
 }
@@ -70,14 +89,20 @@ fn sphere_on_foundation_matches_closed_form_and_converges() {
             let (f, _) = sphere_force(r, d, dx, area);
             if area == 1.7e-6 {
                 let err_v = (f - vertical).abs() / vertical;
-                assert!(err_v < 0.01, "F = {f} N vs closed form {vertical} N: error {err_v}");
+                assert!(
+                    err_v < 0.01,
+                    "F = {f} N vs closed form {vertical} N: error {err_v}"
+                );
             }
             w = w.max((f - normal).abs() / normal);
         }
         eprintln!("target area {area:e} m^2: worst relative error {w:e}");
         worst.push(w);
     }
-    assert!(worst[1] < worst[0] && worst[2] < worst[1], "no convergence under refinement: {worst:?}");
+    assert!(
+        worst[1] < worst[0] && worst[2] < worst[1],
+        "no convergence under refinement: {worst:?}"
+    );
     assert!(worst[2] < 1e-3, "{worst:?}");
 }
 
@@ -85,8 +110,14 @@ fn sphere_on_foundation_matches_closed_form_and_converges() {
 fn symmetric_sphere_load_gives_no_moment_and_separated_bodies_no_force() {
     let (r, d) = (0.040, 0.0004);
     let (f, m) = sphere_force(r, d, 0.0, 1.7e-6);
-    assert!(m < 1e-9 * f * r, "moment {m} N m under a centred load {f} N");
-    let p = pair(plate_layer(0.03, 60, 1.7e-6, None), sphere_cap(r, 0.45, 100).unwrap());
+    assert!(
+        m < 1e-9 * f * r,
+        "moment {m} N m under a centred load {f} N"
+    );
+    let p = pair(
+        plate_layer(0.03, 60, 1.7e-6, None),
+        sphere_cap(r, 0.45, 100).unwrap(),
+    );
     let out = press(&p, Pose::translation(0.0, r + 1e-4, 0.0), Velocity::ZERO);
     assert_eq!(out.engaged, 0);
     assert_eq!(out.force_on_base, Vec3::zeros());
@@ -106,7 +137,11 @@ fn flat_punch_force_is_kp_area_depth() {
     for d in [1e-6, 1e-5, 1e-4] {
         let out = press(&p, Pose::translation(0.0, -d, 0.0), Velocity::ZERO);
         let expect = KP * l * l * d;
-        assert!((out.force_on_base.y + expect).abs() < 1e-9 * expect, "d = {d}: {} vs {expect}", out.force_on_base.y);
+        assert!(
+            (out.force_on_base.y + expect).abs() < 1e-9 * expect,
+            "d = {d}: {} vs {expect}",
+            out.force_on_base.y
+        );
         assert!((out.regions[0].area - l * l).abs() < 1e-12);
         assert!((out.regions[0].peak_pressure - KP * d).abs() < 1e-6 * KP * d);
     }
@@ -128,7 +163,10 @@ fn tilted_punch_moment_converges_to_kp_tilt_second_moment() {
         errs.push((mz - expect).abs() / expect);
     }
     assert!(errs[0] < 0.02, "moment error at default density {errs:?}");
-    assert!(errs[2] < errs[0] / 4.0, "moment does not converge: {errs:?}");
+    assert!(
+        errs[2] < errs[0] / 4.0,
+        "moment does not converge: {errs:?}"
+    );
 }
 
 #[test]
@@ -138,9 +176,19 @@ fn damping_term_follows_velocity_sweep_and_never_pulls() {
     let a = l * l;
     for v in [-0.01, -0.002, -0.001, 0.0, 0.001, 0.005, 0.02] {
         // Target moving with velocity v in -y (v > 0 = approaching).
-        let out = press(&p, Pose::translation(0.0, -d, 0.0), Velocity { v: Vec3::new(0.0, -v, 0.0), w: Vec3::zeros() });
+        let out = press(
+            &p,
+            Pose::translation(0.0, -d, 0.0),
+            Velocity {
+                v: Vec3::new(0.0, -v, 0.0),
+                w: Vec3::zeros(),
+            },
+        );
         let expect = (KP * a * d + c_p * a * v).max(0.0);
         let got = -out.force_on_base.y;
-        assert!((got - expect).abs() <= 1e-9 * (KP * a * d), "v = {v}: {got} vs {expect}");
+        assert!(
+            (got - expect).abs() <= 1e-9 * (KP * a * d),
+            "v = {v}: {got} vs {expect}"
+        );
     }
 }

@@ -35,7 +35,11 @@ fn wavy() -> Mesh {
         for i in 0..=n {
             let x = -0.5 * l + l * i as f64 / n as f64;
             let z = -0.5 * l + l * j as f64 / n as f64;
-            v.push(Pt3::new(x, 0.0015 * (x / 0.004).sin() * (z / 0.005).cos(), z));
+            v.push(Pt3::new(
+                x,
+                0.0015 * (x / 0.004).sin() * (z / 0.005).cos(),
+                z,
+            ));
         }
     }
     let id = |i: usize, j: usize| (j * (n + 1) + i) as u32;
@@ -66,7 +70,11 @@ struct Step {
 }
 
 fn step(scale: f64, rot: f64) -> impl Strategy<Value = Step> {
-    (prop::array::uniform3(-scale..scale), prop::array::uniform3(-rot..rot)).prop_map(|(t, r)| Step { t, r })
+    (
+        prop::array::uniform3(-scale..scale),
+        prop::array::uniform3(-rot..rot),
+    )
+        .prop_map(|(t, r)| Step { t, r })
 }
 
 fn steps() -> impl Strategy<Value = Vec<Step>> {
@@ -97,9 +105,27 @@ fn run(pair: &ContactPair, start: Pose, steps: &[Step]) -> Result<(), TestCaseEr
             pose = start;
         }
         let base = Pose::identity();
-        pair.evaluate(&mut warm, &mut out_w, &pose, &vel, &base, &Velocity::ZERO, SearchMode::Warm).unwrap();
+        pair.evaluate(
+            &mut warm,
+            &mut out_w,
+            &pose,
+            &vel,
+            &base,
+            &Velocity::ZERO,
+            SearchMode::Warm,
+        )
+        .unwrap();
         let mut cold = pair.new_state();
-        pair.evaluate(&mut cold, &mut out_c, &pose, &vel, &base, &Velocity::ZERO, SearchMode::Cold).unwrap();
+        pair.evaluate(
+            &mut cold,
+            &mut out_c,
+            &pose,
+            &vel,
+            &base,
+            &Velocity::ZERO,
+            SearchMode::Cold,
+        )
+        .unwrap();
         same(&out_w, &out_c)?;
     }
     Ok(())
@@ -111,7 +137,12 @@ fn sphere_pair() -> ContactPair {
 }
 
 fn wavy_pair() -> ContactPair {
-    ContactPair::new(layer(), Arc::new(TargetMesh::new(wavy()).unwrap()), ContactParams::default()).unwrap()
+    ContactPair::new(
+        layer(),
+        Arc::new(TargetMesh::new(wavy()).unwrap()),
+        ContactParams::default(),
+    )
+    .unwrap()
 }
 
 proptest! {
@@ -140,11 +171,27 @@ fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
     for k in 0..200 {
         let x = 2e-4 * (k as f64 * 0.01).sin();
         let pose = Pose::translation(x, 0.03 - 3e-4, 0.0);
-        pair.evaluate(&mut st, &mut out, &pose, &Velocity::ZERO, &Pose::identity(), &Velocity::ZERO, SearchMode::Warm)
-            .unwrap();
+        pair.evaluate(
+            &mut st,
+            &mut out,
+            &pose,
+            &Velocity::ZERO,
+            &Pose::identity(),
+            &Velocity::ZERO,
+            SearchMode::Warm,
+        )
+        .unwrap();
         let mut cold = pair.new_state();
-        pair.evaluate(&mut cold, &mut out_c, &pose, &Velocity::ZERO, &Pose::identity(), &Velocity::ZERO, SearchMode::Cold)
-            .unwrap();
+        pair.evaluate(
+            &mut cold,
+            &mut out_c,
+            &pose,
+            &Velocity::ZERO,
+            &Pose::identity(),
+            &Velocity::ZERO,
+            SearchMode::Cold,
+        )
+        .unwrap();
         assert!(out.engaged > 10);
         assert_eq!(out.force_on_target, out_c.force_on_target);
         if k > 0 {
@@ -157,7 +204,13 @@ fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
     // Most springs are far from contact and skipped; the BVH fallback serves
     // springs near the cap's open rim (where the sign of the distance may
     // jump) and springs too far from the surface for the ring certificate.
-    assert!(skipped > 10 * (warm + cold_n), "warm {warm}, skipped {skipped}, cold {cold_n}");
+    assert!(
+        skipped > 10 * (warm + cold_n),
+        "warm {warm}, skipped {skipped}, cold {cold_n}"
+    );
     assert!(warm >= 199 * 8, "engaged springs answered warm: {warm}");
-    assert!(cold_n < (warm + cold_n + skipped) / 20, "warm {warm}, skipped {skipped}, cold {cold_n}");
+    assert!(
+        cold_n < (warm + cold_n + skipped) / 20,
+        "warm {warm}, skipped {skipped}, cold {cold_n}"
+    );
 }

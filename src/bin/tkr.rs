@@ -71,14 +71,24 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Contact { implant, flexion, load, free_vv, out } => contact(&implant, flexion, load, free_vv, &out),
-        Command::Implant { action: ImplantAction::List } => {
+        Command::Contact {
+            implant,
+            flexion,
+            load,
+            free_vv,
+            out,
+        } => contact(&implant, flexion, load, free_vv, &out),
+        Command::Implant {
+            action: ImplantAction::List,
+        } => {
             for name in list_implants() {
                 println!("{name}");
             }
             Ok(())
         }
-        Command::Implant { action: ImplantAction::Export { model, out } } => export(&model, &out),
+        Command::Implant {
+            action: ImplantAction::Export { model, out },
+        } => export(&model, &out),
     }
 }
 
@@ -88,7 +98,13 @@ fn load(name: &str) -> Result<Implant> {
     Implant::load(&path)
 }
 
-fn contact(name: &str, flexion_deg: f64, load_n: f64, free_vv: bool, out: &std::path::Path) -> Result<()> {
+fn contact(
+    name: &str,
+    flexion_deg: f64,
+    load_n: f64,
+    free_vv: bool,
+    out: &std::path::Path,
+) -> Result<()> {
     let implant = load(name)?;
     let pair = &implant.tibiofemoral;
     eprintln!(
@@ -98,11 +114,21 @@ fn contact(name: &str, flexion_deg: f64, load_n: f64, free_vv: bool, out: &std::
         implant.femoral.mesh.num_triangles()
     );
     let seated = if free_vv {
-        let (s, vv) = press_free_vv(pair, &implant.flexion_axis, flexion_deg.to_radians(), load_n)?;
+        let (s, vv) = press_free_vv(
+            pair,
+            &implant.flexion_axis,
+            flexion_deg.to_radians(),
+            load_n,
+        )?;
         println!("varus-valgus settled at {:.3} deg", vv.to_degrees());
         s
     } else {
-        press(pair, &implant.flexion_axis, flexion_deg.to_radians(), load_n)?
+        press(
+            pair,
+            &implant.flexion_axis,
+            flexion_deg.to_radians(),
+            load_n,
+        )?
     };
     let c = &seated.contact;
     println!(
@@ -122,9 +148,16 @@ fn contact(name: &str, flexion_deg: f64, load_n: f64, free_vv: bool, out: &std::
         c.moment_on_target.y,
         c.moment_on_target.z
     );
-    let title = format!("{}: contact pressure at {flexion_deg} deg flexion, {load_n} N", implant.name);
+    let title = format!(
+        "{}: contact pressure at {flexion_deg} deg flexion, {load_n} N",
+        implant.name
+    );
     let csv = report::write_text(out, "contact_regions.csv", &report::region_csv(c))?;
-    let svg = report::write_text(out, "pressure_map.svg", &report::pressure_map_svg(pair.layer(), c, &title))?;
+    let svg = report::write_text(
+        out,
+        "pressure_map.svg",
+        &report::pressure_map_svg(pair.layer(), c, &title),
+    )?;
     println!("wrote {} and {}", csv.display(), svg.display());
     Ok(())
 }
@@ -145,7 +178,12 @@ fn export(name: &str, out: &std::path::Path) -> Result<()> {
             let rp = out.join(format!("{}_{what}_{region}.stl", implant.name));
             tkr::geometry::stl::write_stl(&rp, &sub)?;
         }
-        println!("wrote {} ({} triangles, regions {:?})", path.display(), comp.mesh.num_triangles(), comp.regions.names());
+        println!(
+            "wrote {} ({} triangles, regions {:?})",
+            path.display(),
+            comp.mesh.num_triangles(),
+            comp.regions.names()
+        );
     }
     Ok(())
 }

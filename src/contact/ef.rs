@@ -20,7 +20,7 @@ use crate::contact::summary::RegionSummary;
 use crate::contact::target::TargetMesh;
 use crate::error::{require_non_negative, require_positive, Error, Result};
 use crate::geometry::springs::SpringLayer;
-use crate::math::{Mat6, Pose, Velocity, Vec3};
+use crate::math::{Mat6, Pose, Vec3, Velocity};
 
 /// Articular surface parameters of a contact pair.
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
@@ -91,12 +91,25 @@ pub struct ContactResult {
 }
 
 impl ContactPair {
-    pub fn new(layer: SpringLayer, target: Arc<TargetMesh>, params: ContactParams) -> Result<ContactPair> {
+    pub fn new(
+        layer: SpringLayer,
+        target: Arc<TargetMesh>,
+        params: ContactParams,
+    ) -> Result<ContactPair> {
         params.validate("contact")?;
         if layer.is_empty() {
-            return Err(Error::parameter("contact", "springs", 0, "a spring layer with at least one spring"));
+            return Err(Error::parameter(
+                "contact",
+                "springs",
+                0,
+                "a spring layer with at least one spring",
+            ));
         }
-        Ok(ContactPair { layer, target, params })
+        Ok(ContactPair {
+            layer,
+            target,
+            params,
+        })
     }
 
     pub fn layer(&self) -> &SpringLayer {
@@ -121,7 +134,12 @@ impl ContactPair {
             moment_on_base: Vec3::zeros(),
             stiffness: Mat6::zeros(),
             damping: Mat6::zeros(),
-            regions: self.layer.region_names.iter().map(|n| RegionSummary::new(n)).collect(),
+            regions: self
+                .layer
+                .region_names
+                .iter()
+                .map(|n| RegionSummary::new(n))
+                .collect(),
             engaged: 0,
             spring_force: vec![0.0; self.layer.len()],
             spring_penetration: vec![0.0; self.layer.len()],
@@ -144,7 +162,10 @@ impl ContactPair {
         check_finite("target pose", target_pose, target_vel)?;
         check_finite("base pose", base_pose, base_vel)?;
         if state.seed.len() != self.layer.len() {
-            return Err(Error::numerical("contact", "search state belongs to another spring layer"));
+            return Err(Error::numerical(
+                "contact",
+                "search state belongs to another spring layer",
+            ));
         }
         // Work in the base frame, where the springs are fixed.
         let rel = base_pose.inverse() * target_pose;
@@ -266,7 +287,12 @@ impl ContactPair {
         out.engaged = engaged;
         out.stats = stats;
         state.stats = stats;
-        if !(out.force_on_target.iter().chain(out.moment_on_target.iter()).all(|x| x.is_finite())) {
+        if !(out
+            .force_on_target
+            .iter()
+            .chain(out.moment_on_target.iter())
+            .all(|x| x.is_finite()))
+        {
             return Err(Error::numerical(
                 "contact",
                 "non-finite contact force; check spring stiffness, damping and body velocities",
@@ -290,6 +316,9 @@ fn check_finite(what: &str, pose: &Pose, vel: &Velocity) -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(Error::numerical("contact", format!("{what} or velocity is not finite")))
+        Err(Error::numerical(
+            "contact",
+            format!("{what} or velocity is not finite"),
+        ))
     }
 }

@@ -16,7 +16,7 @@ pub mod search;
 pub mod summary;
 pub mod target;
 
-pub use ef::{ContactParams, ContactPair, ContactResult};
+pub use ef::{ContactPair, ContactParams, ContactResult};
 pub use search::{SearchMode, SearchState};
 pub use summary::RegionSummary;
 pub use target::TargetMesh;

@@ -11,7 +11,8 @@ use crate::math::{Pose, Pt3, Vec3, Velocity};
 /// in the femoral frame), lifted by `y` along +Y.
 pub fn femur_pose(axis: &(Pt3, Vec3), flexion: f64, y: f64) -> Pose {
     let (p, d) = axis;
-    let rot = nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(*d), flexion);
+    let rot =
+        nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(*d), flexion);
     // Rotate about the axis point, then translate.
     let about = Pose::from_parts(nalgebra::Translation3::from(p.coords - rot * p.coords), rot);
     Pose::translation(0.0, y, 0.0) * about
@@ -33,11 +34,24 @@ pub struct Seated {
 pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) -> Result<Seated> {
     require_non_negative("press", "load", load)?;
     if !flexion.is_finite() {
-        return Err(Error::parameter("press", "flexion", flexion, "a finite angle"));
+        return Err(Error::parameter(
+            "press",
+            "flexion",
+            flexion,
+            "a finite angle",
+        ));
     }
     let layer = pair.layer();
-    let top = layer.points.iter().map(|p| p.y).fold(f64::NEG_INFINITY, f64::max);
-    let bottom = layer.points.iter().map(|p| p.y).fold(f64::INFINITY, f64::min);
+    let top = layer
+        .points
+        .iter()
+        .map(|p| p.y)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let bottom = layer
+        .points
+        .iter()
+        .map(|p| p.y)
+        .fold(f64::INFINITY, f64::min);
     let rotated = femur_pose(axis, flexion, 0.0);
     let low = pair
         .target()
@@ -53,7 +67,15 @@ pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) ->
     let mut out = pair.new_result();
     let base = Pose::identity();
     let mut eval = |y: f64, out: &mut ContactResult| -> Result<f64> {
-        pair.evaluate(&mut state, out, &femur_pose(axis, flexion, y), &Velocity::ZERO, &base, &Velocity::ZERO, SearchMode::Warm)?;
+        pair.evaluate(
+            &mut state,
+            out,
+            &femur_pose(axis, flexion, y),
+            &Velocity::ZERO,
+            &base,
+            &Velocity::ZERO,
+            SearchMode::Warm,
+        )?;
         Ok(out.force_on_target.y - load)
     };
     if eval(lo, &mut out)? < 0.0 {
@@ -68,7 +90,12 @@ pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) ->
         let r = eval(y, &mut out)?;
         if r.abs() <= tol_f || (hi - lo) < 1e-12 {
             let pose = femur_pose(axis, flexion, y);
-            return Ok(Seated { y, pose, contact: out, iterations: it + 1 });
+            return Ok(Seated {
+                y,
+                pose,
+                contact: out,
+                iterations: it + 1,
+            });
         }
         if r > 0.0 {
             lo = y;
@@ -78,9 +105,16 @@ pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) ->
         // Newton step with the analytic stiffness: dF/dy = -K_yy.
         let kyy = out.stiffness[(1, 1)];
         let newton = if kyy > 0.0 { y + r / kyy } else { f64::NAN };
-        y = if newton > lo && newton < hi { newton } else { 0.5 * (lo + hi) };
+        y = if newton > lo && newton < hi {
+            newton
+        } else {
+            0.5 * (lo + hi)
+        };
     }
-    Err(Error::numerical("press", format!("no equilibrium after 200 iterations (bracket {lo} .. {hi} m)")))
+    Err(Error::numerical(
+        "press",
+        format!("no equilibrium after 200 iterations (bracket {lo} .. {hi} m)"),
+    ))
 }
 
 /// Like [`press`], with the femur also free in varus-valgus (rotation about
@@ -88,7 +122,12 @@ pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) ->
 /// two-DOF equilibrium F_y = load, M_x = 0, by Newton iterations on the 2x2
 /// block of the analytic contact stiffness, started from the SI seat.
 /// Returns the seat and the VV angle (rad) it settled at.
-pub fn press_free_vv(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) -> Result<(Seated, f64)> {
+pub fn press_free_vv(
+    pair: &ContactPair,
+    axis: &(Pt3, Vec3),
+    flexion: f64,
+    load: f64,
+) -> Result<(Seated, f64)> {
     let first = press(pair, axis, flexion, load)?;
     let mut pose = first.pose;
     let mut vv = 0.0;
@@ -98,12 +137,28 @@ pub fn press_free_vv(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load:
     let tol_f = 1e-6 * load.max(1.0);
     let tol_m = tol_f * 1e-2;
     for it in 0..200 {
-        pair.evaluate(&mut state, &mut out, &pose, &Velocity::ZERO, &base, &Velocity::ZERO, SearchMode::Warm)?;
+        pair.evaluate(
+            &mut state,
+            &mut out,
+            &pose,
+            &Velocity::ZERO,
+            &base,
+            &Velocity::ZERO,
+            SearchMode::Warm,
+        )?;
         let rf = out.force_on_target.y - load;
         let rm = out.moment_on_target.x;
         if rf.abs() <= tol_f && rm.abs() <= tol_m {
             let y = pose.translation.y;
-            return Ok((Seated { y, pose, contact: out, iterations: first.iterations + it + 1 }, vv));
+            return Ok((
+                Seated {
+                    y,
+                    pose,
+                    contact: out,
+                    iterations: first.iterations + it + 1,
+                },
+                vv,
+            ));
         }
         let k = &out.stiffness;
         let (a, b, c, d) = (k[(1, 1)], k[(1, 3)], k[(3, 1)], k[(3, 3)]);
@@ -118,7 +173,9 @@ pub fn press_free_vv(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load:
         // the contact's linear range.
         let mut dy = (d * rf - b * rm) / det;
         let mut dphi = (-c * rf + a * rm) / det;
-        let scale = (2e-4 / dy.abs().max(1e-300)).min(0.01 / dphi.abs().max(1e-300)).min(1.0);
+        let scale = (2e-4 / dy.abs().max(1e-300))
+            .min(0.01 / dphi.abs().max(1e-300))
+            .min(1.0);
         dy *= scale;
         dphi *= scale;
         let o = pose.translation.vector;
@@ -127,5 +184,8 @@ pub fn press_free_vv(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load:
         pose = about * Pose::translation(0.0, dy, 0.0) * pose;
         vv += dphi;
     }
-    Err(Error::numerical("press (SI + VV)", "no equilibrium after 200 Newton iterations"))
+    Err(Error::numerical(
+        "press (SI + VV)",
+        "no equilibrium after 200 Newton iterations",
+    ))
 }

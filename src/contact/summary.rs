@@ -33,7 +33,10 @@ impl RegionSummary {
 
     pub(crate) fn clear(&mut self) {
         let name = std::mem::take(&mut self.name);
-        *self = RegionSummary { name, ..Default::default() };
+        *self = RegionSummary {
+            name,
+            ..Default::default()
+        };
     }
 
     #[inline]

@@ -83,14 +83,21 @@ pub struct TargetMesh {
 
 impl TargetMesh {
     pub fn new(mesh: Mesh) -> Result<TargetMesh> {
-        let verts: Vec<PVec> = mesh.vertices().iter().map(|p| PVec::new(p.x, p.y, p.z)).collect();
+        let verts: Vec<PVec> = mesh
+            .vertices()
+            .iter()
+            .map(|p| PVec::new(p.x, p.y, p.z))
+            .collect();
         let bvh = TriMesh::new(verts, mesh.triangles().to_vec())
             .map_err(|e| Error::mesh(mesh.name(), "mesh", format!("cannot build the BVH: {e}")))?;
         let tris: Vec<Tri> = (0..mesh.num_triangles())
             .map(|t| {
                 let [a, b, c] = mesh.triangle(t);
                 let centre = (a.coords + b.coords + c.coords) / 3.0;
-                let radius = [a, b, c].iter().map(|p| (p.coords - centre).norm()).fold(0.0, f64::max);
+                let radius = [a, b, c]
+                    .iter()
+                    .map(|p| (p.coords - centre).norm())
+                    .fold(0.0, f64::max);
                 Tri {
                     a: a.coords,
                     ab: b - a,
@@ -132,7 +139,9 @@ impl TargetMesh {
                 let e2 = (mesh.vertices()[l as usize] - p).normalize();
                 let angle = e1.dot(&e2).clamp(-1.0, 1.0).acos();
                 vertex_normals[i as usize] += n * angle;
-                *edge_normals.entry((i.min(j), i.max(j))).or_insert_with(Vec3::zeros) += n;
+                *edge_normals
+                    .entry((i.min(j), i.max(j)))
+                    .or_insert_with(Vec3::zeros) += n;
             }
         }
         for n in vertex_normals.iter_mut().chain(edge_normals.values_mut()) {
@@ -142,7 +151,11 @@ impl TargetMesh {
             }
         }
 
-        let max_radius = mesh.vertices().iter().map(|p| p.coords.norm()).fold(0.0, f64::max);
+        let max_radius = mesh
+            .vertices()
+            .iter()
+            .map(|p| p.coords.norm())
+            .fold(0.0, f64::max);
         let sep = separation_bounds(&tris, &ring_start, &ring);
         let rim_line = rim_polyline(&mesh);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
@@ -248,7 +261,8 @@ impl TargetMesh {
     /// ring of `t`, with its squared distance.
     #[inline]
     fn best_in_ring(&self, t: u32, q: &Pt3) -> (u32, f64) {
-        let ring = &self.ring[self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
+        let ring = &self.ring
+            [self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
         let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
         for &s in ring {
             if s == t {
@@ -292,9 +306,17 @@ impl TargetMesh {
                 let ab = b - a;
                 let s = ((q.coords - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
                 let c = a + ab * s;
-                signed(q.coords - c, self.edge_normals[&(i, j)], self.rim_edge.contains(&(i, j)))
+                signed(
+                    q.coords - c,
+                    self.edge_normals[&(i, j)],
+                    self.rim_edge.contains(&(i, j)),
+                )
             }
-            Feature::Vertex(i) => signed(q.coords - v(i), self.vertex_normals[i as usize], self.rim_vertex[i as usize]),
+            Feature::Vertex(i) => signed(
+                q.coords - v(i),
+                self.vertex_normals[i as usize],
+                self.rim_vertex[i as usize],
+            ),
         };
         Closest {
             triangle: t,
@@ -311,7 +333,11 @@ impl TargetMesh {
 #[inline]
 fn signed(r: Vec3, pseudo: Vec3, on_rim: bool) -> (f64, Vec3) {
     let len = r.norm();
-    let sign = if !on_rim && r.dot(&pseudo) < 0.0 { -1.0 } else { 1.0 };
+    let sign = if !on_rim && r.dot(&pseudo) < 0.0 {
+        -1.0
+    } else {
+        1.0
+    };
     if len > 1e-14 {
         (sign * len, r * (sign / len))
     } else {
@@ -402,7 +428,11 @@ fn sq_dist(t: &Tri, p: &Vec3) -> f64 {
 }
 
 fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {
-    ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64)
+    (
+        (p.x / cell).floor() as i64,
+        (p.y / cell).floor() as i64,
+        (p.z / cell).floor() as i64,
+    )
 }
 
 /// `sep[t]` = min over triangles s outside ring(t) of the exact distance
@@ -432,39 +462,50 @@ fn separation_bounds(tris: &[Tri], ring_start: &[u32], ring: &[u32]) -> Vec<f64>
     }
     (0..tris.len())
         .into_par_iter()
-        .map_init(|| (vec![u32::MAX; tris.len()], Vec::<(f64, u32)>::new()), |(stamp, cand), t| {
-            let tri = &tris[t];
-            let own = &ring[ring_start[t] as usize..ring_start[t + 1] as usize];
-            let half = Vec3::repeat(tri.radius + reach);
-            let (a, b) = (cell_of(&(tri.centre - half), cell), cell_of(&(tri.centre + half), cell));
-            cand.clear();
-            for x in a.0..=b.0 {
-                for y in a.1..=b.1 {
-                    for z in a.2..=b.2 {
-                        if let Some(list) = grid.get(&(x, y, z)) {
-                            for &s in list {
-                                if stamp[s as usize] == t as u32 || own.binary_search(&s).is_ok() {
-                                    continue;
+        .map_init(
+            || (vec![u32::MAX; tris.len()], Vec::<(f64, u32)>::new()),
+            |(stamp, cand), t| {
+                let tri = &tris[t];
+                let own = &ring[ring_start[t] as usize..ring_start[t + 1] as usize];
+                let half = Vec3::repeat(tri.radius + reach);
+                let (a, b) = (
+                    cell_of(&(tri.centre - half), cell),
+                    cell_of(&(tri.centre + half), cell),
+                );
+                cand.clear();
+                for x in a.0..=b.0 {
+                    for y in a.1..=b.1 {
+                        for z in a.2..=b.2 {
+                            if let Some(list) = grid.get(&(x, y, z)) {
+                                for &s in list {
+                                    if stamp[s as usize] == t as u32
+                                        || own.binary_search(&s).is_ok()
+                                    {
+                                        continue;
+                                    }
+                                    stamp[s as usize] = t as u32;
+                                    let o = &tris[s as usize];
+                                    cand.push((
+                                        (tri.centre - o.centre).norm() - tri.radius - o.radius,
+                                        s,
+                                    ));
                                 }
-                                stamp[s as usize] = t as u32;
-                                let o = &tris[s as usize];
-                                cand.push(((tri.centre - o.centre).norm() - tri.radius - o.radius, s));
                             }
                         }
                     }
                 }
-            }
-            cand.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let mut best = reach;
-            for &(lb, s) in cand.iter() {
-                if lb >= best {
-                    break;
+                cand.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let mut best = reach;
+                for &(lb, s) in cand.iter() {
+                    if lb >= best {
+                        break;
+                    }
+                    best = best.min(tri_tri_distance(tri, &tris[s as usize]));
                 }
-                best = best.min(tri_tri_distance(tri, &tris[s as usize]));
-            }
-            // Shrink slightly so rounding in the distances cannot overstate it.
-            (best * (1.0 - 1e-9)).max(0.0)
-        })
+                // Shrink slightly so rounding in the distances cannot overstate it.
+                (best * (1.0 - 1e-9)).max(0.0)
+            },
+        )
         .collect()
 }
 
@@ -480,12 +521,19 @@ fn tri_tri_distance(s: &Tri, t: &Tri) -> f64 {
     for k in 0..3 {
         d2 = d2.min(sq_dist(t, &cs[k])).min(sq_dist(s, &ct[k]));
         for l in 0..3 {
-            d2 = d2.min(seg_seg_sq(&cs[k], &cs[(k + 1) % 3], &ct[l], &ct[(l + 1) % 3]));
+            d2 = d2.min(seg_seg_sq(
+                &cs[k],
+                &cs[(k + 1) % 3],
+                &ct[l],
+                &ct[(l + 1) % 3],
+            ));
         }
     }
     // Only intersecting triangles can be closer than the feature distances say.
     for k in 0..3 {
-        if segment_hits_triangle(&cs[k], &cs[(k + 1) % 3], &ct) || segment_hits_triangle(&ct[k], &ct[(k + 1) % 3], &cs) {
+        if segment_hits_triangle(&cs[k], &cs[(k + 1) % 3], &ct)
+            || segment_hits_triangle(&ct[k], &ct[(k + 1) % 3], &cs)
+        {
             return 0.0;
         }
     }
@@ -540,7 +588,11 @@ fn seg_seg_sq(p1: &Vec3, q1: &Vec3, p2: &Vec3, q2: &Vec3) -> f64 {
         } else {
             let b = d1.dot(&d2);
             let denom = a * e - b * b;
-            let mut s0 = if denom > 0.0 { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
+            let mut s0 = if denom > 0.0 {
+                ((b * f - c * e) / denom).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
             let mut t0 = (b * s0 + f) / e;
             if t0 < 0.0 {
                 t0 = 0.0;
@@ -570,6 +622,10 @@ fn rim_polyline(mesh: &Mesh) -> Option<Polyline> {
     if edges.is_empty() {
         return None;
     }
-    let verts: Vec<PVec> = mesh.vertices().iter().map(|p| PVec::new(p.x, p.y, p.z)).collect();
+    let verts: Vec<PVec> = mesh
+        .vertices()
+        .iter()
+        .map(|p| PVec::new(p.x, p.y, p.z))
+        .collect();
     Some(Polyline::new(verts, Some(edges)))
 }

@@ -26,17 +26,28 @@ pub struct Mesh {
 impl Mesh {
     /// Build a mesh from vertices and triangles, validating everything.
     /// `name` identifies the source (file path or generator) in errors.
-    pub fn new(name: impl Into<String>, vertices: Vec<Pt3>, triangles: Vec<[u32; 3]>) -> Result<Mesh> {
+    pub fn new(
+        name: impl Into<String>,
+        vertices: Vec<Pt3>,
+        triangles: Vec<[u32; 3]>,
+    ) -> Result<Mesh> {
         let name = name.into();
         if triangles.is_empty() {
-            return Err(Error::mesh(&name, "mesh", "has no triangles; expected at least one"));
+            return Err(Error::mesh(
+                &name,
+                "mesh",
+                "has no triangles; expected at least one",
+            ));
         }
         for (i, v) in vertices.iter().enumerate() {
             if !(v.x.is_finite() && v.y.is_finite() && v.z.is_finite()) {
                 return Err(Error::mesh(
                     &name,
                     format!("vertex {i}"),
-                    format!("coordinate ({}, {}, {}) is not finite; expected finite numbers", v.x, v.y, v.z),
+                    format!(
+                        "coordinate ({}, {}, {}) is not finite; expected finite numbers",
+                        v.x, v.y, v.z
+                    ),
                 ));
             }
         }
@@ -58,13 +69,21 @@ impl Mesh {
                 return Err(Error::mesh(
                     &name,
                     format!("triangle {t}"),
-                    format!("vertex index out of range {:?}; expected indices below {n}", tri),
+                    format!(
+                        "vertex index out of range {:?}; expected indices below {n}",
+                        tri
+                    ),
                 ));
             }
             let [a, b, c] = tri.map(|i| vertices[i as usize]);
             let cr = (b - a).cross(&(c - a));
             let area = 0.5 * cr.norm();
-            if area.is_nan() || area <= min_area || tri[0] == tri[1] || tri[1] == tri[2] || tri[0] == tri[2] {
+            if area.is_nan()
+                || area <= min_area
+                || tri[0] == tri[1]
+                || tri[1] == tri[2]
+                || tri[0] == tri[2]
+            {
                 return Err(Error::mesh(
                     &name,
                     format!("triangle {t}"),
@@ -95,7 +114,10 @@ impl Mesh {
                     return Err(Error::mesh(
                         &name,
                         format!("facet {t}, vertex {k}"),
-                        format!("coordinate ({}, {}, {}) is not finite; expected finite numbers", v.x, v.y, v.z),
+                        format!(
+                            "coordinate ({}, {}, {}) is not finite; expected finite numbers",
+                            v.x, v.y, v.z
+                        ),
                     ));
                 }
             }
@@ -218,11 +240,15 @@ impl Mesh {
     /// (edge k joins corners k and k+1), or [`NONE`] on a boundary or
     /// non-manifold edge.
     pub fn edge_neighbors(&self) -> Vec<[u32; 3]> {
-        let mut edges: HashMap<(u32, u32), Vec<(u32, u8)>> = HashMap::with_capacity(self.triangles.len() * 2);
+        let mut edges: HashMap<(u32, u32), Vec<(u32, u8)>> =
+            HashMap::with_capacity(self.triangles.len() * 2);
         for (t, tri) in self.triangles.iter().enumerate() {
             for k in 0..3 {
                 let (a, b) = (tri[k], tri[(k + 1) % 3]);
-                edges.entry((a.min(b), a.max(b))).or_default().push((t as u32, k as u8));
+                edges
+                    .entry((a.min(b), a.max(b)))
+                    .or_default()
+                    .push((t as u32, k as u8));
             }
         }
         let mut out = vec![[NONE; 3]; self.triangles.len()];
@@ -269,7 +295,8 @@ impl Mesh {
     /// Every manifold edge must be traversed in opposite directions by its two
     /// triangles; otherwise normals (and the inside/outside sign) disagree.
     fn check_winding(&self) -> Result<()> {
-        let mut directed: HashMap<(u32, u32), u32> = HashMap::with_capacity(self.triangles.len() * 3);
+        let mut directed: HashMap<(u32, u32), u32> =
+            HashMap::with_capacity(self.triangles.len() * 3);
         for (t, tri) in self.triangles.iter().enumerate() {
             for k in 0..3 {
                 let e = (tri[k], tri[(k + 1) % 3]);
@@ -303,7 +330,11 @@ fn weld(soup: &[[Pt3; 3]], tol: f64) -> (Vec<Pt3>, Vec<[u32; 3]>) {
                 (p.z / cell).floor() as i64,
             )
         } else {
-            (p.x.to_bits() as i64, p.y.to_bits() as i64, p.z.to_bits() as i64)
+            (
+                p.x.to_bits() as i64,
+                p.y.to_bits() as i64,
+                p.z.to_bits() as i64,
+            )
         }
     };
     let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::with_capacity(soup.len() * 2);
@@ -358,7 +389,10 @@ mod tests {
         let m = tetra();
         assert_eq!(m.boundary_edge_count(), 0);
         assert!(m.face_normals()[0].z < 0.0);
-        assert!(m.mean_normal().norm() < 1e-12, "closed surface normals cancel");
+        assert!(
+            m.mean_normal().norm() < 1e-12,
+            "closed surface normals cancel"
+        );
     }
 
     #[test]
@@ -366,8 +400,13 @@ mod tests {
         let m = tetra();
         let mut tris = m.triangles().to_vec();
         tris[3].swap(1, 2);
-        let err = Mesh::new("bad", m.vertices().to_vec(), tris).unwrap_err().to_string();
-        assert!(err.contains("bad") && err.contains("triangle 3") && err.contains("winding"), "{err}");
+        let err = Mesh::new("bad", m.vertices().to_vec(), tris)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("bad") && err.contains("triangle 3") && err.contains("winding"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -9,8 +9,8 @@ pub mod implant;
 pub mod mesh;
 pub mod obj;
 pub mod regions;
-pub mod source;
 pub mod shapes;
+pub mod source;
 pub mod springs;
 pub mod stl;
 

@@ -109,10 +109,19 @@ impl SpringLayer {
 
     /// Build a layer over the regions of `component` named in `specs`.
     /// `context` names the model file in errors.
-    pub fn build(component: &Component, specs: &[RegionLayerSpec], context: &str) -> Result<SpringLayer> {
+    pub fn build(
+        component: &Component,
+        specs: &[RegionLayerSpec],
+        context: &str,
+    ) -> Result<SpringLayer> {
         let mut layer = SpringLayer::default();
         if specs.is_empty() {
-            return Err(Error::parameter(context, "springs", "[]", "at least one region with springs"));
+            return Err(Error::parameter(
+                context,
+                "springs",
+                "[]",
+                "at least one region with springs",
+            ));
         }
         for spec in specs {
             let ctx = format!("{context}: springs for region `{}`", spec.region);
@@ -126,7 +135,11 @@ impl SpringLayer {
             })?;
             let faces = component.regions.faces(r);
             if faces.is_empty() {
-                return Err(Error::mesh(component.mesh.name(), format!("region `{}`", spec.region), "is empty; expected triangles to carry springs"));
+                return Err(Error::mesh(
+                    component.mesh.name(),
+                    format!("region `{}`", spec.region),
+                    "is empty; expected triangles to carry springs",
+                ));
             }
             require_positive(&ctx, "target_area", spec.target_area)?;
             let law = StiffnessLaw::from_spec(spec, &ctx)?;
@@ -158,10 +171,14 @@ struct StiffnessLaw {
 
 impl StiffnessLaw {
     fn from_spec(spec: &RegionLayerSpec, ctx: &str) -> Result<StiffnessLaw> {
-        let given = [spec.stiffness.is_some(), spec.pressure_stiffness.is_some(), spec.material.is_some()]
-            .iter()
-            .filter(|&&g| g)
-            .count();
+        let given = [
+            spec.stiffness.is_some(),
+            spec.pressure_stiffness.is_some(),
+            spec.material.is_some(),
+        ]
+        .iter()
+        .filter(|&&g| g)
+        .count();
         if given != 1 {
             return Err(Error::parameter(
                 ctx,
@@ -188,7 +205,12 @@ impl StiffnessLaw {
         }
         match (spec.damping, spec.pressure_damping) {
             (Some(_), Some(_)) => {
-                return Err(Error::parameter(ctx, "damping", "both damping and pressure_damping", "at most one of them"))
+                return Err(Error::parameter(
+                    ctx,
+                    "damping",
+                    "both damping and pressure_damping",
+                    "at most one of them",
+                ))
             }
             (Some(b), None) => law.b_fixed = Some(require_non_negative(ctx, "damping", b)?),
             (None, Some(c)) => law.c_p = require_non_negative(ctx, "pressure_damping", c)?,
@@ -226,7 +248,11 @@ fn cells_for(mesh: &Mesh, faces: &[usize], s: f64, min_area: f64) -> Vec<((i64, 
     let mut map: HashMap<(i64, i64, i64), Acc> = HashMap::new();
     for &f in faces {
         let c = mesh.centroid(f);
-        let key = ((c.x / s).floor() as i64, (c.y / s).floor() as i64, (c.z / s).floor() as i64);
+        let key = (
+            (c.x / s).floor() as i64,
+            (c.y / s).floor() as i64,
+            (c.z / s).floor() as i64,
+        );
         let a = mesh.face_areas()[f];
         let e = map.entry(key).or_default();
         e.area += a;
@@ -238,7 +264,11 @@ fn cells_for(mesh: &Mesh, faces: &[usize], s: f64, min_area: f64) -> Vec<((i64, 
     cells.sort_by_key(|(k, _)| *k);
     // Merge small cells (ascending area) into the largest adjacent cell that
     // survives; cells without a neighbour stay as they are.
-    let index: HashMap<(i64, i64, i64), usize> = cells.iter().enumerate().map(|(i, (k, _))| (*k, i)).collect();
+    let index: HashMap<(i64, i64, i64), usize> = cells
+        .iter()
+        .enumerate()
+        .map(|(i, (k, _))| (*k, i))
+        .collect();
     let mut order: Vec<usize> = (0..cells.len()).collect();
     order.sort_by(|&a, &b| cells[a].1.area.total_cmp(&cells[b].1.area).then(a.cmp(&b)));
     let mut alive = vec![true; cells.len()];
@@ -272,7 +302,12 @@ fn cells_for(mesh: &Mesh, faces: &[usize], s: f64, min_area: f64) -> Vec<((i64, 
             alive[i] = false;
         }
     }
-    cells.into_iter().zip(alive).filter(|(_, a)| *a).map(|(c, _)| c).collect()
+    cells
+        .into_iter()
+        .zip(alive)
+        .filter(|(_, a)| *a)
+        .map(|(c, _)| c)
+        .collect()
 }
 
 fn cluster(mesh: &Mesh, faces: &[usize], target: f64) -> Vec<Cell> {
@@ -302,16 +337,30 @@ fn cluster(mesh: &Mesh, faces: &[usize], target: f64) -> Vec<Cell> {
                 acc.normal / n
             } else {
                 // Normals cancel (a sharp ridge): use the largest triangle's.
-                let f = *acc.faces.iter().max_by(|a, b| mesh.face_areas()[**a as usize].total_cmp(&mesh.face_areas()[**b as usize])).unwrap();
+                let f = *acc
+                    .faces
+                    .iter()
+                    .max_by(|a, b| {
+                        mesh.face_areas()[**a as usize].total_cmp(&mesh.face_areas()[**b as usize])
+                    })
+                    .unwrap();
                 mesh.face_normals()[f as usize]
             };
             let point = acc
                 .faces
                 .iter()
                 .map(|&f| closest_on_triangle(&mesh.triangle(f as usize), &centre))
-                .min_by(|a, b| (a - centre).norm_squared().total_cmp(&(b - centre).norm_squared()))
+                .min_by(|a, b| {
+                    (a - centre)
+                        .norm_squared()
+                        .total_cmp(&(b - centre).norm_squared())
+                })
                 .unwrap();
-            Cell { point, normal, area: acc.area }
+            Cell {
+                point,
+                normal,
+                area: acc.area,
+            }
         })
         .collect()
 }

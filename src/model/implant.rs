@@ -119,13 +119,22 @@ impl Implant {
         })?;
         let mut spec = spec;
         if spec.name.is_empty() {
-            spec.name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            spec.name = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
         }
         let base = path.parent().unwrap_or(Path::new("."));
         let ctx = |part: &str| format!("{file}: [{part}]");
         let (femoral, axis) = match &spec.femoral {
-            FemoralSpec::Mesh(m) => (m.build_with_default(base, &ctx("femoral"), "femoral")?, None),
-            FemoralSpec::Parametric(p) => (p.generate(&format!("{}/femoral", spec.name))?, Some(p.flexion_axis())),
+            FemoralSpec::Mesh(m) => (
+                m.build_with_default(base, &ctx("femoral"), "femoral")?,
+                None,
+            ),
+            FemoralSpec::Parametric(p) => (
+                p.generate(&format!("{}/femoral", spec.name))?,
+                Some(p.flexion_axis()),
+            ),
         };
         let insert = match &spec.insert {
             InsertSpec::Mesh(m) => m.build_with_default(base, &ctx("insert"), "insert")?,
@@ -133,15 +142,24 @@ impl Implant {
         };
         let patella = match &spec.patella {
             None => None,
-            Some(PatellaSpec::Mesh(m)) => Some(m.build_with_default(base, &ctx("patella"), "button")?),
-            Some(PatellaSpec::Parametric(p)) => Some(p.generate(&format!("{}/patella", spec.name))?),
+            Some(PatellaSpec::Mesh(m)) => {
+                Some(m.build_with_default(base, &ctx("patella"), "button")?)
+            }
+            Some(PatellaSpec::Parametric(p)) => {
+                Some(p.generate(&format!("{}/patella", spec.name))?)
+            }
         };
         let flexion_axis = match (&spec.flexion_axis, axis) {
             (Some(a), _) => {
                 let d = Vec3::from(a.direction);
                 let n = d.norm();
                 if !(n.is_finite() && n > 0.0) || a.point.iter().any(|x| !x.is_finite()) {
-                    return Err(Error::parameter(&file, "flexion_axis", format!("{:?}", a.direction), "a finite point and a non-zero direction"));
+                    return Err(Error::parameter(
+                        &file,
+                        "flexion_axis",
+                        format!("{:?}", a.direction),
+                        "a finite point and a non-zero direction",
+                    ));
                 }
                 (Pt3::from(a.point), d / n)
             }
@@ -151,11 +169,24 @@ impl Implant {
         spec.contact.validate(&format!("{file}: [contact]"))?;
         // Spring layers first: bad layer parameters fail before the costly
         // target preparation.
-        let layer = SpringLayer::build(&insert, &spec.springs.insert, &format!("{file}: [springs.insert]"))?;
+        let layer = SpringLayer::build(
+            &insert,
+            &spec.springs.insert,
+            &format!("{file}: [springs.insert]"),
+        )?;
         let patella_layer = match (&patella, spec.springs.patella.is_empty()) {
-            (Some(p), false) => Some(SpringLayer::build(p, &spec.springs.patella, &format!("{file}: [springs.patella]"))?),
+            (Some(p), false) => Some(SpringLayer::build(
+                p,
+                &spec.springs.patella,
+                &format!("{file}: [springs.patella]"),
+            )?),
             (None, false) => {
-                return Err(Error::parameter(&file, "springs.patella", "given", "a [patella] table for the patellar springs"))
+                return Err(Error::parameter(
+                    &file,
+                    "springs.patella",
+                    "given",
+                    "a [patella] table for the patellar springs",
+                ))
             }
             _ => None,
         };
@@ -203,7 +234,10 @@ pub fn resolve_implant(name_or_path: &str) -> Result<PathBuf> {
         "implant",
         "name",
         name_or_path,
-        format!("one of {known:?} (in {}) or a path to a .toml model file", dir.display()),
+        format!(
+            "one of {known:?} (in {}) or a path to a .toml model file",
+            dir.display()
+        ),
     ))
 }
 
@@ -214,7 +248,8 @@ pub fn list_implants() -> Vec<String> {
             rd.filter_map(|e| e.ok())
                 .filter_map(|e| {
                     let p = e.path();
-                    (p.extension()? == "toml").then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
+                    (p.extension()? == "toml")
+                        .then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
                 })
                 .collect()
         })
