@@ -271,7 +271,13 @@ fn time_case(case: &Case, n_warm: usize, n_cold: usize) -> Timing {
     let mut state = pair.new_state();
     // First evaluation seeds every spring; a short warm-up then runs in.
     for k in 0..200 {
-        eval(pair, &mut state, &mut out, &case.poses[k & 1], SearchMode::Warm);
+        eval(
+            pair,
+            &mut state,
+            &mut out,
+            &case.poses[k & 1],
+            SearchMode::Warm,
+        );
     }
     let mut sums = [0usize; 3];
     let t0 = Instant::now();
@@ -421,4 +427,3 @@ fn main() {
     Criterion::default().configure_from_args().final_summary();
     summary();
 }
-
