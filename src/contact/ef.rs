@@ -32,6 +32,16 @@ pub struct ContactParams {
     /// Slip velocity at which regularised friction reaches ~70 % of mu lambda, m/s.
     #[serde(default = "default_friction_velocity")]
     pub friction_velocity: f64,
+    /// Deepest penetration that counts as contact, m (like the maximum
+    /// proximity of OpenSim-JAM's contact): a spring deeper than this is
+    /// behind the surface, not pressed by it. Default 1 mm, far beyond any
+    /// physical penetration (1 mm of a 4.4e5 N/m spring is 440 N).
+    #[serde(default = "default_max_penetration")]
+    pub max_penetration: f64,
+}
+
+fn default_max_penetration() -> f64 {
+    1e-3
 }
 
 fn default_friction_velocity() -> f64 {
@@ -43,6 +53,7 @@ impl Default for ContactParams {
         ContactParams {
             friction: 0.0,
             friction_velocity: default_friction_velocity(),
+            max_penetration: default_max_penetration(),
         }
     }
 }
@@ -51,6 +62,7 @@ impl ContactParams {
     pub fn validate(&self, context: &str) -> Result<()> {
         require_non_negative(context, "friction", self.friction)?;
         require_positive(context, "friction_velocity", self.friction_velocity)?;
+        require_positive(context, "max_penetration", self.max_penetration)?;
         Ok(())
     }
 }
@@ -192,6 +204,7 @@ impl ContactPair {
         out.spring_force.fill(0.0);
         out.spring_penetration.fill(0.0);
         let mu = self.params.friction;
+        let max_pen = self.params.max_penetration;
         let v_eps2 = self.params.friction_velocity * self.params.friction_velocity;
 
         let layer = &self.layer;
@@ -217,17 +230,22 @@ impl ContactPair {
             };
             state.seed[i] = closest.triangle;
             let d = closest.distance;
+            // Where the sign may jump (near the rim) it jumps at the current
+            // distance, so a spring farther than max_penetration + motion
+            // cannot come into contact either way.
             let clearance = if d > 0.0 {
-                self.target.clearance(&q, d, closest.triangle)
+                self.target
+                    .clearance(&q, d, closest.triangle)
+                    .max(d - max_pen)
             } else {
-                0.0
+                -d - max_pen
             };
             state.expiry[i] = if clearance > 0.0 {
                 state.acc + clearance
             } else {
                 f64::NEG_INFINITY
             };
-            if d >= 0.0 {
+            if d >= 0.0 || d <= -max_pen {
                 continue;
             }
             engaged += 1;

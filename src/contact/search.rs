@@ -9,7 +9,9 @@
 //!   by more than the sum of these bounds. A spring whose last distance `d > 0`
 //!   exceeds the motion accumulated since then cannot be in contact and is
 //!   skipped. Its clearance also keeps half the margin to the target's
-//!   boundary (`(rim - 2d)/2`), where the sign of an open surface may jump.
+//!   boundary (`(rim - 2d)/2`), where the sign of an open surface may jump;
+//!   since a jump happens at the current distance, a spring farther than
+//!   `max_penetration` may also be skipped for `d - max_penetration`.
 
 use crate::math::Pose;
 
