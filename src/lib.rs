@@ -8,4 +8,6 @@ pub mod error;
 pub mod geometry;
 pub mod math;
 pub mod model;
+pub mod multibody;
 pub mod report;
+pub mod solver;

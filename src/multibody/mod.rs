@@ -1,0 +1,1 @@
+//! Multibody dynamics in reduced coordinates (tree of rigid bodies and joints).

@@ -1,0 +1,1 @@
+//! Time integrators and the quasi-static solver behind one interface.
