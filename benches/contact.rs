@@ -316,7 +316,7 @@ fn diagnose(case: &Case) {
             engaged += 1;
             continue;
         }
-        let cl = target.clearance(&q, c.distance, c.triangle);
+        let cl = target.clearance(&q, c.distance, c.triangle, pair.params().max_penetration);
         if cl <= 0.0 {
             rim_closest += 1;
             rim_d.push(c.distance);
@@ -329,7 +329,7 @@ fn diagnose(case: &Case) {
     rim_d.sort_by(f64::total_cmp);
     let med = rim_d.get(rim_d.len() / 2).copied().unwrap_or(0.0);
     println!(
-        "{}: {} springs: {engaged} engaged, {free} with clearance = d, {rim_limited} with clearance < d (rim margin), {rim_closest} with clearance <= 0 (closest point at the rim: evaluated every time; median distance {:.2} mm)",
+        "{}: {} springs: {engaged} engaged, {free} with clearance = d, {rim_limited} with 0 < clearance < d, {rim_closest} with clearance <= 0 (evaluated every time; median distance {:.2} mm)",
         case.name,
         case.springs,
         med * 1e3

@@ -182,7 +182,8 @@ impl ContactPair {
         // Work in the base frame, where the springs are fixed.
         let rel = base_pose.inverse() * target_pose;
         let to_target = rel.inverse();
-        state.advance(&rel, self.target.max_radius());
+        let r_max = self.target.max_radius();
+        state.advance(&rel, r_max);
         let rb = base_pose.rotation;
         let rb_t = rb.inverse();
         // Velocities in the base frame, about the base origin.
@@ -209,7 +210,7 @@ impl ContactPair {
 
         let layer = &self.layer;
         for i in 0..layer.len() {
-            if mode == SearchMode::Warm && state.acc < state.expiry[i] {
+            if mode == SearchMode::Warm && state.may_skip(i, &rel, r_max) {
                 stats.skipped += 1;
                 continue;
             }
@@ -230,21 +231,12 @@ impl ContactPair {
             };
             state.seed[i] = closest.triangle;
             let d = closest.distance;
-            // Where the sign may jump (near the rim) it jumps at the current
-            // distance, so a spring farther than max_penetration + motion
-            // cannot come into contact either way.
             let clearance = if d > 0.0 {
-                self.target
-                    .clearance(&q, d, closest.triangle)
-                    .max(d - max_pen)
+                self.target.clearance(&q, d, closest.triangle, max_pen)
             } else {
                 -d - max_pen
             };
-            state.expiry[i] = if clearance > 0.0 {
-                state.acc + clearance
-            } else {
-                f64::NEG_INFINITY
-            };
+            state.record(i, &rel, clearance);
             if d >= 0.0 || d <= -max_pen {
                 continue;
             }

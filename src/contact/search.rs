@@ -8,7 +8,8 @@
 //!   `delta = |dt| + 2 sin(theta/2) r_max`, so a signed distance cannot change
 //!   by more than the sum of these bounds. A spring whose last distance `d > 0`
 //!   exceeds the motion accumulated since then cannot be in contact and is
-//!   skipped. Its clearance also keeps half the margin to the target's
+//!   skipped (when the accumulated sum runs out, the direct bound from the
+//!   pose of its last exact evaluation is tried before re-evaluating). Its clearance also keeps half the margin to the target's
 //!   boundary (`(rim - 2d)/2`), where the sign of an open surface may jump;
 //!   since a jump happens at the current distance, a spring farther than
 //!   `max_penetration` may also be skipped for `d - max_penetration`.
@@ -39,6 +40,11 @@ pub struct SearchState {
     pub(crate) seed: Vec<u32>,
     /// Skip spring i while `acc < expiry[i]`.
     pub(crate) expiry: Vec<f64>,
+    /// Relative pose and clearance at spring i's last exact evaluation: when
+    /// the accumulated bound runs out, the direct bound from that pose (which
+    /// does not grow with back-and-forth motion) may still allow the skip.
+    pub(crate) anchor: Vec<Pose>,
+    pub(crate) clearance: Vec<f64>,
     /// Accumulated motion bound since the state was created, m.
     pub(crate) acc: f64,
     last_rel: Option<Pose>,
@@ -47,11 +53,24 @@ pub struct SearchState {
 
 pub(crate) const NO_SEED: u32 = u32::MAX;
 
+/// Largest displacement of any target point within `r_max` of the target
+/// origin between relative poses `a` and `b`: |dt| + 2 sin(theta/2) r_max,
+/// rounded up so it stays conservative in floating point.
+#[inline]
+pub(crate) fn motion_bound(a: &Pose, b: &Pose, r_max: f64) -> f64 {
+    let dt = (b.translation.vector - a.translation.vector).norm();
+    let theta = (b.rotation * a.rotation.inverse()).angle();
+    let delta = dt + 2.0 * (0.5 * theta).sin().abs() * r_max;
+    delta * (1.0 + 1e-12) + 1e-18
+}
+
 impl SearchState {
     pub fn new(num_springs: usize) -> SearchState {
         SearchState {
             seed: vec![NO_SEED; num_springs],
             expiry: vec![f64::NEG_INFINITY; num_springs],
+            anchor: vec![Pose::identity(); num_springs],
+            clearance: vec![0.0; num_springs],
             acc: 0.0,
             last_rel: None,
             stats: SearchStats::default(),
@@ -69,13 +88,42 @@ impl SearchState {
     /// origin.
     pub(crate) fn advance(&mut self, rel: &Pose, r_max: f64) {
         if let Some(prev) = &self.last_rel {
-            let dt = (rel.translation.vector - prev.translation.vector).norm();
-            let dr = rel.rotation * prev.rotation.inverse();
-            let theta = dr.angle();
-            let delta = dt + 2.0 * (0.5 * theta).sin().abs() * r_max;
-            // Round up so the bound stays conservative in floating point.
-            self.acc += delta * (1.0 + 1e-12) + 1e-18;
+            self.acc += motion_bound(prev, rel, r_max);
         }
         self.last_rel = Some(*rel);
+    }
+
+    /// Spring `i` was evaluated exactly at relative pose `rel` with clearance `c`.
+    #[inline]
+    pub(crate) fn record(&mut self, i: usize, rel: &Pose, c: f64) {
+        self.clearance[i] = c;
+        self.anchor[i] = *rel;
+        self.expiry[i] = if c > 0.0 {
+            self.acc + c
+        } else {
+            f64::NEG_INFINITY
+        };
+    }
+
+    /// Whether spring `i` may be skipped at relative pose `rel`: first the
+    /// cheap accumulated bound, then the direct bound from its anchor pose
+    /// (rebasing its expiry when that one still allows the skip).
+    #[inline]
+    pub(crate) fn may_skip(&mut self, i: usize, rel: &Pose, r_max: f64) -> bool {
+        if self.acc < self.expiry[i] {
+            return true;
+        }
+        let c = self.clearance[i];
+        if c <= 0.0 {
+            return false;
+        }
+        let direct = motion_bound(&self.anchor[i], rel, r_max);
+        if direct < c {
+            // Future motion adds to `direct` (triangle inequality).
+            self.expiry[i] = self.acc + (c - direct);
+            true
+        } else {
+            false
+        }
     }
 }

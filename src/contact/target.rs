@@ -24,8 +24,12 @@ use parry3d_f64::query::PointQuery;
 use parry3d_f64::shape::{CompositeShapeRef, Polyline, TriMesh};
 
 use crate::error::{Error, Result};
+use crate::geometry::closest::{closest_on_triangle, TriangleRegion};
 use crate::geometry::Mesh;
 use crate::math::{Pt3, Vec3};
+
+/// Search radius (beyond max_penetration) of the face-plane clearance bound, m.
+const FRONT_SEARCH: f64 = 1e-3;
 
 /// Which feature of the mesh a closest point lies on, canonicalised so that
 /// the same point found from two neighbouring triangles is the same feature.
@@ -202,35 +206,93 @@ impl TargetMesh {
         &self.mesh
     }
 
+    /// Separation certificate of triangle `t` (see the module header), m.
+    pub fn separation(&self, t: u32) -> f64 {
+        self.sep[t as usize]
+    }
+
     pub fn max_radius(&self) -> f64 {
         self.max_radius
     }
 
-    /// How far (in accumulated motion) a point at positive distance `d`,
-    /// whose closest point is on triangle `t`, can move before its distance
-    /// may reach zero or its sign may jump at the open boundary: `d` itself
-    /// and half the margin between `d` and the distance to the boundary.
-    pub fn clearance(&self, q: &Pt3, d: f64, t: u32) -> f64 {
+    /// How far `q` (at positive distance `d`, closest point on triangle `t`)
+    /// can move relative to the target before it may come into contact
+    /// (signed distance in (-max_pen, 0)). The largest of three lower bounds
+    /// on the distance from `q` to that contact set:
+    /// * `d - max_pen`: contact points lie within max_pen of the surface;
+    /// * `min(d, (u_rim - d)/2)`: while the closest point cannot reach the
+    ///   rim the signed distance is continuous and must pass through zero;
+    /// * `min(d, min_F max(front_F, dist(q, F) - max_pen))` over faces F near
+    ///   q: a contact point lies behind the plane of a face within max_pen of
+    ///   it (a pseudo-normal is a positive blend of face normals), so reaching
+    ///   it means crossing that plane (`front_F` is q's height above it) or
+    ///   coming within max_pen of F. This one keeps springs beside the rim of
+    ///   an open surface from being re-evaluated at every call.
+    ///
+    /// Motion is bounded for target points within `max_radius` of the origin;
+    /// for a point farther out the bound is scaled down accordingly.
+    pub fn clearance(&self, q: &Pt3, d: f64, t: u32, max_pen: f64) -> f64 {
+        let pq = PVec::new(q.x, q.y, q.z);
         // rim[t] - d bounds the point's distance to the boundary from below.
         let quick = self.rim[t as usize] - d;
-        if 0.5 * (quick - d) >= d {
-            return d;
-        }
-        let u_rim = match &self.rim_line {
-            Some(line) => line.distance_to_local_point(PVec::new(q.x, q.y, q.z), false),
-            None => f64::INFINITY,
+        let mut c = if 0.5 * (quick - d) >= d {
+            d
+        } else {
+            // Only a boundary closer than 3d shortens this bound below d.
+            let u_rim = match &self.rim_line {
+                Some(line) => CompositeShapeRef(line)
+                    .project_local_point(pq, 3.0 * d, false)
+                    .map(|(_, proj)| (proj.point - pq).length())
+                    .unwrap_or(f64::INFINITY),
+                None => f64::INFINITY,
+            };
+            d.min(0.5 * (u_rim - d))
         };
-        d.min(0.5 * (u_rim - d))
+        c = c.max(d - max_pen);
+        if c < 0.5 * d {
+            // Faces farther than `reach` give at least `lim`.
+            let lim = d.min(FRONT_SEARCH);
+            let reach = lim + max_pen;
+            let mut best = lim;
+            for f in self
+                .bvh
+                .bvh()
+                .leaves(|node| node.aabb().distance_to_local_point(pq, true) <= reach)
+            {
+                let tri = &self.tris[f as usize];
+                let front = (q.coords - tri.a).dot(&tri.n);
+                if front >= best {
+                    continue;
+                }
+                let term = front.max(sq_dist(tri, &q.coords).sqrt() - max_pen);
+                best = best.min(term);
+            }
+            c = c.max(best);
+        }
+        let r = q.coords.norm();
+        if r > self.max_radius {
+            c *= self.max_radius / r;
+        }
+        c
     }
 
     /// Cold query: BVH search for the closest triangle, then the exact
     /// canonical evaluation over that triangle's ring.
     pub fn closest_cold(&self, q: &Pt3) -> Closest {
+        self.closest_within(q, f64::MAX)
+    }
+
+    /// BVH query restricted to triangles within `bound` of `q` (a distance
+    /// already attained, so the search never comes back empty-handed unless
+    /// rounding bites; then it searches everything).
+    fn closest_within(&self, q: &Pt3, bound: f64) -> Closest {
         let p = PVec::new(q.x, q.y, q.z);
-        let t = CompositeShapeRef(&self.bvh)
-            .project_local_point_and_get_location(p, f64::MAX, false)
-            .map(|(id, _, _)| id)
-            .unwrap_or(0);
+        let query = |max: f64| {
+            CompositeShapeRef(&self.bvh)
+                .project_local_point_and_get_location(p, max, false)
+                .map(|(id, _, _)| id)
+        };
+        let t = query(bound).or_else(|| query(f64::MAX)).unwrap_or(0);
         let (best, _) = self.best_in_ring(t, q);
         self.finish(best, q)
     }
@@ -242,10 +304,11 @@ impl TargetMesh {
     #[inline]
     pub fn closest_warm(&self, q: &Pt3, seed: u32) -> (Closest, bool) {
         let mut t = seed;
+        let mut a = f64::MAX;
         for _ in 0..6 {
             let (best, d2) = self.best_in_ring(t, q);
+            a = d2.sqrt();
             if best == t {
-                let a = d2.sqrt();
                 // Margin for rounding in the bound itself.
                 if 2.0 * a * (1.0 + 1e-9) + 1e-15 < self.sep[t as usize] {
                     return (self.finish(t, q), true);
@@ -254,7 +317,8 @@ impl TargetMesh {
             }
             t = best;
         }
-        (self.closest_cold(q), false)
+        // The walk attained distance a: the global answer lies within it.
+        (self.closest_within(q, a * (1.0 + 1e-9) + 1e-15), false)
     }
 
     /// Best triangle (smallest distance; ties to the lower index) among the
@@ -287,10 +351,10 @@ impl TargetMesh {
     fn finish(&self, t: u32, q: &Pt3) -> Closest {
         let tri = &self.tris[t as usize];
         let idx = self.mesh.triangles()[t as usize];
-        let feature = match locate(tri, &q.coords) {
-            Loc::Face => Feature::Face(t),
-            Loc::Vertex(k) => Feature::Vertex(idx[k]),
-            Loc::Edge(k) => {
+        let feature = match closest_on_triangle(&tri.a, &tri.ab, &tri.ac, &tri.n, &q.coords).0 {
+            TriangleRegion::Face => Feature::Face(t),
+            TriangleRegion::Vertex(k) => Feature::Vertex(idx[k]),
+            TriangleRegion::Edge(k) => {
                 let (i, j) = (idx[k], idx[(k + 1) % 3]);
                 Feature::Edge(i.min(j), i.max(j))
             }
@@ -345,86 +409,10 @@ fn signed(r: Vec3, pseudo: Vec3, on_rim: bool) -> (f64, Vec3) {
     }
 }
 
-enum Loc {
-    Face,
-    Edge(usize),
-    Vertex(usize),
-}
-
-/// Voronoi region of `p` on the triangle (Ericson 5.1.5), edge k = corners k, k+1.
-#[inline]
-fn locate(t: &Tri, p: &Vec3) -> Loc {
-    let ap = p - t.a;
-    let d1 = t.ab.dot(&ap);
-    let d2 = t.ac.dot(&ap);
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return Loc::Vertex(0);
-    }
-    let bp = ap - t.ab;
-    let d3 = t.ab.dot(&bp);
-    let d4 = t.ac.dot(&bp);
-    if d3 >= 0.0 && d4 <= d3 {
-        return Loc::Vertex(1);
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return Loc::Edge(0);
-    }
-    let cp = ap - t.ac;
-    let d5 = t.ab.dot(&cp);
-    let d6 = t.ac.dot(&cp);
-    if d6 >= 0.0 && d5 <= d6 {
-        return Loc::Vertex(2);
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return Loc::Edge(2);
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        return Loc::Edge(1);
-    }
-    Loc::Face
-}
-
 /// Squared distance from `p` to the triangle.
 #[inline]
 fn sq_dist(t: &Tri, p: &Vec3) -> f64 {
-    let ap = p - t.a;
-    let d1 = t.ab.dot(&ap);
-    let d2 = t.ac.dot(&ap);
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return ap.norm_squared();
-    }
-    let bp = ap - t.ab;
-    let d3 = t.ab.dot(&bp);
-    let d4 = t.ac.dot(&bp);
-    if d3 >= 0.0 && d4 <= d3 {
-        return bp.norm_squared();
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        let v = d1 / (d1 - d3);
-        return (ap - t.ab * v).norm_squared();
-    }
-    let cp = ap - t.ac;
-    let d5 = t.ab.dot(&cp);
-    let d6 = t.ac.dot(&cp);
-    if d6 >= 0.0 && d5 <= d6 {
-        return cp.norm_squared();
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        let w = d2 / (d2 - d6);
-        return (ap - t.ac * w).norm_squared();
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return (bp - (t.ac - t.ab) * w).norm_squared();
-    }
-    let d = ap.dot(&t.n);
-    d * d
+    (p - closest_on_triangle(&t.a, &t.ab, &t.ac, &t.n, p).1).norm_squared()
 }
 
 fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {

@@ -5,6 +5,7 @@
 //! implant's reference point, +X anterior, +Y superior (proximal), +Z lateral
 //! for a right knee (so the frame is right-handed). Units are metres.
 
+pub mod closest;
 pub mod implant;
 pub mod mesh;
 pub mod obj;

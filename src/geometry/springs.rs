@@ -19,6 +19,7 @@ use std::collections::HashMap;
 use serde::Deserialize;
 
 use crate::error::{require_non_negative, require_positive, Error, Result};
+use crate::geometry::closest::closest_on_triangle;
 use crate::geometry::{Component, Mesh};
 use crate::math::{Pt3, Vec3};
 
@@ -349,7 +350,11 @@ fn cluster(mesh: &Mesh, faces: &[usize], target: f64) -> Vec<Cell> {
             let point = acc
                 .faces
                 .iter()
-                .map(|&f| closest_on_triangle(&mesh.triangle(f as usize), &centre))
+                .map(|&f| {
+                    let [a, b, c] = mesh.triangle(f as usize).map(|v| v.coords);
+                    let n = mesh.face_normals()[f as usize];
+                    Pt3::from(closest_on_triangle(&a, &(b - a), &(c - a), &n, &centre.coords).1)
+                })
                 .min_by(|a, b| {
                     (a - centre)
                         .norm_squared()
@@ -363,43 +368,4 @@ fn cluster(mesh: &Mesh, faces: &[usize], target: f64) -> Vec<Cell> {
             }
         })
         .collect()
-}
-
-/// Closest point on a triangle (Ericson, Real-Time Collision Detection 5.1.5).
-pub fn closest_on_triangle(t: &[Pt3; 3], p: &Pt3) -> Pt3 {
-    let [a, b, c] = *t;
-    let ab = b - a;
-    let ac = c - a;
-    let ap = p - a;
-    let d1 = ab.dot(&ap);
-    let d2 = ac.dot(&ap);
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return a;
-    }
-    let bp = p - b;
-    let d3 = ab.dot(&bp);
-    let d4 = ac.dot(&bp);
-    if d3 >= 0.0 && d4 <= d3 {
-        return b;
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return a + ab * (d1 / (d1 - d3));
-    }
-    let cp = p - c;
-    let d5 = ab.dot(&cp);
-    let d6 = ac.dot(&cp);
-    if d6 >= 0.0 && d5 <= d6 {
-        return c;
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return a + ac * (d2 / (d2 - d6));
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
-    }
-    let denom = 1.0 / (va + vb + vc);
-    a + ab * (vb * denom) + ac * (vc * denom)
 }
