@@ -94,6 +94,7 @@ pub struct TrBdf2 {
     psi: DVector<f64>,
     r: DVector<f64>,
     f_tmp: DVector<f64>,
+    f_jac: DVector<f64>,
     y_tmp: DVector<f64>,
 }
 
@@ -124,6 +125,7 @@ impl TrBdf2 {
             psi: DVector::zeros(dim),
             r: DVector::zeros(dim),
             f_tmp: DVector::zeros(dim),
+            f_jac: DVector::zeros(dim),
             y_tmp: DVector::zeros(dim),
         })
     }
@@ -133,16 +135,20 @@ impl TrBdf2 {
         2
     }
 
-    /// Evaluates `J` at the current state (`k1 = f(t, y)` must be current).
+    /// Evaluates `J` at the current state.
     fn compute_jacobian(&mut self, sys: &mut dyn OdeSystem) -> Result<()> {
         self.stats.jacobian_evals += 1;
         if !sys.jacobian(self.t, &self.y, &mut self.jac)? {
+            // A fresh f(t, y): k1 carried over from the last stage differs
+            // from it by the Newton error over d h, which the small
+            // difference increments would amplify.
+            eval_rhs(sys, &mut self.stats, self.t, &self.y, &mut self.f_jac)?;
             fd_jacobian(
                 sys,
                 &mut self.stats,
                 self.t,
                 &self.y,
-                &self.k1,
+                &self.f_jac,
                 &mut self.jac,
                 &mut self.y_tmp,
                 &mut self.f_tmp,
@@ -231,7 +237,9 @@ impl TrBdf2 {
                 }
                 eta = theta / (1.0 - theta);
             }
-            if eta * norm <= NEWTON_KAPPA || norm == 0.0 {
+            // On the first iteration the rate is not known yet: trust the
+            // previous rate only for an increment within the tolerance.
+            if (eta * norm <= NEWTON_KAPPA && (it > 0 || norm <= 1.0)) || norm == 0.0 {
                 self.eta = eta;
                 let k = if stage == 2 {
                     &mut self.k2
