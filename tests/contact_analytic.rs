@@ -15,15 +15,7 @@ const KP: f64 = 2.6e11; // N/m^3: 4.4e5 N/m over 1.7 mm^2 (MODEL_SPEC table)
 fn plate_layer(l: f64, n: usize, target_area: f64, c_p: Option<f64>) -> SpringLayer {
     let mesh = plate(l, l, n, n).unwrap();
     let regions = RegionMap::single("plate", mesh.num_triangles());
-    let spec = RegionLayerSpec {
-        region: "plate".into(),
-        target_area,
-        stiffness: None,
-        pressure_stiffness: Some(KP),
-        material: None,
-        damping: None,
-        pressure_damping: c_p,
-    };
+    let spec = RegionLayerSpec::foundation("plate", target_area, KP, c_p);
     SpringLayer::build(&Component { mesh, regions }, &[spec], "test").unwrap()
 }
 

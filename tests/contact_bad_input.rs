@@ -15,15 +15,7 @@ fn component() -> Component {
 }
 
 fn spec() -> RegionLayerSpec {
-    RegionLayerSpec {
-        region: "medial".into(),
-        target_area: 1.7e-6,
-        stiffness: Some(4.4e5),
-        pressure_stiffness: None,
-        material: None,
-        damping: Some(200.0),
-        pressure_damping: None,
-    }
+    RegionLayerSpec::per_spring("medial", 1.7e-6, 4.4e5, 200.0)
 }
 
 fn err(s: RegionLayerSpec) -> String {

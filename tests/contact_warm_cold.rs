@@ -14,15 +14,7 @@ use tkr::math::{Pose, Pt3, Velocity};
 fn layer() -> SpringLayer {
     let mesh = plate(0.03, 0.03, 90, 90).unwrap();
     let regions = RegionMap::single("plate", mesh.num_triangles());
-    let spec = RegionLayerSpec {
-        region: "plate".into(),
-        target_area: 1.7e-6,
-        stiffness: Some(4.4e5),
-        pressure_stiffness: None,
-        material: None,
-        damping: Some(200.0),
-        pressure_damping: None,
-    };
+    let spec = RegionLayerSpec::per_spring("plate", 1.7e-6, 4.4e5, 200.0);
     SpringLayer::build(&Component { mesh, regions }, &[spec], "test").unwrap()
 }
 

@@ -77,6 +77,45 @@ pub struct RegionLayerSpec {
     pub pressure_damping: Option<f64>,
 }
 
+impl RegionLayerSpec {
+    /// Springs of a given stiffness (N/m) and damping (N s/m) each.
+    pub fn per_spring(
+        region: &str,
+        target_area: f64,
+        stiffness: f64,
+        damping: f64,
+    ) -> RegionLayerSpec {
+        RegionLayerSpec {
+            region: region.to_string(),
+            target_area,
+            stiffness: Some(stiffness),
+            pressure_stiffness: None,
+            material: None,
+            damping: Some(damping),
+            pressure_damping: None,
+        }
+    }
+
+    /// A foundation of modulus `k_p` (N/m^3) and optional damping per area
+    /// `c_p` (N s/m^3): each spring gets them times its area.
+    pub fn foundation(
+        region: &str,
+        target_area: f64,
+        k_p: f64,
+        c_p: Option<f64>,
+    ) -> RegionLayerSpec {
+        RegionLayerSpec {
+            region: region.to_string(),
+            target_area,
+            stiffness: None,
+            pressure_stiffness: Some(k_p),
+            material: None,
+            damping: None,
+            pressure_damping: c_p,
+        }
+    }
+}
+
 /// The springs of one surface, stored as parallel arrays (component frame).
 #[derive(Clone, Debug, Default)]
 pub struct SpringLayer {
