@@ -184,3 +184,39 @@ fn damping_term_follows_velocity_sweep_and_never_pulls() {
         );
     }
 }
+
+#[test]
+fn regularised_friction_opposes_slip_with_mu_times_normal_force() {
+    let (l, d, mu) = (0.02, 1e-5, 0.07); // mu of Sathasivam and Walker
+    let layer = plate_layer(l, 40, 1.7e-6, None);
+    let params = ContactParams {
+        friction: mu,
+        ..ContactParams::default()
+    };
+    let p = ContactPair::new(layer, Arc::new(TargetMesh::new(punch()).unwrap()), params).unwrap();
+    let v_eps = params.friction_velocity;
+    for v in [0.1 * v_eps, v_eps, 100.0 * v_eps] {
+        // Punch slides anteriorly (+x): friction pulls the insert along +x and
+        // holds the punch back with mu N v / sqrt(v^2 + v_eps^2).
+        let out = press(
+            &p,
+            Pose::translation(0.0, -d, 0.0),
+            Velocity {
+                v: Vec3::new(v, 0.0, 0.0),
+                w: Vec3::zeros(),
+            },
+        );
+        let n = out.force_on_target.y;
+        let expect = -mu * n * v / (v * v + v_eps * v_eps).sqrt();
+        assert!(
+            (out.force_on_target.x - expect).abs() < 1e-9 * n,
+            "v = {v}: {} vs {expect}",
+            out.force_on_target.x
+        );
+        assert!(
+            (n - KP * l * l * d).abs() < 1e-9 * n,
+            "friction must not change the normal force"
+        );
+        assert_eq!(out.force_on_base, -out.force_on_target);
+    }
+}
