@@ -9,11 +9,10 @@ use tkr::solver::{
     Advance, Control, ExplicitRk, OdeSystem, RkMethod, Solver, SolverKind, SolverOptions, TrBdf2,
 };
 
-/// A system from a closure, with an optional analytic Jacobian.
+/// A system from a closure (finite-difference Jacobian).
 struct Sys<F: FnMut(f64, &DVector<f64>, &mut DVector<f64>)> {
     dim: usize,
     f: F,
-    jac: Option<fn(f64, &DVector<f64>, &mut DMatrix<f64>)>,
 }
 
 impl<F: FnMut(f64, &DVector<f64>, &mut DVector<f64>)> OdeSystem for Sys<F> {
@@ -24,19 +23,10 @@ impl<F: FnMut(f64, &DVector<f64>, &mut DVector<f64>)> OdeSystem for Sys<F> {
         (self.f)(t, y, dy);
         Ok(())
     }
-    fn jacobian(&mut self, t: f64, y: &DVector<f64>, jac: &mut DMatrix<f64>) -> Result<bool> {
-        match self.jac {
-            Some(j) => {
-                j(t, y, jac);
-                Ok(true)
-            }
-            None => Ok(false),
-        }
-    }
 }
 
 fn sys<F: FnMut(f64, &DVector<f64>, &mut DVector<f64>)>(dim: usize, f: F) -> Sys<F> {
-    Sys { dim, f, jac: None }
+    Sys { dim, f }
 }
 
 fn build(kind: SolverKind, dim: usize, opt: SolverOptions) -> Box<dyn Solver> {

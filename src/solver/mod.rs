@@ -421,6 +421,7 @@ pub(crate) fn initial_step(
 
 /// Forward-difference Jacobian `J[:, j] = (f(y + d_j e_j) - f0) / d_j` with
 /// `d_j = sqrt(eps) max(|y_j|, 1e-5)`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn fd_jacobian(
     sys: &mut dyn OdeSystem,
     stats: &mut SolverStats,
