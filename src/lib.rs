@@ -11,3 +11,4 @@ pub mod model;
 pub mod multibody;
 pub mod report;
 pub mod solver;
+pub mod testframe;

@@ -1,0 +1,127 @@
+//! The range-of-constraint test frame (ASTM F1223 style, MODEL_SPEC 1): the
+//! eight-body frame of `models/frames/astm_f1223.toml` carrying an implant,
+//! the insert's springs pressing on the femoral component, and the two ways
+//! to advance it: a quasi-static equilibrium per sample (Newton on the free
+//! coordinates with the analytic contact stiffness) and the dynamic
+//! equations `M qdd + bias = tau_applied + J_rel^T W_contact` for the ODE
+//! solvers (explicit reference, stiff implicit with an analytic Jacobian).
+//!
+//! Contact enters through the relative Jacobian `J_rel = J_femur(o) -
+//! J_insert(o)` at the femoral origin `o`: the generalised contact force is
+//! `J_rel^T W` and its derivatives `-J_rel^T K J_rel` (pose) and
+//! `-J_rel^T C J_rel` (velocity), K and C from the contact core.
+
+pub mod run;
+pub mod sim;
+
+pub use sim::{FrameSim, Sample};
+
+use crate::error::{require_positive, Result};
+use crate::math::Vec3;
+use crate::model::implant::Implant;
+use crate::multibody::frame_f1223::{self, COORD_ARM_DEFLECTION, COORD_PLACEMENT};
+use crate::multibody::{BodyId, CoordId, MultibodyBuilder, MultibodyModel};
+
+/// How the frame is set up around an implant.
+#[derive(Clone, Debug)]
+pub struct FrameOptions {
+    /// Flexion angle of the FE block, rad.
+    pub flexion: f64,
+    /// Height of the VV axis above the FE axis, m (MODEL_SPEC 1.2: 0.128).
+    pub vv_axis_height: f64,
+    /// Fixture compliance: the arm-deflection hinge is free with its
+    /// torsional spring (true) or locked (false).
+    pub compliance: bool,
+    /// Torsional stiffness of the arm hinge, N m/rad (None: the frame file's).
+    pub arm_stiffness: Option<f64>,
+}
+
+impl Default for FrameOptions {
+    fn default() -> Self {
+        FrameOptions {
+            flexion: 0.0,
+            vv_axis_height: 0.128,
+            compliance: false,
+            arm_stiffness: None,
+        }
+    }
+}
+
+/// Coordinates of the frame by role.
+#[derive(Clone, Copy, Debug)]
+pub struct Coords {
+    pub si: CoordId,
+    pub ie: CoordId,
+    pub vv: CoordId,
+    pub arm: CoordId,
+    pub fe: CoordId,
+    pub ap: CoordId,
+    pub ml: CoordId,
+    pub insert_si: CoordId,
+    pub placement: [CoordId; 3],
+}
+
+/// The frame compiled around one implant. Immutable.
+pub struct TestFrame {
+    pub mb: MultibodyModel,
+    pub implant: Implant,
+    pub femoral: BodyId,
+    pub insert: BodyId,
+    pub c: Coords,
+    pub options: FrameOptions,
+}
+
+impl TestFrame {
+    /// Build the frame of `models/frames/astm_f1223.toml` with the FE pin and
+    /// the femoral placement on the implant's flexion axis. The frame runs
+    /// without gravity: the axial actuator's load cell is tared, so the
+    /// axial load of a protocol is the compression the implant sees.
+    pub fn new(implant: Implant, options: FrameOptions) -> Result<TestFrame> {
+        require_positive("test frame", "vv_axis_height", options.vv_axis_height)?;
+        if !options.flexion.is_finite() {
+            return Err(crate::error::Error::parameter(
+                "test frame",
+                "flexion",
+                options.flexion,
+                "a finite angle",
+            ));
+        }
+        let mut b = MultibodyBuilder::load(&frame_f1223::default_path())?;
+        b.gravity(Vec3::zeros());
+        let axis = implant.flexion_axis.0.coords;
+        for j in [frame_f1223::JOINT_FE, "femoral_placement"] {
+            if let Some(joint) = b.joint_mut(j) {
+                joint.parent_frame.translation.vector = axis;
+                joint.child_frame.translation.vector = axis;
+            }
+        }
+        frame_f1223::set_vv_axis_height(&mut b, options.vv_axis_height)?;
+        if let Some(k) = options.arm_stiffness {
+            frame_f1223::set_arm_stiffness(&mut b, k)?;
+        }
+        let mb = b.compile()?;
+        let c = Coords {
+            si: mb.find_coord(frame_f1223::COORD_SI)?,
+            ie: mb.find_coord(frame_f1223::COORD_IE)?,
+            vv: mb.find_coord(frame_f1223::COORD_VV)?,
+            arm: mb.find_coord(COORD_ARM_DEFLECTION)?,
+            fe: mb.find_coord(frame_f1223::COORD_FE)?,
+            ap: mb.find_coord(frame_f1223::COORD_AP)?,
+            ml: mb.find_coord(frame_f1223::COORD_ML)?,
+            insert_si: mb.find_coord(frame_f1223::COORD_INSERT_SI)?,
+            placement: [
+                mb.find_coord(COORD_PLACEMENT[0])?,
+                mb.find_coord(COORD_PLACEMENT[1])?,
+                mb.find_coord(COORD_PLACEMENT[2])?,
+            ],
+        };
+        Ok(TestFrame {
+            femoral: mb.find_body(frame_f1223::BODY_FEMORAL)?,
+            insert: mb.find_body(frame_f1223::BODY_INSERT)?,
+            mb,
+            implant,
+            c,
+            options,
+        })
+    }
+}

@@ -1,0 +1,167 @@
+//! Running a test on the frame: seat and settle to the neutral position, then
+//! step through the protocol at a fixed sample interval with the chosen
+//! method (quasi-static equilibrium per sample, or a time integrator), handing
+//! each sample to the caller (CSV writer, recorder, FMU outputs).
+
+use crate::contact::press::press;
+use crate::error::{Error, Result};
+use crate::multibody::{CoordMode, Profile};
+use crate::solver::{Advance, SolverKind, SolverOptions};
+use crate::testframe::sim::{FrameOde, FrameSim, LoadFn, Sample};
+
+/// How a run advances in time.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Method {
+    /// Equilibrium of the free coordinates at each sample (inertia ignored).
+    QuasiStatic { tol: f64 },
+    /// Time integration of the dynamic equations.
+    Dynamic {
+        kind: SolverKind,
+        options: SolverOptions,
+    },
+}
+
+impl Method {
+    pub fn name(&self) -> String {
+        match self {
+            Method::QuasiStatic { .. } => "quasi-static".into(),
+            Method::Dynamic { kind, .. } => kind.name().into(),
+        }
+    }
+}
+
+/// Neutral position of the insert under a settling load (MODEL_SPEC 1.3):
+/// seat the femur (SI) at the frame's flexion, free AP and ML, and find the
+/// equilibrium; returns (AP, ML) of the insert there, m.
+pub fn find_neutral(sim: &mut FrameSim, settle_load: f64, tol: f64) -> Result<(f64, f64)> {
+    let c = sim.frame.c;
+    let implant = &sim.frame.implant;
+    let seat = press(
+        &implant.tibiofemoral,
+        &implant.flexion_axis,
+        sim.frame.options.flexion,
+        settle_load,
+    )?;
+    sim.data.q[c.si.index()] = seat.y;
+    let saved_ap = sim.modes().0[c.ap.index()].clone();
+    let saved_ml = sim.modes().0[c.ml.index()].clone();
+    sim.set_mode(c.ap, CoordMode::Free);
+    sim.set_mode(c.ml, CoordMode::Free);
+    let load = sim.axial.clone();
+    sim.axial = std::sync::Arc::new(move |_| settle_load);
+    let r = sim.equilibrium(0.0, tol);
+    sim.axial = load;
+    sim.set_mode(c.ap, saved_ap);
+    sim.set_mode(c.ml, saved_ml);
+    r?;
+    Ok((sim.data.q[c.ap.index()], sim.data.q[c.ml.index()]))
+}
+
+/// Sample times `0, dt, 2 dt, ...` up to `duration` (the last one exactly).
+pub fn sample_times(duration: f64, dt: f64) -> Result<Vec<f64>> {
+    if !(dt.is_finite() && dt > 0.0 && duration.is_finite() && duration >= 0.0) {
+        return Err(Error::parameter(
+            "run",
+            "sample_interval / duration",
+            format!("{dt} / {duration}"),
+            "a positive sample interval and a non-negative duration",
+        ));
+    }
+    let n = (duration / dt - 1e-9).ceil().max(0.0) as usize;
+    let mut t: Vec<f64> = (0..=n).map(|k| (k as f64 * dt).min(duration)).collect();
+    t.dedup();
+    Ok(t)
+}
+
+/// Outcome of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunOutcome {
+    pub samples: usize,
+    /// Why the run stopped early (dislocation, lift-off), if it did.
+    pub stopped: Option<String>,
+    /// Solver work (steps, rhs evaluations; Newton iterations for quasi-static).
+    pub work: String,
+}
+
+/// Advance `sim` from its current state through `times` with `method`,
+/// calling `out` with every sample. The state at `times[0]` must already be
+/// consistent (e.g. from [`find_neutral`]); it is brought to equilibrium
+/// first. On error, the samples already handed out stay written.
+pub fn run(
+    sim: &mut FrameSim,
+    times: &[f64],
+    method: &Method,
+    out: &mut dyn FnMut(&Sample) -> Result<()>,
+) -> Result<RunOutcome> {
+    let tol_qs = match method {
+        Method::QuasiStatic { tol } => *tol,
+        Method::Dynamic { .. } => 1e-6,
+    };
+    let t0 = times.first().copied().unwrap_or(0.0);
+    sim.equilibrium(t0, tol_qs)?;
+    match method {
+        Method::QuasiStatic { tol } => {
+            let mut iterations = 0;
+            for (k, &t) in times.iter().enumerate() {
+                if k > 0 {
+                    iterations += sim.equilibrium(t, *tol)?;
+                }
+                out(&sim.sample(t, false)?)?;
+            }
+            Ok(RunOutcome {
+                samples: times.len(),
+                stopped: None,
+                work: format!("{iterations} Newton iterations"),
+            })
+        }
+        Method::Dynamic { kind, options } => {
+            let y0 = sim.state();
+            let mut solver = kind.build(y0.len(), options.clone())?;
+            solver.set_state(t0, &y0)?;
+            let mut n = 0;
+            let mut stopped = None;
+            for &t in times {
+                if t > solver.t() {
+                    let mut ode = FrameOde {
+                        sim,
+                        stop_on_liftoff: true,
+                    };
+                    match solver.advance_to(&mut ode, t)? {
+                        Advance::Reached => {}
+                        Advance::Stopped { reason, .. } => stopped = Some(reason),
+                    }
+                }
+                let y = solver.y().clone();
+                let nf = sim.free().len();
+                for (k, &i) in sim.free().to_vec().iter().enumerate() {
+                    sim.data.q[i] = y[k];
+                    sim.data.u[i] = y[nf + k];
+                }
+                out(&sim.sample(solver.t(), true)?)?;
+                n += 1;
+                if stopped.is_some() {
+                    break;
+                }
+            }
+            Ok(RunOutcome {
+                samples: n,
+                stopped,
+                work: format!("{}", solver.stats()),
+            })
+        }
+    }
+}
+
+/// A prescribed coordinate from a value/velocity/acceleration function.
+pub fn prescribed(f: impl Fn(f64) -> (f64, f64, f64) + Send + Sync + 'static) -> CoordMode {
+    let p: Profile = std::sync::Arc::new(move |t| {
+        let (q, u, qdd) = f(t);
+        crate::multibody::Motion { q, u, qdd }
+    });
+    CoordMode::Prescribed(p)
+}
+
+/// Constant axial load.
+pub fn constant_load(w: f64) -> LoadFn {
+    std::sync::Arc::new(move |_| w)
+}

@@ -1,0 +1,380 @@
+//! One running test-frame simulation: coordinate modes, the axial load, the
+//! stages from (t, q, u) to generalised forces, the quasi-static equilibrium
+//! and the ODE system the time integrators advance.
+
+use std::sync::Arc;
+
+use nalgebra::{DMatrix, DVector, Matrix6xX};
+
+use crate::contact::{ContactResult, SearchMode, SearchState};
+use crate::error::{Error, Result};
+use crate::math::{Pt3, Wrench};
+use crate::multibody::{
+    apply_modes, bias_forces, body_jacobian, constrained_dynamics, fwd_position, fwd_velocity,
+    generalised_force_of_wrench, CoordId, CoordMode, CoordModes, MultibodyData,
+};
+use crate::solver::{Control, OdeSystem};
+use crate::testframe::TestFrame;
+
+/// Compressive axial load (N) as a function of time (s).
+pub type LoadFn = Arc<dyn Fn(f64) -> f64 + Send + Sync>;
+
+/// One output sample of the frame (SI units).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    pub t: f64,
+    /// Coordinate values (m or rad), in model order.
+    pub q: Vec<f64>,
+    /// Generalised force on each coordinate from its actuator: the reaction
+    /// of a locked or prescribed coordinate, the applied load of a free or
+    /// load-driven one (N or N m).
+    pub actuator: Vec<f64>,
+    /// Axial compression applied, N.
+    pub axial: f64,
+    /// Contact force on the femur (world frame), N.
+    pub contact_force: [f64; 3],
+    /// Engaged springs and normal force per insert region.
+    pub engaged: Vec<usize>,
+    pub region_force: Vec<f64>,
+}
+
+/// A simulation of one frame; create with [`FrameSim::new`], set modes and
+/// the axial load, then advance it quasi-statically or with a solver.
+pub struct FrameSim<'f> {
+    pub frame: &'f TestFrame,
+    modes: CoordModes,
+    pub axial: LoadFn,
+    pub data: MultibodyData,
+    pub contact: ContactResult,
+    search: SearchState,
+    tau: DVector<f64>,
+    jt: Matrix6xX<f64>,
+    jb: Matrix6xX<f64>,
+    jrel: Matrix6xX<f64>,
+    free: Vec<usize>,
+}
+
+impl<'f> FrameSim<'f> {
+    /// Defaults: FE locked at the frame's flexion, femoral placement and
+    /// insert SI locked at 0, the arm hinge free only with compliance, every
+    /// other coordinate free; no axial load.
+    pub fn new(frame: &'f TestFrame) -> FrameSim<'f> {
+        let n = frame.mb.n_coords();
+        let mut modes = CoordModes((0..n).map(|_| CoordMode::Free).collect());
+        let c = &frame.c;
+        modes.0[c.fe.index()] = CoordMode::Locked(frame.options.flexion);
+        for p in c.placement {
+            modes.0[p.index()] = CoordMode::Locked(0.0);
+        }
+        modes.0[c.insert_si.index()] = CoordMode::Locked(0.0);
+        if !frame.options.compliance {
+            modes.0[c.arm.index()] = CoordMode::Locked(0.0);
+        }
+        let pair = &frame.implant.tibiofemoral;
+        let mut sim = FrameSim {
+            frame,
+            modes,
+            axial: Arc::new(|_| 0.0),
+            data: MultibodyData::new(&frame.mb),
+            contact: pair.new_result(),
+            search: pair.new_state(),
+            tau: DVector::zeros(n),
+            jt: Matrix6xX::zeros(n),
+            jb: Matrix6xX::zeros(n),
+            jrel: Matrix6xX::zeros(n),
+            free: Vec::new(),
+        };
+        sim.data.q[c.fe.index()] = frame.options.flexion;
+        sim.refresh_free();
+        sim
+    }
+
+    pub fn modes(&self) -> &CoordModes {
+        &self.modes
+    }
+
+    pub fn set_modes(&mut self, modes: CoordModes) {
+        self.modes = modes;
+        self.refresh_free();
+    }
+
+    pub fn set_mode(&mut self, c: CoordId, mode: CoordMode) {
+        self.modes.0[c.index()] = mode;
+        self.refresh_free();
+    }
+
+    fn refresh_free(&mut self) {
+        self.free = (0..self.modes.len())
+            .filter(|&i| !self.modes.0[i].is_constrained())
+            .collect();
+    }
+
+    /// Indices of the free (and load-driven) coordinates: the state.
+    pub fn free(&self) -> &[usize] {
+        &self.free
+    }
+
+    /// Stages at time `t` with the current `data.q`, `data.u` of the free
+    /// coordinates: modes applied, kinematics, contact, generalised forces.
+    pub fn forces(&mut self, t: f64) -> Result<()> {
+        let m = &self.frame.mb;
+        self.data.time = t;
+        apply_modes(m, &self.modes, &mut self.data);
+        fwd_position(m, &mut self.data);
+        fwd_velocity(m, &mut self.data);
+        let (fb, ib) = (self.frame.femoral.index(), self.frame.insert.index());
+        let pair = &self.frame.implant.tibiofemoral;
+        pair.evaluate(
+            &mut self.search,
+            &mut self.contact,
+            &self.data.body_pose[fb],
+            &self.data.body_vel[fb],
+            &self.data.body_pose[ib],
+            &self.data.body_vel[ib],
+            SearchMode::Warm,
+        )?;
+        self.tau.fill(0.0);
+        let w = (self.axial)(t);
+        if !w.is_finite() {
+            return Err(Error::numerical(
+                "test frame",
+                format!("axial load is not finite at t = {t} s"),
+            ));
+        }
+        self.tau[self.frame.c.si.index()] -= w;
+        for (i, mode) in self.modes.0.iter().enumerate() {
+            if let CoordMode::LoadDriven(f) = mode {
+                self.tau[i] += f;
+            }
+        }
+        let ot = Pt3::from(self.data.body_pose[fb].translation.vector);
+        let ob = Pt3::from(self.data.body_pose[ib].translation.vector);
+        let wt = Wrench {
+            force: self.contact.force_on_target,
+            moment: self.contact.moment_on_target,
+        };
+        let wb = Wrench {
+            force: self.contact.force_on_base,
+            moment: self.contact.moment_on_base,
+        };
+        generalised_force_of_wrench(m, &self.data, self.frame.femoral, &ot, &wt, &mut self.tau);
+        generalised_force_of_wrench(m, &self.data, self.frame.insert, &ob, &wb, &mut self.tau);
+        Ok(())
+    }
+
+    /// `J_rel^T X J_rel` for the contact matrix X (stiffness or damping),
+    /// all coordinates (n x n). Needs [`FrameSim::forces`] first.
+    fn contact_matrix(&mut self, stiffness: bool) -> DMatrix<f64> {
+        let m = &self.frame.mb;
+        let fb = self.frame.femoral.index();
+        let ot = Pt3::from(self.data.body_pose[fb].translation.vector);
+        body_jacobian(m, &self.data, self.frame.femoral, &ot, &mut self.jt);
+        body_jacobian(m, &self.data, self.frame.insert, &ot, &mut self.jb);
+        self.jrel.copy_from(&self.jt);
+        self.jrel -= &self.jb;
+        let x = if stiffness {
+            &self.contact.stiffness
+        } else {
+            &self.contact.damping
+        };
+        self.jrel.transpose() * (x * &self.jrel)
+    }
+
+    /// Quasi-static equilibrium at time `t`: Newton iterations on the free
+    /// coordinates (velocities zero) until the generalised force residual
+    /// `tau - bias` is below `tol` (N, N m). Returns the iterations used.
+    pub fn equilibrium(&mut self, t: f64, tol: f64) -> Result<usize> {
+        for &i in &self.free {
+            self.data.u[i] = 0.0;
+        }
+        let nf = self.free.len();
+        for it in 0..400 {
+            self.forces(t)?;
+            bias_forces(&self.frame.mb, &mut self.data);
+            let r = DVector::from_iterator(
+                nf,
+                self.free.iter().map(|&i| self.tau[i] - self.data.bias[i]),
+            );
+            if r.amax() <= tol {
+                return Ok(it);
+            }
+            let k = self.contact_matrix(true);
+            let mut a = DMatrix::from_fn(nf, nf, |i, j| k[(self.free[i], self.free[j])]);
+            let mut scale: f64 = 0.0;
+            for (i, &c) in self.free.iter().enumerate() {
+                a[(i, i)] += self.frame.mb.coord_spec(CoordId(c as u32)).stiffness;
+                scale = scale.max(a[(i, i)].abs());
+            }
+            // A coordinate nothing holds yet (e.g. SI before contact) gets a
+            // small regularisation; the step limit below then walks it in.
+            for i in 0..nf {
+                a[(i, i)] += 1e-9 * scale.max(1.0);
+            }
+            let mut dq = a.lu().solve(&r).ok_or_else(|| {
+                Error::numerical("quasi-static", format!("singular stiffness at t = {t} s: a free coordinate is not held by contact or a spring"))
+            })?;
+            let mut f: f64 = 1.0;
+            for (i, &c) in self.free.iter().enumerate() {
+                let lim = if self.frame.mb.coord_is_rotational(CoordId(c as u32)) {
+                    5e-3
+                } else {
+                    2e-4
+                };
+                f = f.min(lim / dq[i].abs().max(1e-300));
+            }
+            dq *= f.min(1.0);
+            for (i, &c) in self.free.iter().enumerate() {
+                self.data.q[c] += dq[i];
+            }
+        }
+        Err(Error::numerical(
+            "quasi-static",
+            format!("no equilibrium at t = {t} s after 400 Newton iterations (engaged springs: {}); the implant may have dislocated", self.contact.engaged),
+        ))
+    }
+
+    /// Accelerations and reactions at time `t` for the current state.
+    pub fn dynamics(&mut self, t: f64) -> Result<()> {
+        self.forces(t)?;
+        let tau = self.tau.clone();
+        constrained_dynamics(&self.frame.mb, &self.modes, &mut self.data, &tau)?;
+        Ok(())
+    }
+
+    /// Record the current state: [`FrameSim::forces`] and bias at `t`; the
+    /// actuator of a constrained coordinate is `bias - tau` (its reaction
+    /// without inertia: quasi-static) or the reaction of the last
+    /// [`FrameSim::dynamics`] call when `dynamic`.
+    pub fn sample(&mut self, t: f64, dynamic: bool) -> Result<Sample> {
+        if dynamic {
+            self.dynamics(t)?;
+        } else {
+            self.forces(t)?;
+            bias_forces(&self.frame.mb, &mut self.data);
+        }
+        let n = self.modes.len();
+        let actuator = (0..n)
+            .map(|i| {
+                if self.modes.0[i].is_constrained() {
+                    if dynamic {
+                        self.data.reaction[i]
+                    } else {
+                        self.data.bias[i] - self.tau[i]
+                    }
+                } else if i == self.frame.c.si.index() {
+                    -(self.axial)(t)
+                } else if let CoordMode::LoadDriven(f) = self.modes.0[i] {
+                    f
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let f = self.contact.force_on_target;
+        Ok(Sample {
+            t,
+            q: self.data.q.iter().copied().collect(),
+            actuator,
+            axial: (self.axial)(t),
+            contact_force: [f.x, f.y, f.z],
+            engaged: self.contact.regions.iter().map(|r| r.engaged).collect(),
+            region_force: self
+                .contact
+                .regions
+                .iter()
+                .map(|r| r.normal_force)
+                .collect(),
+        })
+    }
+
+    /// The free state `[q_F; u_F]`.
+    pub fn state(&self) -> DVector<f64> {
+        let nf = self.free.len();
+        DVector::from_fn(2 * nf, |k, _| {
+            if k < nf {
+                self.data.q[self.free[k]]
+            } else {
+                self.data.u[self.free[k - nf]]
+            }
+        })
+    }
+
+    fn set_state(&mut self, y: &DVector<f64>) {
+        let nf = self.free.len();
+        for (k, &i) in self.free.iter().enumerate() {
+            self.data.q[i] = y[k];
+            self.data.u[i] = y[nf + k];
+        }
+    }
+}
+
+/// The dynamic equations of the free coordinates as a first-order system
+/// for the solvers, with the analytic Jacobian
+/// `[[0, I], [M^-1 (-J^T K J - K_joint), M^-1 (-J^T C J - D_joint)]]`
+/// (free block; inertia derivatives neglected, which only slows Newton).
+pub struct FrameOde<'s, 'f> {
+    pub sim: &'s mut FrameSim<'f>,
+    /// Stop when no spring is engaged while an axial load is applied.
+    pub stop_on_liftoff: bool,
+}
+
+impl OdeSystem for FrameOde<'_, '_> {
+    fn dim(&self) -> usize {
+        2 * self.sim.free.len()
+    }
+
+    fn rhs(&mut self, t: f64, y: &DVector<f64>, dy: &mut DVector<f64>) -> Result<()> {
+        self.sim.set_state(y);
+        self.sim.dynamics(t)?;
+        let nf = self.sim.free.len();
+        for (k, &i) in self.sim.free.iter().enumerate() {
+            dy[k] = self.sim.data.u[i];
+            dy[nf + k] = self.sim.data.qdd[i];
+        }
+        Ok(())
+    }
+
+    fn jacobian(&mut self, t: f64, y: &DVector<f64>, jac: &mut DMatrix<f64>) -> Result<bool> {
+        self.sim.set_state(y);
+        self.sim.dynamics(t)?;
+        let nf = self.sim.free.len();
+        let k = self.sim.contact_matrix(true);
+        let c = self.sim.contact_matrix(false);
+        let free = self.sim.free.clone();
+        let model = &self.sim.frame.mb;
+        let mff = DMatrix::from_fn(nf, nf, |i, j| self.sim.data.mass[(free[i], free[j])]);
+        let mut dq = DMatrix::from_fn(nf, nf, |i, j| -k[(free[i], free[j])]);
+        let mut du = DMatrix::from_fn(nf, nf, |i, j| -c[(free[i], free[j])]);
+        for (i, &ci) in free.iter().enumerate() {
+            let spec = model.coord_spec(CoordId(ci as u32));
+            dq[(i, i)] -= spec.stiffness;
+            du[(i, i)] -= spec.damping;
+        }
+        let chol = mff.cholesky().ok_or_else(|| {
+            Error::numerical(
+                "test frame",
+                "mass matrix of the free coordinates is not positive definite",
+            )
+        })?;
+        let a = chol.solve(&dq);
+        let b = chol.solve(&du);
+        jac.fill(0.0);
+        for i in 0..nf {
+            jac[(i, nf + i)] = 1.0;
+            for j in 0..nf {
+                jac[(nf + i, j)] = a[(i, j)];
+                jac[(nf + i, nf + j)] = b[(i, j)];
+            }
+        }
+        Ok(true)
+    }
+
+    fn accepted_step(&mut self, t: f64, _y: &DVector<f64>) -> Result<Control> {
+        if self.stop_on_liftoff && self.sim.contact.engaged == 0 && (self.sim.axial)(t) > 0.0 {
+            return Ok(Control::Stop {
+                reason: format!("no spring engaged at t = {t:.4} s under {:.1} N axial load: the femur lifted off or the implant dislocated", (self.sim.axial)(t)),
+            });
+        }
+        Ok(Control::Continue)
+    }
+}
