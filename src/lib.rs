@@ -9,6 +9,7 @@ pub mod geometry;
 pub mod math;
 pub mod model;
 pub mod multibody;
+pub mod protocol;
 pub mod report;
 pub mod solver;
 pub mod testframe;

@@ -1,0 +1,3 @@
+//! Test protocols: what is driven, how, and for how long.
+
+pub mod profile;
