@@ -9,6 +9,8 @@ pub mod geometry;
 pub mod math;
 pub mod model;
 pub mod multibody;
+pub mod output;
+pub mod plot;
 pub mod protocol;
 pub mod report;
 pub mod solver;
