@@ -97,3 +97,93 @@ fn bad_input_exits_non_zero_with_a_clear_error() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("load"));
 }
+
+#[test]
+fn run_ap_drawer_and_ie_rotation_write_csv_and_plots() {
+    let out = tmp("run-ap");
+    let o = tkr(&[
+        "run",
+        "ap-drawer",
+        "--cycles",
+        "0.5",
+        "--dt",
+        "0.25",
+        "--anterior",
+        "3",
+        "--posterior",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = tkr::output::Recording::read_csv(&out.join("ap-drawer.csv")).unwrap();
+    let ap = rec.column("ap").unwrap();
+    let force = rec.column("ap_force").unwrap();
+    // Half a cycle: out to the anterior limit and back. Pushing the insert
+    // anteriorly up the dish takes a positive (anterior) actuator force.
+    let peak = ap.iter().cloned().fold(f64::MIN, f64::max);
+    assert!(
+        (peak - 0.003).abs() < 1e-9,
+        "anterior limit reached: {peak}"
+    );
+    let k = ap.iter().position(|&x| x == peak).unwrap();
+    assert!(
+        force[k] > 5.0,
+        "AP force at the anterior limit {}",
+        force[k]
+    );
+    for f in [
+        "ap-drawer_force.svg",
+        "ap-drawer_secondary.svg",
+        "ap-drawer_springs.svg",
+    ] {
+        assert!(
+            std::fs::read_to_string(out.join(f))
+                .unwrap()
+                .starts_with("<svg"),
+            "{f}"
+        );
+    }
+    let out = tmp("run-ie");
+    let o = tkr(&[
+        "run",
+        "ie-rotation",
+        "--cycles",
+        "0.5",
+        "--dt",
+        "0.25",
+        "--amplitude",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = tkr::output::Recording::read_csv(&out.join("ie-rotation.csv")).unwrap();
+    let ie = rec.column("ie").unwrap();
+    assert!((ie.iter().cloned().fold(f64::MIN, f64::max) - 10f64.to_radians()).abs() < 1e-9);
+}
+
+#[test]
+fn run_rejects_unknown_secondary_dof_and_solver() {
+    let o = tkr(&[
+        "run",
+        "ap-drawer",
+        "--free",
+        "vv,xx",
+        "--out",
+        tmp("bad-free").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("xx") && e.contains("ml, vv, ie"), "{e}");
+    let o = tkr(&[
+        "run",
+        "ap-drawer",
+        "--solver",
+        "rk99",
+        "--out",
+        tmp("bad-solver").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("rk99"));
+}

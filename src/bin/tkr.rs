@@ -38,10 +38,80 @@ enum Command {
         #[arg(long, default_value = "results/contact")]
         out: PathBuf,
     },
+    /// Run a test on the range-of-constraint frame (ASTM F1223 style).
+    Run {
+        #[command(subcommand)]
+        test: RunTest,
+    },
     /// Implant models: list them or export their meshes.
     Implant {
         #[command(subcommand)]
         action: ImplantAction,
+    },
+}
+
+/// Options shared by the frame tests.
+#[derive(clap::Args, Clone)]
+struct FrameArgs {
+    /// Implant model name (see `tkr implant list`) or path to a .toml file.
+    #[arg(long, default_value = "ps_medium")]
+    implant: String,
+    /// Flexion angle of the femoral component, degrees.
+    #[arg(long, default_value_t = 0.0)]
+    flexion: f64,
+    /// Constant axial compression, newtons.
+    #[arg(long, default_value_t = 300.0)]
+    load: f64,
+    /// Cycle frequency, Hz.
+    #[arg(long, default_value_t = 0.125)]
+    freq: f64,
+    /// Number of full cycles.
+    #[arg(long, default_value_t = 3.0)]
+    cycles: f64,
+    /// quasi-static, trbdf2 (implicit), dopri5 or merson (explicit).
+    #[arg(long, default_value = "quasi-static")]
+    solver: String,
+    /// Secondary DOFs to free (comma-separated: ml, vv, ie for the drawer,
+    /// ml, vv, ap for IE rotation); the others are locked at neutral.
+    #[arg(long, default_value = "vv")]
+    free: String,
+    /// Fixture compliance (arm-deflection hinge with its torsional spring).
+    #[arg(long)]
+    compliance: bool,
+    /// Height of the VV axis above the FE axis, m.
+    #[arg(long, default_value_t = 0.128)]
+    vv_axis_height: f64,
+    /// Output sample interval, s.
+    #[arg(long, default_value_t = 0.04)]
+    dt: f64,
+}
+
+#[derive(Subcommand)]
+enum RunTest {
+    /// AP drawer: insert displaced from neutral to its anterior and posterior limits.
+    ApDrawer {
+        #[command(flatten)]
+        frame: FrameArgs,
+        /// Anterior limit, mm.
+        #[arg(long, default_value_t = 5.0)]
+        anterior: f64,
+        /// Posterior limit, mm.
+        #[arg(long, default_value_t = 5.0)]
+        posterior: f64,
+        /// Output folder.
+        #[arg(long, default_value = "results/ap-drawer")]
+        out: PathBuf,
+    },
+    /// IE rotation: femoral component rotated +-amplitude about neutral.
+    IeRotation {
+        #[command(flatten)]
+        frame: FrameArgs,
+        /// Amplitude, degrees.
+        #[arg(long, default_value_t = 20.0)]
+        amplitude: f64,
+        /// Output folder.
+        #[arg(long, default_value = "results/ie-rotation")]
+        out: PathBuf,
     },
 }
 
@@ -78,6 +148,7 @@ fn run(cli: Cli) -> Result<()> {
             free_vv,
             out,
         } => contact(&implant, flexion, load, free_vv, &out),
+        Command::Run { test } => run_test(test),
         Command::Implant {
             action: ImplantAction::List,
         } => {
@@ -185,5 +256,216 @@ fn export(name: &str, out: &std::path::Path) -> Result<()> {
             comp.regions.names()
         );
     }
+    Ok(())
+}
+
+fn run_test(test: RunTest) -> Result<()> {
+    use tkr::testframe::protocols::{channels, run_test, Secondary, TestSpec};
+    use tkr::testframe::run::Method;
+    use tkr::testframe::{FrameOptions, TestFrame};
+    let (args, mut spec, out, third, name) = match test {
+        RunTest::ApDrawer {
+            frame,
+            anterior,
+            posterior,
+            out,
+        } => (
+            frame.clone(),
+            TestSpec::ap_drawer(anterior * 1e-3, posterior * 1e-3, frame.load),
+            out,
+            "ie",
+            "ap-drawer",
+        ),
+        RunTest::IeRotation {
+            frame,
+            amplitude,
+            out,
+        } => (
+            frame.clone(),
+            TestSpec::ie_rotation(amplitude.to_radians(), frame.load),
+            out,
+            "ap",
+            "ie-rotation",
+        ),
+    };
+    let mut free = Secondary {
+        ml: false,
+        vv: false,
+        third: false,
+    };
+    for dof in args
+        .free
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+    {
+        match dof {
+            "ml" => free.ml = true,
+            "vv" => free.vv = true,
+            d if d == third => free.third = true,
+            other => {
+                return Err(tkr::error::Error::parameter(
+                    "--free",
+                    "dof",
+                    other,
+                    format!("a comma-separated list of ml, vv, {third}"),
+                ))
+            }
+        }
+    }
+    spec.secondary = free;
+    spec.freq = args.freq;
+    spec.cycles = args.cycles;
+    spec.sample_interval = args.dt;
+    let method = if args.solver == "quasi-static" {
+        Method::QuasiStatic { tol: 1e-6 }
+    } else {
+        Method::Dynamic {
+            kind: tkr::solver::SolverKind::from_name(&args.solver)?,
+            options: tkr::solver::SolverOptions::with_tolerances(1e-4, 1e-7),
+        }
+    };
+    let implant = load(&args.implant)?;
+    let frame = TestFrame::new(
+        implant,
+        FrameOptions {
+            flexion: args.flexion.to_radians(),
+            vv_axis_height: args.vv_axis_height,
+            compliance: args.compliance,
+            arm_stiffness: None,
+        },
+    )?;
+    let defs = channels(&frame);
+    let mut set = tkr::output::ChannelSet::new();
+    for (n, u, d) in &defs {
+        set.add(n, u, d)?;
+    }
+    std::fs::create_dir_all(&out).map_err(|e| tkr::error::Error::io(&out, e))?;
+    let csv_path = out.join(format!("{name}.csv"));
+    let mut sink = tkr::output::CsvSink::create(&csv_path, &set)?;
+    let mut rows: Vec<Vec<f64>> = Vec::new();
+    let total = (spec.duration() / spec.sample_interval).ceil() as usize + 1;
+    eprintln!(
+        "{name}: {} on {}, {} samples with {} ...",
+        frame.implant.name,
+        method.name(),
+        total,
+        args.solver
+    );
+    let started = std::time::Instant::now();
+    let result = run_test(&frame, &spec, &method, &mut |row| {
+        sink.write_row(row)?;
+        rows.push(row.to_vec());
+        if rows.len() % (total / 10).max(1) == 0 {
+            eprintln!("  {:>3}% (t = {:.2} s)", 100 * rows.len() / total, row[0]);
+        }
+        Ok(())
+    });
+    let csv_path = sink.finish()?;
+    let (outcome, _) = result?;
+    println!(
+        "{name}: {} samples in {:.2?} ({})",
+        outcome.samples,
+        started.elapsed(),
+        outcome.work
+    );
+    if let Some(reason) = &outcome.stopped {
+        println!("stopped early: {reason}");
+    }
+    let col = |n: &str| -> Vec<f64> {
+        let i = defs.iter().position(|d| d.0 == n).unwrap();
+        rows.iter().map(|r| r[i]).collect()
+    };
+    let (x, y, xl, yl, scale_x) = if name == "ap-drawer" {
+        (
+            "ap",
+            "ap_force",
+            "AP displacement [mm]",
+            "AP force [N]",
+            1e3,
+        )
+    } else {
+        (
+            "ie",
+            "ie_torque",
+            "IE rotation [deg]",
+            "IE torque [N m]",
+            180.0 / std::f64::consts::PI,
+        )
+    };
+    let xs: Vec<f64> = col(x).iter().map(|v| v * scale_x).collect();
+    let ys = col(y);
+    let t = col("time");
+    let plot = tkr::plot::line_plot_svg(
+        &format!(
+            "{}: {name}, {} N, {} deg flexion ({})",
+            frame.implant.name,
+            args.load,
+            args.flexion,
+            method.name()
+        ),
+        xl,
+        yl,
+        &[tkr::plot::Series {
+            name: y,
+            x: &xs,
+            y: &ys,
+        }],
+    )?;
+    let p1 = report::write_text(&out, &format!("{name}_force.svg"), &plot)?;
+    let mm = |v: Vec<f64>| v.iter().map(|x| x * 1e3).collect::<Vec<f64>>();
+    let deg = |v: Vec<f64>| v.iter().map(|x| x.to_degrees()).collect::<Vec<f64>>();
+    let (si, ml, vv, ap) = (mm(col("si")), mm(col("ml")), deg(col("vv")), mm(col("ap")));
+    let secondary = tkr::plot::line_plot_svg(
+        "secondary motions",
+        "time [s]",
+        "mm / deg",
+        &[
+            tkr::plot::Series {
+                name: "SI [mm]",
+                x: &t,
+                y: &si,
+            },
+            tkr::plot::Series {
+                name: "ML [mm]",
+                x: &t,
+                y: &ml,
+            },
+            tkr::plot::Series {
+                name: "VV [deg]",
+                x: &t,
+                y: &vv,
+            },
+            tkr::plot::Series {
+                name: "AP [mm]",
+                x: &t,
+                y: &ap,
+            },
+        ],
+    )?;
+    let p2 = report::write_text(&out, &format!("{name}_secondary.svg"), &secondary)?;
+    let regions: Vec<String> = frame.implant.tibiofemoral.layer().region_names.clone();
+    let counts: Vec<Vec<f64>> = regions
+        .iter()
+        .map(|r| col(&format!("engaged_springs_{r}")))
+        .collect();
+    let series: Vec<tkr::plot::Series> = regions
+        .iter()
+        .zip(&counts)
+        .map(|(r, c)| tkr::plot::Series {
+            name: r,
+            x: &t,
+            y: c,
+        })
+        .collect();
+    let springs = tkr::plot::line_plot_svg("engaged springs", "time [s]", "springs", &series)?;
+    let p3 = report::write_text(&out, &format!("{name}_springs.svg"), &springs)?;
+    println!(
+        "wrote {}, {}, {}, {}",
+        csv_path.display(),
+        p1.display(),
+        p2.display(),
+        p3.display()
+    );
     Ok(())
 }

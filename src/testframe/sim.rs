@@ -8,7 +8,7 @@ use nalgebra::{DMatrix, DVector, Matrix6xX};
 
 use crate::contact::{ContactResult, SearchMode, SearchState};
 use crate::error::{Error, Result};
-use crate::math::{Pt3, Wrench};
+use crate::math::{Pt3, Velocity, Wrench};
 use crate::multibody::{
     apply_modes, bias_forces, body_jacobian, constrained_dynamics, fwd_position, fwd_velocity,
     generalised_force_of_wrench, CoordId, CoordMode, CoordModes, MultibodyData,
@@ -117,6 +117,13 @@ impl<'f> FrameSim<'f> {
     /// Stages at time `t` with the current `data.q`, `data.u` of the free
     /// coordinates: modes applied, kinematics, contact, generalised forces.
     pub fn forces(&mut self, t: f64) -> Result<()> {
+        self.forces_with(t, false)
+    }
+
+    /// [`FrameSim::forces`]; with `elastic_contact` the contact sees the
+    /// bodies at rest (quasi-static: no spring damping, whose force would
+    /// jump at first touch while the insert is driven).
+    fn forces_with(&mut self, t: f64, elastic_contact: bool) -> Result<()> {
         let m = &self.frame.mb;
         self.data.time = t;
         apply_modes(m, &self.modes, &mut self.data);
@@ -124,13 +131,18 @@ impl<'f> FrameSim<'f> {
         fwd_velocity(m, &mut self.data);
         let (fb, ib) = (self.frame.femoral.index(), self.frame.insert.index());
         let pair = &self.frame.implant.tibiofemoral;
+        let (vf, vi) = if elastic_contact {
+            (Velocity::ZERO, Velocity::ZERO)
+        } else {
+            (self.data.body_vel[fb], self.data.body_vel[ib])
+        };
         pair.evaluate(
             &mut self.search,
             &mut self.contact,
             &self.data.body_pose[fb],
-            &self.data.body_vel[fb],
+            &vf,
             &self.data.body_pose[ib],
-            &self.data.body_vel[ib],
+            &vi,
             SearchMode::Warm,
         )?;
         self.tau.fill(0.0);
@@ -188,8 +200,14 @@ impl<'f> FrameSim<'f> {
             self.data.u[i] = 0.0;
         }
         let nf = self.free.len();
+        // Newton with backtracking: the contact law has kinks where springs
+        // engage, so a full step may overshoot; halve it while the residual
+        // norm grows.
+        let mut prev = f64::INFINITY;
+        let mut last = DVector::zeros(nf);
+        let mut halvings = 0;
         for it in 0..400 {
-            self.forces(t)?;
+            self.forces_with(t, true)?;
             bias_forces(&self.frame.mb, &mut self.data);
             let r = DVector::from_iterator(
                 nf,
@@ -198,6 +216,17 @@ impl<'f> FrameSim<'f> {
             if r.amax() <= tol {
                 return Ok(it);
             }
+            let norm = r.norm();
+            if norm > prev && halvings < 30 {
+                last *= 0.5;
+                for (i, &c) in self.free.iter().enumerate() {
+                    self.data.q[c] -= last[i];
+                }
+                halvings += 1;
+                continue;
+            }
+            halvings = 0;
+            prev = norm;
             let k = self.contact_matrix(true);
             let mut a = DMatrix::from_fn(nf, nf, |i, j| k[(self.free[i], self.free[j])]);
             let mut scale: f64 = 0.0;
@@ -226,6 +255,7 @@ impl<'f> FrameSim<'f> {
             for (i, &c) in self.free.iter().enumerate() {
                 self.data.q[c] += dq[i];
             }
+            last = dq;
         }
         Err(Error::numerical(
             "quasi-static",
@@ -249,7 +279,7 @@ impl<'f> FrameSim<'f> {
         if dynamic {
             self.dynamics(t)?;
         } else {
-            self.forces(t)?;
+            self.forces_with(t, true)?;
             bias_forces(&self.frame.mb, &mut self.data);
         }
         let n = self.modes.len();

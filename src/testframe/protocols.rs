@@ -1,0 +1,286 @@
+//! The frame's test protocols (MODEL_SPEC 1.3-1.4): AP drawer (insert AP
+//! displacement-controlled from neutral between its limits) and IE rotation
+//! (femoral IE angle-controlled, insert locked at neutral), each with its
+//! secondary degrees of freedom locked or free, an axial load profile and a
+//! fixed sample interval; and the channels every frame run records.
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::multibody::CoordMode;
+use crate::protocol::profile::Profile;
+use crate::testframe::run::{find_neutral, prescribed, run, sample_times, Method, RunOutcome};
+use crate::testframe::{FrameSim, Sample, TestFrame};
+
+/// Which test.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Test {
+    /// Insert AP displacement: `anterior` and `posterior` limits (m, both
+    /// positive), cycled from neutral.
+    ApDrawer { anterior: f64, posterior: f64 },
+    /// Femoral IE rotation: +-`amplitude` (rad) about neutral.
+    IeRotation { amplitude: f64 },
+}
+
+/// Secondary degrees of freedom: free (true) or locked at neutral (false).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Secondary {
+    pub ml: bool,
+    pub vv: bool,
+    /// AP drawer: femoral IE; IE rotation: insert AP.
+    pub third: bool,
+}
+
+/// A complete test: what is driven, how, under what load.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TestSpec {
+    pub test: Test,
+    /// Cycle frequency, Hz (MODEL_SPEC 1.3: 0.125).
+    pub freq: f64,
+    /// Full cycles (multiple of 0.5).
+    pub cycles: f64,
+    /// Axial compression, N, as a function of time.
+    pub axial: Profile,
+    /// Load for the neutral position, N (MODEL_SPEC 1.3: 50).
+    pub settle_load: f64,
+    pub secondary: Secondary,
+    /// Output sample interval, s.
+    pub sample_interval: f64,
+}
+
+impl TestSpec {
+    /// MODEL_SPEC 1.3 validation AP drawer: VV and SI free, ML and IE locked.
+    pub fn ap_drawer(anterior: f64, posterior: f64, axial: f64) -> TestSpec {
+        TestSpec {
+            test: Test::ApDrawer {
+                anterior,
+                posterior,
+            },
+            freq: 0.125,
+            cycles: 3.0,
+            axial: Profile::Constant(axial),
+            settle_load: 50.0,
+            secondary: Secondary {
+                ml: false,
+                vv: true,
+                third: false,
+            },
+            sample_interval: 0.04,
+        }
+    }
+
+    /// MODEL_SPEC 1.3 IE rotation: insert locked at neutral, VV and SI free.
+    pub fn ie_rotation(amplitude: f64, axial: f64) -> TestSpec {
+        TestSpec {
+            test: Test::IeRotation { amplitude },
+            secondary: Secondary {
+                ml: false,
+                vv: true,
+                third: false,
+            },
+            ..TestSpec::ap_drawer(0.0, 0.0, axial)
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let ctx = "test protocol";
+        match self.test {
+            Test::ApDrawer {
+                anterior,
+                posterior,
+            } => {
+                for (n, v) in [("anterior", anterior), ("posterior", posterior)] {
+                    if !(v.is_finite() && v > 0.0) {
+                        return Err(Error::parameter(ctx, n, v, "a positive AP limit in metres"));
+                    }
+                }
+            }
+            Test::IeRotation { amplitude } => {
+                if !(amplitude.is_finite() && amplitude > 0.0) {
+                    return Err(Error::parameter(
+                        ctx,
+                        "amplitude",
+                        amplitude,
+                        "a positive IE amplitude in radians",
+                    ));
+                }
+            }
+        }
+        crate::error::require_positive(ctx, "settle_load", self.settle_load)?;
+        self.axial.validate(&format!("{ctx}: axial load"))?;
+        self.motion().validate(ctx)?;
+        Ok(())
+    }
+
+    fn motion(&self) -> Profile {
+        match self.test {
+            Test::ApDrawer {
+                anterior,
+                posterior,
+            } => Profile::cycle(-posterior, anterior, self.freq, self.cycles),
+            Test::IeRotation { amplitude } => {
+                Profile::cycle(-amplitude, amplitude, self.freq, self.cycles)
+            }
+        }
+    }
+
+    /// Length of the test, s.
+    pub fn duration(&self) -> f64 {
+        self.motion().duration().unwrap_or(self.cycles / self.freq)
+    }
+}
+
+/// Neutral position the drive is measured from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Neutral {
+    pub ap: f64,
+    pub ml: f64,
+    pub si: f64,
+}
+
+/// Set up the simulation of `spec` on `frame`: settle to neutral, lock or
+/// free the secondary DOFs, attach the drive and the axial load.
+pub fn prepare<'f>(frame: &'f TestFrame, spec: &TestSpec) -> Result<(FrameSim<'f>, Neutral)> {
+    spec.validate()?;
+    let c = frame.c;
+    let mut sim = FrameSim::new(frame);
+    let (third, is_ap) = match spec.test {
+        Test::ApDrawer { .. } => (c.ie, true),
+        Test::IeRotation { .. } => (c.ap, false),
+    };
+    // Neutral with IE held at 0.
+    sim.set_mode(c.ie, CoordMode::Locked(0.0));
+    let (ap0, ml0) = find_neutral(&mut sim, spec.settle_load, 1e-6)?;
+    let neutral = Neutral {
+        ap: ap0,
+        ml: ml0,
+        si: sim.data.q[c.si.index()],
+    };
+    let lock = |free: bool, v: f64| {
+        if free {
+            CoordMode::Free
+        } else {
+            CoordMode::Locked(v)
+        }
+    };
+    sim.set_mode(c.ml, lock(spec.secondary.ml, ml0));
+    sim.set_mode(c.vv, lock(spec.secondary.vv, 0.0));
+    sim.set_mode(
+        third,
+        lock(spec.secondary.third, if is_ap { 0.0 } else { ap0 }),
+    );
+    let m = spec.motion();
+    let (drive, offset) = if is_ap { (c.ap, ap0) } else { (c.ie, 0.0) };
+    sim.set_mode(
+        drive,
+        prescribed(move |t| {
+            let (x, v, a) = m.eval(t);
+            (offset + x, v, a)
+        }),
+    );
+    let axial = spec.axial.clone();
+    sim.axial = Arc::new(move |t| axial.eval(t).0);
+    Ok((sim, neutral))
+}
+
+/// Run `spec` on `frame` with `method`, handing each sample as a channel row
+/// (see [`channels`]) to `out`.
+pub fn run_test(
+    frame: &TestFrame,
+    spec: &TestSpec,
+    method: &Method,
+    out: &mut dyn FnMut(&[f64]) -> Result<()>,
+) -> Result<(RunOutcome, Neutral)> {
+    let (mut sim, neutral) = prepare(frame, spec)?;
+    let times = sample_times(spec.duration(), spec.sample_interval)?;
+    let mut emit = |s: &Sample| out(&row(frame, &neutral, s));
+    let outcome = run(&mut sim, &times, method, &mut emit)?;
+    Ok((outcome, neutral))
+}
+
+/// A recorded channel: name, unit, description.
+pub type ChannelDef = (String, &'static str, String);
+
+/// The channels of a frame run, in row order.
+pub fn channels(frame: &TestFrame) -> Vec<ChannelDef> {
+    let mut v: Vec<ChannelDef> = [
+        ("time", "s", "simulation time"),
+        (
+            "ap",
+            "m",
+            "insert AP displacement from neutral (+ anterior)",
+        ),
+        (
+            "ap_force",
+            "N",
+            "AP actuator force on the insert carriage (+ anterior)",
+        ),
+        ("ie", "rad", "femoral IE rotation (+ about +Y)"),
+        ("ie_torque", "N m", "IE actuator torque on the femoral yoke"),
+        ("ml", "m", "insert ML displacement from neutral (+ lateral)"),
+        (
+            "si",
+            "m",
+            "femoral SI displacement from the neutral seat (+ superior)",
+        ),
+        ("vv", "rad", "femoral varus-valgus rotation (+ about +X)"),
+        ("arm_deflection", "rad", "fixture-compliance hinge rotation"),
+        ("axial_load", "N", "applied axial compression"),
+        (
+            "contact_force_x",
+            "N",
+            "contact force on the femoral component, X",
+        ),
+        (
+            "contact_force_y",
+            "N",
+            "contact force on the femoral component, Y",
+        ),
+        (
+            "contact_force_z",
+            "N",
+            "contact force on the femoral component, Z",
+        ),
+    ]
+    .into_iter()
+    .map(|(n, u, d)| (n.to_string(), u, d.to_string()))
+    .collect();
+    for r in frame.implant.tibiofemoral.layer().region_names.iter() {
+        v.push((
+            format!("engaged_springs_{r}"),
+            "1",
+            format!("springs in compression on the insert's {r} region"),
+        ));
+        v.push((
+            format!("contact_force_{r}"),
+            "N",
+            format!("normal contact force on the insert's {r} region"),
+        ));
+    }
+    v
+}
+
+/// One channel row from a sample.
+pub fn row(frame: &TestFrame, n: &Neutral, s: &Sample) -> Vec<f64> {
+    let c = frame.c;
+    let mut v = vec![
+        s.t,
+        s.q[c.ap.index()] - n.ap,
+        s.actuator[c.ap.index()],
+        s.q[c.ie.index()],
+        s.actuator[c.ie.index()],
+        s.q[c.ml.index()] - n.ml,
+        s.q[c.si.index()] - n.si,
+        s.q[c.vv.index()],
+        s.q[c.arm.index()],
+        s.axial,
+        s.contact_force[0],
+        s.contact_force[1],
+        s.contact_force[2],
+    ];
+    for (e, f) in s.engaged.iter().zip(&s.region_force) {
+        v.push(*e as f64);
+        v.push(*f);
+    }
+    v
+}
