@@ -14,4 +14,5 @@ pub mod plot;
 pub mod protocol;
 pub mod report;
 pub mod solver;
+pub mod study;
 pub mod testframe;

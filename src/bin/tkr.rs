@@ -43,6 +43,11 @@ enum Command {
         #[command(subcommand)]
         test: RunTest,
     },
+    /// Studies: many runs, a CSV each and a summary table.
+    Study {
+        #[command(subcommand)]
+        study: StudyKind,
+    },
     /// Implant models: list them or export their meshes.
     Implant {
         #[command(subcommand)]
@@ -116,6 +121,29 @@ enum RunTest {
 }
 
 #[derive(Subcommand)]
+enum StudyKind {
+    /// Secondary-DOF study (CR, 712 N: 8 lock combinations of each test,
+    /// VV axis +-5 cm) and the PS validation runs with and without compliance.
+    SecondaryDof {
+        /// AP drawer limits, mm.
+        #[arg(long, default_value_t = 5.0)]
+        ap_limit: f64,
+        /// IE rotation amplitude, degrees.
+        #[arg(long, default_value_t = 20.0)]
+        ie_amplitude: f64,
+        /// Full cycles per run.
+        #[arg(long, default_value_t = 3.0)]
+        cycles: f64,
+        /// quasi-static, trbdf2, dopri5 or merson.
+        #[arg(long, default_value = "quasi-static")]
+        solver: String,
+        /// Output folder.
+        #[arg(long, default_value = "results/secondary-dof")]
+        out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
 enum ImplantAction {
     /// List the built-in implant models.
     List,
@@ -149,6 +177,33 @@ fn run(cli: Cli) -> Result<()> {
             out,
         } => contact(&implant, flexion, load, free_vv, &out),
         Command::Run { test } => run_test(test),
+        Command::Study {
+            study:
+                StudyKind::SecondaryDof {
+                    ap_limit,
+                    ie_amplitude,
+                    cycles,
+                    solver,
+                    out,
+                },
+        } => {
+            let cases = tkr::study::secondary_dof::cases(
+                ap_limit * 1e-3,
+                ie_amplitude.to_radians(),
+                cycles,
+            );
+            eprintln!(
+                "secondary-DOF study: {} runs with {solver} on {} threads ...",
+                cases.len(),
+                rayon::current_num_threads()
+            );
+            let started = std::time::Instant::now();
+            let (summaries, md) =
+                tkr::study::secondary_dof::run_study(&cases, &method_named(&solver)?, &out)?;
+            let failed = summaries.iter().filter(|s| s.error.is_some()).count();
+            println!("{} runs in {:.1?} ({failed} failed part-way); wrote one CSV per run, {} and summary.csv in {}", summaries.len(), started.elapsed(), md.display(), out.display());
+            Ok(())
+        }
         Command::Implant {
             action: ImplantAction::List,
         } => {
@@ -261,7 +316,6 @@ fn export(name: &str, out: &std::path::Path) -> Result<()> {
 
 fn run_test(test: RunTest) -> Result<()> {
     use tkr::testframe::protocols::{channels, run_test, Secondary, TestSpec};
-    use tkr::testframe::run::Method;
     use tkr::testframe::{FrameOptions, TestFrame};
     let (args, mut spec, out, third, name) = match test {
         RunTest::ApDrawer {
@@ -317,14 +371,7 @@ fn run_test(test: RunTest) -> Result<()> {
     spec.freq = args.freq;
     spec.cycles = args.cycles;
     spec.sample_interval = args.dt;
-    let method = if args.solver == "quasi-static" {
-        Method::QuasiStatic { tol: 1e-6 }
-    } else {
-        Method::Dynamic {
-            kind: tkr::solver::SolverKind::from_name(&args.solver)?,
-            options: tkr::solver::SolverOptions::with_tolerances(1e-4, 1e-7),
-        }
-    };
+    let method = method_named(&args.solver)?;
     let implant = load(&args.implant)?;
     let frame = TestFrame::new(
         implant,
@@ -468,4 +515,15 @@ fn run_test(test: RunTest) -> Result<()> {
         p3.display()
     );
     Ok(())
+}
+
+fn method_named(solver: &str) -> Result<tkr::testframe::run::Method> {
+    Ok(if solver == "quasi-static" {
+        tkr::testframe::run::Method::QuasiStatic { tol: 1e-6 }
+    } else {
+        tkr::testframe::run::Method::Dynamic {
+            kind: tkr::solver::SolverKind::from_name(solver)?,
+            options: tkr::solver::SolverOptions::with_tolerances(1e-4, 1e-7),
+        }
+    })
 }

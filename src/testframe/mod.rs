@@ -17,6 +17,8 @@ pub mod sim;
 
 pub use sim::{FrameSim, Sample};
 
+use std::sync::Arc;
+
 use crate::error::{require_positive, Result};
 use crate::math::Vec3;
 use crate::model::implant::Implant;
@@ -65,7 +67,8 @@ pub struct Coords {
 /// The frame compiled around one implant. Immutable.
 pub struct TestFrame {
     pub mb: MultibodyModel,
-    pub implant: Implant,
+    /// Shared: studies build many frames around one compiled implant.
+    pub implant: Arc<Implant>,
     pub femoral: BodyId,
     pub insert: BodyId,
     pub c: Coords,
@@ -77,7 +80,8 @@ impl TestFrame {
     /// the femoral placement on the implant's flexion axis. The frame runs
     /// without gravity: the axial actuator's load cell is tared, so the
     /// axial load of a protocol is the compression the implant sees.
-    pub fn new(implant: Implant, options: FrameOptions) -> Result<TestFrame> {
+    pub fn new(implant: impl Into<Arc<Implant>>, options: FrameOptions) -> Result<TestFrame> {
+        let implant = implant.into();
         require_positive("test frame", "vv_axis_height", options.vv_axis_height)?;
         if !options.flexion.is_finite() {
             return Err(crate::error::Error::parameter(

@@ -1,0 +1,335 @@
+//! The secondary degrees-of-freedom study (MODEL_SPEC 1.4) and the PS
+//! validation runs (1.3): for the CR implant at 712 N, every lock / free
+//! combination of the three secondary DOFs of the AP drawer (ML, VV, IE) and
+//! of IE rotation (ML, VV, AP), plus the VV axis moved +-5 cm with all
+//! secondary DOFs free; for the PS implant, the AP drawer and IE rotation with
+//! and without fixture compliance.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use rayon::prelude::*;
+
+use crate::error::Result;
+use crate::model::implant::{resolve_implant, Implant};
+use crate::output::{markdown_table, ChannelSet, CsvSink};
+use crate::testframe::protocols::{channels, run_test, Secondary, Test, TestSpec};
+use crate::testframe::run::Method;
+use crate::testframe::{FrameOptions, TestFrame};
+
+/// One run of the study.
+#[derive(Clone, Debug)]
+pub struct Case {
+    pub name: String,
+    pub implant: String,
+    pub spec: TestSpec,
+    pub options: FrameOptions,
+}
+
+/// What the summary table reports for one run (SI units).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CaseSummary {
+    pub name: String,
+    pub peak_anterior_force: f64,
+    pub peak_posterior_force: f64,
+    pub peak_internal_torque: f64,
+    pub peak_external_torque: f64,
+    /// Largest |ML|, |SI| or (IE test) |AP| excursion, m.
+    pub max_secondary_displacement: f64,
+    /// Largest |VV|, |arm| or (AP test) |IE| rotation, rad.
+    pub max_secondary_rotation: f64,
+    pub min_engaged_medial: usize,
+    pub min_engaged_lateral: usize,
+    pub lift_off: bool,
+    /// Samples written; an error message if the run failed part-way.
+    pub samples: usize,
+    pub error: Option<String>,
+}
+
+/// The study's runs. `ap_limit` (m) and `ie_amplitude` (rad) are the drive
+/// limits; `cycles` the cycles per run.
+pub fn cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
+    let mut v = Vec::new();
+    let base = FrameOptions::default();
+    for bits in 0..8u8 {
+        let s = Secondary {
+            ml: bits & 1 != 0,
+            vv: bits & 2 != 0,
+            third: bits & 4 != 0,
+        };
+        let label = |third: &str| {
+            let f: Vec<&str> = [("ml", s.ml), ("vv", s.vv), (third, s.third)]
+                .iter()
+                .filter(|x| x.1)
+                .map(|x| x.0)
+                .collect();
+            if f.is_empty() {
+                "locked".to_string()
+            } else {
+                format!("free-{}", f.join("-"))
+            }
+        };
+        let mut ap = TestSpec::ap_drawer(ap_limit, ap_limit, 712.0);
+        ap.secondary = s;
+        ap.cycles = cycles;
+        v.push(Case {
+            name: format!("cr_ap_{}", label("ie")),
+            implant: "cr_condylar".into(),
+            spec: ap,
+            options: base.clone(),
+        });
+        let mut ie = TestSpec::ie_rotation(ie_amplitude, 712.0);
+        ie.secondary = s;
+        ie.cycles = cycles;
+        v.push(Case {
+            name: format!("cr_ie_{}", label("ap")),
+            implant: "cr_condylar".into(),
+            spec: ie,
+            options: base.clone(),
+        });
+    }
+    let all = Secondary {
+        ml: true,
+        vv: true,
+        third: true,
+    };
+    for dh in [-0.05, 0.05] {
+        let opts = FrameOptions {
+            vv_axis_height: base.vv_axis_height + dh,
+            ..base.clone()
+        };
+        let tag = if dh < 0.0 {
+            "vv_axis_minus5cm"
+        } else {
+            "vv_axis_plus5cm"
+        };
+        let mut ap = TestSpec::ap_drawer(ap_limit, ap_limit, 712.0);
+        ap.secondary = all;
+        ap.cycles = cycles;
+        v.push(Case {
+            name: format!("cr_ap_{tag}"),
+            implant: "cr_condylar".into(),
+            spec: ap,
+            options: opts.clone(),
+        });
+        let mut ie = TestSpec::ie_rotation(ie_amplitude, 712.0);
+        ie.secondary = all;
+        ie.cycles = cycles;
+        v.push(Case {
+            name: format!("cr_ie_{tag}"),
+            implant: "cr_condylar".into(),
+            spec: ie,
+            options: opts,
+        });
+    }
+    for compliance in [false, true] {
+        let opts = FrameOptions {
+            compliance,
+            ..base.clone()
+        };
+        let tag = if compliance { "compliant" } else { "rigid" };
+        let mut ap = TestSpec::ap_drawer(ap_limit, ap_limit, 300.0);
+        ap.cycles = cycles;
+        v.push(Case {
+            name: format!("ps_ap_{tag}"),
+            implant: "ps_medium".into(),
+            spec: ap,
+            options: opts.clone(),
+        });
+        let mut ie = TestSpec::ie_rotation(ie_amplitude, 300.0);
+        ie.cycles = cycles;
+        v.push(Case {
+            name: format!("ps_ie_{tag}"),
+            implant: "ps_medium".into(),
+            spec: ie,
+            options: opts,
+        });
+    }
+    v
+}
+
+/// Run every case (in parallel), writing `out/<case>.csv`, and the summary
+/// as `out/summary.csv` and `out/summary.md`. A failed case is reported in
+/// the summary with the samples it wrote; the study goes on.
+pub fn run_study(
+    cases: &[Case],
+    method: &Method,
+    out: &Path,
+) -> Result<(Vec<CaseSummary>, PathBuf)> {
+    std::fs::create_dir_all(out).map_err(|e| crate::error::Error::io(out, e))?;
+    let mut implants: Vec<(String, Arc<Implant>)> = Vec::new();
+    for c in cases {
+        if !implants.iter().any(|(n, _)| n == &c.implant) {
+            implants.push((
+                c.implant.clone(),
+                Arc::new(Implant::load(&resolve_implant(&c.implant)?)?),
+            ));
+        }
+    }
+    let results: Vec<Result<CaseSummary>> = cases
+        .par_iter()
+        .map(|case| {
+            let implant = implants
+                .iter()
+                .find(|(n, _)| n == &case.implant)
+                .unwrap()
+                .1
+                .clone();
+            run_case(case, implant, method, out)
+        })
+        .collect();
+    let summaries = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let header: Vec<String> = [
+        "run",
+        "peak anterior force [N]",
+        "peak posterior force [N]",
+        "peak internal torque [N m]",
+        "peak external torque [N m]",
+        "max secondary displacement [mm]",
+        "max secondary rotation [deg]",
+        "fewest engaged medial",
+        "fewest engaged lateral",
+        "lift-off",
+        "samples",
+        "error",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let rows: Vec<Vec<String>> = summaries
+        .iter()
+        .map(|s| {
+            vec![
+                s.name.clone(),
+                format!("{:.2}", s.peak_anterior_force),
+                format!("{:.2}", s.peak_posterior_force),
+                format!("{:.3}", s.peak_internal_torque),
+                format!("{:.3}", s.peak_external_torque),
+                format!("{:.3}", s.max_secondary_displacement * 1e3),
+                format!("{:.3}", s.max_secondary_rotation.to_degrees()),
+                s.min_engaged_medial.to_string(),
+                s.min_engaged_lateral.to_string(),
+                if s.lift_off {
+                    "yes".into()
+                } else {
+                    "no".into()
+                },
+                s.samples.to_string(),
+                s.error.clone().unwrap_or_default(),
+            ]
+        })
+        .collect();
+    let md = out.join("summary.md");
+    std::fs::write(&md, markdown_table(&header, &rows))
+        .map_err(|e| crate::error::Error::io(&md, e))?;
+    let mut csv = header
+        .iter()
+        .map(|h| format!("\"{h}\""))
+        .collect::<Vec<_>>()
+        .join(",");
+    csv.push('\n');
+    for r in &rows {
+        csv.push_str(
+            &r.iter()
+                .map(|c| format!("\"{}\"", c.replace('"', "'")))
+                .collect::<Vec<_>>()
+                .join(","),
+        );
+        csv.push('\n');
+    }
+    let sp = out.join("summary.csv");
+    std::fs::write(&sp, csv).map_err(|e| crate::error::Error::io(&sp, e))?;
+    Ok((summaries, md))
+}
+
+fn run_case(
+    case: &Case,
+    implant: Arc<Implant>,
+    method: &Method,
+    out: &Path,
+) -> Result<CaseSummary> {
+    let frame = TestFrame::new(implant, case.options.clone())?;
+    let defs = channels(&frame);
+    let mut set = ChannelSet::new();
+    for (n, u, d) in &defs {
+        set.add(n, u, d)?;
+    }
+    let idx = |n: &str| defs.iter().position(|d| d.0 == n).unwrap();
+    let (i_fap, i_tie, i_ml, i_si, i_vv, i_arm, i_ap, i_ie) = (
+        idx("ap_force"),
+        idx("ie_torque"),
+        idx("ml"),
+        idx("si"),
+        idx("vv"),
+        idx("arm_deflection"),
+        idx("ap"),
+        idx("ie"),
+    );
+    let regions = &frame.implant.tibiofemoral.layer().region_names;
+    let i_med = regions
+        .iter()
+        .position(|r| r == "medial")
+        .map(|r| idx(&format!("engaged_springs_{}", regions[r])));
+    let i_lat = regions
+        .iter()
+        .position(|r| r == "lateral")
+        .map(|r| idx(&format!("engaged_springs_{}", regions[r])));
+    let is_ap = matches!(case.spec.test, Test::ApDrawer { .. });
+    let mut sink = CsvSink::create(&out.join(format!("{}.csv", case.name)), &set)?;
+    let mut s = CaseSummary {
+        name: case.name.clone(),
+        peak_anterior_force: 0.0,
+        peak_posterior_force: 0.0,
+        peak_internal_torque: 0.0,
+        peak_external_torque: 0.0,
+        max_secondary_displacement: 0.0,
+        max_secondary_rotation: 0.0,
+        min_engaged_medial: usize::MAX,
+        min_engaged_lateral: usize::MAX,
+        lift_off: false,
+        samples: 0,
+        error: None,
+    };
+    let r = run_test(&frame, &case.spec, method, &mut |row| {
+        sink.write_row(row)?;
+        s.samples += 1;
+        s.peak_anterior_force = s.peak_anterior_force.max(row[i_fap]);
+        s.peak_posterior_force = s.peak_posterior_force.max(-row[i_fap]);
+        s.peak_internal_torque = s.peak_internal_torque.max(row[i_tie]);
+        s.peak_external_torque = s.peak_external_torque.max(-row[i_tie]);
+        let disp = [
+            row[i_ml].abs(),
+            row[i_si].abs(),
+            if is_ap { 0.0 } else { row[i_ap].abs() },
+        ];
+        let rot = [
+            row[i_vv].abs(),
+            row[i_arm].abs(),
+            if is_ap { row[i_ie].abs() } else { 0.0 },
+        ];
+        s.max_secondary_displacement = disp
+            .iter()
+            .cloned()
+            .fold(s.max_secondary_displacement, f64::max);
+        s.max_secondary_rotation = rot.iter().cloned().fold(s.max_secondary_rotation, f64::max);
+        if let Some(i) = i_med {
+            s.min_engaged_medial = s.min_engaged_medial.min(row[i] as usize);
+        }
+        if let Some(i) = i_lat {
+            s.min_engaged_lateral = s.min_engaged_lateral.min(row[i] as usize);
+        }
+        Ok(())
+    });
+    sink.finish()?;
+    if let Err(e) = r {
+        s.error = Some(e.to_string());
+    }
+    if s.min_engaged_medial == usize::MAX {
+        s.min_engaged_medial = 0;
+    }
+    if s.min_engaged_lateral == usize::MAX {
+        s.min_engaged_lateral = 0;
+    }
+    s.lift_off = s.min_engaged_medial == 0 || s.min_engaged_lateral == 0;
+    Ok(s)
+}

@@ -1,0 +1,60 @@
+//! The secondary-DOF study: its run list, and bit-identical results on one
+//! thread and on several.
+
+use tkr::study::secondary_dof::{cases, run_study};
+use tkr::testframe::run::Method;
+
+#[test]
+fn study_lists_every_lock_combination_and_the_vv_and_compliance_runs() {
+    let c = cases(0.005, 0.35, 3.0);
+    assert_eq!(c.len(), 8 * 2 + 4 + 4);
+    let names: std::collections::HashSet<_> = c.iter().map(|c| c.name.clone()).collect();
+    assert_eq!(names.len(), c.len(), "unique run names");
+    assert!(c
+        .iter()
+        .filter(|c| c.implant == "cr_condylar")
+        .all(|c| c.spec.axial == tkr::protocol::profile::Profile::Constant(712.0)));
+    assert!(
+        names.contains("cr_ap_free-ml-vv-ie")
+            && names.contains("ps_ie_compliant")
+            && names.contains("cr_ie_vv_axis_plus5cm")
+    );
+}
+
+#[test]
+fn study_is_bit_identical_on_one_and_two_threads() {
+    let mut c: Vec<_> = cases(0.003, 0.1, 0.5)
+        .into_iter()
+        .filter(|c| c.name == "cr_ap_locked" || c.name == "cr_ie_free-vv")
+        .collect();
+    for case in &mut c {
+        case.spec.sample_interval = 0.25;
+    }
+    assert_eq!(c.len(), 2);
+    let dir = |n: &str| std::env::temp_dir().join(format!("tkr-study-{}-{n}", std::process::id()));
+    let run_on = |threads: usize, d: &std::path::Path| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| run_study(&c, &Method::QuasiStatic { tol: 1e-6 }, d).unwrap())
+    };
+    let (s1, _) = run_on(1, &dir("one"));
+    let (s2, _) = run_on(2, &dir("two"));
+    assert_eq!(s1, s2);
+    for case in &c {
+        let a = std::fs::read(dir("one").join(format!("{}.csv", case.name))).unwrap();
+        let b = std::fs::read(dir("two").join(format!("{}.csv", case.name))).unwrap();
+        assert_eq!(a, b, "{}", case.name);
+    }
+    let ap = &s1[0];
+    assert!(ap.error.is_none(), "{ap:?}");
+    assert!(
+        ap.peak_anterior_force > 10.0 && ap.peak_posterior_force > 10.0,
+        "{ap:?}"
+    );
+    assert!(!ap.lift_off);
+    assert!(std::fs::read_to_string(dir("one").join("summary.md"))
+        .unwrap()
+        .contains("cr_ap_locked"));
+}
