@@ -102,16 +102,31 @@ pub fn run(
     match method {
         Method::QuasiStatic { tol } => {
             let mut iterations = 0;
+            // Linear predictor from the last two equilibria: Newton starts
+            // near the answer when the drive is smooth.
+            let mut prev: Option<Vec<f64>> = None;
             for (k, &t) in times.iter().enumerate() {
                 if k > 0 {
+                    let now: Vec<f64> = sim.free().iter().map(|&i| sim.data.q[i]).collect();
+                    if let Some(p) = &prev {
+                        for (j, &i) in sim.free().to_vec().iter().enumerate() {
+                            sim.data.q[i] = 2.0 * now[j] - p[j];
+                        }
+                    }
+                    prev = Some(now);
                     iterations += sim.equilibrium(t, *tol)?;
                 }
-                out(&sim.sample(t, false)?)?;
+                // equilibrium() returns with the stages evaluated at its answer.
+                out(&sim.sample_current(t, false))?;
             }
+            let w = sim.contact_work;
             Ok(RunOutcome {
                 samples: times.len(),
                 stopped: None,
-                work: format!("{iterations} Newton iterations"),
+                work: format!(
+                    "{iterations} Newton iterations; {} contact evaluations ({} warm, {} BVH, {} skipped springs)",
+                    w.evaluations, w.warm, w.cold, w.skipped
+                ),
             })
         }
         Method::Dynamic { kind, options } => {

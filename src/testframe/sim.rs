@@ -52,6 +52,18 @@ pub struct FrameSim<'f> {
     jb: Matrix6xX<f64>,
     jrel: Matrix6xX<f64>,
     free: Vec<usize>,
+    /// Contact work so far: evaluations and springs answered warm, by BVH,
+    /// and skipped.
+    pub contact_work: ContactWork,
+}
+
+/// Counters of the contact search over a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ContactWork {
+    pub evaluations: u64,
+    pub warm: u64,
+    pub cold: u64,
+    pub skipped: u64,
 }
 
 impl<'f> FrameSim<'f> {
@@ -83,6 +95,7 @@ impl<'f> FrameSim<'f> {
             jb: Matrix6xX::zeros(n),
             jrel: Matrix6xX::zeros(n),
             free: Vec::new(),
+            contact_work: ContactWork::default(),
         };
         sim.data.q[c.fe.index()] = frame.options.flexion;
         sim.refresh_free();
@@ -145,6 +158,11 @@ impl<'f> FrameSim<'f> {
             &vi,
             SearchMode::Warm,
         )?;
+        let st = self.contact.stats;
+        self.contact_work.evaluations += 1;
+        self.contact_work.warm += st.warm as u64;
+        self.contact_work.cold += st.cold as u64;
+        self.contact_work.skipped += st.skipped as u64;
         self.tau.fill(0.0);
         let w = (self.axial)(t);
         if !w.is_finite() {
@@ -282,6 +300,12 @@ impl<'f> FrameSim<'f> {
             self.forces_with(t, true)?;
             bias_forces(&self.frame.mb, &mut self.data);
         }
+        Ok(self.sample_current(t, dynamic))
+    }
+
+    /// The sample of the stages as last evaluated (after
+    /// [`FrameSim::equilibrium`] returns, they are those of the equilibrium).
+    pub fn sample_current(&self, t: f64, dynamic: bool) -> Sample {
         let n = self.modes.len();
         let actuator = (0..n)
             .map(|i| {
@@ -301,7 +325,7 @@ impl<'f> FrameSim<'f> {
             })
             .collect();
         let f = self.contact.force_on_target;
-        Ok(Sample {
+        Sample {
             t,
             q: self.data.q.iter().copied().collect(),
             actuator,
@@ -314,7 +338,7 @@ impl<'f> FrameSim<'f> {
                 .iter()
                 .map(|r| r.normal_force)
                 .collect(),
-        })
+        }
     }
 
     /// The free state `[q_F; u_F]`.
