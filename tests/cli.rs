@@ -187,3 +187,64 @@ fn run_rejects_unknown_secondary_dof_and_solver() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("rk99"));
 }
+
+#[test]
+fn run_replays_a_measured_axial_load_table() {
+    let dir = tmp("axial");
+    std::fs::create_dir_all(&dir).unwrap();
+    let table = dir.join("load.csv");
+    std::fs::write(&table, "time [s],axial_load [N]\n0,100\n2,300\n100,300\n").unwrap();
+    let out = dir.join("out");
+    let o = tkr(&[
+        "run",
+        "ap-drawer",
+        "--cycles",
+        "0.5",
+        "--dt",
+        "0.5",
+        "--anterior",
+        "2",
+        "--posterior",
+        "2",
+        "--axial-csv",
+        table.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = tkr::output::Recording::read_csv(&out.join("ap-drawer.csv")).unwrap();
+    let t = rec.column("time").unwrap();
+    let w = rec.column("axial_load").unwrap();
+    let fy = rec.column("contact_force_y").unwrap();
+    for i in 0..t.len() {
+        let expect = if t[i] < 2.0 {
+            100.0 + 100.0 * t[i]
+        } else {
+            300.0
+        };
+        assert!(
+            (w[i] - expect).abs() < 1e-9,
+            "t = {}: {} vs {expect}",
+            t[i],
+            w[i]
+        );
+        assert!(
+            (fy[i] - expect).abs() < 1e-3,
+            "contact carries the replayed load at t = {}",
+            t[i]
+        );
+    }
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "time,axial_load\n0,100\n1,\n").unwrap();
+    let o = tkr(&[
+        "run",
+        "ap-drawer",
+        "--axial-csv",
+        bad.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("bad.csv") && e.contains("line 3"), "{e}");
+}

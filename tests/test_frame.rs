@@ -132,3 +132,39 @@ fn three_solvers_agree_on_a_slow_ap_drawer() {
         );
     }
 }
+
+#[test]
+fn a_run_with_nothing_free_is_rejected_and_a_bad_drive_names_its_parameter() {
+    let f = frame();
+    let c = f.c;
+    let mut sim = FrameSim::new(&f);
+    for id in [c.si, c.ie, c.vv, c.ap, c.ml] {
+        sim.set_mode(id, CoordMode::Locked(0.0));
+    }
+    sim.axial = constant_load(300.0);
+    let e = run(
+        &mut sim,
+        &[0.0, 0.1],
+        &Method::QuasiStatic { tol: 1e-6 },
+        &mut |_| Ok(()),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("free coordinate") && e.contains("axial load"),
+        "{e}"
+    );
+    let mut spec = tkr::testframe::protocols::TestSpec::ap_drawer(-0.005, 0.005, 300.0);
+    let e = tkr::testframe::protocols::prepare(&f, &spec)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("anterior") && e.contains("positive"), "{e}");
+    spec = tkr::testframe::protocols::TestSpec::ap_drawer(0.005, 0.005, 300.0);
+    spec.cycles = 0.3;
+    let e = tkr::testframe::protocols::prepare(&f, &spec)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("cycles"), "{e}");
+}

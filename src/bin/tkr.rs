@@ -67,6 +67,13 @@ struct FrameArgs {
     /// Constant axial compression, newtons.
     #[arg(long, default_value_t = 300.0)]
     load: f64,
+    /// Replay a measured axial load instead: CSV file with a `time` column
+    /// (s) and the load column named by --axial-column (N).
+    #[arg(long)]
+    axial_csv: Option<PathBuf>,
+    /// Column of --axial-csv holding the axial load.
+    #[arg(long, default_value = "axial_load")]
+    axial_column: String,
     /// Cycle frequency, Hz.
     #[arg(long, default_value_t = 0.125)]
     freq: f64,
@@ -368,6 +375,9 @@ fn run_test(test: RunTest) -> Result<()> {
         }
     }
     spec.secondary = free;
+    if let Some(path) = &args.axial_csv {
+        spec.axial = tkr::protocol::profile::Profile::from_csv(path, "time", &args.axial_column)?;
+    }
     spec.freq = args.freq;
     spec.cycles = args.cycles;
     spec.sample_interval = args.dt;

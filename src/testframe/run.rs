@@ -97,6 +97,14 @@ pub fn run(
         Method::QuasiStatic { tol } => *tol,
         Method::Dynamic { .. } => 1e-6,
     };
+    if sim.free().is_empty() {
+        return Err(Error::parameter(
+            "run",
+            "coordinate modes",
+            "all locked or prescribed",
+            "at least one free coordinate (e.g. SI) to carry the axial load",
+        ));
+    }
     let t0 = times.first().copied().unwrap_or(0.0);
     sim.equilibrium(t0, tol_qs)?;
     match method {
@@ -105,6 +113,8 @@ pub fn run(
             // Linear predictor from the last two equilibria: Newton starts
             // near the answer when the drive is smooth.
             let mut prev: Option<Vec<f64>> = None;
+            let mut stopped = None;
+            let mut written = 0;
             for (k, &t) in times.iter().enumerate() {
                 if k > 0 {
                     let now: Vec<f64> = sim.free().iter().map(|&i| sim.data.q[i]).collect();
@@ -114,15 +124,28 @@ pub fn run(
                         }
                     }
                     prev = Some(now);
-                    iterations += sim.equilibrium(t, *tol)?;
+                    match sim.equilibrium(t, *tol) {
+                        Ok(n) => iterations += n,
+                        // Losing equilibrium under the drive is the test's
+                        // outcome (dislocation or lift-off), not a failure:
+                        // stop cleanly with what was recorded.
+                        Err(Error::Numerical { message, .. })
+                            if message.contains("no equilibrium") =>
+                        {
+                            stopped = Some(format!("stopped at t = {t} s: {message}"));
+                            break;
+                        }
+                        Err(e) => return Err(e),
+                    }
                 }
                 // equilibrium() returns with the stages evaluated at its answer.
                 out(&sim.sample_current(t, false))?;
+                written += 1;
             }
             let w = sim.contact_work;
             Ok(RunOutcome {
-                samples: times.len(),
-                stopped: None,
+                samples: written,
+                stopped,
                 work: format!(
                     "{iterations} Newton iterations; {} contact evaluations ({} warm, {} BVH, {} skipped springs)",
                     w.evaluations, w.warm, w.cold, w.skipped
