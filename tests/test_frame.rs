@@ -168,3 +168,43 @@ fn a_run_with_nothing_free_is_rejected_and_a_bad_drive_names_its_parameter() {
         .to_string();
     assert!(e.contains("cycles"), "{e}");
 }
+
+#[test]
+fn ap_limits_are_detected_at_cam_spine_engagement_or_dislocation() {
+    use tkr::testframe::protocols::{detect_ap_limits, prepare, TestSpec};
+    let f = frame();
+    let c = f.c;
+    let spec = TestSpec::ap_drawer(0.015, 0.015, 300.0);
+    let step = 2.5e-4;
+    let (ant, post) = detect_ap_limits(&f, &spec, step, 0.015).unwrap();
+    assert!(ant.limit > 0.002 && ant.limit < 0.015, "{ant:?}");
+    assert!(post.limit > 0.002 && post.limit < 0.015, "{post:?}");
+    // Check the posterior limit independently: the spine is clear one step
+    // before it and engaged at it.
+    let spine = f
+        .implant
+        .tibiofemoral
+        .layer()
+        .region_names
+        .iter()
+        .position(|r| r == "spine")
+        .unwrap();
+    if post.reason.contains("cam-spine") {
+        let (mut sim, n) = prepare(&f, &spec).unwrap();
+        sim.axial = constant_load(300.0);
+        let mut engaged_at = |x: f64, sim: &mut FrameSim| {
+            sim.set_mode(c.ap, CoordMode::Locked(n.ap - x));
+            sim.equilibrium(0.0, 1e-6).unwrap();
+            sim.sample_current(0.0, false).engaged[spine]
+        };
+        for k in 1..(post.limit / step).round() as usize {
+            assert_eq!(
+                engaged_at(k as f64 * step, &mut sim),
+                0,
+                "spine clear at {} mm",
+                k as f64 * step * 1e3
+            );
+        }
+        assert!(engaged_at(post.limit, &mut sim) > 0);
+    }
+}

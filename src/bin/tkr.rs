@@ -110,6 +110,10 @@ enum RunTest {
         /// Posterior limit, mm.
         #[arg(long, default_value_t = 5.0)]
         posterior: f64,
+        /// Find the limits instead (cam-spine engagement or dislocation,
+        /// searched in 0.25 mm steps up to --anterior / --posterior).
+        #[arg(long)]
+        detect_limits: bool,
         /// Output folder.
         #[arg(long, default_value = "results/ap-drawer")]
         out: PathBuf,
@@ -324,19 +328,24 @@ fn export(name: &str, out: &std::path::Path) -> Result<()> {
 fn run_test(test: RunTest) -> Result<()> {
     use tkr::testframe::protocols::{channels, run_test, Secondary, TestSpec};
     use tkr::testframe::{FrameOptions, TestFrame};
+    let mut detect = false;
     let (args, mut spec, out, third, name) = match test {
         RunTest::ApDrawer {
             frame,
             anterior,
             posterior,
+            detect_limits,
             out,
-        } => (
-            frame.clone(),
-            TestSpec::ap_drawer(anterior * 1e-3, posterior * 1e-3, frame.load),
-            out,
-            "ie",
-            "ap-drawer",
-        ),
+        } => {
+            detect = detect_limits;
+            (
+                frame.clone(),
+                TestSpec::ap_drawer(anterior * 1e-3, posterior * 1e-3, frame.load),
+                out,
+                "ie",
+                "ap-drawer",
+            )
+        }
         RunTest::IeRotation {
             frame,
             amplitude,
@@ -392,6 +401,28 @@ fn run_test(test: RunTest) -> Result<()> {
             arm_stiffness: None,
         },
     )?;
+    if detect {
+        let (lo, hi) = match spec.test {
+            tkr::testframe::protocols::Test::ApDrawer {
+                anterior,
+                posterior,
+            } => (anterior, posterior),
+            _ => unreachable!("only the AP drawer detects limits"),
+        };
+        let (ant, post) =
+            tkr::testframe::protocols::detect_ap_limits(&frame, &spec, 2.5e-4, lo.max(hi))?;
+        println!(
+            "limits: anterior {:.2} mm ({}), posterior {:.2} mm ({})",
+            ant.limit * 1e3,
+            ant.reason,
+            post.limit * 1e3,
+            post.reason
+        );
+        spec.test = tkr::testframe::protocols::Test::ApDrawer {
+            anterior: ant.limit,
+            posterior: post.limit,
+        };
+    }
     let defs = channels(&frame);
     let mut set = tkr::output::ChannelSet::new();
     for (n, u, d) in &defs {
