@@ -192,7 +192,7 @@ fn ap_limits_are_detected_at_cam_spine_engagement_or_dislocation() {
     if post.reason.contains("cam-spine") {
         let (mut sim, n) = prepare(&f, &spec).unwrap();
         sim.axial = constant_load(300.0);
-        let mut engaged_at = |x: f64, sim: &mut FrameSim| {
+        let engaged_at = |x: f64, sim: &mut FrameSim| {
             sim.set_mode(c.ap, CoordMode::Locked(n.ap - x));
             sim.equilibrium(0.0, 1e-6).unwrap();
             sim.sample_current(0.0, false).engaged[spine]

@@ -300,16 +300,30 @@ pub struct DetectedLimit {
 /// springs engaged on a `spine` region (cam-spine engagement), the AP force
 /// passing its peak (the femur riding over the rim: dislocation), lost
 /// equilibrium, or `max`.
-pub fn detect_ap_limits(frame: &TestFrame, spec: &TestSpec, step: f64, max: f64) -> Result<(DetectedLimit, DetectedLimit)> {
+pub fn detect_ap_limits(
+    frame: &TestFrame,
+    spec: &TestSpec,
+    step: f64,
+    max: f64,
+) -> Result<(DetectedLimit, DetectedLimit)> {
     crate::error::require_positive("limit detection", "step", step)?;
     crate::error::require_positive("limit detection", "max", max)?;
     let mut probe = spec.clone();
-    probe.test = Test::ApDrawer { anterior: max, posterior: max };
+    probe.test = Test::ApDrawer {
+        anterior: max,
+        posterior: max,
+    };
     let (mut sim, neutral) = prepare(frame, &probe)?;
     let c = frame.c;
     let w0 = probe.axial.eval(0.0).0;
     sim.axial = Arc::new(move |_| w0);
-    let spine = frame.implant.tibiofemoral.layer().region_names.iter().position(|r| r == "spine");
+    let spine = frame
+        .implant
+        .tibiofemoral
+        .layer()
+        .region_names
+        .iter()
+        .position(|r| r == "spine");
     let start: Vec<f64> = sim.data.q.iter().copied().collect();
     let mut found = Vec::new();
     for dir in [1.0, -1.0] {
@@ -317,26 +331,38 @@ pub fn detect_ap_limits(frame: &TestFrame, spec: &TestSpec, step: f64, max: f64)
             sim.data.q[i] = *v;
         }
         let mut peak: f64 = 0.0;
-        let mut limit = DetectedLimit { limit: max, reason: format!("no limit within {:.1} mm", max * 1e3) };
+        let mut limit = DetectedLimit {
+            limit: max,
+            reason: format!("no limit within {:.1} mm", max * 1e3),
+        };
         let n = (max / step).ceil() as usize;
         for k in 1..=n {
             let x = (k as f64 * step).min(max);
             sim.set_mode(c.ap, CoordMode::Locked(neutral.ap + dir * x));
             if sim.equilibrium(0.0, 1e-6).is_err() {
                 // The last position that still held.
-                limit = DetectedLimit { limit: (x - step).max(step), reason: "equilibrium lost beyond it (dislocation)".into() };
+                limit = DetectedLimit {
+                    limit: (x - step).max(step),
+                    reason: "equilibrium lost beyond it (dislocation)".into(),
+                };
                 break;
             }
             let s = sim.sample_current(0.0, false);
             if let Some(r) = spine {
                 if s.engaged[r] > 0 {
-                    limit = DetectedLimit { limit: x, reason: "cam-spine engagement".into() };
+                    limit = DetectedLimit {
+                        limit: x,
+                        reason: "cam-spine engagement".into(),
+                    };
                     break;
                 }
             }
             let f = dir * s.actuator[c.ap.index()];
             if f < peak - 1e-3 * peak.abs().max(1.0) {
-                limit = DetectedLimit { limit: x - step, reason: format!("AP force past its peak ({peak:.1} N): dislocation") };
+                limit = DetectedLimit {
+                    limit: x - step,
+                    reason: format!("AP force past its peak ({peak:.1} N): dislocation"),
+                };
                 break;
             }
             peak = peak.max(f);
