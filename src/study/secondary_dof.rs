@@ -222,23 +222,16 @@ pub fn run_study(
     let md = out.join("summary.md");
     std::fs::write(&md, markdown_table(&header, &rows))
         .map_err(|e| crate::error::Error::io(&md, e))?;
-    let mut csv = header
-        .iter()
-        .map(|h| format!("\"{h}\""))
-        .collect::<Vec<_>>()
-        .join(",");
-    csv.push('\n');
-    for r in &rows {
-        csv.push_str(
-            &r.iter()
-                .map(|c| format!("\"{}\"", c.replace('"', "'")))
-                .collect::<Vec<_>>()
-                .join(","),
-        );
-        csv.push('\n');
-    }
     let sp = out.join("summary.csv");
-    std::fs::write(&sp, csv).map_err(|e| crate::error::Error::io(&sp, e))?;
+    let io = |e: csv::Error| {
+        crate::error::Error::format(sp.display().to_string(), "summary", e.to_string())
+    };
+    let mut w = csv::Writer::from_path(&sp).map_err(io)?;
+    w.write_record(&header).map_err(io)?;
+    for r in &rows {
+        w.write_record(r).map_err(io)?;
+    }
+    w.flush().map_err(|e| crate::error::Error::io(&sp, e))?;
     Ok((summaries, md))
 }
 
