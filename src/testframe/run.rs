@@ -93,6 +93,25 @@ pub fn run(
     method: &Method,
     out: &mut dyn FnMut(&Sample) -> Result<()>,
 ) -> Result<RunOutcome> {
+    run_until(sim, times, method, &mut |s| out(s).map(|_| Flow::Continue))
+}
+
+/// What the sample consumer of [`run_until`] wants next.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Flow {
+    Continue,
+    /// Stop after this sample (a protocol's stop condition), with the reason.
+    Stop(String),
+}
+
+/// [`run`], with a consumer that can stop the run after any sample; the
+/// reason lands in [`RunOutcome::stopped`].
+pub fn run_until(
+    sim: &mut FrameSim,
+    times: &[f64],
+    method: &Method,
+    out: &mut dyn FnMut(&Sample) -> Result<Flow>,
+) -> Result<RunOutcome> {
     let tol_qs = match method {
         Method::QuasiStatic { tol } => *tol,
         Method::Dynamic { .. } => 1e-6,
@@ -139,8 +158,12 @@ pub fn run(
                     }
                 }
                 // equilibrium() returns with the stages evaluated at its answer.
-                out(&sim.sample_current(t, false))?;
+                let flow = out(&sim.sample_current(t, false))?;
                 written += 1;
+                if let Flow::Stop(reason) = flow {
+                    stopped = Some(reason);
+                    break;
+                }
             }
             let w = sim.contact_work;
             Ok(RunOutcome {
@@ -175,7 +198,9 @@ pub fn run(
                     sim.data.q[i] = y[k];
                     sim.data.u[i] = y[nf + k];
                 }
-                out(&sim.sample(solver.t(), true)?)?;
+                if let Flow::Stop(reason) = out(&sim.sample(solver.t(), true)?)? {
+                    stopped = Some(reason);
+                }
                 n += 1;
                 if stopped.is_some() {
                     break;

@@ -44,6 +44,10 @@ pub struct FrameSim<'f> {
     pub frame: &'f TestFrame,
     modes: CoordModes,
     pub axial: LoadFn,
+    /// Time-varying generalised loads on coordinates (N or N m), added to the
+    /// applied forces and reported as their actuator value: the load-driven
+    /// drivers of a protocol (a constant one can also be `LoadDriven`).
+    pub loads: Vec<(CoordId, LoadFn)>,
     pub data: MultibodyData,
     pub contact: ContactResult,
     search: SearchState,
@@ -87,6 +91,7 @@ impl<'f> FrameSim<'f> {
             frame,
             modes,
             axial: Arc::new(|_| 0.0),
+            loads: Vec::new(),
             data: MultibodyData::new(&frame.mb),
             contact: pair.new_result(),
             search: pair.new_state(),
@@ -176,6 +181,19 @@ impl<'f> FrameSim<'f> {
             if let CoordMode::LoadDriven(f) = mode {
                 self.tau[i] += f;
             }
+        }
+        for (c, f) in &self.loads {
+            let v = f(t);
+            if !v.is_finite() {
+                return Err(Error::numerical(
+                    "test frame",
+                    format!(
+                        "load on coordinate '{}' is not finite at t = {t} s",
+                        self.frame.mb.coord_spec(*c).name
+                    ),
+                ));
+            }
+            self.tau[c.index()] += v;
         }
         let ot = Pt3::from(self.data.body_pose[fb].translation.vector);
         let ob = Pt3::from(self.data.body_pose[ib].translation.vector);
@@ -307,6 +325,13 @@ impl<'f> FrameSim<'f> {
     /// [`FrameSim::equilibrium`] returns, they are those of the equilibrium).
     pub fn sample_current(&self, t: f64, dynamic: bool) -> Sample {
         let n = self.modes.len();
+        let extra = |i: usize| -> f64 {
+            self.loads
+                .iter()
+                .filter(|(c, _)| c.index() == i)
+                .map(|(_, f)| f(t))
+                .sum()
+        };
         let actuator = (0..n)
             .map(|i| {
                 if self.modes.0[i].is_constrained() {
@@ -316,11 +341,11 @@ impl<'f> FrameSim<'f> {
                         self.data.bias[i] - self.tau[i]
                     }
                 } else if i == self.frame.c.si.index() {
-                    -(self.axial)(t)
+                    -(self.axial)(t) + extra(i)
                 } else if let CoordMode::LoadDriven(f) = self.modes.0[i] {
-                    f
+                    f + extra(i)
                 } else {
-                    0.0
+                    extra(i)
                 }
             })
             .collect();
