@@ -53,6 +53,19 @@ pub enum Error {
     /// A computation failed (no equilibrium found, non-finite result, ...).
     #[error("{stage}: {message}")]
     Numerical { stage: String, message: String },
+
+    /// A protocol script failed (syntax, runtime, sandbox limit); `message`
+    /// carries the script name and line as Lua reports them.
+    #[error("{script}: {message}")]
+    Script { script: String, message: String },
+
+    /// An error with where it happened added (e.g. the protocol phase).
+    #[error("{context}: {source}")]
+    Context {
+        context: String,
+        #[source]
+        source: Box<Error>,
+    },
 }
 
 impl Error {
@@ -98,6 +111,29 @@ impl Error {
             name: name.into(),
             value: value.to_string(),
             expected: expected.into(),
+        }
+    }
+
+    pub fn script(script: impl Into<String>, message: impl Into<String>) -> Self {
+        Error::Script {
+            script: script.into(),
+            message: message.into(),
+        }
+    }
+
+    /// This error with `context` in front (where it happened).
+    pub fn context(self, context: impl Into<String>) -> Self {
+        Error::Context {
+            context: context.into(),
+            source: Box::new(self),
+        }
+    }
+
+    /// The innermost error under any [`Error::Context`] layers.
+    pub fn root(&self) -> &Error {
+        match self {
+            Error::Context { source, .. } => source.root(),
+            e => e,
         }
     }
 

@@ -21,6 +21,7 @@
 //!   "the original blended a 4th-order polynomial ramp into a cosine"). See
 //!   [`Profile::Cycle`] for the construction.
 //! - `Ramp`: v = rate t for t >= 0 (e.g. a 3.4 mm/s AP laxity test).
+//! - `Blend`: a C2 smoothstep from one profile to another over [t0, t1].
 //!
 //! For t < 0 `Cycle` and `Ramp` are 0, `Table` holds its first value and the
 //! others follow their formula.
@@ -89,6 +90,16 @@ pub enum Profile {
     /// limits that end it (a displacement, dislocation, cam-spine
     /// engagement) are the protocol's stop conditions.
     Ramp { rate: f64 },
+    /// Smooth switch from `from` to `to` over `[t0, t1]`:
+    /// v = (1 - s) from + s to with the C2 smoothstep
+    /// s = 10 r^3 - 15 r^4 + 6 r^5, r = (t - t0) / (t1 - t0) clamped to [0, 1]
+    /// (e.g. settle at a small load, then blend into the test load).
+    Blend {
+        from: Box<Profile>,
+        to: Box<Profile>,
+        t0: f64,
+        t1: f64,
+    },
 }
 
 impl Profile {
@@ -151,6 +162,27 @@ impl Profile {
                 } else {
                     (0.0, 0.0, 0.0)
                 }
+            }
+            Profile::Blend { from, to, t0, t1 } => {
+                let (a, da, dda) = from.eval(t);
+                let (b, db, ddb) = to.eval(t);
+                let h = t1 - t0;
+                let r = ((t - t0) / h).clamp(0.0, 1.0);
+                let inside = t > *t0 && t < *t1;
+                let s = r * r * r * (10.0 - 15.0 * r + 6.0 * r * r);
+                let (ds, dds) = if inside {
+                    (
+                        30.0 * r * r * (1.0 - r) * (1.0 - r) / h,
+                        60.0 * r * (1.0 - r) * (1.0 - 2.0 * r) / (h * h),
+                    )
+                } else {
+                    (0.0, 0.0)
+                };
+                (
+                    (1.0 - s) * a + s * b,
+                    (1.0 - s) * da + s * db + ds * (b - a),
+                    (1.0 - s) * dda + s * ddb + 2.0 * ds * (db - da) + dds * (b - a),
+                )
             }
         }
     }
@@ -252,6 +284,20 @@ impl Profile {
                 Ok(())
             }
             Profile::Ramp { rate } => finite("rate", *rate),
+            Profile::Blend { from, to, t0, t1 } => {
+                finite("t0", *t0)?;
+                finite("t1", *t1)?;
+                if t1 <= t0 {
+                    return Err(Error::parameter(
+                        context,
+                        "t1",
+                        t1,
+                        format!("a blend end time after t0 = {t0} s"),
+                    ));
+                }
+                from.validate(&format!("{context}: blend from"))?;
+                to.validate(&format!("{context}: blend to"))
+            }
         }
     }
 
@@ -356,6 +402,7 @@ impl Profile {
             Profile::Cycle {
                 freq, cycles, ramp, ..
             } => Some(2.0 * ramp + cycles / freq),
+            Profile::Blend { to, t1, .. } => to.duration().map(|d| d.max(*t1)),
             _ => None,
         }
     }

@@ -1,0 +1,587 @@
+//! Running a [`Protocol`] on the test frame: settle to the neutral position,
+//! then phase by phase set the coordinate drivers and the axial load, advance
+//! with the protocol's method at its sample interval, check the stop rules at
+//! every sample and call the phase's hook; and running a [`Sweep`] of
+//! protocols in parallel to one CSV per run plus a summary table. This is the
+//! one engine path behind `tkr run <script.lua>`, the Rust API and the FMU.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::model::implant::{resolve_implant, Implant};
+use crate::multibody::{CoordId, CoordMode};
+use crate::output::{markdown_table, ChannelSet, CsvSink};
+use crate::protocol::profile::Profile;
+use crate::protocol::spec::{
+    unknown, Compare, Driver, Plan, Protocol, Reduce, StopAction, Sweep, DRIVABLE,
+};
+use crate::testframe::protocols::{channels, row, ChannelDef, Neutral};
+use crate::testframe::run::{find_neutral, prescribed, run_until, sample_times, Flow};
+use crate::testframe::{FrameSim, TestFrame};
+
+/// A per-sample callback of a phase (e.g. a force controller written in
+/// Lua): gets the full channel row after each recorded sample and returns new
+/// values for the phase's [`Driver::Controlled`] coordinates.
+pub trait Hook {
+    fn call(
+        &mut self,
+        hook: usize,
+        phase: &str,
+        names: &[String],
+        row: &[f64],
+    ) -> Result<Vec<(String, f64)>>;
+}
+
+/// The channels of a protocol run: every channel of the frame plus `phase`,
+/// and which of them are recorded (indices into `all`, time first).
+#[derive(Clone, Debug)]
+pub struct Channels {
+    pub all: Vec<ChannelDef>,
+    pub recorded: Vec<usize>,
+}
+
+impl Channels {
+    pub fn names(&self) -> Vec<String> {
+        self.all.iter().map(|c| c.0.clone()).collect()
+    }
+
+    /// The recorded channels as a [`ChannelSet`] (CSV header, FMU outputs).
+    pub fn recorded_set(&self) -> Result<ChannelSet> {
+        let mut set = ChannelSet::new();
+        for &i in &self.recorded {
+            let (n, u, d) = &self.all[i];
+            set.add(n, u, d)?;
+        }
+        Ok(set)
+    }
+
+    /// Index of `name` in `all`, or an error with the closest valid name.
+    pub fn index(&self, context: &str, name: &str) -> Result<usize> {
+        self.all.iter().position(|c| c.0 == name).ok_or_else(|| {
+            let names: Vec<&str> = self.all.iter().map(|c| c.0.as_str()).collect();
+            unknown(context, "channel", name, &names)
+        })
+    }
+}
+
+/// How a protocol run ended.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub samples: usize,
+    /// Why it ended before its last phase finished, if it did (a stop rule
+    /// with `End`, dislocation, lift-off).
+    pub stopped: Option<String>,
+    /// Solver work per phase.
+    pub work: Vec<String>,
+    pub neutral: Neutral,
+}
+
+/// The frame a protocol runs on.
+pub fn build_frame(p: &Protocol, implant: Arc<Implant>) -> Result<TestFrame> {
+    TestFrame::new(implant, p.model.frame.clone())
+        .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))
+}
+
+/// Load the protocol's implant.
+pub fn load_implant(p: &Protocol) -> Result<Arc<Implant>> {
+    let path = resolve_implant(&p.model.implant)
+        .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))?;
+    Ok(Arc::new(Implant::load(&path)?))
+}
+
+/// The channels of `p` on `frame`; unknown names in `record` or in stop
+/// rules are errors naming the phase and the closest valid channel.
+pub fn channels_of(p: &Protocol, frame: &TestFrame) -> Result<Channels> {
+    let mut all = channels(frame);
+    all.push((
+        "phase".to_string(),
+        "1",
+        "protocol phase number (1 = first)".to_string(),
+    ));
+    let mut ch = Channels {
+        all,
+        recorded: Vec::new(),
+    };
+    let ctx = format!("protocol '{}' ({})", p.name, p.origin);
+    ch.recorded = match &p.record {
+        None => (0..ch.all.len()).collect(),
+        Some(names) => {
+            let mut v = vec![0];
+            for n in names {
+                let i = ch.index(&format!("{ctx}: record"), n)?;
+                if !v.contains(&i) {
+                    v.push(i);
+                }
+            }
+            v
+        }
+    };
+    for (k, ph) in p.phases.iter().enumerate() {
+        for s in &ph.stops {
+            ch.index(
+                &format!("{ctx}, phase {} ('{}'): stop", k + 1, ph.name),
+                &s.channel,
+            )?;
+        }
+    }
+    Ok(ch)
+}
+
+/// A coordinate's driver as applied: locks resolved to absolute values,
+/// profiles with the time their phase started.
+#[derive(Clone)]
+enum Active {
+    Free,
+    Lock(f64),
+    Prescribe(Profile, f64, f64),
+    Load(Profile, f64),
+    Controlled(Arc<AtomicU64>),
+}
+
+fn coord_of(frame: &TestFrame, name: &str) -> CoordId {
+    let c = frame.c;
+    match name {
+        "ap" => c.ap,
+        "ml" => c.ml,
+        "si" => c.si,
+        "ie" => c.ie,
+        "vv" => c.vv,
+        _ => c.arm,
+    }
+}
+
+fn offset_of(n: &Neutral, name: &str) -> f64 {
+    match name {
+        "ap" => n.ap,
+        "ml" => n.ml,
+        "si" => n.si,
+        _ => 0.0,
+    }
+}
+
+fn apply(sim: &mut FrameSim, active: &[Active]) {
+    let frame = sim.frame;
+    sim.loads.clear();
+    for (name, a) in DRIVABLE.iter().zip(active) {
+        let c = coord_of(frame, name);
+        let mode = match a {
+            Active::Free => CoordMode::Free,
+            Active::Lock(v) => CoordMode::Locked(*v),
+            Active::Prescribe(p, t0, off) => {
+                let (p, t0, off) = (p.clone(), *t0, *off);
+                prescribed(move |t| {
+                    let (x, v, a) = p.eval(t - t0);
+                    (off + x, v, a)
+                })
+            }
+            Active::Load(p, t0) => {
+                let (p, t0) = (p.clone(), *t0);
+                sim.loads.push((c, Arc::new(move |t| p.eval(t - t0).0)));
+                CoordMode::Free
+            }
+            Active::Controlled(cell) => {
+                let cell = cell.clone();
+                sim.loads.push((
+                    c,
+                    Arc::new(move |_| f64::from_bits(cell.load(Ordering::Relaxed))),
+                ));
+                CoordMode::Free
+            }
+        };
+        sim.set_mode(c, mode);
+    }
+}
+
+/// Run `p` on `frame`, handing each recorded row (in `channels_of` order of
+/// `recorded`) to `out`. Rows already handed out stay written when a phase
+/// fails; the error names the protocol and phase.
+pub fn run_on(
+    p: &Protocol,
+    frame: &TestFrame,
+    mut hook: Option<&mut dyn Hook>,
+    out: &mut dyn FnMut(&[f64]) -> Result<()>,
+) -> Result<Outcome> {
+    p.validate()?;
+    let ch = channels_of(p, frame)?;
+    let names = ch.names();
+    let stop_idx: Vec<Vec<usize>> = p
+        .phases
+        .iter()
+        .map(|ph| {
+            ph.stops
+                .iter()
+                .map(|s| ch.index("stop", &s.channel).unwrap_or(0))
+                .collect()
+        })
+        .collect();
+    let ctx = format!("protocol '{}' ({})", p.name, p.origin);
+    let mut sim = FrameSim::new(frame);
+    sim.set_mode(frame.c.ie, CoordMode::Locked(0.0));
+    let (ap0, ml0) = find_neutral(&mut sim, p.settle_load, 1e-6)
+        .map_err(|e| e.context(format!("{ctx}, settling to neutral")))?;
+    let neutral = Neutral {
+        ap: ap0,
+        ml: ml0,
+        si: sim.data.q[frame.c.si.index()],
+    };
+    // Before the first phase: SI carries the axial load, the arm hinge is as
+    // the frame options say, every other drivable coordinate is held at
+    // neutral.
+    let mut active: Vec<Active> = DRIVABLE
+        .iter()
+        .map(|n| match *n {
+            "si" => Active::Free,
+            "arm_deflection" if frame.options.compliance => Active::Free,
+            n => Active::Lock(offset_of(&neutral, n)),
+        })
+        .collect();
+    let mut axial: Option<(Profile, f64)> = None;
+    let mut written = 0usize;
+    let mut stopped = None;
+    let mut work = Vec::new();
+    let mut t_start = 0.0;
+    for (k, ph) in p.phases.iter().enumerate() {
+        let pctx = format!("{ctx}, phase {} ('{}')", k + 1, ph.name);
+        let mut cells: Vec<(String, Arc<AtomicU64>)> = Vec::new();
+        for (name, d) in &ph.drivers {
+            let i = DRIVABLE.iter().position(|n| n == name).unwrap_or(0);
+            let c = coord_of(frame, name);
+            let off = offset_of(&neutral, name);
+            active[i] = match d {
+                Driver::Free => Active::Free,
+                Driver::Lock(None) => Active::Lock(sim.data.q[c.index()]),
+                Driver::Lock(Some(v)) => Active::Lock(off + v),
+                Driver::Prescribe(pr) => Active::Prescribe(pr.clone(), t_start, off),
+                Driver::Load(pr) => Active::Load(pr.clone(), t_start),
+                Driver::Controlled(v) => {
+                    let cell = Arc::new(AtomicU64::new(v.to_bits()));
+                    cells.push((name.clone(), cell.clone()));
+                    Active::Controlled(cell)
+                }
+            };
+        }
+        // Controlled coordinates carried over from earlier phases stay
+        // settable by this phase's hook.
+        for (name, a) in DRIVABLE.iter().zip(&active) {
+            if let Active::Controlled(cell) = a {
+                if !cells.iter().any(|(n, _)| n == name) {
+                    cells.push((name.to_string(), cell.clone()));
+                }
+            }
+        }
+        apply(&mut sim, &active);
+        if let Some(a) = &ph.axial {
+            axial = Some((a.clone(), t_start));
+        }
+        if let Some((a, t0)) = axial.clone() {
+            sim.axial = Arc::new(move |t| a.eval(t - t0).0);
+        }
+        let times: Vec<f64> = sample_times(ph.duration, p.sample_interval)?
+            .into_iter()
+            .map(|t| t_start + t)
+            .collect();
+        let mut first = k > 0;
+        let mut fired: Option<(StopAction, String)> = None;
+        let mut last_t = t_start;
+        let phase_no = (k + 1) as f64;
+        let mut failure: Option<Error> = None;
+        let result = run_until(&mut sim, &times, &p.method, &mut |s| {
+            // The first sample of a later phase is the last of the one
+            // before: skip it so time increases strictly.
+            if first {
+                first = false;
+                return Ok(Flow::Continue);
+            }
+            let mut r = row(frame, &neutral, s);
+            r.push(phase_no);
+            let rec: Vec<f64> = ch.recorded.iter().map(|&i| r[i]).collect();
+            out(&rec)?;
+            written += 1;
+            last_t = s.t;
+            if let (Some(h), Some(hid)) = (hook.as_deref_mut(), ph.hook) {
+                let updates = h.call(hid, &ph.name, &names, &r)?;
+                for (name, v) in updates {
+                    let Some((_, cell)) = cells.iter().find(|(n, _)| *n == name) else {
+                        let valid: Vec<&str> = cells.iter().map(|(n, _)| n.as_str()).collect();
+                        failure = Some(unknown(
+                            &format!("{pctx}: hook result"),
+                            "controlled coordinate",
+                            &name,
+                            &valid,
+                        ));
+                        return Ok(Flow::Stop("hook error".into()));
+                    };
+                    if !v.is_finite() {
+                        failure = Some(Error::parameter(
+                            format!("{pctx}: hook result at t = {} s", s.t),
+                            &name,
+                            v,
+                            "a finite load",
+                        ));
+                        return Ok(Flow::Stop("hook error".into()));
+                    }
+                    cell.store(v.to_bits(), Ordering::Relaxed);
+                }
+            }
+            for (rule, &i) in ph.stops.iter().zip(&stop_idx[k]) {
+                let v = r[i];
+                let hit = match rule.compare {
+                    Compare::Above => v > rule.value,
+                    Compare::Below => v < rule.value,
+                };
+                if hit {
+                    let reason = format!(
+                        "phase {} ('{}') stopped at t = {} s: {} = {} is {} {}",
+                        k + 1,
+                        ph.name,
+                        s.t,
+                        rule.channel,
+                        v,
+                        if rule.compare == Compare::Above {
+                            "above"
+                        } else {
+                            "below"
+                        },
+                        rule.value
+                    );
+                    fired = Some((rule.action, reason.clone()));
+                    return Ok(Flow::Stop(reason));
+                }
+            }
+            Ok(Flow::Continue)
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        let outcome = result.map_err(|e| e.context(pctx.clone()))?;
+        work.push(format!("{}: {}", ph.name, outcome.work));
+        match fired {
+            Some((StopAction::NextPhase, _)) => t_start = last_t,
+            Some((StopAction::End, reason)) => {
+                stopped = Some(reason);
+                break;
+            }
+            None => {
+                if let Some(reason) = outcome.stopped {
+                    stopped = Some(format!("phase {} ('{}'): {reason}", k + 1, ph.name));
+                    break;
+                }
+                t_start = times.last().copied().unwrap_or(t_start);
+            }
+        }
+    }
+    Ok(Outcome {
+        samples: written,
+        stopped,
+        work,
+        neutral,
+    })
+}
+
+/// Load the implant, build the frame and run `p` (see [`run_on`]).
+pub fn run_protocol(
+    p: &Protocol,
+    hook: Option<&mut dyn Hook>,
+    out: &mut dyn FnMut(&[f64]) -> Result<()>,
+) -> Result<Outcome> {
+    let frame = build_frame(p, load_implant(p)?)?;
+    run_on(p, &frame, hook, out)
+}
+
+/// Run `p` to `<dir>/<name>.csv` (streamed: a failed run keeps its rows);
+/// `progress` sees each row. Returns the outcome, the channels and the path.
+pub fn run_to_csv(
+    p: &Protocol,
+    implant: Arc<Implant>,
+    dir: &Path,
+    hook: Option<&mut dyn Hook>,
+    progress: &mut dyn FnMut(&[f64]),
+) -> Result<(Result<Outcome>, Channels, PathBuf)> {
+    let frame = build_frame(p, implant)?;
+    let ch = channels_of(p, &frame)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut sink = CsvSink::create(&dir.join(format!("{}.csv", p.name)), &ch.recorded_set()?)?;
+    let r = run_on(p, &frame, hook, &mut |row| {
+        sink.write_row(row)?;
+        progress(row);
+        Ok(())
+    });
+    let path = sink.finish()?;
+    Ok((r, ch, path))
+}
+
+/// One row of a sweep's summary.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunSummary {
+    pub name: String,
+    pub samples: usize,
+    pub values: Vec<f64>,
+    pub stopped: Option<String>,
+    pub error: Option<String>,
+}
+
+fn summarise(sweep: &Sweep, ch: &Channels, rows: &[Vec<f64>]) -> Result<Vec<f64>> {
+    let mut out = Vec::new();
+    for col in &sweep.summary {
+        let mut acc: Option<f64> = None;
+        for name in &col.channels {
+            let i = ch.index(
+                &format!("sweep '{}': summary '{}'", sweep.name, col.title),
+                name,
+            )?;
+            let Some(j) = ch.recorded.iter().position(|&r| r == i) else {
+                return Err(Error::parameter(
+                    format!("sweep '{}': summary '{}'", sweep.name, col.title),
+                    "channel",
+                    name,
+                    "a recorded channel (add it to `record`)",
+                ));
+            };
+            for r in rows {
+                let v = r[j];
+                acc = Some(match (col.reduce, acc) {
+                    (Reduce::MaxAbs, a) => a.unwrap_or(0.0).max(v.abs()),
+                    (_, None) => v,
+                    (Reduce::Max, Some(a)) => a.max(v),
+                    (Reduce::Min, Some(a)) => a.min(v),
+                    (Reduce::Last, _) => v,
+                });
+            }
+        }
+        out.push(acc.map_or(f64::NAN, |a| a * col.scale));
+    }
+    Ok(out)
+}
+
+/// Run every protocol of `sweep` on a pool of `threads` workers (None: all
+/// cores), each to `<dir>/<name>.csv`, and write `summary.csv` and
+/// `summary.md`. A failed run is a row with its error; the sweep goes on.
+/// Results do not depend on the thread count (runs are independent and the
+/// summary is in run order).
+pub fn run_sweep(
+    sweep: &Sweep,
+    dir: &Path,
+    threads: Option<usize>,
+    progress: &(dyn Fn(&str, usize, usize) + Sync),
+) -> Result<(Vec<RunSummary>, PathBuf)> {
+    sweep.validate()?;
+    if sweep.runs.iter().any(Protocol::has_hooks) {
+        return Err(Error::parameter(
+            format!("sweep '{}'", sweep.name),
+            "hook",
+            "a phase with a hook",
+            "no hooks in a sweep (hooks run in the script's single interpreter; run such protocols one at a time)",
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut implants: Vec<(String, Arc<Implant>)> = Vec::new();
+    for r in &sweep.runs {
+        if !implants.iter().any(|(n, _)| n == &r.model.implant) {
+            implants.push((r.model.implant.clone(), load_implant(r)?));
+        }
+    }
+    let total = sweep.runs.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let work = || -> Vec<RunSummary> {
+        sweep
+            .runs
+            .par_iter()
+            .map(|p| {
+                let implant = implants
+                    .iter()
+                    .find(|(n, _)| n == &p.model.implant)
+                    .map(|(_, i)| i.clone())
+                    .expect("implant loaded above");
+                let mut rows: Vec<Vec<f64>> = Vec::new();
+                let mut s = RunSummary {
+                    name: p.name.clone(),
+                    samples: 0,
+                    values: vec![f64::NAN; sweep.summary.len()],
+                    stopped: None,
+                    error: None,
+                };
+                match run_to_csv(p, implant, dir, None, &mut |r| rows.push(r.to_vec())) {
+                    Ok((r, ch, _)) => {
+                        s.samples = rows.len();
+                        match r {
+                            Ok(o) => s.stopped = o.stopped,
+                            Err(e) => s.error = Some(e.to_string()),
+                        }
+                        match summarise(sweep, &ch, &rows) {
+                            Ok(v) => s.values = v,
+                            Err(e) => s.error = Some(e.to_string()),
+                        }
+                    }
+                    Err(e) => s.error = Some(e.to_string()),
+                }
+                let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+                progress(&p.name, n, total);
+                s
+            })
+            .collect()
+    };
+    let summaries = match threads {
+        None => work(),
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(|e| Error::parameter("sweep", "threads", n, e.to_string()))?
+            .install(work),
+    };
+    let mut header = vec!["run".to_string(), "samples".to_string()];
+    header.extend(sweep.summary.iter().map(|c| c.title.clone()));
+    header.push("stopped".into());
+    header.push("error".into());
+    let rows: Vec<Vec<String>> = summaries
+        .iter()
+        .map(|s| {
+            let mut r = vec![s.name.clone(), s.samples.to_string()];
+            r.extend(s.values.iter().map(|v| format!("{v}")));
+            r.push(s.stopped.clone().unwrap_or_default());
+            r.push(s.error.clone().unwrap_or_default());
+            r
+        })
+        .collect();
+    let md = dir.join("summary.md");
+    let pretty: Vec<Vec<String>> = summaries
+        .iter()
+        .zip(&rows)
+        .map(|(s, r)| {
+            let mut p = r.clone();
+            for (k, v) in s.values.iter().enumerate() {
+                p[2 + k] = format!("{v:.4}");
+            }
+            p
+        })
+        .collect();
+    std::fs::write(
+        &md,
+        format!(
+            "# Sweep {}\n\n{}",
+            sweep.name,
+            markdown_table(&header, &pretty)
+        ),
+    )
+    .map_err(|e| Error::io(&md, e))?;
+    let sp = dir.join("summary.csv");
+    let io = |e: csv::Error| Error::format(sp.display().to_string(), "summary", e.to_string());
+    let mut w = csv::Writer::from_path(&sp).map_err(io)?;
+    w.write_record(&header).map_err(io)?;
+    for r in &rows {
+        w.write_record(r).map_err(io)?;
+    }
+    w.flush().map_err(|e| Error::io(&sp, e))?;
+    Ok((summaries, md))
+}
+
+/// The runs of a plan, for front ends that treat both kinds alike.
+pub fn plan_runs(plan: &Plan) -> Vec<&Protocol> {
+    match plan {
+        Plan::Single(p) => vec![p],
+        Plan::Sweep(s) => s.runs.iter().collect(),
+    }
+}
