@@ -55,8 +55,8 @@ pub enum Error {
     Numerical { stage: String, message: String },
 
     /// A protocol script failed (syntax, runtime, sandbox limit); `message`
-    /// carries the script name and line as Lua reports them.
-    #[error("{script}: {message}")]
+    /// starts with the script name and line, as Lua reports them.
+    #[error("{message}")]
     Script { script: String, message: String },
 
     /// An error with where it happened added (e.g. the protocol phase).

@@ -6,6 +6,7 @@
 pub mod contact;
 pub mod error;
 pub mod geometry;
+pub mod lua;
 pub mod math;
 pub mod model;
 pub mod multibody;

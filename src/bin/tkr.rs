@@ -129,6 +129,27 @@ enum RunTest {
         #[arg(long, default_value = "results/ie-rotation")]
         out: PathBuf,
     },
+    /// Any other argument is a protocol script: `tkr run lua/ap_drawer.lua
+    /// [--set key=value ...] [--out DIR] [--threads N]`.
+    #[command(external_subcommand)]
+    Script(Vec<String>),
+}
+
+/// `tkr run <script.lua>`: run a Lua protocol script.
+#[derive(Parser)]
+#[command(name = "tkr run")]
+struct ScriptArgs {
+    /// Protocol script (see lua/).
+    script: PathBuf,
+    /// Override a script parameter (repeatable), e.g. --set cycles=1.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Output folder (default: results/<script name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Worker threads for a sweep (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 #[derive(Subcommand)]
@@ -325,11 +346,119 @@ fn export(name: &str, out: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
+fn run_script(args: Vec<String>) -> Result<()> {
+    let a = match ScriptArgs::try_parse_from(std::iter::once("tkr run".to_string()).chain(args)) {
+        Ok(a) => a,
+        Err(e) => e.exit(),
+    };
+    let sets = tkr::lua::parse_sets(&a.set)?;
+    let stem = a
+        .script
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "script".into());
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from("results").join(&stem));
+    eprintln!("{}: running into {} ...", a.script.display(), out.display());
+    let started = std::time::Instant::now();
+    let last = std::sync::Mutex::new(0usize);
+    let progress = |label: &str, done: usize, total: usize| {
+        let pct = 100 * done / total.max(1);
+        let mut l = last.lock().unwrap_or_else(|p| p.into_inner());
+        if pct >= *l + 10 || done == total {
+            *l = pct;
+            eprintln!("  {pct:>3}% ({label}, {done}/{total})");
+        }
+    };
+    match tkr::lua::run_script(&a.script, &sets, &out, a.threads, &progress)? {
+        tkr::lua::ScriptRun::Single {
+            protocol,
+            csv,
+            outcome,
+            channels,
+        } => {
+            println!(
+                "{}: {} samples in {:.2?} ({})",
+                protocol.name,
+                outcome.samples,
+                started.elapsed(),
+                outcome.work.join("; ")
+            );
+            if let Some(reason) = &outcome.stopped {
+                println!("stopped early: {reason}");
+            }
+            let rec = tkr::output::Recording::read_csv(&csv)?;
+            let mut wrote = vec![csv.display().to_string()];
+            for (x, y, xl, yl, sx) in [
+                (
+                    "ap",
+                    "ap_force",
+                    "AP displacement [mm]",
+                    "AP force [N]",
+                    1e3,
+                ),
+                (
+                    "ie",
+                    "ie_torque",
+                    "IE rotation [deg]",
+                    "IE torque [N m]",
+                    180.0 / std::f64::consts::PI,
+                ),
+            ] {
+                let driven = protocol.phases.iter().any(|ph| {
+                    ph.drivers.iter().any(|(c, d)| {
+                        c == x && matches!(d, tkr::protocol::spec::Driver::Prescribe(_))
+                    })
+                });
+                if !driven || !channels.iter().any(|c| c == y) || !channels.iter().any(|c| c == x) {
+                    continue;
+                }
+                let xs: Vec<f64> = rec.column(x)?.iter().map(|v| v * sx).collect();
+                let ys = rec.column(y)?;
+                let svg = tkr::plot::line_plot_svg(
+                    &format!(
+                        "{}: {} ({})",
+                        protocol.name,
+                        protocol.model.implant,
+                        protocol.method.name()
+                    ),
+                    xl,
+                    yl,
+                    &[tkr::plot::Series {
+                        name: y,
+                        x: &xs,
+                        y: &ys,
+                    }],
+                )?;
+                let p = report::write_text(&out, &format!("{}_{y}.svg", protocol.name), &svg)?;
+                wrote.push(p.display().to_string());
+            }
+            println!("wrote {}", wrote.join(", "));
+        }
+        tkr::lua::ScriptRun::Sweep { summaries, summary } => {
+            let failed = summaries.iter().filter(|s| s.error.is_some()).count();
+            println!(
+                "{} runs in {:.2?} ({failed} failed); wrote {} CSVs and {}",
+                summaries.len(),
+                started.elapsed(),
+                summaries.len(),
+                summary.display()
+            );
+            for s in summaries.iter().filter(|s| s.error.is_some()) {
+                println!("  {}: {}", s.name, s.error.as_deref().unwrap_or(""));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn run_test(test: RunTest) -> Result<()> {
     use tkr::testframe::protocols::{channels, run_test, Secondary, TestSpec};
     use tkr::testframe::{FrameOptions, TestFrame};
     let mut detect = false;
     let (args, mut spec, out, third, name) = match test {
+        RunTest::Script(args) => return run_script(args),
         RunTest::ApDrawer {
             frame,
             anterior,

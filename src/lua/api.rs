@@ -1,0 +1,901 @@
+//! The `tkr` table scripts see: parameters, unit helpers, profile
+//! primitives, drivers, stop rules, and the `protocol` / `sweep`
+//! constructors that turn Lua tables into checked [`Protocol`] data. Every
+//! table is checked key by key (unknown keys get the closest valid one) and
+//! every error names the script line that made the call.
+
+use std::cell::RefCell;
+use std::path::PathBuf;
+use std::rc::Rc;
+
+use mlua::{AnyUserData, Function, Lua, Table, UserData, Value};
+
+use crate::output::closest;
+use crate::protocol::profile::Profile;
+use crate::protocol::spec::{
+    method_from_name, Compare, Driver, ModelSpec, Phase, Plan, Protocol, Reduce, StopAction,
+    StopRule, SummaryColumn, Sweep, DRIVABLE,
+};
+use crate::testframe::FrameOptions;
+
+pub(super) struct State {
+    name: String,
+    stem: String,
+    base_dir: PathBuf,
+    sets: Vec<(String, String)>,
+    params_called: bool,
+    pub(super) hooks: Vec<Function>,
+}
+
+pub(super) type Shared = Rc<RefCell<State>>;
+
+#[derive(Clone)]
+struct LProfile(Profile);
+impl UserData for LProfile {}
+#[derive(Clone)]
+struct LDriver(Driver);
+impl UserData for LDriver {}
+#[derive(Clone)]
+struct LStop(StopRule);
+impl UserData for LStop {}
+#[derive(Clone)]
+struct LProtocol(Protocol);
+impl UserData for LProtocol {}
+#[derive(Clone)]
+struct LSweep(Sweep);
+impl UserData for LSweep {}
+
+/// "script.lua:LINE" of the Lua code calling into the API.
+fn here(lua: &Lua) -> String {
+    for level in 1..4 {
+        if let Some(Some(w)) = lua.inspect_stack(level, |d| {
+            let line = d.current_line().filter(|&l| l > 0)?;
+            let src = d.source().short_src.map(|s| s.to_string());
+            Some(format!("{}:{line}", src.unwrap_or_default()))
+        }) {
+            return w;
+        }
+    }
+    "?".into()
+}
+
+fn err(lua: &Lua, msg: impl std::fmt::Display) -> mlua::Error {
+    mlua::Error::RuntimeError(format!("{}: {msg}", here(lua)))
+}
+
+fn engine(lua: &Lua, e: crate::error::Error) -> mlua::Error {
+    err(lua, e)
+}
+
+fn type_of(v: &Value) -> String {
+    match v {
+        Value::UserData(u) => {
+            if u.is::<LProfile>() {
+                "profile".into()
+            } else if u.is::<LDriver>() {
+                "driver".into()
+            } else if u.is::<LStop>() {
+                "stop rule".into()
+            } else if u.is::<LProtocol>() {
+                "protocol".into()
+            } else if u.is::<LSweep>() {
+                "sweep".into()
+            } else {
+                "userdata".into()
+            }
+        }
+        other => other.type_name().into(),
+    }
+}
+
+/// Reject keys of `t` not in `allowed`, naming the closest valid key.
+fn check_keys(lua: &Lua, t: &Table, allowed: &[&str], ctx: &str) -> mlua::Result<()> {
+    for pair in t.pairs::<Value, Value>() {
+        let (k, _) = pair?;
+        match &k {
+            Value::String(s) => {
+                let key = s.to_string_lossy().to_string();
+                if !allowed.contains(&key.as_str()) {
+                    let hint = closest(&key, allowed.iter().copied())
+                        .map(|c| format!(" (did you mean '{c}'?)"))
+                        .unwrap_or_default();
+                    return Err(err(
+                        lua,
+                        format!(
+                            "{ctx}: unknown key '{key}'{hint}; valid keys: {}",
+                            allowed.join(", ")
+                        ),
+                    ));
+                }
+            }
+            other => {
+                return Err(err(
+                    lua,
+                    format!(
+                        "{ctx}: unexpected {} key; expected named fields ({})",
+                        other.type_name(),
+                        allowed.join(", ")
+                    ),
+                ))
+            }
+        }
+    }
+    Ok(())
+}
+
+fn num_value(lua: &Lua, v: &Value, ctx: &str, key: &str) -> mlua::Result<Option<f64>> {
+    match v {
+        Value::Nil => Ok(None),
+        Value::Number(x) => Ok(Some(*x)),
+        Value::Integer(i) => Ok(Some(*i as f64)),
+        other => Err(err(
+            lua,
+            format!("{ctx}: `{key}` must be a number, got {}", type_of(other)),
+        )),
+    }
+}
+
+fn num(lua: &Lua, t: &Table, key: &str, ctx: &str) -> mlua::Result<Option<f64>> {
+    let v: Value = t.raw_get(key)?;
+    num_value(lua, &v, ctx, key)
+}
+
+fn req_num(lua: &Lua, t: &Table, key: &str, ctx: &str) -> mlua::Result<f64> {
+    num(lua, t, key, ctx)?.ok_or_else(|| err(lua, format!("{ctx}: `{key}` is required (a number)")))
+}
+
+fn string(lua: &Lua, t: &Table, key: &str, ctx: &str) -> mlua::Result<Option<String>> {
+    match t.raw_get::<Value>(key)? {
+        Value::Nil => Ok(None),
+        Value::String(s) => Ok(Some(s.to_string_lossy().to_string())),
+        other => Err(err(
+            lua,
+            format!("{ctx}: `{key}` must be a string, got {}", type_of(&other)),
+        )),
+    }
+}
+
+fn boolean(lua: &Lua, t: &Table, key: &str, ctx: &str) -> mlua::Result<Option<bool>> {
+    match t.raw_get::<Value>(key)? {
+        Value::Nil => Ok(None),
+        Value::Boolean(b) => Ok(Some(b)),
+        other => Err(err(
+            lua,
+            format!(
+                "{ctx}: `{key}` must be true or false, got {}",
+                type_of(&other)
+            ),
+        )),
+    }
+}
+
+fn table(lua: &Lua, t: &Table, key: &str, ctx: &str) -> mlua::Result<Option<Table>> {
+    match t.raw_get::<Value>(key)? {
+        Value::Nil => Ok(None),
+        Value::Table(x) => Ok(Some(x)),
+        other => Err(err(
+            lua,
+            format!("{ctx}: `{key}` must be a table, got {}", type_of(&other)),
+        )),
+    }
+}
+
+fn num_list(lua: &Lua, t: &Table, ctx: &str) -> mlua::Result<Vec<f64>> {
+    let n = t.raw_len();
+    let mut v = Vec::with_capacity(n);
+    for i in 1..=n {
+        let x: Value = t.raw_get(i)?;
+        v.push(
+            num_value(lua, &x, ctx, &format!("[{i}]"))?
+                .ok_or_else(|| err(lua, format!("{ctx}: entry {i} is nil")))?,
+        );
+    }
+    Ok(v)
+}
+
+fn str_list(lua: &Lua, v: Value, ctx: &str) -> mlua::Result<Vec<String>> {
+    match v {
+        Value::String(s) => Ok(vec![s.to_string_lossy().to_string()]),
+        Value::Table(t) => {
+            let mut out = Vec::new();
+            for i in 1..=t.raw_len() {
+                match t.raw_get::<Value>(i)? {
+                    Value::String(s) => out.push(s.to_string_lossy().to_string()),
+                    other => {
+                        return Err(err(
+                            lua,
+                            format!("{ctx}: entry {i} must be a string, got {}", type_of(&other)),
+                        ))
+                    }
+                }
+            }
+            Ok(out)
+        }
+        other => Err(err(
+            lua,
+            format!(
+                "{ctx}: expected a string or a list of strings, got {}",
+                type_of(&other)
+            ),
+        )),
+    }
+}
+
+/// A profile from a profile object or a plain number (a constant).
+fn profile_of(lua: &Lua, v: &Value, ctx: &str) -> mlua::Result<Option<Profile>> {
+    match v {
+        Value::Nil => Ok(None),
+        Value::Number(_) | Value::Integer(_) => {
+            let x = num_value(lua, v, ctx, "value")?.unwrap_or(0.0);
+            let p = Profile::Constant(x);
+            p.validate(ctx).map_err(|e| engine(lua, e))?;
+            Ok(Some(p))
+        }
+        Value::UserData(u) if u.is::<LProfile>() => Ok(Some(u.borrow::<LProfile>()?.0.clone())),
+        other => Err(err(
+            lua,
+            format!(
+                "{ctx}: expected a profile (tkr.constant, tkr.cycle, ...) or a number, got {}",
+                type_of(other)
+            ),
+        )),
+    }
+}
+
+fn make_profile(lua: &Lua, p: Profile, what: &str) -> mlua::Result<AnyUserData> {
+    p.validate(&format!("tkr.{what}"))
+        .map_err(|e| engine(lua, e))?;
+    lua.create_userdata(LProfile(p))
+}
+
+pub(super) fn install(
+    lua: &Lua,
+    name: &str,
+    stem: &str,
+    base_dir: PathBuf,
+    sets: &[(String, String)],
+) -> mlua::Result<Shared> {
+    let state: Shared = Rc::new(RefCell::new(State {
+        name: name.to_string(),
+        stem: stem.to_string(),
+        base_dir,
+        sets: sets.to_vec(),
+        params_called: false,
+        hooks: Vec::new(),
+    }));
+    let tkr = lua.create_table()?;
+    tkr.raw_set("version", env!("CARGO_PKG_VERSION"))?;
+    tkr.raw_set("deg", lua.create_function(|_, x: f64| Ok(x.to_radians()))?)?;
+    tkr.raw_set("mm", lua.create_function(|_, x: f64| Ok(x * 1e-3))?)?;
+    tkr.raw_set(
+        "implants",
+        lua.create_function(|_, ()| Ok(crate::model::implant::list_implants()))?,
+    )?;
+
+    let st = state.clone();
+    tkr.raw_set(
+        "params",
+        lua.create_function(move |lua, defaults: Value| {
+            let Value::Table(defaults) = defaults else {
+                return Err(err(
+                    lua,
+                    format!(
+                        "tkr.params: expected a table of defaults {{name = value}}, got {}",
+                        type_of(&defaults)
+                    ),
+                ));
+            };
+            let mut s = st.borrow_mut();
+            if s.params_called {
+                return Err(err(lua, "tkr.params: called twice; declare all parameters in one call"));
+            }
+            s.params_called = true;
+            let mut keys: Vec<String> = Vec::new();
+            let out = lua.create_table()?;
+            for pair in defaults.pairs::<Value, Value>() {
+                let (k, v) = pair?;
+                let Value::String(k) = k else {
+                    return Err(err(lua, "tkr.params: parameter names must be strings"));
+                };
+                let k = k.to_string_lossy().to_string();
+                match v {
+                    Value::Number(_) | Value::Integer(_) | Value::String(_) | Value::Boolean(_) => {}
+                    other => {
+                        return Err(err(
+                            lua,
+                            format!(
+                                "tkr.params: default of '{k}' must be a number, string or boolean, got {}",
+                                type_of(&other)
+                            ),
+                        ))
+                    }
+                }
+                out.raw_set(k.as_str(), v)?;
+                keys.push(k);
+            }
+            keys.sort();
+            for (key, text) in &s.sets {
+                if !keys.contains(key) {
+                    let hint = closest(key, keys.iter().map(String::as_str))
+                        .map(|c| format!(" (did you mean '{c}'?)"))
+                        .unwrap_or_default();
+                    return Err(err(
+                        lua,
+                        format!(
+                            "--set {key}: unknown parameter{hint}; this script takes: {}",
+                            keys.join(", ")
+                        ),
+                    ));
+                }
+                let cur: Value = out.raw_get(key.as_str())?;
+                let v = match cur {
+                    Value::Number(_) | Value::Integer(_) => match text.trim().parse::<f64>() {
+                        Ok(x) if x.is_finite() => Value::Number(x),
+                        _ => {
+                            return Err(err(
+                                lua,
+                                format!("--set {key}={text}: expected a finite number"),
+                            ))
+                        }
+                    },
+                    Value::Boolean(_) => match text.trim() {
+                        "true" => Value::Boolean(true),
+                        "false" => Value::Boolean(false),
+                        _ => {
+                            return Err(err(lua, format!("--set {key}={text}: expected true or false")))
+                        }
+                    },
+                    _ => Value::String(lua.create_string(text)?),
+                };
+                out.raw_set(key.as_str(), v)?;
+            }
+            Ok(out)
+        })?,
+    )?;
+
+    // Profiles.
+    tkr.raw_set(
+        "constant",
+        lua.create_function(|lua, v: Value| {
+            let x = num_value(lua, &v, "tkr.constant", "value")?
+                .ok_or_else(|| err(lua, "tkr.constant: expected a number"))?;
+            make_profile(lua, Profile::Constant(x), "constant")
+        })?,
+    )?;
+    tkr.raw_set(
+        "ramp",
+        lua.create_function(|lua, v: Value| {
+            let rate = num_value(lua, &v, "tkr.ramp", "rate")?
+                .ok_or_else(|| err(lua, "tkr.ramp: expected a rate (unit/s)"))?;
+            make_profile(lua, Profile::Ramp { rate }, "ramp")
+        })?,
+    )?;
+    tkr.raw_set(
+        "cycle",
+        lua.create_function(|lua, t: Value| {
+            let Value::Table(t) = t else {
+                return Err(err(
+                    lua,
+                    "tkr.cycle: expected a table {lo, hi, freq, cycles [, ramp]}",
+                ));
+            };
+            let ctx = "tkr.cycle";
+            check_keys(lua, &t, &["lo", "hi", "freq", "cycles", "ramp"], ctx)?;
+            let freq = req_num(lua, &t, "freq", ctx)?;
+            let mut p = Profile::cycle(
+                req_num(lua, &t, "lo", ctx)?,
+                req_num(lua, &t, "hi", ctx)?,
+                freq,
+                req_num(lua, &t, "cycles", ctx)?,
+            );
+            if let (Some(r), Profile::Cycle { ramp, .. }) = (num(lua, &t, "ramp", ctx)?, &mut p) {
+                *ramp = r;
+            }
+            make_profile(lua, p, "cycle")
+        })?,
+    )?;
+    tkr.raw_set(
+        "polynomial",
+        lua.create_function(|lua, t: Value| {
+            let Value::Table(t) = t else {
+                return Err(err(
+                    lua,
+                    "tkr.polynomial: expected a list of coefficients {c0, c1, ...}",
+                ));
+            };
+            let c = num_list(lua, &t, "tkr.polynomial")?;
+            make_profile(lua, Profile::Polynomial(c), "polynomial")
+        })?,
+    )?;
+    tkr.raw_set(
+        "fourier",
+        lua.create_function(|lua, t: Value| {
+            let Value::Table(t) = t else {
+                return Err(err(
+                    lua,
+                    "tkr.fourier: expected a table {period, a, b [, offset, slope]}",
+                ));
+            };
+            let ctx = "tkr.fourier";
+            check_keys(lua, &t, &["offset", "slope", "period", "a", "b"], ctx)?;
+            let list = |k: &str| -> mlua::Result<Vec<f64>> {
+                match table(lua, &t, k, ctx)? {
+                    Some(x) => num_list(lua, &x, &format!("{ctx}.{k}")),
+                    None => Ok(Vec::new()),
+                }
+            };
+            let p = Profile::Fourier {
+                offset: num(lua, &t, "offset", ctx)?.unwrap_or(0.0),
+                slope: num(lua, &t, "slope", ctx)?.unwrap_or(0.0),
+                period: req_num(lua, &t, "period", ctx)?,
+                a: list("a")?,
+                b: list("b")?,
+            };
+            make_profile(lua, p, "fourier")
+        })?,
+    )?;
+    tkr.raw_set(
+        "table",
+        lua.create_function(|lua, t: Value| {
+            let Value::Table(t) = t else {
+                return Err(err(
+                    lua,
+                    "tkr.table: expected a table {t = {...}, v = {...}}",
+                ));
+            };
+            let ctx = "tkr.table";
+            check_keys(lua, &t, &["t", "v"], ctx)?;
+            let get = |k: &str| -> mlua::Result<Vec<f64>> {
+                let x = table(lua, &t, k, ctx)?.ok_or_else(|| {
+                    err(lua, format!("{ctx}: `{k}` is required (a list of numbers)"))
+                })?;
+                num_list(lua, &x, &format!("{ctx}.{k}"))
+            };
+            make_profile(
+                lua,
+                Profile::Table {
+                    t: get("t")?,
+                    v: get("v")?,
+                },
+                "table",
+            )
+        })?,
+    )?;
+    let st = state.clone();
+    tkr.raw_set(
+        "csv",
+        lua.create_function(move |lua, (path, tcol, vcol): (String, String, String)| {
+            let full = st.borrow().base_dir.join(&path);
+            let p = Profile::from_csv(&full, &tcol, &vcol).map_err(|e| engine(lua, e))?;
+            make_profile(lua, p, "csv")
+        })?,
+    )?;
+    tkr.raw_set(
+        "blend",
+        lua.create_function(|lua, (a, b, t0, t1): (Value, Value, Value, Value)| {
+            let ctx = "tkr.blend(from, to, t0, t1)";
+            let from = profile_of(lua, &a, ctx)?
+                .ok_or_else(|| err(lua, format!("{ctx}: `from` missing")))?;
+            let to = profile_of(lua, &b, ctx)?
+                .ok_or_else(|| err(lua, format!("{ctx}: `to` missing")))?;
+            let t0 = num_value(lua, &t0, ctx, "t0")?
+                .ok_or_else(|| err(lua, format!("{ctx}: `t0` missing")))?;
+            let t1 = num_value(lua, &t1, ctx, "t1")?
+                .ok_or_else(|| err(lua, format!("{ctx}: `t1` missing")))?;
+            make_profile(
+                lua,
+                Profile::Blend {
+                    from: Box::new(from),
+                    to: Box::new(to),
+                    t0,
+                    t1,
+                },
+                "blend",
+            )
+        })?,
+    )?;
+
+    tkr.raw_set(
+        "duration",
+        lua.create_function(|lua, v: Value| {
+            let p = profile_of(lua, &v, "tkr.duration")?
+                .ok_or_else(|| err(lua, "tkr.duration: expected a profile"))?;
+            Ok(p.duration())
+        })?,
+    )?;
+
+    // Drivers.
+    tkr.raw_set(
+        "free",
+        lua.create_function(|lua, ()| lua.create_userdata(LDriver(Driver::Free)))?,
+    )?;
+    tkr.raw_set(
+        "lock",
+        lua.create_function(|lua, v: Value| {
+            let x = num_value(lua, &v, "tkr.lock", "value")?;
+            lua.create_userdata(LDriver(Driver::Lock(x)))
+        })?,
+    )?;
+    tkr.raw_set(
+        "prescribe",
+        lua.create_function(|lua, v: Value| {
+            let p = profile_of(lua, &v, "tkr.prescribe")?
+                .ok_or_else(|| err(lua, "tkr.prescribe: expected a profile"))?;
+            lua.create_userdata(LDriver(Driver::Prescribe(p)))
+        })?,
+    )?;
+    tkr.raw_set(
+        "load",
+        lua.create_function(|lua, v: Value| {
+            let p = profile_of(lua, &v, "tkr.load")?
+                .ok_or_else(|| err(lua, "tkr.load: expected a profile or a number (N or N m)"))?;
+            lua.create_userdata(LDriver(Driver::Load(p)))
+        })?,
+    )?;
+    tkr.raw_set(
+        "controlled",
+        lua.create_function(|lua, v: Value| {
+            let x = num_value(lua, &v, "tkr.controlled", "initial")?.unwrap_or(0.0);
+            lua.create_userdata(LDriver(Driver::Controlled(x)))
+        })?,
+    )?;
+
+    // Stop rules.
+    tkr.raw_set(
+        "when",
+        lua.create_function(|lua, (ch, op, v, then): (Value, Value, Value, Value)| {
+            let ctx = "tkr.when(channel, op, value [, then])";
+            let Value::String(ch) = ch else {
+                return Err(err(lua, format!("{ctx}: channel must be a string")));
+            };
+            let op = match &op {
+                Value::String(s) => s.to_string_lossy().to_string(),
+                _ => String::new(),
+            };
+            let compare = match op.as_str() {
+                ">" | "above" => Compare::Above,
+                "<" | "below" => Compare::Below,
+                _ => {
+                    return Err(err(
+                        lua,
+                        format!("{ctx}: op must be \">\" or \"<\", got '{op}'"),
+                    ))
+                }
+            };
+            let value = num_value(lua, &v, ctx, "value")?
+                .ok_or_else(|| err(lua, format!("{ctx}: value missing")))?;
+            let action = match &then {
+                Value::Nil => StopAction::End,
+                Value::String(s) if s.to_string_lossy() == "end" => StopAction::End,
+                Value::String(s) if s.to_string_lossy() == "next" => StopAction::NextPhase,
+                other => {
+                    return Err(err(
+                        lua,
+                        format!(
+                            "{ctx}: then must be \"end\" or \"next\", got {}",
+                            type_of(other)
+                        ),
+                    ))
+                }
+            };
+            lua.create_userdata(LStop(StopRule {
+                channel: ch.to_string_lossy().to_string(),
+                compare,
+                value,
+                action,
+            }))
+        })?,
+    )?;
+
+    let st = state.clone();
+    tkr.raw_set(
+        "protocol",
+        lua.create_function(move |lua, t: Value| {
+            let Value::Table(t) = t else {
+                return Err(err(
+                    lua,
+                    format!("tkr.protocol: expected a table, got {}", type_of(&t)),
+                ));
+            };
+            let p = protocol(lua, &st, &t)?;
+            lua.create_userdata(LProtocol(p))
+        })?,
+    )?;
+    tkr.raw_set(
+        "sweep",
+        lua.create_function(move |lua, t: Value| {
+            let Value::Table(t) = t else {
+                return Err(err(
+                    lua,
+                    format!("tkr.sweep: expected a table, got {}", type_of(&t)),
+                ));
+            };
+            let s = sweep(lua, &t)?;
+            lua.create_userdata(LSweep(s))
+        })?,
+    )?;
+    lua.globals().raw_set("tkr", tkr)?;
+    Ok(state)
+}
+
+const PROTOCOL_KEYS: [&str; 11] = [
+    "name",
+    "model",
+    "settle_load",
+    "sample_interval",
+    "solver",
+    "tol",
+    "rtol",
+    "atol",
+    "axial",
+    "phases",
+    "record",
+];
+const MODEL_KEYS: [&str; 5] = [
+    "implant",
+    "flexion",
+    "vv_axis_height",
+    "compliance",
+    "arm_stiffness",
+];
+const PHASE_KEYS: [&str; 6] = ["name", "duration", "axial", "drive", "stop", "hook"];
+
+fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
+    let origin = here(lua);
+    let ctx = "tkr.protocol";
+    check_keys(lua, t, &PROTOCOL_KEYS, ctx)?;
+    let name = string(lua, t, "name", ctx)?.unwrap_or_else(|| st.borrow().stem.clone());
+    let mut frame = FrameOptions::default();
+    let mut implant = "ps_medium".to_string();
+    if let Some(m) = table(lua, t, "model", ctx)? {
+        let mctx = "tkr.protocol: model";
+        check_keys(lua, &m, &MODEL_KEYS, mctx)?;
+        if let Some(i) = string(lua, &m, "implant", mctx)? {
+            implant = i;
+        }
+        if let Some(f) = num(lua, &m, "flexion", mctx)? {
+            frame.flexion = f;
+        }
+        if let Some(h) = num(lua, &m, "vv_axis_height", mctx)? {
+            frame.vv_axis_height = h;
+        }
+        if let Some(c) = boolean(lua, &m, "compliance", mctx)? {
+            frame.compliance = c;
+        }
+        frame.arm_stiffness = num(lua, &m, "arm_stiffness", mctx)?;
+    }
+    let method = method_from_name(
+        &string(lua, t, "solver", ctx)?.unwrap_or_else(|| "quasi-static".into()),
+        num(lua, t, "tol", ctx)?.unwrap_or(1e-6),
+        num(lua, t, "rtol", ctx)?.unwrap_or(1e-4),
+        num(lua, t, "atol", ctx)?.unwrap_or(1e-7),
+    )
+    .map_err(|e| engine(lua, e))?;
+    let axial = profile_of(lua, &t.raw_get::<Value>("axial")?, "tkr.protocol: axial")?;
+    let phases_t = table(lua, t, "phases", ctx)?.ok_or_else(|| {
+        err(
+            lua,
+            "tkr.protocol: `phases` is required (a list of phase tables)",
+        )
+    })?;
+    let mut phases = Vec::new();
+    for k in 1..=phases_t.raw_len() {
+        let pv: Value = phases_t.raw_get(k)?;
+        let Value::Table(pt) = pv else {
+            return Err(err(
+                lua,
+                format!(
+                    "tkr.protocol: phases[{k}] must be a table, got {}",
+                    type_of(&pv)
+                ),
+            ));
+        };
+        let pname = string(lua, &pt, "name", &format!("tkr.protocol: phases[{k}]"))?
+            .unwrap_or_else(|| format!("phase {k}"));
+        let pctx = format!("tkr.protocol: phase {k} ('{pname}')");
+        check_keys(lua, &pt, &PHASE_KEYS, &pctx)?;
+        let duration = req_num(lua, &pt, "duration", &pctx)?;
+        let mut paxial = profile_of(
+            lua,
+            &pt.raw_get::<Value>("axial")?,
+            &format!("{pctx}: axial"),
+        )?;
+        if k == 1 && paxial.is_none() {
+            paxial = axial.clone();
+        }
+        let mut drivers = Vec::new();
+        if let Some(d) = table(lua, &pt, "drive", &pctx)? {
+            check_keys(lua, &d, &DRIVABLE, &format!("{pctx}: drive"))?;
+            for pair in d.pairs::<String, Value>() {
+                let (coord, v) = pair?;
+                let dctx = format!("{pctx}: drive.{coord}");
+                let driver = match &v {
+                    Value::String(s) if s.to_string_lossy() == "free" => Driver::Free,
+                    Value::String(s) if s.to_string_lossy() == "lock" => Driver::Lock(None),
+                    Value::Number(_) | Value::Integer(_) => {
+                        Driver::Lock(num_value(lua, &v, &dctx, "value")?)
+                    }
+                    Value::UserData(u) if u.is::<LDriver>() => u.borrow::<LDriver>()?.0.clone(),
+                    Value::UserData(u) if u.is::<LProfile>() => {
+                        return Err(err(
+                            lua,
+                            format!("{dctx}: a bare profile is ambiguous; wrap it in tkr.prescribe(...) (motion) or tkr.load(...) (force)"),
+                        ))
+                    }
+                    other => {
+                        return Err(err(
+                            lua,
+                            format!(
+                                "{dctx}: expected \"free\", \"lock\", a number (lock there) or a driver (tkr.prescribe, tkr.load, tkr.controlled), got {}",
+                                type_of(other)
+                            ),
+                        ))
+                    }
+                };
+                drivers.push((coord, driver));
+            }
+            // Table iteration order is not defined: fix it.
+            drivers.sort_by_key(|(c, _)| DRIVABLE.iter().position(|n| n == c));
+        }
+        let mut stops = Vec::new();
+        match pt.raw_get::<Value>("stop")? {
+            Value::Nil => {}
+            Value::UserData(u) if u.is::<LStop>() => stops.push(u.borrow::<LStop>()?.0.clone()),
+            Value::Table(list) => {
+                for i in 1..=list.raw_len() {
+                    match list.raw_get::<Value>(i)? {
+                        Value::UserData(u) if u.is::<LStop>() => {
+                            stops.push(u.borrow::<LStop>()?.0.clone())
+                        }
+                        other => {
+                            return Err(err(
+                                lua,
+                                format!(
+                                    "{pctx}: stop[{i}] must be a tkr.when(...) rule, got {}",
+                                    type_of(&other)
+                                ),
+                            ))
+                        }
+                    }
+                }
+            }
+            other => {
+                return Err(err(
+                    lua,
+                    format!(
+                        "{pctx}: `stop` must be a tkr.when(...) rule or a list of them, got {}",
+                        type_of(&other)
+                    ),
+                ))
+            }
+        }
+        let hook = match pt.raw_get::<Value>("hook")? {
+            Value::Nil => None,
+            Value::Function(f) => {
+                let mut s = st.borrow_mut();
+                s.hooks.push(f);
+                Some(s.hooks.len() - 1)
+            }
+            other => {
+                return Err(err(
+                    lua,
+                    format!(
+                        "{pctx}: `hook` must be a function(t, channels, phase), got {}",
+                        type_of(&other)
+                    ),
+                ))
+            }
+        };
+        phases.push(Phase {
+            name: pname,
+            duration,
+            axial: paxial,
+            drivers,
+            stops,
+            hook,
+        });
+    }
+    let record = match t.raw_get::<Value>("record")? {
+        Value::Nil => None,
+        v => Some(str_list(lua, v, "tkr.protocol: record")?),
+    };
+    let p = Protocol {
+        name,
+        origin,
+        model: ModelSpec { implant, frame },
+        settle_load: num(lua, t, "settle_load", ctx)?.unwrap_or(50.0),
+        sample_interval: num(lua, t, "sample_interval", ctx)?.unwrap_or(0.04),
+        method,
+        phases,
+        record,
+    };
+    p.validate().map_err(|e| engine(lua, e))?;
+    Ok(p)
+}
+
+fn sweep(lua: &Lua, t: &Table) -> mlua::Result<Sweep> {
+    let ctx = "tkr.sweep";
+    check_keys(lua, t, &["name", "runs", "summary"], ctx)?;
+    let name = string(lua, t, "name", ctx)?.unwrap_or_else(|| "sweep".into());
+    let runs_t = table(lua, t, "runs", ctx)?.ok_or_else(|| {
+        err(
+            lua,
+            "tkr.sweep: `runs` is required (a list of tkr.protocol{...})",
+        )
+    })?;
+    let mut runs = Vec::new();
+    for i in 1..=runs_t.raw_len() {
+        match runs_t.raw_get::<Value>(i)? {
+            Value::UserData(u) if u.is::<LProtocol>() => {
+                runs.push(u.borrow::<LProtocol>()?.0.clone())
+            }
+            other => {
+                return Err(err(
+                    lua,
+                    format!(
+                        "tkr.sweep: runs[{i}] must be a tkr.protocol{{...}}, got {}",
+                        type_of(&other)
+                    ),
+                ))
+            }
+        }
+    }
+    let mut summary = Vec::new();
+    if let Some(list) = table(lua, t, "summary", ctx)? {
+        for i in 1..=list.raw_len() {
+            let sctx = format!("tkr.sweep: summary[{i}]");
+            let Value::Table(c) = list.raw_get::<Value>(i)? else {
+                return Err(err(
+                    lua,
+                    format!("{sctx}: expected a table {{title, channel, reduce [, scale]}}"),
+                ));
+            };
+            check_keys(lua, &c, &["title", "channel", "reduce", "scale"], &sctx)?;
+            let channels = str_list(
+                lua,
+                c.raw_get::<Value>("channel")?,
+                &format!("{sctx}: channel"),
+            )?;
+            let reduce = string(lua, &c, "reduce", &sctx)?.unwrap_or_else(|| "max".into());
+            summary.push(SummaryColumn {
+                title: string(lua, &c, "title", &sctx)?
+                    .unwrap_or_else(|| format!("{reduce} {}", channels.join("/"))),
+                channels,
+                reduce: Reduce::from_name(&sctx, &reduce).map_err(|e| engine(lua, e))?,
+                scale: num(lua, &c, "scale", &sctx)?.unwrap_or(1.0),
+            });
+        }
+    }
+    let s = Sweep {
+        name,
+        runs,
+        summary,
+    };
+    s.validate().map_err(|e| engine(lua, e))?;
+    Ok(s)
+}
+
+/// What the script returned, as a plan.
+pub(super) fn finish(lua: &Lua, state: &Shared, v: Value) -> mlua::Result<Plan> {
+    let s = state.borrow();
+    if !s.params_called && !s.sets.is_empty() {
+        return Err(mlua::Error::RuntimeError(format!(
+            "{}: --set {}: this script declares no parameters (tkr.params{{...}})",
+            s.name, s.sets[0].0
+        )));
+    }
+    match v {
+        Value::UserData(u) if u.is::<LProtocol>() => {
+            Ok(Plan::Single(u.borrow::<LProtocol>()?.0.clone()))
+        }
+        Value::UserData(u) if u.is::<LSweep>() => Ok(Plan::Sweep(u.borrow::<LSweep>()?.0.clone())),
+        other => {
+            let _ = lua;
+            Err(mlua::Error::RuntimeError(format!(
+                "{}: the script must return tkr.protocol{{...}} or tkr.sweep{{...}}, got {}",
+                s.name,
+                type_of(&other)
+            )))
+        }
+    }
+}

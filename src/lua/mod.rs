@@ -1,0 +1,347 @@
+//! Lua protocol scripts: a sandboxed Lua 5.4 interpreter (vendored) with the
+//! `tkr` API that builds a [`Protocol`] or a [`Sweep`] declaratively, script
+//! parameters overridable from the command line (`--set key=value`), and the
+//! per-sample hooks a script may attach to a phase. The script only builds
+//! data; the engine ([`crate::protocol::exec`]) runs it, so the time loop
+//! never calls into Lua except for an explicit hook. API reference:
+//! `docs/protocol-api.md`.
+//!
+//! Safety: scripts are user input. Only the `table`, `string`, `math` and
+//! `utf8` libraries and a safe subset of the base library are loaded (no
+//! `os`, `io`, `debug`, `package`/`require`, `dofile`, `loadfile`, `load`);
+//! a memory limit and an instruction budget (per entry into Lua) stop
+//! runaway scripts with a clear message.
+
+mod api;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use mlua::{Function, HookTriggers, Lua, LuaOptions, StdLib, Table, Value, VmState};
+
+use crate::error::{Error, Result};
+use crate::protocol::exec::Hook;
+use crate::protocol::spec::Plan;
+
+/// Resource limits of a script.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limits {
+    /// Bytes the interpreter may allocate.
+    pub memory: usize,
+    /// Lua VM instructions per entry (running the script, or one hook call).
+    pub instructions: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            memory: 64 << 20,
+            instructions: 200_000_000,
+        }
+    }
+}
+
+/// Granularity of the instruction budget check.
+const BUDGET_STEP: u32 = 10_000;
+
+/// A loaded script: its interpreter (kept for the hooks) and what it built.
+pub struct Script {
+    lua: Lua,
+    name: String,
+    budget: Arc<AtomicU64>,
+    limits: Limits,
+    hooks: Vec<Function>,
+    /// The reusable channel table handed to hooks.
+    channels: Option<Table>,
+}
+
+impl Script {
+    /// Run the script at `path` with parameter overrides `sets` (key, value
+    /// as typed on the command line) and return what it built.
+    pub fn load(path: &Path, sets: &[(String, String)], limits: Limits) -> Result<(Script, Plan)> {
+        let source = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Script::from_source(&source, path, sets, limits)
+    }
+
+    /// [`Script::load`] from source text; `path` names it in messages and
+    /// anchors relative paths (CSV tables) at its directory.
+    pub fn from_source(
+        source: &str,
+        path: &Path,
+        sets: &[(String, String)],
+        limits: Limits,
+    ) -> Result<(Script, Plan)> {
+        let name = path.display().to_string();
+        let lua = sandbox(&name, limits).map_err(|e| Error::script(&name, e.to_string()))?;
+        let budget = Arc::new(AtomicU64::new(0));
+        install_budget(&lua, budget.clone(), limits.instructions)
+            .map_err(|e| Error::script(&name, e.to_string()))?;
+        let base_dir = path
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."));
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_else(|| "protocol".into());
+        let state = api::install(&lua, &name, &stem, base_dir, sets)
+            .map_err(|e| Error::script(&name, e.to_string()))?;
+        budget.store(0, Ordering::Relaxed);
+        let value: Value = lua
+            .load(source)
+            .set_name(format!("@{name}"))
+            .set_mode(mlua::ChunkMode::Text)
+            .eval()
+            .map_err(|e| script_error(&name, &e, limits))?;
+        let plan = api::finish(&lua, &state, value).map_err(|e| script_error(&name, &e, limits))?;
+        let hooks = state.borrow().hooks.clone();
+        Ok((
+            Script {
+                lua,
+                name,
+                budget,
+                limits,
+                hooks,
+                channels: None,
+            },
+            plan,
+        ))
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Number of hooks the script registered.
+    pub fn hook_count(&self) -> usize {
+        self.hooks.len()
+    }
+}
+
+impl Hook for Script {
+    fn call(
+        &mut self,
+        hook: usize,
+        phase: &str,
+        names: &[String],
+        row: &[f64],
+    ) -> Result<Vec<(String, f64)>> {
+        let name = self.name.clone();
+        let ctx = move |e: mlua::Error, limits| {
+            let m = lua_message(&e, limits);
+            Error::script(&name, format!("{name}: phase '{phase}' hook: {m}"))
+        };
+        let f = self.hooks.get(hook).cloned().ok_or_else(|| {
+            Error::script(
+                &self.name,
+                format!("{}: phase '{phase}': no hook number {hook}", self.name),
+            )
+        })?;
+        if self.channels.is_none() {
+            self.channels = Some(self.lua.create_table().map_err(|e| ctx(e, self.limits))?);
+        }
+        let t = self.channels.clone().expect("created above");
+        for (n, v) in names.iter().zip(row) {
+            t.raw_set(n.as_str(), *v).map_err(|e| ctx(e, self.limits))?;
+        }
+        self.budget.store(0, Ordering::Relaxed);
+        let time = row.first().copied().unwrap_or(0.0);
+        let r: Value = f.call((time, t, phase)).map_err(|e| ctx(e, self.limits))?;
+        let mut out = Vec::new();
+        match r {
+            Value::Nil => {}
+            Value::Table(tab) => {
+                for pair in tab.pairs::<Value, Value>() {
+                    let (k, v) = pair.map_err(|e| ctx(e, self.limits))?;
+                    let key = match k {
+                        Value::String(s) => s.to_string_lossy().to_string(),
+                        other => {
+                            return Err(Error::script(
+                                &self.name,
+                                format!(
+                                    "{}: phase '{phase}' hook: returned a table with a {} key; expected coordinate names",
+                                    self.name,
+                                    other.type_name()
+                                ),
+                            ))
+                        }
+                    };
+                    let val = match v {
+                        Value::Number(x) => x,
+                        Value::Integer(i) => i as f64,
+                        other => {
+                            return Err(Error::script(
+                                &self.name,
+                                format!(
+                                    "{}: phase '{phase}' hook: value for '{key}' is a {}; expected a number (N or N m)",
+                                    self.name,
+                                    other.type_name()
+                                ),
+                            ))
+                        }
+                    };
+                    out.push((key, val));
+                }
+                // Deterministic order regardless of Lua's table iteration.
+                out.sort_by(|a, b| a.0.cmp(&b.0));
+            }
+            other => {
+                return Err(Error::script(
+                    &self.name,
+                    format!(
+                        "{}: phase '{phase}' hook: returned a {}; expected nil or a table {{coordinate = load}}",
+                        self.name,
+                        other.type_name()
+                    ),
+                ))
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn sandbox(name: &str, limits: Limits) -> mlua::Result<Lua> {
+    let lua = Lua::new_with(
+        StdLib::TABLE | StdLib::STRING | StdLib::MATH | StdLib::UTF8,
+        LuaOptions::default(),
+    )?;
+    lua.set_memory_limit(limits.memory)?;
+    let g = lua.globals();
+    for f in ["dofile", "loadfile", "load", "require", "collectgarbage"] {
+        g.raw_set(f, Value::Nil)?;
+    }
+    let script = name.to_string();
+    // print goes to stderr, tagged: results leave only through the API.
+    let print = lua.create_function(move |_, args: mlua::Variadic<Value>| {
+        let parts: Vec<String> = args
+            .iter()
+            .map(|v| match v {
+                Value::String(s) => s.to_string_lossy().to_string(),
+                other => format!("{other:?}"),
+            })
+            .collect();
+        eprintln!("[{script}] {}", parts.join("\t"));
+        Ok(())
+    })?;
+    g.raw_set("print", print)?;
+    Ok(lua)
+}
+
+fn install_budget(lua: &Lua, budget: Arc<AtomicU64>, limit: u64) -> mlua::Result<()> {
+    lua.set_hook(
+        HookTriggers::new().every_nth_instruction(BUDGET_STEP),
+        move |_, _| {
+            let used = budget.fetch_add(BUDGET_STEP as u64, Ordering::Relaxed) + BUDGET_STEP as u64;
+            if used > limit {
+                Err(mlua::Error::RuntimeError(format!(
+                    "instruction budget of {limit} exceeded (an endless loop?)"
+                )))
+            } else {
+                Ok(VmState::Continue)
+            }
+        },
+    )
+}
+
+/// The message of a Lua error, without mlua's wrapping and tracebacks.
+fn lua_message(e: &mlua::Error, limits: Limits) -> String {
+    match e {
+        mlua::Error::SyntaxError { message, .. } => format!("syntax error: {message}"),
+        mlua::Error::RuntimeError(m) => m.clone(),
+        mlua::Error::MemoryError(_) => format!(
+            "memory limit of {} MiB exceeded (a runaway allocation?)",
+            limits.memory >> 20
+        ),
+        mlua::Error::CallbackError { cause, .. } => lua_message(cause, limits),
+        mlua::Error::WithContext { context, cause } => {
+            format!("{context}: {}", lua_message(cause, limits))
+        }
+        mlua::Error::ExternalError(x) => x.to_string(),
+        other => other.to_string(),
+    }
+}
+
+fn script_error(name: &str, e: &mlua::Error, limits: Limits) -> Error {
+    let m = lua_message(e, limits);
+    if m.starts_with(name) {
+        Error::script(name, m)
+    } else {
+        Error::script(name, format!("{name}: {m}"))
+    }
+}
+
+/// What [`run_script`] did.
+#[derive(Debug)]
+pub enum ScriptRun {
+    /// One protocol: its CSV, the outcome, the recorded channel names.
+    Single {
+        protocol: crate::protocol::spec::Protocol,
+        csv: PathBuf,
+        outcome: crate::protocol::exec::Outcome,
+        channels: Vec<String>,
+    },
+    /// A sweep: the summary and where it went.
+    Sweep {
+        summaries: Vec<crate::protocol::exec::RunSummary>,
+        summary: PathBuf,
+    },
+}
+
+/// Load the script at `path` with `sets`, run what it returns into `out`
+/// (one protocol: `<out>/<name>.csv`; a sweep: a CSV per run and
+/// `summary.csv` / `summary.md`, on `threads` workers), reporting progress
+/// as (label, done, total). A run that fails part-way keeps its CSV and
+/// returns the error.
+pub fn run_script(
+    path: &Path,
+    sets: &[(String, String)],
+    out: &Path,
+    threads: Option<usize>,
+    progress: &(dyn Fn(&str, usize, usize) + Sync),
+) -> Result<ScriptRun> {
+    let (mut script, plan) = Script::load(path, sets, Limits::default())?;
+    match plan {
+        Plan::Single(p) => {
+            let implant = crate::protocol::exec::load_implant(&p)?;
+            let total = p.max_samples();
+            let mut n = 0;
+            let hook: Option<&mut dyn Hook> = if p.has_hooks() {
+                Some(&mut script)
+            } else {
+                None
+            };
+            let (r, ch, csv) =
+                crate::protocol::exec::run_to_csv(&p, implant, out, hook, &mut |_| {
+                    n += 1;
+                    progress(&p.name, n, total);
+                })?;
+            let outcome = r?;
+            let names = ch.recorded.iter().map(|&i| ch.all[i].0.clone()).collect();
+            Ok(ScriptRun::Single {
+                protocol: p,
+                csv,
+                outcome,
+                channels: names,
+            })
+        }
+        Plan::Sweep(s) => {
+            let (summaries, summary) =
+                crate::protocol::exec::run_sweep(&s, out, threads, progress)?;
+            Ok(ScriptRun::Sweep { summaries, summary })
+        }
+    }
+}
+
+/// Parse `key=value` command-line settings.
+pub fn parse_sets(items: &[String]) -> Result<Vec<(String, String)>> {
+    items
+        .iter()
+        .map(|s| {
+            s.split_once('=')
+                .map(|(k, v)| (k.trim().to_string(), v.to_string()))
+                .filter(|(k, _)| !k.is_empty())
+                .ok_or_else(|| Error::parameter("--set", "setting", s, "key=value"))
+        })
+        .collect()
+}
