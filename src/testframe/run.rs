@@ -45,11 +45,26 @@ pub fn find_neutral(sim: &mut FrameSim, settle_load: f64, tol: f64) -> Result<(f
     sim.data.q[c.si.index()] = seat.y;
     let saved_ap = sim.modes().0[c.ap.index()].clone();
     let saved_ml = sim.modes().0[c.ml.index()].clone();
-    sim.set_mode(c.ap, CoordMode::Free);
-    sim.set_mode(c.ml, CoordMode::Free);
     let load = sim.axial.clone();
     sim.axial = std::sync::Arc::new(move |_| settle_load);
-    let r = sim.equilibrium(0.0, tol);
+    // Settle in stages: the femur on the insert first (AP, ML held), then
+    // the insert sliding in AP, then in ML. Away from full extension the seat
+    // is off the dish's dwell point (the AP force is a fifth of the load at
+    // 30 deg); one Newton on every coordinate at once then wanders off in the
+    // nearly unloaded ML and VV directions.
+    let (ap_seat, ml_seat) = (sim.data.q[c.ap.index()], sim.data.q[c.ml.index()]);
+    sim.set_mode(c.ap, CoordMode::Locked(ap_seat));
+    sim.set_mode(c.ml, CoordMode::Locked(ml_seat));
+    let r = sim
+        .equilibrium(0.0, tol)
+        .and_then(|_| {
+            sim.set_mode(c.ap, CoordMode::Free);
+            sim.equilibrium(0.0, tol)
+        })
+        .and_then(|_| {
+            sim.set_mode(c.ml, CoordMode::Free);
+            sim.equilibrium(0.0, tol)
+        });
     sim.axial = load;
     sim.set_mode(c.ap, saved_ap);
     sim.set_mode(c.ml, saved_ml);
