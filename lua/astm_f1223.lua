@@ -3,9 +3,12 @@
 -- 1.3): for each flexion and load, an AP drawer (VV free, ML and IE locked)
 -- and an IE rotation (VV free, ML and AP locked). Runs in parallel; one CSV
 -- per run and a summary of the peak forces and torques (summary.csv/.md).
+-- The default implant is the CR design: the parametric PS femur has no
+-- intercondylar box, so beyond about 40 deg its spine meets the femur's
+-- intercondylar surface and the PS runs stop (see docs/implants.md).
 --
 -- Parameters (tkr run lua/astm_f1223.lua --set key=value ...):
---   implant        implant model name or path to its .toml   (ps_medium)
+--   implant        implant model name or path to its .toml   (cr_condylar)
 --   flexions_deg   flexion angles, degrees (comma list)       (0,30,60,90)
 --   loads_n        axial loads, N (comma list)                (300,712)
 --   tests          which tests: ap, ie (comma list)           (ap,ie)
@@ -17,7 +20,7 @@
 --   dt             sample interval, s                         (0.04)
 
 local p = tkr.params {
-  implant = "ps_medium",
+  implant = "cr_condylar",
   flexions_deg = "0,30,60,90",
   loads_n = "300,712",
   tests = "ap,ie",

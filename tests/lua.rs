@@ -1,0 +1,417 @@
+//! The Lua protocol layer: scripts in lua/ run (short versions), one script
+//! gives the same numbers through the CLI, the Rust API and the TestSpec
+//! path, sweeps are thread-count independent, and the sandbox turns bad or
+//! hostile scripts into clear errors.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use tkr::lua::{run_script, Limits, Script, ScriptRun};
+use tkr::output::Recording;
+use tkr::protocol::exec::{run_to_csv, Hook};
+use tkr::protocol::spec::Plan;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tkr-lua-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn sets(s: &[(&str, &str)]) -> Vec<(String, String)> {
+    s.iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
+}
+
+fn quiet(_: &str, _: usize, _: usize) {}
+
+fn load_src(src: &str, s: &[(&str, &str)], limits: Limits) -> tkr::error::Result<(Script, Plan)> {
+    Script::from_source(src, Path::new("tests/inline.lua"), &sets(s), limits)
+}
+
+fn error_of(src: &str) -> String {
+    match load_src(src, &[], Limits::default()) {
+        Ok(_) => panic!("script should have failed:\n{src}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+/// Short settings for every script in lua/: a new script without an entry
+/// here fails the test, so every script runs in the suite.
+fn short_settings(script: &str) -> Vec<(&'static str, &'static str)> {
+    match script {
+        "ap_drawer.lua" => vec![("cycles", "0.5"), ("dt", "0.25")],
+        "ie_rotation.lua" => vec![("cycles", "0.5"), ("dt", "0.25"), ("amplitude_deg", "5")],
+        "astm_f1223.lua" => vec![
+            ("flexions_deg", "0,45"),
+            ("loads_n", "300"),
+            ("cycles", "0.5"),
+            ("dt", "0.25"),
+            ("ie_amplitude_deg", "5"),
+        ],
+        "secondary_dof_study.lua" => vec![
+            ("cycles", "0.5"),
+            ("only", "ps_ap"),
+            ("ie_amplitude_deg", "5"),
+        ],
+        other => panic!("lua/{other} has no short settings in tests/lua.rs"),
+    }
+}
+
+#[test]
+fn every_script_in_lua_runs() {
+    let mut scripts: Vec<PathBuf> = std::fs::read_dir(root().join("lua"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "lua"))
+        .collect();
+    scripts.sort();
+    assert!(scripts.len() >= 4);
+    for path in scripts {
+        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        let src = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            src.starts_with("-- ") && src.contains("Parameters"),
+            "{name}: needs a header comment saying what it does and its parameters"
+        );
+        let out = tmp(&name.replace(".lua", ""));
+        let r = run_script(&path, &sets(&short_settings(&name)), &out, Some(2), &quiet)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        match r {
+            ScriptRun::Single { outcome, csv, .. } => {
+                assert!(outcome.samples > 5, "{name}: {outcome:?}");
+                assert!(outcome.stopped.is_none(), "{name}: {outcome:?}");
+                let rec = Recording::read_csv(&csv).unwrap();
+                assert!(rec.column("time").unwrap().iter().all(|v| v.is_finite()));
+            }
+            ScriptRun::Sweep { summaries, summary } => {
+                assert!(!summaries.is_empty());
+                for s in &summaries {
+                    assert!(s.error.is_none(), "{name}: {}: {:?}", s.name, s.error);
+                    assert!(s.samples > 5, "{name}: {}", s.name);
+                    assert!(out.join(format!("{}.csv", s.name)).exists());
+                }
+                assert!(summary.exists() && out.join("summary.csv").exists());
+            }
+        }
+    }
+}
+
+/// The same AP drawer three ways: `tkr run lua/ap_drawer.lua` (CLI), the
+/// script through the Rust API, and `TestSpec::ap_drawer` built in Rust
+/// (no Lua at all). All bit for bit.
+#[test]
+fn ap_drawer_is_bit_identical_from_the_cli_the_rust_api_and_testspec() {
+    let script = root().join("lua/ap_drawer.lua");
+    let s = [("cycles", "0.5"), ("dt", "0.1"), ("axial_n", "400")];
+    let cli_out = tmp("cli");
+    let status = Command::new(env!("CARGO_BIN_EXE_tkr"))
+        .args(["run", script.to_str().unwrap()])
+        .args(s.iter().flat_map(|(k, v)| ["--set".to_string(), format!("{k}={v}")]))
+        .args(["--out", cli_out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    let cli_csv = std::fs::read(cli_out.join("ap_drawer.csv")).unwrap();
+
+    let api_out = tmp("api");
+    let (_, plan) = Script::load(&script, &sets(&s), Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!("a single protocol") };
+    let implant = tkr::protocol::exec::load_implant(&p).unwrap();
+    let (r, _, csv) = run_to_csv(&p, implant.clone(), &api_out, None, &mut |_| {}).unwrap();
+    r.unwrap();
+    assert_eq!(std::fs::read(csv).unwrap(), cli_csv, "CLI and Rust API differ");
+
+    // TestSpec, no Lua.
+    use tkr::testframe::protocols::{run_test, TestSpec};
+    let frame = tkr::testframe::TestFrame::new(implant, Default::default()).unwrap();
+    let mut spec = TestSpec::ap_drawer(5e-3, 5e-3, 400.0);
+    spec.cycles = 0.5;
+    spec.sample_interval = 0.1;
+    let mut rows = Vec::new();
+    run_test(&frame, &spec, &tkr::testframe::run::Method::QuasiStatic { tol: 1e-6 }, &mut |r| {
+        rows.push(r.to_vec());
+        Ok(())
+    })
+    .unwrap();
+    let rec = Recording::read_csv(&cli_out.join("ap_drawer.csv")).unwrap();
+    let names = tkr::testframe::protocols::channels(&frame);
+    for (k, (n, _, _)) in names.iter().enumerate() {
+        let col = rec.column(n).unwrap();
+        assert_eq!(col.len(), rows.len());
+        for (a, r) in col.iter().zip(&rows) {
+            assert_eq!(a.to_bits(), r[k].to_bits(), "channel {n}");
+        }
+    }
+}
+
+/// Quasi-static, TR-BDF2 and Dormand-Prince agree on a slow drawer within
+/// 2 % of the peak force (tolerances: Newton 1e-6 N; rtol 1e-4, atol 1e-7).
+#[test]
+fn three_methods_agree_on_a_slow_drawer_through_the_script() {
+    let script = root().join("lua/ap_drawer.lua");
+    let mut forces = Vec::new();
+    for solver in ["quasi-static", "trbdf2", "dopri5"] {
+        let out = tmp(&format!("solver-{solver}"));
+        let s = [
+            ("cycles", "0.5"),
+            ("freq_hz", "0.25"),
+            ("anterior_mm", "2"),
+            ("posterior_mm", "2"),
+            ("dt", "0.1"),
+            ("solver", solver),
+        ];
+        let ScriptRun::Single { csv, .. } = run_script(&script, &sets(&s), &out, None, &quiet)
+            .unwrap_or_else(|e| panic!("{solver}: {e}"))
+        else {
+            panic!()
+        };
+        forces.push(Recording::read_csv(&csv).unwrap().column("ap_force").unwrap());
+    }
+    let peak = forces[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(peak > 1.0, "the drawer loads the insert: {peak} N");
+    for f in &forces[1..] {
+        assert_eq!(f.len(), forces[0].len());
+        let worst = f
+            .iter()
+            .zip(&forces[0])
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(worst <= 0.02 * peak, "worst {worst} N vs peak {peak} N");
+    }
+}
+
+/// Quasi-static frame with no friction and no gravity: the AP actuator holds
+/// the insert against the contact, so its force equals the contact force on
+/// the femur along X at every sample; and the symmetric PS design settles at
+/// ML = 0.
+#[test]
+fn actuator_balances_contact_and_symmetric_neutral_is_centred() {
+    let src = r#"
+        local m = tkr.cycle{lo = -0.004, hi = 0.004, freq = 0.25, cycles = 0.5}
+        return tkr.protocol{
+          name = "balance", axial = 500, sample_interval = 0.2,
+          phases = {{ duration = tkr.duration(m), drive = { ap = tkr.prescribe(m), vv = "free" } }},
+        }"#;
+    let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    let mut rows = Vec::new();
+    let o = tkr::protocol::exec::run_protocol(&p, None, &mut |r| {
+        rows.push(r.to_vec());
+        Ok(())
+    })
+    .unwrap();
+    // Mirror-symmetric up to the spring clustering (as in tests/test_frame.rs).
+    assert!(o.neutral.ml.abs() < 5e-5, "neutral ML {}", o.neutral.ml);
+    let frame = tkr::protocol::exec::build_frame(&p, tkr::protocol::exec::load_implant(&p).unwrap()).unwrap();
+    let ch = tkr::protocol::exec::channels_of(&p, &frame).unwrap();
+    let i = |n: &str| ch.index("test", n).unwrap();
+    let (fa, fx, w, fy) = (i("ap_force"), i("contact_force_x"), i("axial_load"), i("contact_force_y"));
+    let peak = rows.iter().fold(0.0f64, |m, r| m.max(r[fa].abs()));
+    assert!(peak > 5.0, "{peak}");
+    for r in &rows {
+        assert!((r[fa] - r[fx]).abs() <= 1e-5 * peak.max(1.0), "{} vs {}", r[fa], r[fx]);
+        // SI carries the axial load through the contact.
+        assert!((r[fy] - r[w]).abs() <= 1e-4 * r[w], "{} vs {}", r[fy], r[w]);
+    }
+}
+
+#[test]
+fn a_sweep_is_bit_identical_on_one_and_two_threads() {
+    let script = root().join("lua/astm_f1223.lua");
+    let s = sets(&[
+        ("flexions_deg", "0,30"),
+        ("loads_n", "300"),
+        ("cycles", "0.5"),
+        ("dt", "0.25"),
+        ("ie_amplitude_deg", "5"),
+    ]);
+    let (a, b) = (tmp("threads1"), tmp("threads2"));
+    run_script(&script, &s, &a, Some(1), &quiet).unwrap();
+    run_script(&script, &s, &b, Some(2), &quiet).unwrap();
+    let mut files: Vec<_> = std::fs::read_dir(&a)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 4 + 2, "{files:?}");
+    for f in files {
+        assert_eq!(
+            std::fs::read(a.join(&f)).unwrap(),
+            std::fs::read(b.join(&f)).unwrap(),
+            "{f:?} differs"
+        );
+    }
+}
+
+/// Two phases: push the insert anteriorly at a constant rate until the AP
+/// force passes 15 N (stop rule, then next phase), then hold it there.
+#[test]
+fn phases_switch_on_a_stop_rule_and_time_runs_on() {
+    let src = r#"
+        return tkr.protocol{
+          name = "push_hold", axial = 300, sample_interval = 0.05,
+          phases = {
+            { name = "push", duration = 10, drive = { ap = tkr.prescribe(tkr.ramp(0.002)) },
+              stop = tkr.when("ap_force", ">", 15, "next") },
+            { name = "hold", duration = 0.5, drive = { ap = "lock" } },
+          },
+        }"#;
+    let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    let mut rows = Vec::new();
+    let o = tkr::protocol::exec::run_protocol(&p, None, &mut |r| {
+        rows.push(r.to_vec());
+        Ok(())
+    })
+    .unwrap();
+    assert!(o.stopped.is_none(), "{o:?}");
+    let n = rows[0].len();
+    let (t, ap, f, ph) = (0, 1, 2, n - 1);
+    assert!(rows.windows(2).all(|w| w[1][t] > w[0][t]), "time increases");
+    let k = rows.iter().position(|r| r[ph] == 2.0).expect("second phase ran");
+    assert!(rows[k - 1][f] > 15.0 && rows[k - 2][f] <= 15.0);
+    // Held: AP stays where the push stopped.
+    for r in &rows[k..] {
+        assert_eq!(r[ap], rows[k - 1][ap]);
+    }
+    let t_end = rows.last().unwrap()[t];
+    assert!((t_end - (rows[k - 1][t] + 0.5)).abs() < 1e-9, "{t_end}");
+}
+
+/// A hook closes a force loop the tables cannot express: a proportional
+/// controller on the AP load that drives the insert to 1 mm anterior.
+#[test]
+fn a_hook_controls_a_load_driven_coordinate() {
+    let src = r#"
+        local target = 0.001
+        return tkr.protocol{
+          name = "controller", axial = 300, sample_interval = 0.05,
+          phases = {{
+            duration = 4, drive = { ap = tkr.controlled(0) },
+            hook = function(t, ch, phase)
+              return { ap = ch.ap_force + 2e4 * (target - ch.ap) }
+            end,
+          }},
+        }"#;
+    let (mut script, plan) = load_src(src, &[], Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    assert_eq!(script.hook_count(), 1);
+    let mut rows = Vec::new();
+    tkr::protocol::exec::run_protocol(&p, Some(&mut script as &mut dyn Hook), &mut |r| {
+        rows.push(r.to_vec());
+        Ok(())
+    })
+    .unwrap();
+    let last = rows.last().unwrap();
+    assert!((last[1] - 0.001).abs() < 5e-5, "AP {} m", last[1]);
+    assert!(last[2] > 1.0, "the controller pushes anteriorly: {} N", last[2]);
+}
+
+#[test]
+fn syntax_and_runtime_errors_name_the_script_and_line() {
+    let e = error_of("local x = = 3");
+    assert!(e.contains("tests/inline.lua:1") && e.contains("syntax"), "{e}");
+    let e = error_of("local t = nil\n\nreturn t.x");
+    assert!(e.contains("tests/inline.lua:3"), "{e}");
+    let e = error_of("return os.exit(1)");
+    assert!(e.contains("os"), "{e}");
+    let e = error_of("return io.open('/etc/passwd')");
+    assert!(e.contains("io"), "{e}");
+    let e = error_of("return require('x')");
+    assert!(e.contains("require"), "{e}");
+    let e = error_of("return dofile('/etc/passwd')");
+    assert!(e.contains("dofile"), "{e}");
+    let e = error_of("return 42");
+    assert!(e.contains("must return tkr.protocol"), "{e}");
+}
+
+#[test]
+fn runaway_scripts_hit_the_instruction_budget_and_memory_limit() {
+    let small = Limits {
+        memory: 16 << 20,
+        instructions: 5_000_000,
+    };
+    let e = load_src("while true do end", &[], small).err().unwrap().to_string();
+    assert!(e.contains("instruction budget") && e.contains("inline.lua"), "{e}");
+    let e = load_src(
+        "local t = {} for i = 1, 1e9 do t[i] = string.rep('x', 1024) .. i end",
+        &[],
+        small,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("memory limit"), "{e}");
+}
+
+#[test]
+fn wrong_types_and_unknown_keys_are_rejected_with_the_line_and_a_suggestion() {
+    let e = error_of("return tkr.protocol{\n axial = 300,\n phases = {{ duration = 'ten' }} }");
+    assert!(e.contains("inline.lua:1") && e.contains("duration") && e.contains("number"), "{e}");
+    let e = error_of("\nreturn tkr.protocol{ axal = 300, phases = {{ duration = 1 }} }");
+    assert!(e.contains("inline.lua:2") && e.contains("did you mean 'axial'"), "{e}");
+    let e = error_of("return tkr.protocol{ axial = 1, phases = {{ duration = 1, drive = { apx = 'free' } }} }");
+    assert!(e.contains("did you mean 'ap'"), "{e}");
+    let e = error_of("return tkr.protocol{ axial = 1, solver = 'trbfd2', phases = {{ duration = 1 }} }");
+    assert!(e.contains("did you mean 'trbdf2'"), "{e}");
+    let e = error_of("return tkr.protocol{ axial = 1, phases = {{ duration = 1, drive = { ap = tkr.ramp(1) } }} }");
+    assert!(e.contains("tkr.prescribe"), "{e}");
+    // --set of a parameter the script does not declare.
+    let src = "local p = tkr.params{ cycles = 3 }\nreturn tkr.protocol{ axial = 1, phases = {{ duration = p.cycles }} }";
+    let e = load_src(src, &[("cylces", "1")], Limits::default()).err().unwrap().to_string();
+    assert!(e.contains("did you mean 'cycles'"), "{e}");
+    let e = load_src(src, &[("cycles", "many")], Limits::default()).err().unwrap().to_string();
+    assert!(e.contains("cycles=many") && e.contains("number"), "{e}");
+    let (_, plan) = load_src(src, &[("cycles", "2")], Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    assert_eq!(p.phases[0].duration, 2.0);
+}
+
+#[test]
+fn unknown_channels_and_nan_profiles_are_rejected_when_the_run_starts() {
+    let src = r#"return tkr.protocol{ axial = 300, record = {"ap_forse"}, phases = {{ duration = 1 }} }"#;
+    let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    let e = tkr::protocol::exec::run_protocol(&p, None, &mut |_| Ok(())).unwrap_err().to_string();
+    assert!(e.contains("did you mean 'ap_force'"), "{e}");
+
+    let e = error_of("return tkr.protocol{ axial = tkr.constant(0/0), phases = {{ duration = 1 }} }");
+    assert!(e.contains("finite"), "{e}");
+    // Finite coefficients, but the axial load overflows during the run.
+    let src = r#"return tkr.protocol{ name = "overflow", axial = tkr.polynomial{300, 0, 1e308},
+        sample_interval = 0.5, phases = {{ name = "load", duration = 3 }} }"#;
+    let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    let mut n = 0;
+    let e = tkr::protocol::exec::run_protocol(&p, None, &mut |_| {
+        n += 1;
+        Ok(())
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("phase 1 ('load')") && e.contains("axial profile is not finite"), "{e}");
+}
+
+#[test]
+fn cli_runs_a_script_and_reports_bad_input_on_stderr() {
+    let bin = env!("CARGO_BIN_EXE_tkr");
+    let o = Command::new(bin)
+        .args(["run", "lua/ap_drawer.lua", "--set", "cycels=1"])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("did you mean 'cycles'"), "{err}");
+    let o = Command::new(bin)
+        .args(["run", "lua/no_such_script.lua"])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no_such_script.lua"));
+}
