@@ -184,10 +184,11 @@ fn three_methods_agree_on_a_slow_drawer_through_the_script() {
     }
 }
 
-/// Quasi-static frame with no friction and no gravity: the AP actuator holds
-/// the insert against the contact, so its force equals the contact force on
-/// the femur along X at every sample; and the symmetric PS design settles at
-/// ML = 0.
+/// Quasi-static frame without gravity: the AP actuator holds the insert
+/// carriage against the contact and drives it through the slider's viscous
+/// damping, so its force equals the contact force on the femur along X plus
+/// c_ap times the prescribed velocity at every sample; SI carries the axial
+/// load through the contact; and the symmetric PS design settles at ML = 0.
 #[test]
 fn actuator_balances_contact_and_symmetric_neutral_is_centred() {
     let src = r#"
@@ -210,10 +211,14 @@ fn actuator_balances_contact_and_symmetric_neutral_is_centred() {
     let ch = tkr::protocol::exec::channels_of(&p, &frame).unwrap();
     let i = |n: &str| ch.index("test", n).unwrap();
     let (fa, fx, w, fy) = (i("ap_force"), i("contact_force_x"), i("axial_load"), i("contact_force_y"));
+    let c_ap = frame.mb.coord_spec(frame.c.ap).damping;
+    assert!(c_ap > 0.0);
+    let tkr::protocol::spec::Driver::Prescribe(m) = &p.phases[0].drivers[0].1 else { panic!() };
     let peak = rows.iter().fold(0.0f64, |m, r| m.max(r[fa].abs()));
     assert!(peak > 5.0, "{peak}");
     for r in &rows {
-        assert!((r[fa] - r[fx]).abs() <= 1e-5 * peak.max(1.0), "{} vs {}", r[fa], r[fx]);
+        let expected = r[fx] + c_ap * m.eval(r[0]).1;
+        assert!((r[fa] - expected).abs() <= 1e-5 * peak, "t = {}: {} vs {expected}", r[0], r[fa]);
         // SI carries the axial load through the contact.
         assert!((r[fy] - r[w]).abs() <= 1e-4 * r[w], "{} vs {}", r[fy], r[w]);
     }
