@@ -111,20 +111,33 @@ fn ap_drawer_is_bit_identical_from_the_cli_the_rust_api_and_testspec() {
     let cli_out = tmp("cli");
     let status = Command::new(env!("CARGO_BIN_EXE_tkr"))
         .args(["run", script.to_str().unwrap()])
-        .args(s.iter().flat_map(|(k, v)| ["--set".to_string(), format!("{k}={v}")]))
+        .args(
+            s.iter()
+                .flat_map(|(k, v)| ["--set".to_string(), format!("{k}={v}")]),
+        )
         .args(["--out", cli_out.to_str().unwrap()])
         .output()
         .unwrap();
-    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
     let cli_csv = std::fs::read(cli_out.join("ap_drawer.csv")).unwrap();
 
     let api_out = tmp("api");
     let (_, plan) = Script::load(&script, &sets(&s), Limits::default()).unwrap();
-    let Plan::Single(p) = plan else { panic!("a single protocol") };
+    let Plan::Single(p) = plan else {
+        panic!("a single protocol")
+    };
     let implant = tkr::protocol::exec::load_implant(&p).unwrap();
     let (r, _, csv) = run_to_csv(&p, implant.clone(), &api_out, None, &mut |_| {}).unwrap();
     r.unwrap();
-    assert_eq!(std::fs::read(csv).unwrap(), cli_csv, "CLI and Rust API differ");
+    assert_eq!(
+        std::fs::read(csv).unwrap(),
+        cli_csv,
+        "CLI and Rust API differ"
+    );
 
     // TestSpec, no Lua.
     use tkr::testframe::protocols::{run_test, TestSpec};
@@ -133,10 +146,15 @@ fn ap_drawer_is_bit_identical_from_the_cli_the_rust_api_and_testspec() {
     spec.cycles = 0.5;
     spec.sample_interval = 0.1;
     let mut rows = Vec::new();
-    run_test(&frame, &spec, &tkr::testframe::run::Method::QuasiStatic { tol: 1e-6 }, &mut |r| {
-        rows.push(r.to_vec());
-        Ok(())
-    })
+    run_test(
+        &frame,
+        &spec,
+        &tkr::testframe::run::Method::QuasiStatic { tol: 1e-6 },
+        &mut |r| {
+            rows.push(r.to_vec());
+            Ok(())
+        },
+    )
     .unwrap();
     let rec = Recording::read_csv(&cli_out.join("ap_drawer.csv")).unwrap();
     let names = tkr::testframe::protocols::channels(&frame);
@@ -170,7 +188,12 @@ fn three_methods_agree_on_a_slow_drawer_through_the_script() {
         else {
             panic!()
         };
-        forces.push(Recording::read_csv(&csv).unwrap().column("ap_force").unwrap());
+        forces.push(
+            Recording::read_csv(&csv)
+                .unwrap()
+                .column("ap_force")
+                .unwrap(),
+        );
     }
     let peak = forces[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(peak > 1.0, "the drawer loads the insert: {peak} N");
@@ -207,18 +230,32 @@ fn actuator_balances_contact_and_symmetric_neutral_is_centred() {
     .unwrap();
     // Mirror-symmetric up to the spring clustering (as in tests/test_frame.rs).
     assert!(o.neutral.ml.abs() < 5e-5, "neutral ML {}", o.neutral.ml);
-    let frame = tkr::protocol::exec::build_frame(&p, tkr::protocol::exec::load_implant(&p).unwrap()).unwrap();
+    let frame =
+        tkr::protocol::exec::build_frame(&p, tkr::protocol::exec::load_implant(&p).unwrap())
+            .unwrap();
     let ch = tkr::protocol::exec::channels_of(&p, &frame).unwrap();
     let i = |n: &str| ch.index("test", n).unwrap();
-    let (fa, fx, w, fy) = (i("ap_force"), i("contact_force_x"), i("axial_load"), i("contact_force_y"));
+    let (fa, fx, w, fy) = (
+        i("ap_force"),
+        i("contact_force_x"),
+        i("axial_load"),
+        i("contact_force_y"),
+    );
     let c_ap = frame.mb.coord_spec(frame.c.ap).damping;
     assert!(c_ap > 0.0);
-    let tkr::protocol::spec::Driver::Prescribe(m) = &p.phases[0].drivers[0].1 else { panic!() };
+    let tkr::protocol::spec::Driver::Prescribe(m) = &p.phases[0].drivers[0].1 else {
+        panic!()
+    };
     let peak = rows.iter().fold(0.0f64, |m, r| m.max(r[fa].abs()));
     assert!(peak > 5.0, "{peak}");
     for r in &rows {
         let expected = r[fx] + c_ap * m.eval(r[0]).1;
-        assert!((r[fa] - expected).abs() <= 1e-5 * peak, "t = {}: {} vs {expected}", r[0], r[fa]);
+        assert!(
+            (r[fa] - expected).abs() <= 1e-5 * peak,
+            "t = {}: {} vs {expected}",
+            r[0],
+            r[fa]
+        );
         // SI carries the axial load through the contact.
         assert!((r[fy] - r[w]).abs() <= 1e-4 * r[w], "{} vs {}", r[fy], r[w]);
     }
@@ -277,7 +314,10 @@ fn phases_switch_on_a_stop_rule_and_time_runs_on() {
     let n = rows[0].len();
     let (t, ap, f, ph) = (0, 1, 2, n - 1);
     assert!(rows.windows(2).all(|w| w[1][t] > w[0][t]), "time increases");
-    let k = rows.iter().position(|r| r[ph] == 2.0).expect("second phase ran");
+    let k = rows
+        .iter()
+        .position(|r| r[ph] == 2.0)
+        .expect("second phase ran");
     assert!(rows[k - 1][f] > 15.0 && rows[k - 2][f] <= 15.0);
     // Held: AP stays where the push stopped.
     for r in &rows[k..] {
@@ -313,13 +353,20 @@ fn a_hook_controls_a_load_driven_coordinate() {
     .unwrap();
     let last = rows.last().unwrap();
     assert!((last[1] - 0.001).abs() < 5e-5, "AP {} m", last[1]);
-    assert!(last[2] > 1.0, "the controller pushes anteriorly: {} N", last[2]);
+    assert!(
+        last[2] > 1.0,
+        "the controller pushes anteriorly: {} N",
+        last[2]
+    );
 }
 
 #[test]
 fn syntax_and_runtime_errors_name_the_script_and_line() {
     let e = error_of("local x = = 3");
-    assert!(e.contains("tests/inline.lua:1") && e.contains("syntax"), "{e}");
+    assert!(
+        e.contains("tests/inline.lua:1") && e.contains("syntax"),
+        "{e}"
+    );
     let e = error_of("local t = nil\n\nreturn t.x");
     assert!(e.contains("tests/inline.lua:3"), "{e}");
     let e = error_of("return os.exit(1)");
@@ -340,8 +387,14 @@ fn runaway_scripts_hit_the_instruction_budget_and_memory_limit() {
         memory: 16 << 20,
         instructions: 5_000_000,
     };
-    let e = load_src("while true do end", &[], small).err().unwrap().to_string();
-    assert!(e.contains("instruction budget") && e.contains("inline.lua"), "{e}");
+    let e = load_src("while true do end", &[], small)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("instruction budget") && e.contains("inline.lua"),
+        "{e}"
+    );
     let e = load_src(
         "local t = {} for i = 1, 1e9 do t[i] = string.rep('x', 1024) .. i end",
         &[],
@@ -356,20 +409,36 @@ fn runaway_scripts_hit_the_instruction_budget_and_memory_limit() {
 #[test]
 fn wrong_types_and_unknown_keys_are_rejected_with_the_line_and_a_suggestion() {
     let e = error_of("return tkr.protocol{\n axial = 300,\n phases = {{ duration = 'ten' }} }");
-    assert!(e.contains("inline.lua:1") && e.contains("duration") && e.contains("number"), "{e}");
+    assert!(
+        e.contains("inline.lua:1") && e.contains("duration") && e.contains("number"),
+        "{e}"
+    );
     let e = error_of("\nreturn tkr.protocol{ axal = 300, phases = {{ duration = 1 }} }");
-    assert!(e.contains("inline.lua:2") && e.contains("did you mean 'axial'"), "{e}");
-    let e = error_of("return tkr.protocol{ axial = 1, phases = {{ duration = 1, drive = { apx = 'free' } }} }");
+    assert!(
+        e.contains("inline.lua:2") && e.contains("did you mean 'axial'"),
+        "{e}"
+    );
+    let e = error_of(
+        "return tkr.protocol{ axial = 1, phases = {{ duration = 1, drive = { apx = 'free' } }} }",
+    );
     assert!(e.contains("did you mean 'ap'"), "{e}");
-    let e = error_of("return tkr.protocol{ axial = 1, solver = 'trbfd2', phases = {{ duration = 1 }} }");
+    let e = error_of(
+        "return tkr.protocol{ axial = 1, solver = 'trbfd2', phases = {{ duration = 1 }} }",
+    );
     assert!(e.contains("did you mean 'trbdf2'"), "{e}");
     let e = error_of("return tkr.protocol{ axial = 1, phases = {{ duration = 1, drive = { ap = tkr.ramp(1) } }} }");
     assert!(e.contains("tkr.prescribe"), "{e}");
     // --set of a parameter the script does not declare.
     let src = "local p = tkr.params{ cycles = 3 }\nreturn tkr.protocol{ axial = 1, phases = {{ duration = p.cycles }} }";
-    let e = load_src(src, &[("cylces", "1")], Limits::default()).err().unwrap().to_string();
+    let e = load_src(src, &[("cylces", "1")], Limits::default())
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("did you mean 'cycles'"), "{e}");
-    let e = load_src(src, &[("cycles", "many")], Limits::default()).err().unwrap().to_string();
+    let e = load_src(src, &[("cycles", "many")], Limits::default())
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("cycles=many") && e.contains("number"), "{e}");
     let (_, plan) = load_src(src, &[("cycles", "2")], Limits::default()).unwrap();
     let Plan::Single(p) = plan else { panic!() };
@@ -378,13 +447,17 @@ fn wrong_types_and_unknown_keys_are_rejected_with_the_line_and_a_suggestion() {
 
 #[test]
 fn unknown_channels_and_nan_profiles_are_rejected_when_the_run_starts() {
-    let src = r#"return tkr.protocol{ axial = 300, record = {"ap_forse"}, phases = {{ duration = 1 }} }"#;
+    let src =
+        r#"return tkr.protocol{ axial = 300, record = {"ap_forse"}, phases = {{ duration = 1 }} }"#;
     let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
     let Plan::Single(p) = plan else { panic!() };
-    let e = tkr::protocol::exec::run_protocol(&p, None, &mut |_| Ok(())).unwrap_err().to_string();
+    let e = tkr::protocol::exec::run_protocol(&p, None, &mut |_| Ok(()))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("did you mean 'ap_force'"), "{e}");
 
-    let e = error_of("return tkr.protocol{ axial = tkr.constant(0/0), phases = {{ duration = 1 }} }");
+    let e =
+        error_of("return tkr.protocol{ axial = tkr.constant(0/0), phases = {{ duration = 1 }} }");
     assert!(e.contains("finite"), "{e}");
     // Finite coefficients, but the axial load overflows during the run.
     let src = r#"return tkr.protocol{ name = "overflow", axial = tkr.polynomial{300, 0, 1e308},
@@ -398,7 +471,10 @@ fn unknown_channels_and_nan_profiles_are_rejected_when_the_run_starts() {
     })
     .unwrap_err()
     .to_string();
-    assert!(e.contains("phase 1 ('load')") && e.contains("axial profile is not finite"), "{e}");
+    assert!(
+        e.contains("phase 1 ('load')") && e.contains("axial profile is not finite"),
+        "{e}"
+    );
 }
 
 #[test]

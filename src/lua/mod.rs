@@ -276,7 +276,7 @@ fn script_error(name: &str, e: &mlua::Error, limits: Limits) -> Error {
 pub enum ScriptRun {
     /// One protocol: its CSV, the outcome, the recorded channel names.
     Single {
-        protocol: crate::protocol::spec::Protocol,
+        protocol: Box<crate::protocol::spec::Protocol>,
         csv: PathBuf,
         outcome: crate::protocol::exec::Outcome,
         channels: Vec<String>,
@@ -319,7 +319,7 @@ pub fn run_script(
             let outcome = r?;
             let names = ch.recorded.iter().map(|&i| ch.all[i].0.clone()).collect();
             Ok(ScriptRun::Single {
-                protocol: p,
+                protocol: Box::new(p),
                 csv,
                 outcome,
                 channels: names,

@@ -196,6 +196,41 @@ fn apply(sim: &mut FrameSim, active: &[Active]) {
     }
 }
 
+/// Every profile driving the phase must be finite at its sample times (a
+/// polynomial that overflows, a Fourier series with huge terms): otherwise
+/// the state would silently turn NaN.
+fn check_finite(
+    ctx: &str,
+    times: &[f64],
+    active: &[Active],
+    axial: Option<&(Profile, f64)>,
+) -> Result<()> {
+    let mut profiles: Vec<(&str, &Profile, f64)> = Vec::new();
+    if let Some((p, t0)) = axial {
+        profiles.push(("axial", p, *t0));
+    }
+    for (name, a) in DRIVABLE.iter().zip(active) {
+        match a {
+            Active::Prescribe(p, t0, _) | Active::Load(p, t0) => profiles.push((name, p, *t0)),
+            _ => {}
+        }
+    }
+    for (name, p, t0) in profiles {
+        for &t in times {
+            let (v, d, dd) = p.eval(t - t0);
+            if !(v.is_finite() && d.is_finite() && dd.is_finite()) {
+                return Err(Error::numerical(
+                    ctx,
+                    format!(
+                        "the {name} profile is not finite at t = {t} s (value {v}, rate {d}, second derivative {dd}); check its coefficients"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Run `p` on `frame`, handing each recorded row (in `channels_of` order of
 /// `recorded`) to `out`. Rows already handed out stay written when a phase
 /// fails; the error names the protocol and phase.
@@ -284,6 +319,7 @@ pub fn run_on(
             .into_iter()
             .map(|t| t_start + t)
             .collect();
+        check_finite(&pctx, &times, &active, axial.as_ref())?;
         let mut first = k > 0;
         let mut fired: Option<(StopAction, String)> = None;
         let mut last_t = t_start;
