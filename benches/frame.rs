@@ -30,6 +30,14 @@ fn time_run(frame: &TestFrame, method: &Method) -> (f64, usize, String) {
 }
 
 fn main() {
+    // Optional filter: `cargo bench --bench frame -- quasi` runs only the
+    // methods whose name contains one of the words (and the density table
+    // only with `density`).
+    let filter: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let wanted = |name: &str| filter.is_empty() || filter.iter().any(|f| name.contains(f.as_str()));
     let path = resolve_implant("ps_medium").unwrap();
     let text = std::fs::read_to_string(&path).unwrap();
     let frame = TestFrame::new(Implant::load(&path).unwrap(), FrameOptions::default()).unwrap();
@@ -57,6 +65,9 @@ fn main() {
     ];
     let mut qs_time = 0.0;
     for (m, target) in &methods {
+        if !wanted(&m.name()) {
+            continue;
+        }
         let (secs, n, work) = time_run(&frame, m);
         if matches!(m, Method::QuasiStatic { .. }) {
             qs_time = secs;
@@ -66,6 +77,9 @@ fn main() {
             None => "reference".into(),
         };
         println!("| {} | {secs:.3} | {n} | {t} | {work} |", m.name());
+    }
+    if !wanted("density") {
+        return;
     }
     println!();
     println!("Quasi-static cost against spring count:");

@@ -3,7 +3,7 @@
 //! equilibrium F_contact,y(y) = W, solved by safeguarded Newton iterations
 //! with the analytic contact stiffness (K_yy) inside a bisection bracket.
 
-use crate::contact::{ContactPair, ContactResult, SearchMode};
+use crate::contact::{ContactPair, ContactResult, SearchMode, SearchState};
 use crate::error::{require_non_negative, Error, Result};
 use crate::math::{Pose, Pt3, Vec3, Velocity};
 
@@ -32,6 +32,19 @@ pub struct Seated {
 /// Find the femur's SI position at which the contact carries `load` newtons
 /// (compressive, along +Y on the femur) at flexion angle `flexion` (rad).
 pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) -> Result<Seated> {
+    press_with(pair, axis, flexion, load, &mut pair.new_state())
+}
+
+/// [`press`] with the caller's warm search state (a simulation that goes on
+/// from the seat keeps its warm start; the state stays exact for any
+/// sequence of poses).
+pub fn press_with(
+    pair: &ContactPair,
+    axis: &(Pt3, Vec3),
+    flexion: f64,
+    load: f64,
+    state: &mut SearchState,
+) -> Result<Seated> {
     require_non_negative("press", "load", load)?;
     if !flexion.is_finite() {
         return Err(Error::parameter(
@@ -63,12 +76,11 @@ pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) ->
     // Above `hi` nothing touches; below `lo` the femur is deep in the insert.
     let mut hi = top - low + 1e-3;
     let mut lo = bottom - low - 5e-3;
-    let mut state = pair.new_state();
     let mut out = pair.new_result();
     let base = Pose::identity();
     let mut eval = |y: f64, out: &mut ContactResult| -> Result<f64> {
         pair.evaluate(
-            &mut state,
+            state,
             out,
             &femur_pose(axis, flexion, y),
             &Velocity::ZERO,
@@ -78,16 +90,31 @@ pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) ->
         )?;
         Ok(out.force_on_target.y - load)
     };
-    if eval(lo, &mut out)? < 0.0 {
-        return Err(Error::numerical(
+    let cannot_carry = || {
+        Error::numerical(
             "press",
             format!("the contact cannot carry {load} N even with the femur {:.1} mm into the insert; check the spring stiffness and that the implant surfaces face each other", (top - bottom + 6e-3) * 1e3),
-        ));
-    }
+        )
+    };
+    // The deep end of the bracket is checked only when the iterations come
+    // near it (a full evaluation with every spring engaged is costly).
+    let mut lo_checked = false;
     let mut y = hi;
     let tol_f = 1e-6 * load.max(1.0);
     for it in 0..200 {
-        let r = eval(y, &mut out)?;
+        if !lo_checked && y - lo < 1e-4 {
+            if eval(lo, &mut out)? < 0.0 {
+                return Err(cannot_carry());
+            }
+            lo_checked = true;
+        }
+        let mut r = eval(y, &mut out)?;
+        if r.abs() > tol_f && (hi - lo) < 1e-12 && !lo_checked {
+            if eval(lo, &mut out)? < 0.0 {
+                return Err(cannot_carry());
+            }
+            r = eval(y, &mut out)?;
+        }
         if r.abs() <= tol_f || (hi - lo) < 1e-12 {
             let pose = femur_pose(axis, flexion, y);
             return Ok(Seated {
@@ -99,6 +126,7 @@ pub fn press(pair: &ContactPair, axis: &(Pt3, Vec3), flexion: f64, load: f64) ->
         }
         if r > 0.0 {
             lo = y;
+            lo_checked = true;
         } else {
             hi = y;
         }

@@ -73,14 +73,22 @@ pub struct TargetMesh {
     ring_start: Vec<u32>,
     ring: Vec<u32>,
     sep: Vec<f64>,
+    /// Largest `sep`: beyond it from its seed a point goes to the BVH.
+    sep_max: f64,
+    /// Uniform grid of the triangles' bounding boxes for short bounded
+    /// queries (the warm path's fallback).
+    grid: Grid,
     rim: Vec<f64>,
     /// Boundary edges as a polyline with its own BVH (None for a closed mesh).
     rim_line: Option<Polyline>,
     vertex_normals: Vec<Vec3>,
-    edge_normals: HashMap<(u32, u32), Vec3>,
-    /// Vertices and edges on the open boundary (the rim).
+    /// Pseudo-normal of edge k (vertices k, k+1) of each triangle, and
+    /// whether that edge is on the open boundary (the rim): per triangle, so
+    /// the evaluation needs no hash lookup.
+    tri_edge_normal: Vec<[Vec3; 3]>,
+    tri_edge_rim: Vec<[bool; 3]>,
+    /// Vertices on the open boundary.
     rim_vertex: Vec<bool>,
-    rim_edge: std::collections::HashSet<(u32, u32)>,
     /// Largest distance of a vertex from the target's origin, m.
     max_radius: f64,
 }
@@ -161,6 +169,7 @@ impl TargetMesh {
             .map(|p| p.coords.norm())
             .fold(0.0, f64::max);
         let sep = separation_bounds(&tris, &ring_start, &ring);
+        let grid = Grid::new(&tris);
         let rim_line = rim_polyline(&mesh);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
         let mut rim_edge = std::collections::HashSet::new();
@@ -185,19 +194,41 @@ impl TargetMesh {
                 .collect(),
             None => vec![f64::INFINITY; tris.len()],
         };
+        let tri_edge_normal = mesh
+            .triangles()
+            .iter()
+            .map(|tri| {
+                std::array::from_fn(|k| {
+                    let (i, j) = (tri[k], tri[(k + 1) % 3]);
+                    edge_normals[&(i.min(j), i.max(j))]
+                })
+            })
+            .collect();
+        let tri_edge_rim = mesh
+            .triangles()
+            .iter()
+            .map(|tri| {
+                std::array::from_fn(|k| {
+                    let (i, j) = (tri[k], tri[(k + 1) % 3]);
+                    rim_edge.contains(&(i.min(j), i.max(j)))
+                })
+            })
+            .collect();
         Ok(TargetMesh {
             mesh,
             bvh,
             tris,
             ring_start,
             ring,
+            sep_max: sep.iter().copied().fold(0.0, f64::max),
+            grid,
             sep,
             rim,
             rim_line,
             rim_vertex,
-            rim_edge,
+            tri_edge_normal,
+            tri_edge_rim,
             vertex_normals,
-            edge_normals,
             max_radius,
         })
     }
@@ -287,14 +318,75 @@ impl TargetMesh {
     /// rounding bites; then it searches everything).
     fn closest_within(&self, q: &Pt3, bound: f64) -> Closest {
         let p = PVec::new(q.x, q.y, q.z);
-        let query = |max: f64| {
-            CompositeShapeRef(&self.bvh)
-                .project_local_point_and_get_location(p, max, false)
-                .map(|(id, _, _)| id)
-        };
-        let t = query(bound).or_else(|| query(f64::MAX)).unwrap_or(0);
+        let t = if bound <= 2.0 * self.grid.cell {
+            // At most 5 x 5 x 5 cells: scan their triangles (duplicates are
+            // harmless) with the cheap test of the warm walk.
+            let (lo, hi) = (
+                self.grid.cell_of(&(q.coords - Vec3::repeat(bound))),
+                self.grid.cell_of(&(q.coords + Vec3::repeat(bound))),
+            );
+            let (mut bt, mut b2, mut b) = (u32::MAX, bound * bound, bound);
+            for z in lo[2]..=hi[2] {
+                for y in lo[1]..=hi[1] {
+                    for x in lo[0]..=hi[0] {
+                        for &s in self.grid.cell_items(x, y, z) {
+                            let tri = &self.tris[s as usize];
+                            // Bounding-sphere prune, squared: |q - c| > r + b.
+                            let reach = tri.radius + b;
+                            if (q.coords - tri.centre).norm_squared() > reach * reach {
+                                continue;
+                            }
+                            let d2 = sq_dist(tri, &q.coords);
+                            if d2 < b2 || (d2 == b2 && s < bt) {
+                                (bt, b2, b) = (s, d2, d2.sqrt());
+                            }
+                        }
+                    }
+                }
+            }
+            match bt {
+                u32::MAX => self.project(p, f64::MAX),
+                t => Some(t),
+            }
+        } else if bound < f64::MAX {
+            // Depth-first over the BVH leaves whose box is within the best
+            // distance so far (shrinking as better triangles are found),
+            // with the cheap triangle test of the warm walk; ties go to the
+            // lower index. The answer is made canonical below, so which of
+            // several equally close triangles wins does not matter.
+            let best = std::cell::Cell::new((u32::MAX, bound * bound));
+            for s in self.bvh.bvh().leaves(|node| {
+                let d = node.aabb().distance_to_local_point(p, true);
+                d * d <= best.get().1
+            }) {
+                let tri = &self.tris[s as usize];
+                let (bt, b2) = best.get();
+                let lb = (q.coords - tri.centre).norm() - tri.radius;
+                if lb > 0.0 && lb * lb > b2 {
+                    continue;
+                }
+                let d2 = sq_dist(tri, &q.coords);
+                if d2 < b2 || (d2 == b2 && s < bt) {
+                    best.set((s, d2));
+                }
+            }
+            match best.get().0 {
+                u32::MAX => self.project(p, f64::MAX),
+                t => Some(t),
+            }
+        } else {
+            self.project(p, bound)
+        }
+        .unwrap_or(0);
         let (best, _) = self.best_in_ring(t, q);
         self.finish(best, q)
+    }
+
+    /// parry3d's closest-triangle query within `max` of `p`.
+    fn project(&self, p: PVec, max: f64) -> Option<u32> {
+        CompositeShapeRef(&self.bvh)
+            .project_local_point_and_get_location(p, max, false)
+            .map(|(id, _, _)| id)
     }
 
     /// Warm query from a seed triangle: walk over vertex rings to a local
@@ -304,6 +396,13 @@ impl TargetMesh {
     #[inline]
     pub fn closest_warm(&self, q: &Pt3, seed: u32) -> (Closest, bool) {
         let mut t = seed;
+        // A point this far from its seed triangle cannot be certified by the
+        // ring (that needs 2a < sep); go straight to the bounded query, whose
+        // bound the seed's distance already gives.
+        let a0 = sq_dist(&self.tris[t as usize], &q.coords).sqrt();
+        if a0 > self.sep_max {
+            return (self.closest_within(q, a0 * (1.0 + 1e-9) + 1e-15), false);
+        }
         let mut a = f64::MAX;
         for _ in 0..6 {
             let (best, d2) = self.best_in_ring(t, q);
@@ -328,18 +427,21 @@ impl TargetMesh {
         let ring = &self.ring
             [self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
         let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
+        let mut b = best.1.sqrt();
         for &s in ring {
             if s == t {
                 continue;
             }
             let tri = &self.tris[s as usize];
-            let lb = (q.coords - tri.centre).norm() - tri.radius;
-            if lb > 0.0 && lb * lb > best.1 {
+            // Bounding-sphere prune, squared: |q - c| > r + b.
+            let reach = tri.radius + b;
+            if (q.coords - tri.centre).norm_squared() > reach * reach {
                 continue;
             }
             let d2 = sq_dist(tri, &q.coords);
             if d2 < best.1 || (d2 == best.1 && s < best.0) {
                 best = (s, d2);
+                b = d2.sqrt();
             }
         }
         best
@@ -351,37 +453,34 @@ impl TargetMesh {
     fn finish(&self, t: u32, q: &Pt3) -> Closest {
         let tri = &self.tris[t as usize];
         let idx = self.mesh.triangles()[t as usize];
-        let feature = match closest_on_triangle(&tri.a, &tri.ab, &tri.ac, &tri.n, &q.coords).0 {
-            TriangleRegion::Face => Feature::Face(t),
-            TriangleRegion::Vertex(k) => Feature::Vertex(idx[k]),
-            TriangleRegion::Edge(k) => {
-                let (i, j) = (idx[k], idx[(k + 1) % 3]);
-                Feature::Edge(i.min(j), i.max(j))
-            }
-        };
         let v = |i: u32| self.mesh.vertices()[i as usize].coords;
-        let (distance, gradient) = match feature {
-            Feature::Face(_) => {
-                let d = (q.coords - tri.a).dot(&tri.n);
-                (d, tri.n)
-            }
-            Feature::Edge(i, j) => {
-                let (a, b) = (v(i), v(j));
-                let ab = b - a;
-                let s = ((q.coords - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
-                let c = a + ab * s;
-                signed(
-                    q.coords - c,
-                    self.edge_normals[&(i, j)],
-                    self.rim_edge.contains(&(i, j)),
-                )
-            }
-            Feature::Vertex(i) => signed(
-                q.coords - v(i),
-                self.vertex_normals[i as usize],
-                self.rim_vertex[i as usize],
-            ),
-        };
+        let (feature, distance, gradient) =
+            match closest_on_triangle(&tri.a, &tri.ab, &tri.ac, &tri.n, &q.coords).0 {
+                TriangleRegion::Face => (Feature::Face(t), (q.coords - tri.a).dot(&tri.n), tri.n),
+                TriangleRegion::Edge(k) => {
+                    let (i, j) = (idx[k], idx[(k + 1) % 3]);
+                    let (i, j) = (i.min(j), i.max(j));
+                    let (a, b) = (v(i), v(j));
+                    let ab = b - a;
+                    let s = ((q.coords - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+                    let c = a + ab * s;
+                    let (d, g) = signed(
+                        q.coords - c,
+                        self.tri_edge_normal[t as usize][k],
+                        self.tri_edge_rim[t as usize][k],
+                    );
+                    (Feature::Edge(i, j), d, g)
+                }
+                TriangleRegion::Vertex(k) => {
+                    let i = idx[k];
+                    let (d, g) = signed(
+                        q.coords - v(i),
+                        self.vertex_normals[i as usize],
+                        self.rim_vertex[i as usize],
+                    );
+                    (Feature::Vertex(i), d, g)
+                }
+            };
         Closest {
             triangle: t,
             feature,
@@ -413,6 +512,102 @@ fn signed(r: Vec3, pseudo: Vec3, on_rim: bool) -> (f64, Vec3) {
 #[inline]
 fn sq_dist(t: &Tri, p: &Vec3) -> f64 {
     (p - closest_on_triangle(&t.a, &t.ab, &t.ac, &t.n, p).1).norm_squared()
+}
+
+/// Triangles binned by bounding box into a uniform grid of cubic cells
+/// (compressed rows, x fastest). Queries clamp to the grid, which holds
+/// every triangle, so a box query returns every triangle whose bounding box
+/// meets the box.
+struct Grid {
+    lo: Vec3,
+    cell: f64,
+    dims: [usize; 3],
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl Grid {
+    fn new(tris: &[Tri]) -> Grid {
+        let boxes: Vec<(Vec3, Vec3)> = tris
+            .iter()
+            .map(|t| {
+                let c = corners(t);
+                (c[0].inf(&c[1]).inf(&c[2]), c[0].sup(&c[1]).sup(&c[2]))
+            })
+            .collect();
+        let lo = boxes
+            .iter()
+            .fold(Vec3::repeat(f64::INFINITY), |a, b| a.inf(&b.0));
+        let hi = boxes
+            .iter()
+            .fold(Vec3::repeat(f64::NEG_INFINITY), |a, b| a.sup(&b.1));
+        let mut radii: Vec<f64> = tris.iter().map(|t| t.radius).collect();
+        radii.sort_by(f64::total_cmp);
+        let median = radii.get(radii.len() / 2).copied().unwrap_or(1.0);
+        // Cells of 1.5 median triangle radii, at most ~4M of them.
+        let ext = hi - lo;
+        let mut cell = (1.5 * median).max(1e-9);
+        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0) > 4e6 {
+            cell *= 1.5;
+        }
+        let dims = [0, 1, 2].map(|k| ((ext[k] / cell).floor() as usize + 1).max(1));
+        let mut grid = Grid {
+            lo,
+            cell,
+            dims,
+            start: vec![0; dims[0] * dims[1] * dims[2] + 1],
+            items: Vec::new(),
+        };
+        for pass in 0..2 {
+            let mut fill = grid.start.clone();
+            for (t, (a, b)) in boxes.iter().enumerate() {
+                let (ca, cb) = (grid.cell_of(a), grid.cell_of(b));
+                for z in ca[2]..=cb[2] {
+                    for y in ca[1]..=cb[1] {
+                        for x in ca[0]..=cb[0] {
+                            let k = grid.index(x, y, z);
+                            if pass == 0 {
+                                grid.start[k + 1] += 1;
+                            } else {
+                                grid.items[fill[k] as usize] = t as u32;
+                                fill[k] += 1;
+                            }
+                        }
+                    }
+                }
+            }
+            if pass == 0 {
+                for k in 1..grid.start.len() {
+                    grid.start[k] += grid.start[k - 1];
+                }
+                grid.items = vec![0; *grid.start.last().unwrap() as usize];
+            }
+        }
+        grid
+    }
+
+    #[inline]
+    fn cell_of(&self, p: &Vec3) -> [usize; 3] {
+        [0, 1, 2].map(|k| {
+            let c = ((p[k] - self.lo[k]) / self.cell).floor();
+            if c.is_nan() || c < 0.0 {
+                0
+            } else {
+                (c as usize).min(self.dims[k] - 1)
+            }
+        })
+    }
+
+    #[inline]
+    fn index(&self, x: usize, y: usize, z: usize) -> usize {
+        (z * self.dims[1] + y) * self.dims[0] + x
+    }
+
+    #[inline]
+    fn cell_items(&self, x: usize, y: usize, z: usize) -> &[u32] {
+        let k = self.index(x, y, z);
+        &self.items[self.start[k] as usize..self.start[k + 1] as usize]
+    }
 }
 
 fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {

@@ -3,7 +3,7 @@
 //! method (quasi-static equilibrium per sample, or a time integrator), handing
 //! each sample to the caller (CSV writer, recorder, FMU outputs).
 
-use crate::contact::press::press;
+use crate::contact::press::press_with;
 use crate::error::{Error, Result};
 use crate::multibody::{CoordMode, Profile};
 use crate::solver::{Advance, SolverKind, SolverOptions};
@@ -34,13 +34,17 @@ impl Method {
 /// seat the femur (SI) at the frame's flexion, free AP and ML, and find the
 /// equilibrium; returns (AP, ML) of the insert there, m.
 pub fn find_neutral(sim: &mut FrameSim, settle_load: f64, tol: f64) -> Result<(f64, f64)> {
-    let c = sim.frame.c;
-    let implant = &sim.frame.implant;
-    let seat = press(
+    let frame = sim.frame;
+    let c = frame.c;
+    let implant = &frame.implant;
+    // Seat with the simulation's own search state: the equilibrium below
+    // then starts warm.
+    let seat = press_with(
         &implant.tibiofemoral,
         &implant.flexion_axis,
-        sim.frame.options.flexion,
+        frame.options.flexion,
         settle_load,
+        sim.search_mut(),
     )?;
     sim.data.q[c.si.index()] = seat.y;
     let saved_ap = sim.modes().0[c.ap.index()].clone();

@@ -16,6 +16,11 @@ use crate::multibody::{
 use crate::solver::{Control, OdeSystem};
 use crate::testframe::TestFrame;
 
+/// Newton iterations of [`FrameSim::equilibrium`] before it gives up.
+const MAX_ITER: usize = 400;
+/// Newton iterations without halving the residual before damped steps.
+const STALL: usize = 30;
+
 /// Compressive axial load (N) as a function of time (s).
 pub type LoadFn = Arc<dyn Fn(f64) -> f64 + Send + Sync>;
 
@@ -105,6 +110,11 @@ impl<'f> FrameSim<'f> {
         sim.data.q[c.fe.index()] = frame.options.flexion;
         sim.refresh_free();
         sim
+    }
+
+    /// The warm contact search state (for seating with the same state).
+    pub(crate) fn search_mut(&mut self) -> &mut SearchState {
+        &mut self.search
     }
 
     pub fn modes(&self) -> &CoordModes {
@@ -231,18 +241,39 @@ impl<'f> FrameSim<'f> {
     /// Quasi-static equilibrium at time `t`: Newton iterations on the free
     /// coordinates (velocities zero) until the generalised force residual
     /// `tau - bias` is below `tol` (N, N m). Returns the iterations used.
+    ///
+    /// Newton with step limits and backtracking first (the contact law has
+    /// kinks where springs engage, so a full step may overshoot: halve it
+    /// while the residual norm grows). When that stalls (the residual has not
+    /// halved in [`STALL`] iterations), damped steps
+    /// `(A + mu diag(A)) dq = r` take over (Levenberg-Marquardt style
+    /// pseudo-transient continuation): a rejected step (residual norm grew)
+    /// is retried from the last accepted point with `mu` ten times larger,
+    /// an accepted one lowers `mu` threefold. Large `mu` moves along the
+    /// generalised force itself, which stays downhill where the stiffness
+    /// is singular or indefinite: a femur resting on one condyle rocks
+    /// freely about it (no VV-SI stiffness along that mode) until the
+    /// other condyle engages, and plain Newton then walks the wrong way
+    /// (docs/testframe.md, "Lost equilibrium").
     pub fn equilibrium(&mut self, t: f64, tol: f64) -> Result<usize> {
         for &i in &self.free {
             self.data.u[i] = 0.0;
         }
         let nf = self.free.len();
-        // Newton with backtracking: the contact law has kinks where springs
-        // engage, so a full step may overshoot; halve it while the residual
-        // norm grows.
         let mut prev = f64::INFINITY;
         let mut last = DVector::zeros(nf);
         let mut halvings = 0;
-        for it in 0..400 {
+        // Stall detection of the Newton phase.
+        let mut best = f64::INFINITY;
+        let mut since_best = 0;
+        // Damped phase: mu > 0; the last accepted point, its residual and
+        // its stiffness.
+        let mut mu: f64 = 0.0;
+        let mut damped_out = false;
+        let mut q_acc = DVector::zeros(nf);
+        let mut r_acc = DVector::zeros(nf);
+        let mut a_acc = DMatrix::zeros(nf, nf);
+        for it in 0..MAX_ITER {
             self.forces_with(t, true)?;
             bias_forces(&self.frame.mb, &mut self.data);
             let r = DVector::from_iterator(
@@ -253,6 +284,80 @@ impl<'f> FrameSim<'f> {
                 return Ok(it);
             }
             let norm = r.norm();
+            if mu > 0.0 {
+                // Work of the generalised forces over the step (trapezoidal
+                // rule): positive when the potential energy went down.
+                let work: f64 = self
+                    .free
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &c)| 0.5 * (r_acc[i] + r[i]) * (self.data.q[c] - q_acc[i]))
+                    .sum();
+                if !(work > 0.0) {
+                    // Reject: back to the accepted point, more damping.
+                    mu *= 10.0;
+                    if mu > 1e12 {
+                        // No downhill step (a jump of the contact force, e.g.
+                        // where a spring's closest point leaves the target's
+                        // rim): back to plain Newton for the remaining
+                        // iterations.
+                        mu = 0.0;
+                        damped_out = true;
+                        prev = f64::INFINITY;
+                        halvings = 0;
+                        for (i, &c) in self.free.iter().enumerate() {
+                            self.data.q[c] = q_acc[i];
+                        }
+                        continue;
+                    }
+                    for (i, &c) in self.free.iter().enumerate() {
+                        self.data.q[c] = q_acc[i];
+                    }
+                } else {
+                    mu = (mu / 3.0).max(1e-6);
+                    prev = norm;
+                    for (i, &c) in self.free.iter().enumerate() {
+                        q_acc[i] = self.data.q[c];
+                    }
+                    r_acc.copy_from(&r);
+                    a_acc = self.free_stiffness();
+                }
+                let mut a = a_acc.clone();
+                for i in 0..nf {
+                    a[(i, i)] += mu * a_acc[(i, i)].abs();
+                }
+                let dq = self.limited_step(t, a, &r_acc)?;
+                for (i, &c) in self.free.iter().enumerate() {
+                    self.data.q[c] = q_acc[i] + dq[i];
+                }
+                continue;
+            }
+            if norm < 0.5 * best {
+                best = norm;
+                since_best = 0;
+            } else {
+                since_best += 1;
+                if since_best >= STALL && !damped_out {
+                    // Switch to damped steps from the best point seen is not
+                    // needed: start from here, accepting it as the anchor.
+                    mu = 1.0;
+                    prev = norm;
+                    for (i, &c) in self.free.iter().enumerate() {
+                        q_acc[i] = self.data.q[c];
+                    }
+                    r_acc.copy_from(&r);
+                    a_acc = self.free_stiffness();
+                    let mut a = a_acc.clone();
+                    for i in 0..nf {
+                        a[(i, i)] += mu * a_acc[(i, i)].abs();
+                    }
+                    let dq = self.limited_step(t, a, &r_acc)?;
+                    for (i, &c) in self.free.iter().enumerate() {
+                        self.data.q[c] = q_acc[i] + dq[i];
+                    }
+                    continue;
+                }
+            }
             if norm > prev && halvings < 30 {
                 last *= 0.5;
                 for (i, &c) in self.free.iter().enumerate() {
@@ -263,40 +368,59 @@ impl<'f> FrameSim<'f> {
             }
             halvings = 0;
             prev = norm;
-            let k = self.contact_matrix(true);
-            let mut a = DMatrix::from_fn(nf, nf, |i, j| k[(self.free[i], self.free[j])]);
-            let mut scale: f64 = 0.0;
-            for (i, &c) in self.free.iter().enumerate() {
-                a[(i, i)] += self.frame.mb.coord_spec(CoordId(c as u32)).stiffness;
-                scale = scale.max(a[(i, i)].abs());
-            }
-            // A coordinate nothing holds yet (e.g. SI before contact) gets a
-            // small regularisation; the step limit below then walks it in.
-            for i in 0..nf {
-                a[(i, i)] += 1e-9 * scale.max(1.0);
-            }
-            let mut dq = a.lu().solve(&r).ok_or_else(|| {
-                Error::numerical("quasi-static", format!("singular stiffness at t = {t} s: a free coordinate is not held by contact or a spring"))
-            })?;
-            let mut f: f64 = 1.0;
-            for (i, &c) in self.free.iter().enumerate() {
-                let lim = if self.frame.mb.coord_is_rotational(CoordId(c as u32)) {
-                    5e-3
-                } else {
-                    2e-4
-                };
-                f = f.min(lim / dq[i].abs().max(1e-300));
-            }
-            dq *= f.min(1.0);
+            let a = self.free_stiffness();
+            let dq = self.limited_step(t, a, &r)?;
             for (i, &c) in self.free.iter().enumerate() {
                 self.data.q[c] += dq[i];
             }
             last = dq;
         }
+        let cause = if damped_out {
+            " (no downhill step even a tiny one: the contact force jumps here, where a spring's closest femoral point crosses the open rim of the femoral surface; docs/testframe.md)"
+        } else {
+            ""
+        };
         Err(Error::numerical(
             "quasi-static",
-            format!("no equilibrium at t = {t} s after 400 Newton iterations (engaged springs: {}); the implant may have dislocated", self.contact.engaged),
+            format!("no equilibrium at t = {t} s after {MAX_ITER} Newton iterations (engaged springs: {}){cause}; the implant may have dislocated", self.contact.engaged),
         ))
+    }
+
+    /// `J_rel^T K J_rel + K_joint` on the free coordinates, with a small
+    /// regularisation for a coordinate nothing holds yet (e.g. SI before
+    /// contact; the step limit then walks it in). Needs the stages first.
+    fn free_stiffness(&mut self) -> DMatrix<f64> {
+        let nf = self.free.len();
+        let k = self.contact_matrix(true);
+        let mut a = DMatrix::from_fn(nf, nf, |i, j| k[(self.free[i], self.free[j])]);
+        let mut scale: f64 = 0.0;
+        for (i, &c) in self.free.iter().enumerate() {
+            a[(i, i)] += self.frame.mb.coord_spec(CoordId(c as u32)).stiffness;
+            scale = scale.max(a[(i, i)].abs());
+        }
+        for i in 0..nf {
+            a[(i, i)] += 1e-9 * scale.max(1.0);
+        }
+        a
+    }
+
+    /// Solve `a dq = r`, scaled down so no coordinate moves more than
+    /// 0.2 mm or 5 mrad.
+    fn limited_step(&self, t: f64, a: DMatrix<f64>, r: &DVector<f64>) -> Result<DVector<f64>> {
+        let mut dq = a.lu().solve(r).ok_or_else(|| {
+            Error::numerical("quasi-static", format!("singular stiffness at t = {t} s: a free coordinate is not held by contact or a spring"))
+        })?;
+        let mut f: f64 = 1.0;
+        for (i, &c) in self.free.iter().enumerate() {
+            let lim = if self.frame.mb.coord_is_rotational(CoordId(c as u32)) {
+                5e-3
+            } else {
+                2e-4
+            };
+            f = f.min(lim / dq[i].abs().max(1e-300));
+        }
+        dq *= f.min(1.0);
+        Ok(dq)
     }
 
     /// Accelerations and reactions at time `t` for the current state.
