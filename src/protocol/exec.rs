@@ -142,7 +142,7 @@ enum Active {
     Controlled(Arc<AtomicU64>),
 }
 
-fn coord_of(frame: &TestFrame, name: &str) -> CoordId {
+pub(crate) fn coord_of(frame: &TestFrame, name: &str) -> CoordId {
     let c = frame.c;
     match name {
         "ap" => c.ap,
@@ -154,7 +154,7 @@ fn coord_of(frame: &TestFrame, name: &str) -> CoordId {
     }
 }
 
-fn offset_of(n: &Neutral, name: &str) -> f64 {
+pub(crate) fn offset_of(n: &Neutral, name: &str) -> f64 {
     match name {
         "ap" => n.ap,
         "ml" => n.ml,

@@ -5,3 +5,4 @@
 pub mod exec;
 pub mod profile;
 pub mod spec;
+pub mod stepper;

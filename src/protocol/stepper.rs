@@ -1,0 +1,710 @@
+//! A protocol advanced one communication step at a time, for co-simulation
+//! (the FMU): settle to neutral on creation, then `step_to(t)` runs the
+//! phases up to `t` (switching phases at their ends and on stop rules) with
+//! outside inputs that can take a coordinate over from the script. The whole
+//! state that determines the continuation is a plain value ([`StepState`]):
+//! it can be saved, restored and serialised, and a restored state continues
+//! bit for bit (the warm contact search only changes speed, never values).
+//!
+//! Each step starts the time integrator afresh from the current state (the
+//! communication point is where inputs may jump), and the quasi-static
+//! Newton starts from the previous equilibrium; so a run stepped at the
+//! protocol's sample interval matches `tkr run` to the Newton tolerance or
+//! the integrator's, not bit for bit.
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::multibody::CoordMode;
+use crate::protocol::exec::{channels_of, coord_of, offset_of, Channels, Hook};
+use crate::protocol::spec::{Compare, Driver, Protocol, StopAction, DRIVABLE};
+use crate::testframe::protocols::{row, Neutral};
+use crate::testframe::run::{find_neutral, prescribed, run_until, Flow};
+use crate::testframe::{FrameSim, TestFrame};
+
+/// How an outside input drives a coordinate.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub enum InputMode {
+    /// The script's driver.
+    #[default]
+    Script,
+    /// Held at this value from neutral (m or rad).
+    Position(f64),
+    /// Free, with this applied force or torque (N or N m).
+    Force(f64),
+}
+
+/// Outside inputs (FMU inputs), applied from the next step on.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Inputs {
+    pub ap: InputMode,
+    pub ie: InputMode,
+    /// Axial compression replacing the script's, N.
+    pub axial: Option<f64>,
+    /// Flexion angle replacing the frame's, rad.
+    pub flexion: Option<f64>,
+}
+
+/// A coordinate's driver as applied, by reference to the protocol (so the
+/// state is plain numbers).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Act {
+    Free,
+    Lock(f64),
+    /// The prescribed profile of phase `phase`'s driver for this coordinate,
+    /// from time `t0`, offset `off`.
+    Prescribe {
+        phase: usize,
+        t0: f64,
+        off: f64,
+    },
+    Load {
+        phase: usize,
+        t0: f64,
+    },
+    Controlled(f64),
+}
+
+/// Everything that determines how a stepped protocol continues.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepState {
+    pub t: f64,
+    q: Vec<f64>,
+    u: Vec<f64>,
+    act: Vec<Act>,
+    /// Phase whose axial profile applies, and its start time.
+    axial: (usize, f64),
+    phase: usize,
+    phase_start: f64,
+    /// Set when the protocol has ended (why).
+    pub finished: Option<String>,
+    pub inputs: Inputs,
+    /// The channel row at `t` (all channels).
+    row: Vec<f64>,
+}
+
+/// A protocol being stepped on a frame.
+pub struct Stepper<'f> {
+    p: Protocol,
+    frame: &'f TestFrame,
+    sim: FrameSim<'f>,
+    channels: Channels,
+    neutral: Neutral,
+    state: StepState,
+}
+
+fn profile_of<'a>(
+    p: &'a Protocol,
+    phase: usize,
+    coord: &str,
+) -> Option<&'a crate::protocol::profile::Profile> {
+    p.phases[phase].drivers.iter().find_map(|(c, d)| match d {
+        Driver::Prescribe(pr) | Driver::Load(pr) if c == coord => Some(pr),
+        _ => None,
+    })
+}
+
+impl<'f> Stepper<'f> {
+    /// Check the protocol, settle to neutral and enter the first phase; the
+    /// state is then the equilibrium at t = 0.
+    pub fn new(p: Protocol, frame: &'f TestFrame) -> Result<Stepper<'f>> {
+        p.validate()?;
+        let channels = channels_of(&p, frame)?;
+        let ctx = format!("protocol '{}' ({})", p.name, p.origin);
+        let mut sim = FrameSim::new(frame);
+        sim.set_mode(frame.c.ie, CoordMode::Locked(0.0));
+        let (ap0, ml0) = find_neutral(&mut sim, p.settle_load, 1e-6)
+            .map_err(|e| e.context(format!("{ctx}, settling to neutral")))?;
+        let neutral = Neutral {
+            ap: ap0,
+            ml: ml0,
+            si: sim.data.q[frame.c.si.index()],
+        };
+        let act = DRIVABLE
+            .iter()
+            .map(|n| match *n {
+                "si" => Act::Free,
+                "arm_deflection" if frame.options.compliance => Act::Free,
+                n => Act::Lock(offset_of(&neutral, n)),
+            })
+            .collect();
+        let state = StepState {
+            t: 0.0,
+            q: sim.data.q.iter().copied().collect(),
+            u: vec![0.0; sim.data.u.len()],
+            act,
+            axial: (0, 0.0),
+            phase: 0,
+            phase_start: 0.0,
+            finished: None,
+            inputs: Inputs::default(),
+            row: Vec::new(),
+        };
+        let mut s = Stepper {
+            p,
+            frame,
+            sim,
+            channels,
+            neutral,
+            state,
+        };
+        s.enter_phase(0, 0.0);
+        s.apply();
+        let method = s.p.method.clone();
+        let mut first = None;
+        run_until(&mut s.sim, &[0.0], &method, &mut |smp| {
+            first = Some(smp.clone());
+            Ok(Flow::Continue)
+        })
+        .map_err(|e| e.context(format!("{ctx}, phase 1 ('{}')", s.p.phases[0].name)))?;
+        let smp = first.ok_or_else(|| Error::numerical(&ctx, "no initial sample"))?;
+        s.state.row = s.make_row(&smp);
+        s.save_q();
+        Ok(s)
+    }
+
+    pub fn protocol(&self) -> &Protocol {
+        &self.p
+    }
+
+    pub fn channels(&self) -> &Channels {
+        &self.channels
+    }
+
+    pub fn neutral(&self) -> Neutral {
+        self.neutral
+    }
+
+    /// The channel row (all channels) at the current time.
+    pub fn row(&self) -> &[f64] {
+        &self.state.row
+    }
+
+    pub fn time(&self) -> f64 {
+        self.state.t
+    }
+
+    pub fn finished(&self) -> Option<&str> {
+        self.state.finished.as_deref()
+    }
+
+    pub fn inputs_mut(&mut self) -> &mut Inputs {
+        &mut self.state.inputs
+    }
+
+    pub fn state(&self) -> &StepState {
+        &self.state
+    }
+
+    /// Continue from a saved state (of this protocol on this frame).
+    pub fn restore(&mut self, s: &StepState) -> Result<()> {
+        if s.q.len() != self.state.q.len() || s.act.len() != self.state.act.len() {
+            return Err(Error::parameter(
+                "FMU state",
+                "state",
+                "from another model",
+                "a state saved from this protocol and model",
+            ));
+        }
+        self.state = s.clone();
+        Ok(())
+    }
+
+    fn make_row(&self, smp: &crate::testframe::Sample) -> Vec<f64> {
+        let mut r = row(self.frame, &self.neutral, smp);
+        r.push((self.state.phase + 1) as f64);
+        r
+    }
+
+    fn save_q(&mut self) {
+        self.state.q = self.sim.data.q.iter().copied().collect();
+        self.state.u = self.sim.data.u.iter().copied().collect();
+    }
+
+    fn enter_phase(&mut self, k: usize, t0: f64) {
+        self.state.phase = k;
+        self.state.phase_start = t0;
+        let ph = &self.p.phases[k];
+        if ph.axial.is_some() {
+            self.state.axial = (k, t0);
+        }
+        for (name, d) in &ph.drivers {
+            let i = DRIVABLE.iter().position(|n| n == name).unwrap_or(0);
+            let off = offset_of(&self.neutral, name);
+            let c = coord_of(self.frame, name);
+            self.state.act[i] = match d {
+                Driver::Free => Act::Free,
+                Driver::Lock(None) => Act::Lock(self.state.q[c.index()]),
+                Driver::Lock(Some(v)) => Act::Lock(off + v),
+                Driver::Prescribe(_) => Act::Prescribe { phase: k, t0, off },
+                Driver::Load(_) => Act::Load { phase: k, t0 },
+                Driver::Controlled(v) => Act::Controlled(*v),
+            };
+        }
+    }
+
+    /// Modes, loads and the axial load from the drivers and the inputs;
+    /// the state's q and u into the simulation.
+    fn apply(&mut self) {
+        let frame = self.frame;
+        for (i, v) in self.state.q.iter().enumerate() {
+            self.sim.data.q[i] = *v;
+        }
+        for (i, v) in self.state.u.iter().enumerate() {
+            self.sim.data.u[i] = *v;
+        }
+        self.sim.loads.clear();
+        let inputs = self.state.inputs;
+        for (i, name) in DRIVABLE.iter().enumerate() {
+            let c = coord_of(frame, name);
+            let off = offset_of(&self.neutral, name);
+            let input = match *name {
+                "ap" => inputs.ap,
+                "ie" => inputs.ie,
+                _ => InputMode::Script,
+            };
+            let mode = match (input, self.state.act[i]) {
+                (InputMode::Position(v), _) => CoordMode::Locked(off + v),
+                (InputMode::Force(f), _) => {
+                    self.sim.loads.push((c, Arc::new(move |_| f)));
+                    CoordMode::Free
+                }
+                (InputMode::Script, Act::Free) => CoordMode::Free,
+                (InputMode::Script, Act::Lock(v)) => CoordMode::Locked(v),
+                (InputMode::Script, Act::Prescribe { phase, t0, off }) => {
+                    let pr = profile_of(&self.p, phase, name)
+                        .cloned()
+                        .unwrap_or(crate::protocol::profile::Profile::Constant(0.0));
+                    prescribed(move |t| {
+                        let (x, v, a) = pr.eval(t - t0);
+                        (off + x, v, a)
+                    })
+                }
+                (InputMode::Script, Act::Load { phase, t0 }) => {
+                    let pr = profile_of(&self.p, phase, name)
+                        .cloned()
+                        .unwrap_or(crate::protocol::profile::Profile::Constant(0.0));
+                    self.sim
+                        .loads
+                        .push((c, Arc::new(move |t| pr.eval(t - t0).0)));
+                    CoordMode::Free
+                }
+                (InputMode::Script, Act::Controlled(f)) => {
+                    self.sim.loads.push((c, Arc::new(move |_| f)));
+                    CoordMode::Free
+                }
+            };
+            self.sim.set_mode(c, mode);
+        }
+        let fe = inputs.flexion.unwrap_or(frame.options.flexion);
+        self.sim.set_mode(frame.c.fe, CoordMode::Locked(fe));
+        self.sim.axial = match inputs.axial {
+            Some(w) => Arc::new(move |_| w),
+            None => {
+                let (k, t0) = self.state.axial;
+                let pr = self.p.phases[k]
+                    .axial
+                    .clone()
+                    .unwrap_or(crate::protocol::profile::Profile::Constant(0.0));
+                Arc::new(move |t| pr.eval(t - t0).0)
+            }
+        };
+    }
+
+    /// Enter the phase after the current one at `t`; false (and finished)
+    /// after the last.
+    fn next_phase(&mut self, t: f64) -> bool {
+        let k = self.state.phase;
+        if k + 1 >= self.p.phases.len() {
+            self.state.finished = Some("protocol complete".into());
+            false
+        } else {
+            self.enter_phase(k + 1, t);
+            true
+        }
+    }
+
+    /// Advance to `t1` (> the current time). Phases switch at their ends
+    /// and on stop rules; `hook` is called after the step if the phase has
+    /// one. Returns false (and leaves the state) when the protocol has
+    /// already ended; after a step that ends it, [`Stepper::finished`] says
+    /// why. On error the state stays at the last good step.
+    pub fn step_to(&mut self, t1: f64, mut hook: Option<&mut dyn Hook>) -> Result<bool> {
+        if self.state.finished.is_some() {
+            return Ok(false);
+        }
+        if !(t1.is_finite() && t1 > self.state.t) {
+            return Err(Error::parameter(
+                "step",
+                "end time",
+                t1,
+                format!("a finite time after the current {} s", self.state.t),
+            ));
+        }
+        let saved = self.state.clone();
+        let r = self.step_inner(t1, &mut hook);
+        if r.is_err() {
+            self.state = saved;
+        }
+        r.map(|_| true)
+    }
+
+    fn step_inner(&mut self, t1: f64, hook: &mut Option<&mut dyn Hook>) -> Result<()> {
+        let eps = 1e-9 * t1.abs().max(1.0);
+        loop {
+            let k = self.state.phase;
+            let ph_end = self.state.phase_start + self.p.phases[k].duration;
+            let target = if t1 > ph_end + eps { ph_end } else { t1 };
+            let pctx = format!(
+                "protocol '{}' ({}), phase {} ('{}')",
+                self.p.name,
+                self.p.origin,
+                k + 1,
+                self.p.phases[k].name
+            );
+            self.apply();
+            let method = self.p.method.clone();
+            let t0 = self.state.t;
+            let mut last = None;
+            let out = run_until(&mut self.sim, &[t0, target], &method, &mut |smp| {
+                last = Some(smp.clone());
+                Ok(Flow::Continue)
+            })
+            .map_err(|e| e.context(pctx.clone()))?;
+            let smp = last.ok_or_else(|| Error::numerical(&pctx, "no sample"))?;
+            if let Some(reason) = out.stopped {
+                if smp.t < target {
+                    // Lost equilibrium: the protocol ends where it last held.
+                    self.state.finished = Some(format!(
+                        "phase {} ('{}'): {reason}",
+                        k + 1,
+                        self.p.phases[k].name
+                    ));
+                    return Ok(());
+                }
+            }
+            self.state.t = smp.t;
+            self.state.row = self.make_row(&smp);
+            self.save_q();
+            if let (Some(h), Some(hid)) = (hook.as_deref_mut(), self.p.phases[k].hook) {
+                let names = self.channels.names();
+                for (name, v) in h.call(hid, &self.p.phases[k].name, &names, &self.state.row)? {
+                    let i = DRIVABLE.iter().position(|n| *n == name);
+                    match i.map(|i| (i, self.state.act[i])) {
+                        Some((i, Act::Controlled(_))) if v.is_finite() => {
+                            self.state.act[i] = Act::Controlled(v)
+                        }
+                        _ => {
+                            return Err(Error::parameter(
+                                format!("{pctx}: hook result"),
+                                name,
+                                v,
+                                "a finite load for a tkr.controlled coordinate",
+                            ))
+                        }
+                    }
+                }
+            }
+            let mut next = None;
+            for rule in &self.p.phases[k].stops {
+                let i = self.channels.index(&pctx, &rule.channel)?;
+                let v = self.state.row[i];
+                let hit = match rule.compare {
+                    Compare::Above => v > rule.value,
+                    Compare::Below => v < rule.value,
+                };
+                if hit {
+                    next = Some((
+                        rule.action,
+                        format!(
+                            "phase {} ('{}') stopped at t = {} s: {} = {v}",
+                            k + 1,
+                            self.p.phases[k].name,
+                            smp.t,
+                            rule.channel
+                        ),
+                    ));
+                    break;
+                }
+            }
+            let at_end = (smp.t - ph_end).abs() <= eps;
+            match next {
+                Some((StopAction::End, reason)) => {
+                    self.state.finished = Some(reason);
+                    return Ok(());
+                }
+                Some((StopAction::NextPhase, _)) => {
+                    if !self.next_phase(smp.t) {
+                        return Ok(());
+                    }
+                }
+                None if at_end => {
+                    if !self.next_phase(smp.t) {
+                        return Ok(());
+                    }
+                }
+                None => {}
+            }
+            if self.state.t >= t1 - eps {
+                return Ok(());
+            }
+        }
+    }
+}
+
+impl StepState {
+    /// A self-describing byte image (FMU state serialisation).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = Vec::new();
+        b.extend_from_slice(b"TKRS1");
+        let f = |b: &mut Vec<u8>, x: f64| b.extend_from_slice(&x.to_le_bytes());
+        let n = |b: &mut Vec<u8>, x: usize| b.extend_from_slice(&(x as u64).to_le_bytes());
+        f(&mut b, self.t);
+        for v in [&self.q, &self.u, &self.row] {
+            n(&mut b, v.len());
+            for x in v.iter() {
+                f(&mut b, *x);
+            }
+        }
+        n(&mut b, self.act.len());
+        for a in &self.act {
+            match *a {
+                Act::Free => b.push(0),
+                Act::Lock(v) => {
+                    b.push(1);
+                    f(&mut b, v)
+                }
+                Act::Prescribe { phase, t0, off } => {
+                    b.push(2);
+                    n(&mut b, phase);
+                    f(&mut b, t0);
+                    f(&mut b, off)
+                }
+                Act::Load { phase, t0 } => {
+                    b.push(3);
+                    n(&mut b, phase);
+                    f(&mut b, t0)
+                }
+                Act::Controlled(v) => {
+                    b.push(4);
+                    f(&mut b, v)
+                }
+            }
+        }
+        n(&mut b, self.axial.0);
+        f(&mut b, self.axial.1);
+        n(&mut b, self.phase);
+        f(&mut b, self.phase_start);
+        match &self.finished {
+            None => b.push(0),
+            Some(s) => {
+                b.push(1);
+                n(&mut b, s.len());
+                b.extend_from_slice(s.as_bytes());
+            }
+        }
+        for m in [self.inputs.ap, self.inputs.ie] {
+            match m {
+                InputMode::Script => b.push(0),
+                InputMode::Position(v) => {
+                    b.push(1);
+                    f(&mut b, v)
+                }
+                InputMode::Force(v) => {
+                    b.push(2);
+                    f(&mut b, v)
+                }
+            }
+        }
+        for o in [self.inputs.axial, self.inputs.flexion] {
+            match o {
+                None => b.push(0),
+                Some(v) => {
+                    b.push(1);
+                    f(&mut b, v)
+                }
+            }
+        }
+        b
+    }
+
+    /// Inverse of [`StepState::to_bytes`]; an error for anything else.
+    pub fn from_bytes(bytes: &[u8]) -> Result<StepState> {
+        let bad = || {
+            Error::parameter(
+                "FMU state",
+                "serialized state",
+                format!("{} bytes", bytes.len()),
+                "bytes written by fmi2SerializeFMUstate of this FMU",
+            )
+        };
+        let mut r = Reader { b: bytes, i: 0 };
+        if r.take(5).ok_or_else(bad)? != b"TKRS1" {
+            return Err(bad());
+        }
+        let t = r.f().ok_or_else(bad)?;
+        let mut vecs = Vec::new();
+        for _ in 0..3 {
+            let len = r.n().ok_or_else(bad)?;
+            if len > bytes.len() {
+                return Err(bad());
+            }
+            let mut v = Vec::with_capacity(len);
+            for _ in 0..len {
+                v.push(r.f().ok_or_else(bad)?);
+            }
+            vecs.push(v);
+        }
+        let na = r.n().ok_or_else(bad)?;
+        if na > bytes.len() {
+            return Err(bad());
+        }
+        let mut act = Vec::with_capacity(na);
+        for _ in 0..na {
+            act.push(match r.u8().ok_or_else(bad)? {
+                0 => Act::Free,
+                1 => Act::Lock(r.f().ok_or_else(bad)?),
+                2 => Act::Prescribe {
+                    phase: r.n().ok_or_else(bad)?,
+                    t0: r.f().ok_or_else(bad)?,
+                    off: r.f().ok_or_else(bad)?,
+                },
+                3 => Act::Load {
+                    phase: r.n().ok_or_else(bad)?,
+                    t0: r.f().ok_or_else(bad)?,
+                },
+                4 => Act::Controlled(r.f().ok_or_else(bad)?),
+                _ => return Err(bad()),
+            });
+        }
+        let axial = (r.n().ok_or_else(bad)?, r.f().ok_or_else(bad)?);
+        let phase = r.n().ok_or_else(bad)?;
+        let phase_start = r.f().ok_or_else(bad)?;
+        let finished = match r.u8().ok_or_else(bad)? {
+            0 => None,
+            1 => {
+                let len = r.n().ok_or_else(bad)?;
+                let s = r.take(len).ok_or_else(bad)?;
+                Some(String::from_utf8_lossy(s).to_string())
+            }
+            _ => return Err(bad()),
+        };
+        let mut modes = Vec::new();
+        for _ in 0..2 {
+            modes.push(match r.u8().ok_or_else(bad)? {
+                0 => InputMode::Script,
+                1 => InputMode::Position(r.f().ok_or_else(bad)?),
+                2 => InputMode::Force(r.f().ok_or_else(bad)?),
+                _ => return Err(bad()),
+            });
+        }
+        let mut opts = Vec::new();
+        for _ in 0..2 {
+            opts.push(match r.u8().ok_or_else(bad)? {
+                0 => None,
+                1 => Some(r.f().ok_or_else(bad)?),
+                _ => return Err(bad()),
+            });
+        }
+        if r.i != bytes.len() {
+            return Err(bad());
+        }
+        let row = vecs.pop().unwrap_or_default();
+        let u = vecs.pop().unwrap_or_default();
+        let q = vecs.pop().unwrap_or_default();
+        Ok(StepState {
+            t,
+            q,
+            u,
+            act,
+            axial,
+            phase,
+            phase_start,
+            finished,
+            inputs: Inputs {
+                ap: modes[0],
+                ie: modes[1],
+                axial: opts[0],
+                flexion: opts[1],
+            },
+            row,
+        })
+    }
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    i: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let s = self.b.get(self.i..self.i.checked_add(n)?)?;
+        self.i += n;
+        Some(s)
+    }
+    fn u8(&mut self) -> Option<u8> {
+        self.take(1).map(|s| s[0])
+    }
+    fn f(&mut self) -> Option<f64> {
+        self.take(8)
+            .map(|s| f64::from_le_bytes(s.try_into().unwrap_or([0; 8])))
+    }
+    fn n(&mut self) -> Option<usize> {
+        self.take(8)
+            .map(|s| u64::from_le_bytes(s.try_into().unwrap_or([0; 8])) as usize)
+    }
+}
+
+/// A stepper that owns its frame (for front ends such as the FMU whose
+/// instances outlive any borrow).
+pub struct OwnedStepper {
+    // Declared before the frame: dropped first, while the frame still lives.
+    stepper: Stepper<'static>,
+    _frame: Box<TestFrame>,
+}
+
+impl OwnedStepper {
+    pub fn new(p: Protocol, frame: TestFrame) -> Result<OwnedStepper> {
+        let frame = Box::new(frame);
+        // SAFETY: the frame lives on the heap behind a Box that is never
+        // moved out of, replaced or mutated while `stepper` exists, and
+        // `stepper` (the only holder of this reference) is dropped before
+        // it (field order). The 'static reference never leaves this type:
+        // every method hands out borrows tied to `&self` / `&mut self`.
+        let fr: &'static TestFrame = unsafe { &*(frame.as_ref() as *const TestFrame) };
+        let stepper = Stepper::new(p, fr)?;
+        Ok(OwnedStepper {
+            stepper,
+            _frame: frame,
+        })
+    }
+
+    pub fn step_to(&mut self, t1: f64, hook: Option<&mut dyn Hook>) -> Result<bool> {
+        self.stepper.step_to(t1, hook)
+    }
+    pub fn row(&self) -> &[f64] {
+        self.stepper.row()
+    }
+    pub fn time(&self) -> f64 {
+        self.stepper.time()
+    }
+    pub fn finished(&self) -> Option<&str> {
+        self.stepper.finished()
+    }
+    pub fn inputs_mut(&mut self) -> &mut Inputs {
+        self.stepper.inputs_mut()
+    }
+    pub fn state(&self) -> &StepState {
+        self.stepper.state()
+    }
+    pub fn restore(&mut self, s: &StepState) -> Result<()> {
+        self.stepper.restore(s)
+    }
+    pub fn channels(&self) -> &Channels {
+        self.stepper.channels()
+    }
+    pub fn protocol(&self) -> &Protocol {
+        self.stepper.protocol()
+    }
+}
