@@ -14,7 +14,11 @@ use crate::math::Vec3;
 
 use super::model::MultibodyBuilder;
 
-/// Path of the frame model file inside the source tree.
+/// The frame model file, built in: a distributed binary (the FMU) carries no
+/// source tree. Edit `models/frames/astm_f1223.toml` and rebuild.
+pub const BUILTIN: &str = include_str!("../../models/frames/astm_f1223.toml");
+
+/// Path of the frame model file inside the source tree (names it in messages).
 pub fn default_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models/frames/astm_f1223.toml")
 }
