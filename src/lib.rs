@@ -4,6 +4,7 @@
 //! the FMU are thin front ends over it. SI units throughout (m, kg, s, N, rad).
 
 pub mod contact;
+pub mod cosim;
 pub mod error;
 pub mod geometry;
 pub mod lua;

@@ -53,6 +53,25 @@ enum Command {
         #[command(subcommand)]
         action: ImplantAction,
     },
+    /// The FMI 2.0 Co-Simulation FMU.
+    Fmu {
+        #[command(subcommand)]
+        action: FmuAction,
+    },
+}
+
+#[derive(Subcommand)]
+enum FmuAction {
+    /// Build the shared library (cargo build --release -p tkr-fmu) and pack
+    /// dist/tkr.fmu with its model description, resources and documentation.
+    Build {
+        /// Output file.
+        #[arg(long, default_value = "dist/tkr.fmu")]
+        out: PathBuf,
+        /// Use this already built shared library instead of building it.
+        #[arg(long)]
+        lib: Option<PathBuf>,
+    },
 }
 
 /// Options shared by the frame tests.
@@ -209,6 +228,9 @@ fn run(cli: Cli) -> Result<()> {
             out,
         } => contact(&implant, flexion, load, free_vv, &out),
         Command::Run { test } => run_test(test),
+        Command::Fmu {
+            action: FmuAction::Build { out, lib },
+        } => fmu_build(&out, lib),
         Command::Study {
             study:
                 StudyKind::SecondaryDof {
@@ -343,6 +365,38 @@ fn export(name: &str, out: &std::path::Path) -> Result<()> {
             comp.regions.names()
         );
     }
+    Ok(())
+}
+
+fn fmu_build(out: &std::path::Path, lib: Option<PathBuf>) -> Result<()> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let lib = match lib {
+        Some(l) => l,
+        None => {
+            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+            eprintln!("building the FMU library (cargo build --release -p tkr-fmu) ...");
+            let status = std::process::Command::new(&cargo)
+                .args(["build", "--release", "-p", "tkr-fmu", "--manifest-path"])
+                .arg(root.join("Cargo.toml"))
+                .status()
+                .map_err(|e| tkr::error::Error::io(&cargo, e))?;
+            if !status.success() {
+                return Err(tkr::error::Error::parameter(
+                    "tkr fmu build",
+                    "cargo build -p tkr-fmu",
+                    status,
+                    "a successful build",
+                ));
+            }
+            let target = std::env::var_os("CARGO_TARGET_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| root.join("target"));
+            target.join("release/libtkr_fmu.so")
+        }
+    };
+    eprintln!("packing {} ...", out.display());
+    let p = tkr::cosim::package::package(&lib, &root, out)?;
+    println!("wrote {}", p.display());
     Ok(())
 }
 

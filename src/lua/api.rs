@@ -25,6 +25,8 @@ pub(super) struct State {
     sets: Vec<(String, String)>,
     params_called: bool,
     pub(super) hooks: Vec<Function>,
+    /// The parameters `tkr.params` declared, with their defaults, by name.
+    pub(super) declared: Vec<(String, super::ParamValue)>,
 }
 
 pub(super) type Shared = Rc<RefCell<State>>;
@@ -262,6 +264,7 @@ pub(super) fn install(
         sets: sets.to_vec(),
         params_called: false,
         hooks: Vec::new(),
+        declared: Vec::new(),
     }));
     let tkr = lua.create_table()?;
     tkr.raw_set("version", env!("CARGO_PKG_VERSION"))?;
@@ -310,10 +313,19 @@ pub(super) fn install(
                         ))
                     }
                 }
+                let pv = match &v {
+                    Value::Boolean(b) => super::ParamValue::Bool(*b),
+                    Value::String(x) => super::ParamValue::Text(x.to_string_lossy().to_string()),
+                    Value::Integer(i) => super::ParamValue::Number(*i as f64),
+                    Value::Number(x) => super::ParamValue::Number(*x),
+                    _ => super::ParamValue::Number(0.0),
+                };
+                s.declared.push((k.clone(), pv));
                 out.raw_set(k.as_str(), v)?;
                 keys.push(k);
             }
             keys.sort();
+            s.declared.sort_by(|a, b| a.0.cmp(&b.0));
             for (key, text) in &s.sets {
                 if !keys.contains(key) {
                     let hint = closest(key, keys.iter().map(String::as_str))

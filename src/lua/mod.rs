@@ -24,6 +24,14 @@ use crate::error::{Error, Result};
 use crate::protocol::exec::Hook;
 use crate::protocol::spec::Plan;
 
+/// A script parameter's default (as declared by `tkr.params`).
+#[derive(Clone, Debug, PartialEq)]
+pub enum ParamValue {
+    Number(f64),
+    Bool(bool),
+    Text(String),
+}
+
 /// Resource limits of a script.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Limits {
@@ -52,6 +60,7 @@ pub struct Script {
     budget: Arc<AtomicU64>,
     limits: Limits,
     hooks: Vec<Function>,
+    params: Vec<(String, ParamValue)>,
     /// The reusable channel table handed to hooks.
     channels: Option<Table>,
 }
@@ -96,6 +105,7 @@ impl Script {
             .map_err(|e| script_error(&name, &e, limits))?;
         let plan = api::finish(&lua, &state, value).map_err(|e| script_error(&name, &e, limits))?;
         let hooks = state.borrow().hooks.clone();
+        let params = state.borrow().declared.clone();
         Ok((
             Script {
                 lua,
@@ -103,6 +113,7 @@ impl Script {
                 budget,
                 limits,
                 hooks,
+                params,
                 channels: None,
             },
             plan,
@@ -111,6 +122,12 @@ impl Script {
 
     pub fn name(&self) -> &str {
         &self.name
+    }
+
+    /// The parameters the script declared (sorted by name), with their
+    /// defaults (before `--set`).
+    pub fn params(&self) -> &[(String, ParamValue)] {
+        &self.params
     }
 
     /// Number of hooks the script registered.

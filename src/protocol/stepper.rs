@@ -632,25 +632,26 @@ impl StepState {
     }
 }
 
-struct Reader<'a> {
-    b: &'a [u8],
-    i: usize,
+/// Little-endian reader over a state image.
+pub(crate) struct Reader<'a> {
+    pub(crate) b: &'a [u8],
+    pub(crate) i: usize,
 }
 
 impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+    pub(crate) fn take(&mut self, n: usize) -> Option<&'a [u8]> {
         let s = self.b.get(self.i..self.i.checked_add(n)?)?;
         self.i += n;
         Some(s)
     }
-    fn u8(&mut self) -> Option<u8> {
+    pub(crate) fn u8(&mut self) -> Option<u8> {
         self.take(1).map(|s| s[0])
     }
-    fn f(&mut self) -> Option<f64> {
+    pub(crate) fn f(&mut self) -> Option<f64> {
         self.take(8)
             .map(|s| f64::from_le_bytes(s.try_into().unwrap_or([0; 8])))
     }
-    fn n(&mut self) -> Option<usize> {
+    pub(crate) fn n(&mut self) -> Option<usize> {
         self.take(8)
             .map(|s| u64::from_le_bytes(s.try_into().unwrap_or([0; 8])) as usize)
     }

@@ -1,0 +1,639 @@
+//! One co-simulation instance in safe Rust: the FMI 2.0 Co-Simulation state
+//! machine (which call is allowed when), variable values by value reference,
+//! lazy creation of the protocol run, stepping with the coupling inputs,
+//! status queries and FMU states. The C ABI in `fmu/` is glue over this.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use crate::cosim::variables::{read_table, resolve_in, InputVar, Role, VarType, Variable};
+use crate::error::{Error, Result};
+use crate::lua::{Limits, Script};
+use crate::protocol::exec::{build_frame, load_implant};
+use crate::protocol::spec::Plan;
+use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, Reader, StepState};
+
+/// FMI 2.0 Co-Simulation states.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Machine {
+    Instantiated,
+    InitializationMode,
+    StepComplete,
+    StepFailed,
+    Terminated,
+    Error,
+}
+
+/// The calls the state table knows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Call {
+    SetDebugLogging,
+    SetupExperiment,
+    EnterInitializationMode,
+    ExitInitializationMode,
+    Terminate,
+    Reset,
+    Get,
+    SetParameter,
+    SetInput,
+    DoStep,
+    CancelStep,
+    GetFmuState,
+    SetFmuState,
+    Status,
+}
+
+/// FMI 2.0 Co-Simulation state table (spec section 4.2.4, "calling sequence").
+pub fn allowed(call: Call, m: Machine) -> bool {
+    use Machine::*;
+    match call {
+        Call::SetDebugLogging | Call::Reset | Call::GetFmuState | Call::SetFmuState => true,
+        Call::SetupExperiment | Call::EnterInitializationMode => m == Instantiated,
+        Call::ExitInitializationMode => m == InitializationMode,
+        Call::Terminate => matches!(m, StepComplete | StepFailed | Error),
+        Call::Get => matches!(
+            m,
+            InitializationMode | StepComplete | StepFailed | Terminated | Error
+        ),
+        Call::SetParameter => matches!(m, Instantiated | InitializationMode),
+        Call::SetInput => matches!(m, Instantiated | InitializationMode | StepComplete),
+        Call::DoStep => m == StepComplete,
+        Call::CancelStep => false,
+        Call::Status => matches!(m, StepComplete | StepFailed | Terminated),
+    }
+}
+
+/// A variable's value.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Value {
+    Real(f64),
+    Integer(i32),
+    Boolean(bool),
+    String(String),
+}
+
+/// Outcome of a step that did not fail.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepResult {
+    Ok,
+    /// The protocol ended before the end of the step (or had ended).
+    Discard,
+}
+
+struct Run {
+    stepper: OwnedStepper,
+    script: Script,
+    /// Row index of each variable's channel (None: not a channel, or this
+    /// implant has no such region).
+    out_idx: Vec<Option<usize>>,
+}
+
+/// A saved instance state (fmi2GetFMUstate).
+#[derive(Clone, Debug, PartialEq)]
+pub struct InstanceState {
+    machine: Machine,
+    values: Vec<Value>,
+    set_by_master: Vec<bool>,
+    time: f64,
+    start: f64,
+    terminated: bool,
+    step: Option<StepState>,
+}
+
+pub struct Instance {
+    pub name: String,
+    resources: PathBuf,
+    vars: Vec<Variable>,
+    by_vr: HashMap<u32, usize>,
+    values: Vec<Value>,
+    set_by_master: Vec<bool>,
+    pub machine: Machine,
+    run: Option<Run>,
+    time: f64,
+    start: f64,
+    terminated: bool,
+}
+
+fn start_value(v: &Variable) -> Value {
+    let s = v.start.clone().unwrap_or_default();
+    match v.ty {
+        VarType::Real => Value::Real(s.parse().unwrap_or(0.0)),
+        VarType::Integer => Value::Integer(s.parse().unwrap_or(0)),
+        VarType::Boolean => Value::Boolean(s == "true"),
+        VarType::String => Value::String(s),
+    }
+}
+
+impl Instance {
+    /// A new instance over the unpacked `resources` folder (it must hold
+    /// `variables.tsv`, `lua/` and `models/`).
+    pub fn new(name: &str, resources: &Path) -> Result<Instance> {
+        let table = resources.join("variables.tsv");
+        if !resources.is_dir() {
+            return Err(Error::parameter(
+                "fmi2Instantiate",
+                "fmuResourceLocation",
+                resources.display(),
+                "the FMU's resources folder (it does not exist)",
+            ));
+        }
+        let text = std::fs::read_to_string(&table).map_err(|e| Error::io(&table, e))?;
+        let vars = read_table(&text, &table.display().to_string())?;
+        let by_vr = vars.iter().enumerate().map(|(i, v)| (v.vr, i)).collect();
+        let values = vars.iter().map(start_value).collect();
+        let n = vars.len();
+        Ok(Instance {
+            name: name.to_string(),
+            resources: resources.to_path_buf(),
+            vars,
+            by_vr,
+            values,
+            set_by_master: vec![false; n],
+            machine: Machine::Instantiated,
+            run: None,
+            time: 0.0,
+            start: 0.0,
+            terminated: false,
+        })
+    }
+
+    pub fn variables(&self) -> &[Variable] {
+        &self.vars
+    }
+
+    fn var(&self, vr: u32) -> Result<usize> {
+        self.by_vr.get(&vr).copied().ok_or_else(|| {
+            Error::parameter(
+                format!("instance '{}'", self.name),
+                "value reference",
+                vr,
+                "a value reference of modelDescription.xml",
+            )
+        })
+    }
+
+    pub fn setup_experiment(&mut self, start: f64) -> Result<()> {
+        if !start.is_finite() {
+            return Err(Error::parameter(
+                "fmi2SetupExperiment",
+                "startTime",
+                start,
+                "a finite time",
+            ));
+        }
+        self.start = start;
+        self.time = start;
+        Ok(())
+    }
+
+    pub fn enter_initialization_mode(&mut self) -> Result<()> {
+        self.machine = Machine::InitializationMode;
+        Ok(())
+    }
+
+    pub fn exit_initialization_mode(&mut self) -> Result<()> {
+        self.ensure_run()?;
+        self.machine = Machine::StepComplete;
+        Ok(())
+    }
+
+    pub fn terminate(&mut self) {
+        self.machine = Machine::Terminated;
+    }
+
+    /// Back to the freshly instantiated state (start values, no run).
+    pub fn reset(&mut self) {
+        self.values = self.vars.iter().map(start_value).collect();
+        self.set_by_master.iter_mut().for_each(|b| *b = false);
+        self.run = None;
+        self.time = 0.0;
+        self.start = 0.0;
+        self.terminated = false;
+        self.machine = Machine::Instantiated;
+    }
+
+    fn ensure_run(&mut self) -> Result<()> {
+        if self.run.is_some() {
+            return Ok(());
+        }
+        let Value::String(proto) = &self.values[0] else {
+            return Err(Error::parameter("protocol", "type", "?", "a String"));
+        };
+        let path = if proto.contains('/') || proto.contains('\\') {
+            PathBuf::from(proto)
+        } else {
+            self.resources.join("lua").join(proto)
+        };
+        if !path.exists() {
+            let mut known: Vec<String> = std::fs::read_dir(self.resources.join("lua"))
+                .map(|rd| {
+                    rd.filter_map(|e| e.ok())
+                        .map(|e| e.file_name().to_string_lossy().to_string())
+                        .filter(|n| n.ends_with(".lua"))
+                        .collect()
+                })
+                .unwrap_or_default();
+            known.sort();
+            let hint = crate::output::closest(proto, known.iter().map(String::as_str))
+                .map(|c| format!("did you mean '{c}'? "))
+                .unwrap_or_default();
+            return Err(Error::parameter(
+                "protocol",
+                "script",
+                format!("'{proto}' ({})", path.display()),
+                format!(
+                    "{hint}a script in the FMU's resources/lua ({}) or a path",
+                    known.join(", ")
+                ),
+            ));
+        }
+        let mut sets: Vec<(String, String)> = Vec::new();
+        for (i, v) in self.vars.iter().enumerate() {
+            if let (Role::ScriptParam(n), true) = (&v.role, self.set_by_master[i]) {
+                let text = match &self.values[i] {
+                    Value::Real(x) => format!("{x}"),
+                    Value::Integer(x) => format!("{x}"),
+                    Value::Boolean(b) => format!("{b}"),
+                    Value::String(s) => s.clone(),
+                };
+                sets.push((n.clone(), text));
+            }
+        }
+        if let Some(i) = self.vars.iter().position(|v| v.role == Role::Settings) {
+            if let Value::String(s) = &self.values[i] {
+                let items: Vec<String> = s
+                    .split(';')
+                    .map(str::trim)
+                    .filter(|x| !x.is_empty())
+                    .map(str::to_string)
+                    .collect();
+                let extra = crate::lua::parse_sets(&items)
+                    .map_err(|e| e.context("FMU parameter 'settings'"))?;
+                sets.extend(extra);
+            }
+        }
+        let (script, plan) = Script::load(&path, &sets, Limits::default())?;
+        let Plan::Single(mut p) = plan else {
+            return Err(Error::parameter(
+                "protocol",
+                "script",
+                path.display(),
+                "a script that returns one tkr.protocol{...} (the FMU runs one protocol; sweeps run with tkr run or the Dask sweep)",
+            ));
+        };
+        p.model.implant = resolve_in(&self.resources.join("models"), &p.model.implant);
+        let frame = build_frame(&p, load_implant(&p)?)?;
+        let stepper = OwnedStepper::new(p, frame)?;
+        let out_idx = self
+            .vars
+            .iter()
+            .map(|v| match &v.role {
+                Role::Channel(n) => stepper.channels().all.iter().position(|c| &c.0 == n),
+                _ => None,
+            })
+            .collect();
+        self.run = Some(Run {
+            stepper,
+            script,
+            out_idx,
+        });
+        Ok(())
+    }
+
+    pub fn get(&mut self, vr: u32) -> Result<Value> {
+        let i = self.var(vr)?;
+        let v = &self.vars[i];
+        match &v.role {
+            Role::Channel(_) => {
+                self.ensure_run()?;
+                let run = self.run.as_ref().expect("run created above");
+                Ok(Value::Real(
+                    run.out_idx[i].map_or(0.0, |k| run.stepper.row()[k]),
+                ))
+            }
+            Role::Finished => Ok(Value::Boolean(
+                self.run
+                    .as_ref()
+                    .is_some_and(|r| r.stepper.finished().is_some()),
+            )),
+            _ => Ok(self.values[i].clone()),
+        }
+    }
+
+    pub fn set(&mut self, vr: u32, value: Value) -> Result<()> {
+        let i = self.var(vr)?;
+        let v = &self.vars[i];
+        let ctx = format!("instance '{}': variable '{}' (vr {vr})", self.name, v.name);
+        let call = if v.causality == "input" {
+            Call::SetInput
+        } else {
+            Call::SetParameter
+        };
+        if v.causality == "output" {
+            return Err(Error::parameter(
+                ctx,
+                "causality",
+                "output",
+                "an input or parameter (outputs cannot be set)",
+            ));
+        }
+        if !allowed(call, self.machine) {
+            return Err(Error::parameter(
+                ctx,
+                "state",
+                format!("{:?}", self.machine),
+                if call == Call::SetParameter {
+                    "a fixed parameter is set only before fmi2ExitInitializationMode"
+                } else {
+                    "inputs are set before a step"
+                },
+            ));
+        }
+        let ok = matches!(
+            (&value, v.ty),
+            (Value::Real(_), VarType::Real)
+                | (Value::Integer(_), VarType::Integer)
+                | (Value::Boolean(_), VarType::Boolean)
+                | (Value::String(_), VarType::String)
+        );
+        if !ok {
+            return Err(Error::parameter(
+                ctx,
+                "type",
+                format!("{value:?}"),
+                format!("a {}", v.ty.xml()),
+            ));
+        }
+        if let Value::Real(x) = value {
+            if !x.is_finite() {
+                return Err(Error::parameter(ctx, "value", x, "a finite number"));
+            }
+        }
+        if let (Role::Input(InputVar::ApMode | InputVar::IeMode), Value::Integer(m)) =
+            (&v.role, &value)
+        {
+            if !(0..=2).contains(m) {
+                return Err(Error::parameter(
+                    ctx,
+                    "value",
+                    m,
+                    "0 (script), 1 (position) or 2 (force)",
+                ));
+            }
+        }
+        if call == Call::SetParameter {
+            // A changed parameter invalidates a run built for outputs in
+            // initialization mode.
+            self.run = None;
+        }
+        self.values[i] = value;
+        self.set_by_master[i] = true;
+        Ok(())
+    }
+
+    fn inputs(&self) -> Inputs {
+        let mut inp = Inputs::default();
+        let val = |iv: InputVar| -> Option<&Value> {
+            self.vars
+                .iter()
+                .position(|v| v.role == Role::Input(iv))
+                .map(|i| &self.values[i])
+        };
+        let real = |iv| match val(iv) {
+            Some(Value::Real(x)) => *x,
+            _ => 0.0,
+        };
+        let on = |iv| matches!(val(iv), Some(Value::Boolean(true)));
+        let mode = |m: InputVar, x: InputVar| match val(m) {
+            Some(Value::Integer(1)) => InputMode::Position(real(x)),
+            Some(Value::Integer(2)) => InputMode::Force(real(x)),
+            _ => InputMode::Script,
+        };
+        inp.ap = mode(InputVar::ApMode, InputVar::Ap);
+        inp.ie = mode(InputVar::IeMode, InputVar::Ie);
+        inp.axial = on(InputVar::AxialOn).then(|| real(InputVar::Axial));
+        inp.flexion = on(InputVar::FlexionOn).then(|| real(InputVar::Flexion));
+        inp
+    }
+
+    /// Advance from `t` by `h`.
+    pub fn do_step(&mut self, t: f64, h: f64) -> Result<StepResult> {
+        if !(h.is_finite() && h > 0.0) {
+            return Err(Error::parameter(
+                "fmi2DoStep",
+                "communicationStepSize",
+                h,
+                "a finite step > 0",
+            ));
+        }
+        if !(t.is_finite() && (t - self.time).abs() <= 1e-9 * self.time.abs().max(1.0)) {
+            return Err(Error::parameter(
+                "fmi2DoStep",
+                "currentCommunicationPoint",
+                t,
+                format!("the instance's current time {} s", self.time),
+            ));
+        }
+        let inputs = self.inputs();
+        let start = self.start;
+        let run = self.run.as_mut().ok_or_else(|| {
+            Error::parameter(
+                "fmi2DoStep",
+                "state",
+                "no run",
+                "fmi2ExitInitializationMode first",
+            )
+        })?;
+        *run.stepper.inputs_mut() = inputs;
+        let target = t + h - start;
+        let hook: Option<&mut dyn crate::protocol::exec::Hook> =
+            if run.stepper.protocol().has_hooks() {
+                Some(&mut run.script)
+            } else {
+                None
+            };
+        if !run.stepper.step_to(target, hook)? {
+            self.terminated = true;
+            return Ok(StepResult::Discard);
+        }
+        let reached = run.stepper.time() + start;
+        if run.stepper.finished().is_some() && reached < t + h - 1e-9 * (t + h).abs().max(1.0) {
+            self.time = reached;
+            self.terminated = true;
+            return Ok(StepResult::Discard);
+        }
+        self.time = t + h;
+        Ok(StepResult::Ok)
+    }
+
+    /// Why the protocol ended, if it has.
+    pub fn finished(&self) -> Option<String> {
+        self.run
+            .as_ref()
+            .and_then(|r| r.stepper.finished().map(str::to_string))
+    }
+
+    pub fn terminated(&self) -> bool {
+        self.terminated
+    }
+
+    pub fn last_successful_time(&self) -> f64 {
+        self.time
+    }
+
+    pub fn get_state(&self) -> InstanceState {
+        InstanceState {
+            machine: self.machine,
+            values: self.values.clone(),
+            set_by_master: self.set_by_master.clone(),
+            time: self.time,
+            start: self.start,
+            terminated: self.terminated,
+            step: self.run.as_ref().map(|r| r.stepper.state().clone()),
+        }
+    }
+
+    pub fn set_state(&mut self, s: &InstanceState) -> Result<()> {
+        if s.values.len() != self.values.len() {
+            return Err(Error::parameter(
+                "fmi2SetFMUstate",
+                "state",
+                "from another FMU",
+                "a state of this FMU",
+            ));
+        }
+        let params_same = self
+            .vars
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.causality == "parameter")
+            .all(|(i, _)| self.values[i] == s.values[i]);
+        if !params_same {
+            self.run = None;
+        }
+        self.values = s.values.clone();
+        self.set_by_master = s.set_by_master.clone();
+        self.machine = s.machine;
+        self.time = s.time;
+        self.start = s.start;
+        self.terminated = s.terminated;
+        if let Some(st) = &s.step {
+            self.ensure_run()?;
+            self.run
+                .as_mut()
+                .expect("run created above")
+                .stepper
+                .restore(st)?;
+        } else {
+            self.run = None;
+        }
+        Ok(())
+    }
+}
+
+impl InstanceState {
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = b"TKRF1".to_vec();
+        b.push(self.machine as u8);
+        b.extend_from_slice(&self.time.to_le_bytes());
+        b.extend_from_slice(&self.start.to_le_bytes());
+        b.push(self.terminated as u8);
+        b.extend_from_slice(&(self.values.len() as u64).to_le_bytes());
+        for (v, set) in self.values.iter().zip(&self.set_by_master) {
+            b.push(*set as u8);
+            match v {
+                Value::Real(x) => {
+                    b.push(0);
+                    b.extend_from_slice(&x.to_le_bytes())
+                }
+                Value::Integer(x) => {
+                    b.push(1);
+                    b.extend_from_slice(&x.to_le_bytes())
+                }
+                Value::Boolean(x) => {
+                    b.push(2);
+                    b.push(*x as u8)
+                }
+                Value::String(s) => {
+                    b.push(3);
+                    b.extend_from_slice(&(s.len() as u64).to_le_bytes());
+                    b.extend_from_slice(s.as_bytes())
+                }
+            }
+        }
+        match &self.step {
+            None => b.push(0),
+            Some(s) => {
+                b.push(1);
+                b.extend_from_slice(&s.to_bytes())
+            }
+        }
+        b
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<InstanceState> {
+        let bad = || {
+            Error::parameter(
+                "fmi2DeSerializeFMUstate",
+                "serializedState",
+                format!("{} bytes", bytes.len()),
+                "bytes written by fmi2SerializeFMUstate of this FMU",
+            )
+        };
+        let mut r = Reader { b: bytes, i: 0 };
+        if r.take(5).ok_or_else(bad)? != b"TKRF1" {
+            return Err(bad());
+        }
+        let machine = match r.u8().ok_or_else(bad)? {
+            0 => Machine::Instantiated,
+            1 => Machine::InitializationMode,
+            2 => Machine::StepComplete,
+            3 => Machine::StepFailed,
+            4 => Machine::Terminated,
+            5 => Machine::Error,
+            _ => return Err(bad()),
+        };
+        let time = r.f().ok_or_else(bad)?;
+        let start = r.f().ok_or_else(bad)?;
+        let terminated = r.u8().ok_or_else(bad)? != 0;
+        let n = r.n().ok_or_else(bad)?;
+        if n > bytes.len() {
+            return Err(bad());
+        }
+        let mut values = Vec::with_capacity(n);
+        let mut set_by_master = Vec::with_capacity(n);
+        for _ in 0..n {
+            set_by_master.push(r.u8().ok_or_else(bad)? != 0);
+            values.push(match r.u8().ok_or_else(bad)? {
+                0 => Value::Real(r.f().ok_or_else(bad)?),
+                1 => {
+                    let s = r.take(4).ok_or_else(bad)?;
+                    Value::Integer(i32::from_le_bytes(s.try_into().map_err(|_| bad())?))
+                }
+                2 => Value::Boolean(r.u8().ok_or_else(bad)? != 0),
+                3 => {
+                    let len = r.n().ok_or_else(bad)?;
+                    Value::String(String::from_utf8_lossy(r.take(len).ok_or_else(bad)?).to_string())
+                }
+                _ => return Err(bad()),
+            });
+        }
+        let step = match r.u8().ok_or_else(bad)? {
+            0 => None,
+            1 => Some(StepState::from_bytes(&bytes[r.i..])?),
+            _ => return Err(bad()),
+        };
+        if step.is_none() && r.i != bytes.len() {
+            return Err(bad());
+        }
+        Ok(InstanceState {
+            machine,
+            values,
+            set_by_master,
+            time,
+            start,
+            terminated,
+            step,
+        })
+    }
+}

@@ -1,0 +1,175 @@
+//! Packaging `tkr.fmu`: the model description and the variable table from
+//! the default script and model, the shared library, the Lua scripts and
+//! models (meshes included) as resources, and the HTML documentation, in one
+//! zip archive; and parsing the resource location a host hands to
+//! fmi2Instantiate.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::cosim::variables::{build_table, documentation, model_description, write_table};
+use crate::error::{Error, Result};
+
+/// A fresh GUID per build (time, process and content hash; RFC 4122 layout).
+fn guid(seed: &[u8]) -> String {
+    use std::hash::{Hash, Hasher};
+    let mut h1 = std::collections::hash_map::DefaultHasher::new();
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    (now, std::process::id(), seed).hash(&mut h1);
+    let a = h1.finish();
+    let mut h2 = std::collections::hash_map::DefaultHasher::new();
+    (a, now.rotate_left(17), seed.len()).hash(&mut h2);
+    let b = h2.finish();
+    format!(
+        "{{{:08x}-{:04x}-4{:03x}-{:04x}-{:012x}}}",
+        (a >> 32) as u32,
+        (a >> 16) as u16,
+        (a & 0xfff) as u16,
+        ((b >> 48) as u16 & 0x3fff) | 0x8000,
+        b & 0xffff_ffff_ffff
+    )
+}
+
+fn files_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let mut entries: Vec<_> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .collect();
+    entries.sort();
+    for p in entries {
+        if p.is_dir() {
+            files_under(&p, out)?;
+        } else {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
+/// The leading comment block of a script (its documentation).
+fn header(src: &str) -> String {
+    src.lines()
+        .take_while(|l| l.starts_with("--"))
+        .map(|l| {
+            l.trim_start_matches("--")
+                .strip_prefix(' ')
+                .unwrap_or(l.trim_start_matches("--"))
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Write `out` (e.g. dist/tkr.fmu) from the built shared library `so` and
+/// the source tree `root` (its `lua/` and `models/`).
+pub fn package(so: &Path, root: &Path, out: &Path) -> Result<PathBuf> {
+    let lua = root.join("lua");
+    let models = root.join("models");
+    let (vars, ex) = build_table(&lua.join("ap_drawer.lua"), &models)?;
+    let lib = std::fs::read(so).map_err(|e| Error::io(so, e))?;
+    let md = model_description(&vars, &guid(&lib), &ex);
+    let mut scripts = Vec::new();
+    let mut lua_files = Vec::new();
+    files_under(&lua, &mut lua_files)?;
+    for f in &lua_files {
+        if f.extension().is_some_and(|e| e == "lua") {
+            let src = std::fs::read_to_string(f).map_err(|e| Error::io(f, e))?;
+            scripts.push((
+                f.file_name()
+                    .map(|n| n.to_string_lossy().to_string())
+                    .unwrap_or_default(),
+                header(&src),
+            ));
+        }
+    }
+    let doc = documentation(&vars, &scripts);
+    if let Some(d) = out.parent() {
+        std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+    }
+    let file = std::fs::File::create(out).map_err(|e| Error::io(out, e))?;
+    let mut z = zip::ZipWriter::new(file);
+    let opts = zip::write::SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Deflated);
+    let zerr =
+        |e: zip::result::ZipError| Error::format(out.display().to_string(), "zip", e.to_string());
+    let add = |z: &mut zip::ZipWriter<std::fs::File>, name: &str, data: &[u8]| -> Result<()> {
+        z.start_file(name, opts).map_err(zerr)?;
+        z.write_all(data).map_err(|e| Error::io(out, e))
+    };
+    add(&mut z, "modelDescription.xml", md.as_bytes())?;
+    add(&mut z, "binaries/linux64/tkr.so", &lib)?;
+    add(
+        &mut z,
+        "resources/variables.tsv",
+        write_table(&vars).as_bytes(),
+    )?;
+    add(&mut z, "documentation/index.html", doc.as_bytes())?;
+    for (base, name) in [(&lua, "lua"), (&models, "models")] {
+        let mut files = Vec::new();
+        files_under(base, &mut files)?;
+        for f in files {
+            let rel = f.strip_prefix(base).unwrap_or(&f);
+            let data = std::fs::read(&f).map_err(|e| Error::io(&f, e))?;
+            let entry = format!(
+                "resources/{name}/{}",
+                rel.components()
+                    .map(|c| c.as_os_str().to_string_lossy().to_string())
+                    .collect::<Vec<_>>()
+                    .join("/")
+            );
+            add(&mut z, &entry, &data)?;
+        }
+    }
+    z.finish().map_err(zerr)?;
+    Ok(out.to_path_buf())
+}
+
+/// The folder a `fmuResourceLocation` URI names: `file:///abs/path`,
+/// `file:/abs/path`, `file://localhost/abs/path`, with percent-encoding
+/// (`%20`); a plain path is taken as it is.
+pub fn resource_path(uri: &str) -> Result<PathBuf> {
+    let bad = |why: &str| {
+        Error::parameter(
+            "fmi2Instantiate",
+            "fmuResourceLocation",
+            format!("'{uri}'"),
+            why.to_string(),
+        )
+    };
+    let rest = if let Some(r) = uri.strip_prefix("file://localhost/") {
+        format!("/{r}")
+    } else if let Some(r) = uri.strip_prefix("file:///") {
+        format!("/{r}")
+    } else if let Some(r) = uri.strip_prefix("file://") {
+        return Err(bad(&format!(
+            "a local file URI (file:///path); host '{}' is not local",
+            r.split('/').next().unwrap_or("")
+        )));
+    } else if let Some(r) = uri.strip_prefix("file:") {
+        r.to_string()
+    } else if uri.contains("://") {
+        return Err(bad("a file: URI"));
+    } else {
+        uri.to_string()
+    };
+    let bytes = rest.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        if bytes[i] == b'%' {
+            let hex = rest
+                .get(i + 1..i + 3)
+                .ok_or_else(|| bad("valid percent-encoding (%XX)"))?;
+            out.push(u8::from_str_radix(hex, 16).map_err(|_| bad("valid percent-encoding (%XX)"))?);
+            i += 3;
+        } else {
+            out.push(bytes[i]);
+            i += 1;
+        }
+    }
+    let s = String::from_utf8(out).map_err(|_| bad("UTF-8 after percent-decoding"))?;
+    Ok(PathBuf::from(s))
+}
