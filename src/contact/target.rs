@@ -75,9 +75,6 @@ pub struct TargetMesh {
     sep: Vec<f64>,
     /// Largest `sep`: beyond it from its seed a point goes to the BVH.
     sep_max: f64,
-    /// Uniform grid of the triangles' bounding boxes for short bounded
-    /// queries (the warm path's fallback).
-    grid: Grid,
     rim: Vec<f64>,
     /// Boundary edges as a polyline with its own BVH (None for a closed mesh).
     rim_line: Option<Polyline>,
@@ -169,7 +166,6 @@ impl TargetMesh {
             .map(|p| p.coords.norm())
             .fold(0.0, f64::max);
         let sep = separation_bounds(&tris, &ring_start, &ring);
-        let grid = Grid::new(&tris);
         let rim_line = rim_polyline(&mesh);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
         let mut rim_edge = std::collections::HashSet::new();
@@ -221,7 +217,6 @@ impl TargetMesh {
             ring_start,
             ring,
             sep_max: sep.iter().copied().fold(0.0, f64::max),
-            grid,
             sep,
             rim,
             rim_line,
@@ -318,66 +313,10 @@ impl TargetMesh {
     /// rounding bites; then it searches everything).
     fn closest_within(&self, q: &Pt3, bound: f64) -> Closest {
         let p = PVec::new(q.x, q.y, q.z);
-        let t = if bound <= 2.0 * self.grid.cell {
-            // At most 5 x 5 x 5 cells: scan their triangles (duplicates are
-            // harmless) with the cheap test of the warm walk.
-            let (lo, hi) = (
-                self.grid.cell_of(&(q.coords - Vec3::repeat(bound))),
-                self.grid.cell_of(&(q.coords + Vec3::repeat(bound))),
-            );
-            let (mut bt, mut b2, mut b) = (u32::MAX, bound * bound, bound);
-            for z in lo[2]..=hi[2] {
-                for y in lo[1]..=hi[1] {
-                    for x in lo[0]..=hi[0] {
-                        for &s in self.grid.cell_items(x, y, z) {
-                            let tri = &self.tris[s as usize];
-                            // Bounding-sphere prune, squared: |q - c| > r + b.
-                            let reach = tri.radius + b;
-                            if (q.coords - tri.centre).norm_squared() > reach * reach {
-                                continue;
-                            }
-                            let d2 = sq_dist(tri, &q.coords);
-                            if d2 < b2 || (d2 == b2 && s < bt) {
-                                (bt, b2, b) = (s, d2, d2.sqrt());
-                            }
-                        }
-                    }
-                }
-            }
-            match bt {
-                u32::MAX => self.project(p, f64::MAX),
-                t => Some(t),
-            }
-        } else if bound < f64::MAX {
-            // Depth-first over the BVH leaves whose box is within the best
-            // distance so far (shrinking as better triangles are found),
-            // with the cheap triangle test of the warm walk; ties go to the
-            // lower index. The answer is made canonical below, so which of
-            // several equally close triangles wins does not matter.
-            let best = std::cell::Cell::new((u32::MAX, bound * bound));
-            for s in self.bvh.bvh().leaves(|node| {
-                let d = node.aabb().distance_to_local_point(p, true);
-                d * d <= best.get().1
-            }) {
-                let tri = &self.tris[s as usize];
-                let (bt, b2) = best.get();
-                let lb = (q.coords - tri.centre).norm() - tri.radius;
-                if lb > 0.0 && lb * lb > b2 {
-                    continue;
-                }
-                let d2 = sq_dist(tri, &q.coords);
-                if d2 < b2 || (d2 == b2 && s < bt) {
-                    best.set((s, d2));
-                }
-            }
-            match best.get().0 {
-                u32::MAX => self.project(p, f64::MAX),
-                t => Some(t),
-            }
-        } else {
-            self.project(p, bound)
-        }
-        .unwrap_or(0);
+        let t = self
+            .project(p, bound)
+            .or_else(|| self.project(p, f64::MAX))
+            .unwrap_or(0);
         let (best, _) = self.best_in_ring(t, q);
         self.finish(best, q)
     }
@@ -512,102 +451,6 @@ fn signed(r: Vec3, pseudo: Vec3, on_rim: bool) -> (f64, Vec3) {
 #[inline]
 fn sq_dist(t: &Tri, p: &Vec3) -> f64 {
     (p - closest_on_triangle(&t.a, &t.ab, &t.ac, &t.n, p).1).norm_squared()
-}
-
-/// Triangles binned by bounding box into a uniform grid of cubic cells
-/// (compressed rows, x fastest). Queries clamp to the grid, which holds
-/// every triangle, so a box query returns every triangle whose bounding box
-/// meets the box.
-struct Grid {
-    lo: Vec3,
-    cell: f64,
-    dims: [usize; 3],
-    start: Vec<u32>,
-    items: Vec<u32>,
-}
-
-impl Grid {
-    fn new(tris: &[Tri]) -> Grid {
-        let boxes: Vec<(Vec3, Vec3)> = tris
-            .iter()
-            .map(|t| {
-                let c = corners(t);
-                (c[0].inf(&c[1]).inf(&c[2]), c[0].sup(&c[1]).sup(&c[2]))
-            })
-            .collect();
-        let lo = boxes
-            .iter()
-            .fold(Vec3::repeat(f64::INFINITY), |a, b| a.inf(&b.0));
-        let hi = boxes
-            .iter()
-            .fold(Vec3::repeat(f64::NEG_INFINITY), |a, b| a.sup(&b.1));
-        let mut radii: Vec<f64> = tris.iter().map(|t| t.radius).collect();
-        radii.sort_by(f64::total_cmp);
-        let median = radii.get(radii.len() / 2).copied().unwrap_or(1.0);
-        // Cells of 1.5 median triangle radii, at most ~4M of them.
-        let ext = hi - lo;
-        let mut cell = (1.5 * median).max(1e-9);
-        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0) > 4e6 {
-            cell *= 1.5;
-        }
-        let dims = [0, 1, 2].map(|k| ((ext[k] / cell).floor() as usize + 1).max(1));
-        let mut grid = Grid {
-            lo,
-            cell,
-            dims,
-            start: vec![0; dims[0] * dims[1] * dims[2] + 1],
-            items: Vec::new(),
-        };
-        for pass in 0..2 {
-            let mut fill = grid.start.clone();
-            for (t, (a, b)) in boxes.iter().enumerate() {
-                let (ca, cb) = (grid.cell_of(a), grid.cell_of(b));
-                for z in ca[2]..=cb[2] {
-                    for y in ca[1]..=cb[1] {
-                        for x in ca[0]..=cb[0] {
-                            let k = grid.index(x, y, z);
-                            if pass == 0 {
-                                grid.start[k + 1] += 1;
-                            } else {
-                                grid.items[fill[k] as usize] = t as u32;
-                                fill[k] += 1;
-                            }
-                        }
-                    }
-                }
-            }
-            if pass == 0 {
-                for k in 1..grid.start.len() {
-                    grid.start[k] += grid.start[k - 1];
-                }
-                grid.items = vec![0; *grid.start.last().unwrap() as usize];
-            }
-        }
-        grid
-    }
-
-    #[inline]
-    fn cell_of(&self, p: &Vec3) -> [usize; 3] {
-        [0, 1, 2].map(|k| {
-            let c = ((p[k] - self.lo[k]) / self.cell).floor();
-            if c.is_nan() || c < 0.0 {
-                0
-            } else {
-                (c as usize).min(self.dims[k] - 1)
-            }
-        })
-    }
-
-    #[inline]
-    fn index(&self, x: usize, y: usize, z: usize) -> usize {
-        (z * self.dims[1] + y) * self.dims[0] + x
-    }
-
-    #[inline]
-    fn cell_items(&self, x: usize, y: usize, z: usize) -> &[u32] {
-        let k = self.index(x, y, z);
-        &self.items[self.start[k] as usize..self.start[k + 1] as usize]
-    }
 }
 
 fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {
