@@ -293,7 +293,7 @@ impl<'f> FrameSim<'f> {
                     .enumerate()
                     .map(|(i, &c)| 0.5 * (r_acc[i] + r[i]) * (self.data.q[c] - q_acc[i]))
                     .sum();
-                if !(work > 0.0) {
+                if work.is_nan() || work <= 0.0 {
                     // Reject: back to the accepted point, more damping.
                     mu *= 10.0;
                     if mu > 1e12 {
