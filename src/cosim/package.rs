@@ -173,3 +173,33 @@ pub fn resource_path(uri: &str) -> Result<PathBuf> {
     let s = String::from_utf8(out).map_err(|_| bad("UTF-8 after percent-decoding"))?;
     Ok(PathBuf::from(s))
 }
+
+/// Unpack an FMU archive into `dir` (what a host does before
+/// fmi2Instantiate); entries that would leave `dir` are rejected.
+pub fn extract(fmu: &Path, dir: &Path) -> Result<()> {
+    let file = std::fs::File::open(fmu).map_err(|e| Error::io(fmu, e))?;
+    let zerr =
+        |e: zip::result::ZipError| Error::format(fmu.display().to_string(), "zip", e.to_string());
+    let mut z = zip::ZipArchive::new(file).map_err(zerr)?;
+    for i in 0..z.len() {
+        let mut f = z.by_index(i).map_err(zerr)?;
+        let Some(rel) = f.enclosed_name() else {
+            return Err(Error::format(
+                fmu.display().to_string(),
+                f.name().to_string(),
+                "entry outside the archive root",
+            ));
+        };
+        let path = dir.join(rel);
+        if f.is_dir() {
+            std::fs::create_dir_all(&path).map_err(|e| Error::io(&path, e))?;
+            continue;
+        }
+        if let Some(p) = path.parent() {
+            std::fs::create_dir_all(p).map_err(|e| Error::io(p, e))?;
+        }
+        let mut out = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
+        std::io::copy(&mut f, &mut out).map_err(|e| Error::io(&path, e))?;
+    }
+    Ok(())
+}

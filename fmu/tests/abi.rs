@@ -1,0 +1,515 @@
+//! tkr.so through its C ABI, loaded with libloading the way a host loads it:
+//! the co-simulation life cycle, calls in the wrong state, FMU states (a
+//! restored state continues bit for bit, also after serialisation), reset,
+//! several instances on several threads, and bad input, each an fmi2Error
+//! with a logged message naming the variable or file.
+
+use std::ffi::{c_char, c_int, c_void, CStr, CString};
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+use libloading::{Library, Symbol};
+
+const OK: c_int = 0;
+const DISCARD: c_int = 2;
+const ERROR: c_int = 3;
+
+#[repr(C)]
+struct Callbacks {
+    logger: Option<unsafe extern "C" fn()>,
+    allocate: *const c_void,
+    free: *const c_void,
+    step_finished: *const c_void,
+    env: *mut c_void,
+}
+
+/// Messages logged by the FMU (the environment pointer is a Mutex<Vec>).
+unsafe extern "C" fn logger(
+    env: *mut c_void,
+    _name: *const c_char,
+    status: c_int,
+    cat: *const c_char,
+    fmt: *const c_char,
+    msg: *const c_char,
+) {
+    let log = unsafe { &*(env as *const Mutex<Vec<String>>) };
+    let fmt = unsafe { CStr::from_ptr(fmt) }.to_string_lossy();
+    assert_eq!(fmt, "%s", "the FMU passes its message as a %s argument");
+    let m = unsafe { CStr::from_ptr(msg) }.to_string_lossy().to_string();
+    let c = unsafe { CStr::from_ptr(cat) }.to_string_lossy().to_string();
+    log.lock().unwrap().push(format!("[{status} {c}] {m}"));
+}
+
+struct Fmu {
+    lib: Library,
+    dir: PathBuf,
+    guid: String,
+}
+
+/// The FMU packed from the cdylib of this build, unpacked once.
+fn fmu() -> &'static Fmu {
+    static F: OnceLock<Fmu> = OnceLock::new();
+    F.get_or_init(|| {
+        let exe = std::env::current_exe().unwrap();
+        let so = exe
+            .parent()
+            .unwrap()
+            .parent()
+            .unwrap()
+            .join("libtkr_fmu.so");
+        assert!(so.exists(), "{} not built", so.display());
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .parent()
+            .unwrap()
+            .to_path_buf();
+        let dir = std::env::temp_dir().join(format!("tkr-fmu-abi-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let file = dir.join("tkr.fmu");
+        tkr::cosim::package::package(&so, &root, &file).unwrap();
+        let unpacked = dir.join("unpacked");
+        tkr::cosim::package::extract(&file, &unpacked).unwrap();
+        let md = std::fs::read_to_string(unpacked.join("modelDescription.xml")).unwrap();
+        let guid = md
+            .split("guid=\"")
+            .nth(1)
+            .unwrap()
+            .split('"')
+            .next()
+            .unwrap()
+            .to_string();
+        let lib = unsafe { Library::new(unpacked.join("binaries/linux64/tkr.so")) }.unwrap();
+        Fmu {
+            lib,
+            dir: unpacked,
+            guid,
+        }
+    })
+}
+
+fn vr(name: &str) -> u32 {
+    let text = std::fs::read_to_string(fmu().dir.join("resources/variables.tsv")).unwrap();
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find(|l| l.split('\t').nth(1) == Some(name))
+        .unwrap_or_else(|| panic!("no variable {name}"))
+        .split('\t')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+type Comp = *mut c_void;
+
+struct Inst {
+    c: Comp,
+    log: Box<Mutex<Vec<String>>>,
+    _cb: Box<Callbacks>,
+}
+
+macro_rules! sym {
+    ($name:literal, $ty:ty) => {{
+        let s: Symbol<$ty> = unsafe { fmu().lib.get($name) }.unwrap();
+        *s
+    }};
+}
+
+type Instantiate = unsafe extern "C" fn(
+    *const c_char,
+    c_int,
+    *const c_char,
+    *const c_char,
+    *const Callbacks,
+    c_int,
+    c_int,
+) -> Comp;
+
+fn instantiate_at(resources: &str, guid: &str) -> Inst {
+    let log = Box::new(Mutex::new(Vec::new()));
+    // The FMI logger is variadic; on x86-64 System V a variadic call passes
+    // these six pointer/integer arguments exactly as a plain call does, so a
+    // plain function serves (stable Rust cannot define a variadic one).
+    let f: unsafe extern "C" fn(
+        *mut c_void,
+        *const c_char,
+        c_int,
+        *const c_char,
+        *const c_char,
+        *const c_char,
+    ) = logger;
+    let cb = Box::new(Callbacks {
+        logger: Some(unsafe { std::mem::transmute::<_, unsafe extern "C" fn()>(f) }),
+        allocate: std::ptr::null(),
+        free: std::ptr::null(),
+        step_finished: std::ptr::null(),
+        env: &*log as *const Mutex<Vec<String>> as *mut c_void,
+    });
+    let name = CString::new("t").unwrap();
+    let g = CString::new(guid).unwrap();
+    let r = CString::new(resources).unwrap();
+    let inst = sym!(b"fmi2Instantiate", Instantiate);
+    let c = unsafe { inst(name.as_ptr(), 1, g.as_ptr(), r.as_ptr(), &*cb, 0, 0) };
+    Inst { c, log, _cb: cb }
+}
+
+fn instantiate() -> Inst {
+    let uri = format!("file://{}", fmu().dir.join("resources").display());
+    instantiate_at(&uri, &fmu().guid)
+}
+
+impl Inst {
+    fn set_real(&self, name: &str, v: f64) -> c_int {
+        let f = sym!(
+            b"fmi2SetReal",
+            unsafe extern "C" fn(Comp, *const u32, usize, *const f64) -> c_int
+        );
+        unsafe { f(self.c, &vr(name), 1, &v) }
+    }
+    fn set_int(&self, name: &str, v: c_int) -> c_int {
+        let f = sym!(
+            b"fmi2SetInteger",
+            unsafe extern "C" fn(Comp, *const u32, usize, *const c_int) -> c_int
+        );
+        unsafe { f(self.c, &vr(name), 1, &v) }
+    }
+    fn set_string(&self, name: &str, v: &str) -> c_int {
+        let f = sym!(
+            b"fmi2SetString",
+            unsafe extern "C" fn(Comp, *const u32, usize, *const *const c_char) -> c_int
+        );
+        let s = CString::new(v).unwrap();
+        unsafe { f(self.c, &vr(name), 1, &s.as_ptr()) }
+    }
+    fn get_real_vr(&self, r: u32) -> (c_int, f64) {
+        let f = sym!(
+            b"fmi2GetReal",
+            unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int
+        );
+        let mut v = f64::NAN;
+        let s = unsafe { f(self.c, &r, 1, &mut v) };
+        (s, v)
+    }
+    fn get_real(&self, name: &str) -> f64 {
+        let (s, v) = self.get_real_vr(vr(name));
+        assert_eq!(s, OK, "{:?}", self.log());
+        v
+    }
+    fn call(&self, name: &[u8]) -> c_int {
+        let f: Symbol<unsafe extern "C" fn(Comp) -> c_int> =
+            unsafe { fmu().lib.get(name) }.unwrap();
+        unsafe { f(self.c) }
+    }
+    fn init(&self) -> c_int {
+        let setup = sym!(
+            b"fmi2SetupExperiment",
+            unsafe extern "C" fn(Comp, c_int, f64, f64, c_int, f64) -> c_int
+        );
+        assert_eq!(unsafe { setup(self.c, 0, 0.0, 0.0, 0, 0.0) }, OK);
+        assert_eq!(self.call(b"fmi2EnterInitializationMode"), OK);
+        self.call(b"fmi2ExitInitializationMode")
+    }
+    fn step(&self, t: f64, h: f64) -> c_int {
+        let f = sym!(
+            b"fmi2DoStep",
+            unsafe extern "C" fn(Comp, f64, f64, c_int) -> c_int
+        );
+        unsafe { f(self.c, t, h, 1) }
+    }
+    fn outputs(&self) -> Vec<f64> {
+        ["ap", "ap_force", "si", "vv", "contact_force_y"]
+            .iter()
+            .map(|n| self.get_real(n))
+            .collect()
+    }
+    fn log(&self) -> Vec<String> {
+        self.log.lock().unwrap().clone()
+    }
+    fn last_log(&self) -> String {
+        self.log().last().cloned().unwrap_or_default()
+    }
+}
+
+impl Drop for Inst {
+    fn drop(&mut self) {
+        let f = sym!(b"fmi2FreeInstance", unsafe extern "C" fn(Comp));
+        unsafe { f(self.c) };
+    }
+}
+
+fn short(i: &Inst, axial: f64) {
+    assert_eq!(i.set_real("cycles", 0.5), OK);
+    assert_eq!(i.set_real("dt", 0.2), OK);
+    assert_eq!(i.set_real("axial_n", axial), OK);
+}
+
+/// Run to the end at h = 0.2 s; every step's outputs.
+fn run_all(i: &Inst) -> Vec<Vec<f64>> {
+    let mut out = vec![i.outputs()];
+    let mut t = 0.0;
+    loop {
+        let s = i.step(t, 0.2);
+        if s == DISCARD {
+            break;
+        }
+        assert_eq!(s, OK, "{:?}", i.log());
+        t += 0.2;
+        out.push(i.outputs());
+        assert!(out.len() < 1000);
+    }
+    out
+}
+
+#[test]
+fn life_cycle_to_the_end_of_the_protocol() {
+    let i = instantiate();
+    assert!(!i.c.is_null(), "{:?}", i.log());
+    short(&i, 300.0);
+    assert_eq!(i.init(), OK, "{:?}", i.log());
+    let rows = run_all(&i);
+    // (0.5 cycles + two quarter-period ramps) at 0.125 Hz = 8 s, 0.2 s steps.
+    assert_eq!(rows.len(), 41);
+    assert!(rows.iter().flatten().all(|v| v.is_finite()));
+    let peak = rows.iter().fold(0.0f64, |m, r| m.max(r[1].abs()));
+    assert!(peak > 10.0, "AP force peak {peak} N");
+    let f = sym!(
+        b"fmi2GetBooleanStatus",
+        unsafe extern "C" fn(Comp, c_int, *mut c_int) -> c_int
+    );
+    let mut term = 0;
+    assert_eq!(unsafe { f(i.c, 3, &mut term) }, OK);
+    assert_eq!(term, 1, "fmi2Terminated after the protocol ended");
+    let g = sym!(
+        b"fmi2GetRealStatus",
+        unsafe extern "C" fn(Comp, c_int, *mut f64) -> c_int
+    );
+    let mut last = 0.0;
+    assert_eq!(unsafe { g(i.c, 2, &mut last) }, OK);
+    assert!((last - 8.0).abs() < 1e-9, "{last}");
+    assert_eq!(i.call(b"fmi2Terminate"), OK);
+}
+
+#[test]
+fn calls_in_the_wrong_state_are_errors_and_the_instance_survives() {
+    let i = instantiate();
+    assert_eq!(i.step(0.0, 0.1), ERROR, "doStep before initialisation");
+    assert!(i.last_log().contains("not allowed"), "{}", i.last_log());
+    assert_eq!(i.call(b"fmi2ExitInitializationMode"), ERROR);
+    short(&i, 300.0);
+    assert_eq!(i.init(), OK);
+    assert_eq!(
+        i.set_real("axial_n", 500.0),
+        ERROR,
+        "fixed parameter after initialisation"
+    );
+    assert!(i.last_log().contains("axial_n"), "{}", i.last_log());
+    let (s, _) = i.get_real_vr(987_654);
+    assert_eq!(s, ERROR);
+    assert!(i.last_log().contains("987654"), "{}", i.last_log());
+    assert_eq!(i.step(0.5, 0.2), ERROR, "wrong communication point");
+    assert!(
+        i.last_log().contains("currentCommunicationPoint"),
+        "{}",
+        i.last_log()
+    );
+    assert_eq!(i.step(0.0, -1.0), ERROR);
+    // The instance went to the Error state on the failed steps; reset brings it back.
+    assert_eq!(i.call(b"fmi2Reset"), OK);
+    short(&i, 300.0);
+    assert_eq!(i.init(), OK);
+    assert_eq!(i.step(0.0, 0.2), OK);
+    let null = sym!(
+        b"fmi2DoStep",
+        unsafe extern "C" fn(Comp, f64, f64, c_int) -> c_int
+    );
+    assert_eq!(unsafe { null(std::ptr::null_mut(), 0.0, 0.1, 1) }, ERROR);
+}
+
+#[test]
+fn a_restored_fmu_state_continues_bit_for_bit() {
+    let i = instantiate();
+    short(&i, 300.0);
+    assert_eq!(i.init(), OK);
+    let mut t = 0.0;
+    for _ in 0..5 {
+        assert_eq!(i.step(t, 0.2), OK);
+        t += 0.2;
+    }
+    let get = sym!(
+        b"fmi2GetFMUstate",
+        unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int
+    );
+    let set = sym!(
+        b"fmi2SetFMUstate",
+        unsafe extern "C" fn(Comp, *mut c_void) -> c_int
+    );
+    let free = sym!(
+        b"fmi2FreeFMUstate",
+        unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int
+    );
+    let size = sym!(
+        b"fmi2SerializedFMUstateSize",
+        unsafe extern "C" fn(Comp, *mut c_void, *mut usize) -> c_int
+    );
+    let ser = sym!(
+        b"fmi2SerializeFMUstate",
+        unsafe extern "C" fn(Comp, *mut c_void, *mut c_char, usize) -> c_int
+    );
+    let de = sym!(
+        b"fmi2DeSerializeFMUstate",
+        unsafe extern "C" fn(Comp, *const c_char, usize, *mut *mut c_void) -> c_int
+    );
+    let mut st: *mut c_void = std::ptr::null_mut();
+    assert_eq!(unsafe { get(i.c, &mut st) }, OK);
+    let t5 = t;
+    let mut first = Vec::new();
+    for _ in 0..5 {
+        assert_eq!(i.step(t, 0.2), OK);
+        t += 0.2;
+        first.push(i.outputs());
+    }
+    let mut n = 0usize;
+    assert_eq!(unsafe { size(i.c, st, &mut n) }, OK);
+    let mut bytes = vec![0 as c_char; n];
+    assert_eq!(unsafe { ser(i.c, st, bytes.as_mut_ptr(), n) }, OK);
+    assert_eq!(
+        unsafe { ser(i.c, st, bytes.as_mut_ptr(), n - 1) },
+        ERROR,
+        "wrong size"
+    );
+    for restore in ["handle", "bytes"] {
+        if restore == "handle" {
+            assert_eq!(unsafe { set(i.c, st) }, OK);
+        } else {
+            let mut st2: *mut c_void = std::ptr::null_mut();
+            assert_eq!(unsafe { de(i.c, bytes.as_ptr(), n, &mut st2) }, OK);
+            assert_eq!(unsafe { set(i.c, st2) }, OK);
+            assert_eq!(unsafe { free(i.c, &mut st2) }, OK);
+            assert!(st2.is_null());
+        }
+        let mut t = t5;
+        for row in &first {
+            assert_eq!(i.step(t, 0.2), OK, "{restore}: {:?}", i.log());
+            t += 0.2;
+            let again = i.outputs();
+            for (a, b) in again.iter().zip(row) {
+                assert_eq!(a.to_bits(), b.to_bits(), "{restore}");
+            }
+        }
+    }
+    let mut bad: *mut c_void = std::ptr::null_mut();
+    assert_eq!(unsafe { de(i.c, bytes.as_ptr(), 7, &mut bad) }, ERROR);
+    assert_eq!(unsafe { free(i.c, &mut st) }, OK);
+}
+
+#[test]
+fn instances_on_several_threads_do_not_interfere_and_reset_is_fresh() {
+    let single: Vec<Vec<Vec<f64>>> = [300.0, 500.0]
+        .iter()
+        .map(|&w| {
+            let i = instantiate();
+            short(&i, w);
+            assert_eq!(i.init(), OK);
+            run_all(&i)
+        })
+        .collect();
+    let threads: Vec<_> = [300.0, 500.0]
+        .into_iter()
+        .map(|w| {
+            std::thread::spawn(move || {
+                let i = instantiate();
+                short(&i, w);
+                assert_eq!(i.init(), OK);
+                let r = run_all(&i);
+                // Reset and run again in the same instance: the same numbers.
+                assert_eq!(i.call(b"fmi2Reset"), OK);
+                short(&i, w);
+                assert_eq!(i.init(), OK);
+                assert_eq!(run_all(&i), r);
+                r
+            })
+        })
+        .collect();
+    for (t, s) in threads.into_iter().zip(&single) {
+        let r = t.join().unwrap();
+        assert_eq!(&r, s);
+    }
+    assert_ne!(single[0], single[1]);
+}
+
+#[test]
+fn bad_input_is_an_error_naming_the_variable_or_file() {
+    // Misspelt protocol.
+    let i = instantiate();
+    assert_eq!(i.set_string("protocol", "ap_drawr.lua"), OK);
+    assert_eq!(i.init(), ERROR);
+    assert!(
+        i.last_log().contains("did you mean 'ap_drawer.lua'"),
+        "{}",
+        i.last_log()
+    );
+    // A script error inside the FMU.
+    let bad = fmu().dir.parent().unwrap().join("broken.lua");
+    std::fs::write(&bad, "local x = \nreturn tkr.protocol{").unwrap();
+    let i = instantiate();
+    assert_eq!(i.set_string("protocol", bad.to_str().unwrap()), OK);
+    assert_eq!(i.init(), ERROR);
+    assert!(i.last_log().contains("broken.lua"), "{}", i.last_log());
+    // NaN and out-of-range start values.
+    let i = instantiate();
+    assert_eq!(i.set_real("axial_n", f64::NAN), ERROR);
+    assert!(i.last_log().contains("axial_n"), "{}", i.last_log());
+    assert_eq!(i.set_int("ap_input_mode", 7), ERROR);
+    assert!(i.last_log().contains("ap_input_mode"), "{}", i.last_log());
+    // A parameter the script rejects (a negative load) fails initialisation.
+    assert_eq!(i.set_real("cycles", 0.3), OK);
+    assert_eq!(i.init(), ERROR);
+    assert!(i.last_log().contains("cycles"), "{}", i.last_log());
+    // Unknown settings key.
+    let i = instantiate();
+    assert_eq!(i.set_string("settings", "cylces=1"), OK);
+    assert_eq!(i.init(), ERROR);
+    assert!(
+        i.last_log().contains("did you mean 'cycles'"),
+        "{}",
+        i.last_log()
+    );
+    // A missing resources folder: no instance, a logged message.
+    let i = instantiate_at("file:///no/such/dir/resources", &fmu().guid);
+    assert!(i.c.is_null());
+    assert!(
+        i.last_log().contains("/no/such/dir/resources"),
+        "{:?}",
+        i.log()
+    );
+    // A wrong GUID.
+    let uri = format!("file://{}", fmu().dir.join("resources").display());
+    let i = instantiate_at(&uri, "{00000000-0000-0000-0000-000000000000}");
+    assert!(i.c.is_null());
+    assert!(i.last_log().contains("GUID"), "{:?}", i.log());
+}
+
+#[test]
+fn resource_locations_parse_in_every_form() {
+    use tkr::cosim::package::resource_path;
+    let p = PathBuf::from("/a b/c");
+    for uri in [
+        "file:///a%20b/c",
+        "file:/a%20b/c",
+        "file://localhost/a%20b/c",
+        "/a b/c",
+    ] {
+        assert_eq!(resource_path(uri).unwrap(), p, "{uri}");
+    }
+    assert!(resource_path("file://server/x").is_err());
+    assert!(resource_path("http://x/y").is_err());
+    assert!(resource_path("file:///a%2").is_err());
+    // A percent-encoded URI through the C ABI too.
+    let dir = fmu()
+        .dir
+        .join("resources")
+        .display()
+        .to_string()
+        .replace('-', "%2D");
+    let i = instantiate_at(&format!("file:{dir}"), &fmu().guid);
+    assert!(!i.c.is_null(), "{:?}", i.log());
+}
