@@ -7,7 +7,13 @@
 //! initialisation fails. All state lives in the instance (no globals), so
 //! many instances run side by side on several threads.
 
-#![allow(non_snake_case, clippy::missing_safety_doc)]
+// The exported functions take host pointers by definition of the C ABI; each
+// null-checks them before use.
+#![allow(
+    non_snake_case,
+    clippy::missing_safety_doc,
+    clippy::not_unsafe_ptr_arg_deref
+)]
 
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};

@@ -129,16 +129,17 @@ fn instantiate_at(resources: &str, guid: &str) -> Inst {
     // The FMI logger is variadic; on x86-64 System V a variadic call passes
     // these six pointer/integer arguments exactly as a plain call does, so a
     // plain function serves (stable Rust cannot define a variadic one).
-    let f: unsafe extern "C" fn(
+    type Plain = unsafe extern "C" fn(
         *mut c_void,
         *const c_char,
         c_int,
         *const c_char,
         *const c_char,
         *const c_char,
-    ) = logger;
+    );
+    let f: Plain = logger;
     let cb = Box::new(Callbacks {
-        logger: Some(unsafe { std::mem::transmute::<_, unsafe extern "C" fn()>(f) }),
+        logger: Some(unsafe { std::mem::transmute::<Plain, unsafe extern "C" fn()>(f) }),
         allocate: std::ptr::null(),
         free: std::ptr::null(),
         step_finished: std::ptr::null(),

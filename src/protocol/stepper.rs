@@ -433,16 +433,9 @@ impl<'f> Stepper<'f> {
                     self.state.finished = Some(reason);
                     return Ok(());
                 }
-                Some((StopAction::NextPhase, _)) => {
-                    if !self.next_phase(smp.t) {
-                        return Ok(());
-                    }
-                }
-                None if at_end => {
-                    if !self.next_phase(smp.t) {
-                        return Ok(());
-                    }
-                }
+                Some((StopAction::NextPhase, _)) if !self.next_phase(smp.t) => return Ok(()),
+                Some((StopAction::NextPhase, _)) => {}
+                None if at_end && !self.next_phase(smp.t) => return Ok(()),
                 None => {}
             }
             if self.state.t >= t1 - eps {
