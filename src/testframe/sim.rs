@@ -376,7 +376,7 @@ impl<'f> FrameSim<'f> {
             last = dq;
         }
         let cause = if damped_out {
-            " (no downhill step even a tiny one: the contact force jumps here, where a spring's closest femoral point crosses the open rim of the femoral surface; docs/testframe.md)"
+            " (no downhill step at any step size: the contact force is discontinuous here, typically where a spring's closest femoral point crosses the open rim of the femoral surface; docs/testframe.md)"
         } else {
             ""
         };
