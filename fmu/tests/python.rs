@@ -1,0 +1,183 @@
+//! tkr.fmu driven by real outside tools (issue 5, item 4): fmpy validates
+//! it, fmpy simulates it and matches `tkr run` of the same script, and an
+//! fmpy master closes a PI force loop around it with a controller FMU built
+//! by pythonfmu. The Python side is `fmu/tests/py/*.py`; the tools are pinned
+//! in `fmu/tests/requirements.txt` and installed into a venv under the
+//! target directory (`target/tkr-test-venv`, reused while the requirements
+//! are unchanged). Needs `python3` with `venv` (CI installs python3-venv)
+//! and, the first time, the package index.
+//!
+//! The FMU is packed from the `libtkr_fmu.so` cargo built for this test (the
+//! test profile's directory, target/debug) with `tkr::cosim::package::package`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// The repository root (fmu/..).
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("fmu/ has a parent")
+        .to_path_buf()
+}
+
+/// The cdylib built with this test: the test binary is
+/// target/<profile>/deps/python-<hash>, the library target/<profile>/libtkr_fmu.so.
+fn cdylib() -> PathBuf {
+    let exe = std::env::current_exe().expect("path of the test binary");
+    let profile = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("the test binary lives in target/<profile>/deps");
+    let so = profile.join("libtkr_fmu.so");
+    assert!(
+        so.is_file(),
+        "the FMU library {} does not exist: cargo builds it with the tkr-fmu tests \
+         (crate-type cdylib); run `cargo test -p tkr-fmu --test python`",
+        so.display()
+    );
+    so
+}
+
+/// Shared by the tests: the packed FMU and the venv's python.
+struct Setup {
+    fmu: PathBuf,
+    work: PathBuf,
+    python: PathBuf,
+}
+
+fn run(cmd: &mut Command, what: &str) -> std::process::Output {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{what}: cannot start {cmd:?}: {e}"));
+    if !out.status.success() {
+        panic!(
+            "{what} failed ({}): {cmd:?}\n--- stdout\n{}\n--- stderr\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    out
+}
+
+/// `target/tkr-test-venv` with the pinned requirements, created or updated
+/// when the requirements file changed (a copy of it marks a finished install).
+fn venv(target: &Path) -> PathBuf {
+    let req = root().join("fmu/tests/requirements.txt");
+    let wanted = std::fs::read_to_string(&req)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", req.display()));
+    let dir = target.join("tkr-test-venv");
+    let python = dir.join("bin/python");
+    let stamp = dir.join("tkr-requirements.txt");
+    if python.is_file() && std::fs::read_to_string(&stamp).ok().as_deref() == Some(&wanted) {
+        return python;
+    }
+    match Command::new("python3").arg("--version").output() {
+        Ok(o) if o.status.success() => {}
+        _ => panic!(
+            "python3 is not on PATH: the FMU tests drive tkr.fmu with fmpy and pythonfmu \
+             (fmu/tests/py) in a venv; install Python 3 with venv \
+             (e.g. apt-get install python3 python3-venv)"
+        ),
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(&dir)
+        .output()
+        .expect("python3 -m venv");
+    assert!(
+        out.status.success(),
+        "`python3 -m venv {}` failed (is python3-venv installed? apt-get install python3-venv):\n{}{}",
+        dir.display(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    run(
+        Command::new(&python)
+            .args(["-m", "pip", "install", "--quiet", "-r"])
+            .arg(&req),
+        "pip install -r fmu/tests/requirements.txt",
+    );
+    std::fs::write(&stamp, &wanted)
+        .unwrap_or_else(|e| panic!("cannot write {}: {e}", stamp.display()));
+    python
+}
+
+fn setup() -> &'static Setup {
+    static SETUP: OnceLock<Setup> = OnceLock::new();
+    SETUP.get_or_init(|| {
+        let tmp = Path::new(env!("CARGO_TARGET_TMPDIR"));
+        // One folder per test process; folders of finished processes go.
+        if let Ok(rd) = std::fs::read_dir(tmp) {
+            for e in rd.filter_map(|e| e.ok()) {
+                let name = e.file_name().to_string_lossy().to_string();
+                if let Some(pid) = name.strip_prefix("fmu-python-") {
+                    if !Path::new("/proc").join(pid).exists() {
+                        let _ = std::fs::remove_dir_all(e.path());
+                    }
+                }
+            }
+        }
+        let work = tmp.join(format!("fmu-python-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&work);
+        std::fs::create_dir_all(&work)
+            .unwrap_or_else(|e| panic!("cannot create {}: {e}", work.display()));
+        let fmu = tkr::cosim::package::package(&cdylib(), &root(), &work.join("tkr.fmu"))
+            .unwrap_or_else(|e| panic!("packing tkr.fmu: {e}"));
+        let target = tmp.parent().expect("CARGO_TARGET_TMPDIR is target/tmp");
+        let python = venv(target);
+        Setup { fmu, work, python }
+    })
+}
+
+/// Run `fmu/tests/py/<script>` with the venv's python; print its output and
+/// fail with it when it exits non-zero.
+fn script(s: &Setup, name: &str, args: &[&Path]) {
+    let path = root().join("fmu/tests/py").join(name);
+    let out = run(
+        Command::new(&s.python)
+            .arg(&path)
+            .args(args)
+            .current_dir(&s.work),
+        name,
+    );
+    print!("{}", String::from_utf8_lossy(&out.stdout));
+    eprint!("{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn fmpy_validate_reports_no_problems() {
+    let s = setup();
+    script(s, "validate.py", &[&s.fmu]);
+}
+
+#[test]
+fn fmpy_simulate_matches_tkr_run() {
+    let s = setup();
+    let out = s.work.join("tkr-run");
+    let sets: Vec<(String, String)> = [("cycles", "0.5"), ("dt", "0.1"), ("axial_n", "400")]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    let ran = tkr::lua::run_script(
+        &root().join("lua/ap_drawer.lua"),
+        &sets,
+        &out,
+        None,
+        &|_, _, _| {},
+    )
+    .unwrap_or_else(|e| panic!("tkr run lua/ap_drawer.lua: {e}"));
+    let tkr::lua::ScriptRun::Single { csv, .. } = ran else {
+        panic!("lua/ap_drawer.lua ran as a sweep");
+    };
+    script(s, "simulate.py", &[&s.fmu, &csv]);
+}
+
+#[test]
+fn pythonfmu_pi_controller_closes_the_force_loop() {
+    let s = setup();
+    script(s, "closed_loop.py", &[&s.fmu]);
+}
