@@ -241,8 +241,11 @@ impl ContactPair {
                 continue;
             }
             engaged += 1;
+            // Near the open rim the depth is limited by the rim (a wall
+            // normal to the surface), so the force fades to zero there.
+            let (d, grad) = self.target.rim_limited(&q, &closest);
             let n = layer.normals[i];
-            let g = rel.rotation * closest.gradient;
+            let g = rel.rotation * grad;
             // Material velocities at p: base point minus target point.
             let v_base_p = v_b + w_b.cross(&p.coords);
             let v_targ_p = v_t + w_t.cross(&(p.coords - o_t));

@@ -429,6 +429,74 @@ impl TargetMesh {
     }
 }
 
+impl TargetMesh {
+    /// Contact distance of a point `q` behind the surface (`closest.distance
+    /// < 0`): the signed distance `x`, limited by the rim treated as a wall
+    /// normal to the surface, `max(x, -s)`, where `s` is the distance from
+    /// the closest surface point to the boundary polyline. Returns it with
+    /// its gradient in the target frame. Penetration `min(-x, s)` goes to zero
+    /// as the closest point reaches the rim, where a point beyond counts as
+    /// outside (section 3 of docs/contact.md), so the spring force is
+    /// continuous across the rim. On a closed mesh, for a point in front of
+    /// the surface, or far from the rim, it is `(x, gradient)` unchanged.
+    ///
+    /// Depends only on the canonical feature, not on the triangle that found
+    /// it, so warm and cold searches agree bit for bit.
+    pub fn rim_limited(&self, q: &Pt3, closest: &Closest) -> (f64, Vec3) {
+        let x = closest.distance;
+        let unchanged = (x, closest.gradient);
+        let Some(line) = &self.rim_line else {
+            return unchanged;
+        };
+        // rim[t] bounds the distance from the closest point (on triangle t)
+        // to the boundary from below; a margin keeps rounding on its safe side.
+        if !(x < 0.0) || self.rim[closest.triangle as usize] > -x * (1.0 + 1e-9) + 1e-15 {
+            return unchanged;
+        }
+        let v = |i: u32| self.mesh.vertices()[i as usize].coords;
+        // Closest point c and the transpose of dc/dq applied to a vector.
+        enum Jac {
+            Plane(Vec3),
+            Line(Vec3),
+            Fixed,
+        }
+        let (c, jac) = match closest.feature {
+            Feature::Face(t) => {
+                let n = self.tris[t as usize].n;
+                (q.coords - n * x, Jac::Plane(n))
+            }
+            Feature::Edge(i, j) => {
+                let (a, b) = (v(i), v(j));
+                let ab = b - a;
+                let s = ((q.coords - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+                let jac = if s > 0.0 && s < 1.0 {
+                    Jac::Line(ab.normalize())
+                } else {
+                    Jac::Fixed
+                };
+                (a + ab * s, jac)
+            }
+            Feature::Vertex(i) => (v(i), Jac::Fixed),
+        };
+        let pc = PVec::new(c.x, c.y, c.z);
+        let Some((_, proj)) = CompositeShapeRef(line).project_local_point(pc, -x, false) else {
+            return unchanged;
+        };
+        let r = c - Vec3::new(proj.point.x, proj.point.y, proj.point.z);
+        let s = r.norm();
+        if s >= -x {
+            return unchanged;
+        }
+        let u = if s > 1e-14 { r / s } else { Vec3::zeros() };
+        let ds = match jac {
+            Jac::Plane(n) => u - n * n.dot(&u),
+            Jac::Line(e) => e * e.dot(&u),
+            Jac::Fixed => Vec3::zeros(),
+        };
+        (-s, -ds)
+    }
+}
+
 /// Signed distance and gradient from the offset `r` to a vertex or edge
 /// feature. Beyond the rim of an open surface there is no material to press
 /// against: a point whose closest feature is on the rim is outside.
