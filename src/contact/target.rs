@@ -450,7 +450,10 @@ impl TargetMesh {
         };
         // rim[t] bounds the distance from the closest point (on triangle t)
         // to the boundary from below; a margin keeps rounding on its safe side.
-        if !(x < 0.0) || self.rim[closest.triangle as usize] > -x * (1.0 + 1e-9) + 1e-15 {
+        if !x.is_finite()
+            || x >= 0.0
+            || self.rim[closest.triangle as usize] > -x * (1.0 + 1e-9) + 1e-15
+        {
             return unchanged;
         }
         let v = |i: u32| self.mesh.vertices()[i as usize].coords;
