@@ -13,7 +13,10 @@
 //!   of the distance can only jump where the closest point is on the
 //!   boundary, so the skip of far springs also keeps a margin to the rim.
 //!   A point whose closest feature is on the rim counts as outside: beyond the
-//!   edge of a contact surface there is nothing to press against.
+//!   edge of a contact surface there is nothing to press against. So that the
+//!   force does not jump there, [`TargetMesh::rim_limited`] limits the
+//!   penetration of a point behind the surface to the distance of its closest
+//!   point from the rim (the rim as a wall normal to the surface).
 
 use std::collections::HashMap;
 
