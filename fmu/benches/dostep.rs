@@ -7,7 +7,6 @@
 //! Prints both and the ratio; target for (b)/(a) - 1: under 5 %.
 
 use std::ffi::{c_char, c_int, c_void, CString};
-use std::path::Path;
 use std::time::Instant;
 
 use libloading::Library;
@@ -16,25 +15,15 @@ use tkr::protocol::exec::{build_frame, load_implant};
 use tkr::protocol::spec::Plan;
 use tkr::protocol::stepper::Stepper;
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
 const H: f64 = 0.01;
 
 fn main() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf();
-    let exe = std::env::current_exe().unwrap();
-    let so = exe
-        .parent()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .join("libtkr_fmu.so");
-    let dir = std::env::temp_dir().join(format!("tkr-fmu-bench-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    tkr::cosim::package::package(&so, &root, &dir.join("tkr.fmu")).unwrap();
-    tkr::cosim::package::extract(&dir.join("tkr.fmu"), &dir.join("u")).unwrap();
-    let res = dir.join("u/resources");
+    let packed = common::packed("fmu-bench");
+    let dir = packed.dir.clone();
+    let res = dir.join("resources");
     let sets = vec![("cycles".to_string(), "0.5".to_string())];
 
     // (a) the engine.
@@ -62,15 +51,7 @@ fn main() {
     }
 
     // (b) the FMU.
-    let lib = unsafe { Library::new(dir.join("u/binaries/linux64/tkr.so")) }.unwrap();
-    let md = std::fs::read_to_string(dir.join("u/modelDescription.xml")).unwrap();
-    let guid = md
-        .split("guid=\"")
-        .nth(1)
-        .unwrap()
-        .split('"')
-        .next()
-        .unwrap();
+    let lib = unsafe { Library::new(dir.join("binaries/linux64/tkr.so")) }.unwrap();
     let table = std::fs::read_to_string(res.join("variables.tsv")).unwrap();
     let vr_of = |n: &str| -> u32 {
         table
@@ -119,7 +100,7 @@ fn main() {
         let free: libloading::Symbol<unsafe extern "C" fn(Comp)> =
             lib.get(b"fmi2FreeInstance").unwrap();
         let name = CString::new("bench").unwrap();
-        let g = CString::new(guid).unwrap();
+        let g = CString::new(packed.guid.as_str()).unwrap();
         let uri = CString::new(format!("file://{}", res.display())).unwrap();
         let mut fmu_t = Vec::new();
         let mut vals = vec![0.0; outputs.len()];

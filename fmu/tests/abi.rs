@@ -5,10 +5,12 @@
 //! with a logged message naming the variable or file.
 
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
 use libloading::{Library, Symbol};
+
+mod common;
 
 const OK: c_int = 0;
 const DISCARD: c_int = 2;
@@ -50,38 +52,12 @@ struct Fmu {
 fn fmu() -> &'static Fmu {
     static F: OnceLock<Fmu> = OnceLock::new();
     F.get_or_init(|| {
-        let exe = std::env::current_exe().unwrap();
-        let so = exe
-            .parent()
-            .unwrap()
-            .parent()
-            .unwrap()
-            .join("libtkr_fmu.so");
-        assert!(so.exists(), "{} not built", so.display());
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .parent()
-            .unwrap()
-            .to_path_buf();
-        let dir = std::env::temp_dir().join(format!("tkr-fmu-abi-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let file = dir.join("tkr.fmu");
-        tkr::cosim::package::package(&so, &root, &file).unwrap();
-        let unpacked = dir.join("unpacked");
-        tkr::cosim::package::extract(&file, &unpacked).unwrap();
-        let md = std::fs::read_to_string(unpacked.join("modelDescription.xml")).unwrap();
-        let guid = md
-            .split("guid=\"")
-            .nth(1)
-            .unwrap()
-            .split('"')
-            .next()
-            .unwrap()
-            .to_string();
-        let lib = unsafe { Library::new(unpacked.join("binaries/linux64/tkr.so")) }.unwrap();
+        let p = common::packed("fmu-abi");
+        let lib = unsafe { Library::new(p.dir.join("binaries/linux64/tkr.so")) }.unwrap();
         Fmu {
             lib,
-            dir: unpacked,
-            guid,
+            dir: p.dir,
+            guid: p.guid,
         }
     })
 }

@@ -3,27 +3,16 @@
 //! binds tkr.so and runs the default drawer to its end, where fmi2DoStep
 //! reports Discard and the terminated status is set.
 
-use std::path::Path;
-
 use fmi::fmi2::import::Fmi2Import;
 use fmi::fmi2::instance::{CoSimulation, Common};
 use fmi::fmi2::{Fmi2Error, Fmi2Res};
 use fmi::traits::FmiImport;
 
+mod common;
+
 #[test]
 fn the_fmi_crate_imports_and_runs_tkr_fmu() {
-    let exe = std::env::current_exe().unwrap();
-    let so = exe
-        .parent()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .join("libtkr_fmu.so");
-    assert!(so.exists(), "{} not built", so.display());
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    let dir = std::env::temp_dir().join(format!("tkr-fmi-import-{}", std::process::id()));
-    let file = dir.join("tkr.fmu");
-    tkr::cosim::package::package(&so, root, &file).unwrap();
+    let file = common::packed("fmi-import").fmu;
 
     let import: Fmi2Import = fmi::import::from_path(&file).unwrap();
     let md = import.model_description();

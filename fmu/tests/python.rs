@@ -14,31 +14,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
-/// The repository root (fmu/..).
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("fmu/ has a parent")
-        .to_path_buf()
-}
-
-/// The cdylib built with this test: the test binary is
-/// target/<profile>/deps/python-<hash>, the library target/<profile>/libtkr_fmu.so.
-fn cdylib() -> PathBuf {
-    let exe = std::env::current_exe().expect("path of the test binary");
-    let profile = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("the test binary lives in target/<profile>/deps");
-    let so = profile.join("libtkr_fmu.so");
-    assert!(
-        so.is_file(),
-        "the FMU library {} does not exist: cargo builds it with the tkr-fmu tests \
-         (crate-type cdylib); run `cargo test -p tkr-fmu --test python`",
-        so.display()
-    );
-    so
-}
+mod common;
+use common::{cdylib, repo_root as root};
 
 /// Shared by the tests: the packed FMU and the venv's python.
 struct Setup {

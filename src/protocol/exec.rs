@@ -131,6 +131,24 @@ pub fn channels_of(p: &Protocol, frame: &TestFrame) -> Result<Channels> {
     Ok(ch)
 }
 
+/// Settle a fresh `sim` to the neutral position under the protocol's
+/// settling load, IE held at 0 (MODEL_SPEC 1.3).
+pub(crate) fn settle(p: &Protocol, sim: &mut FrameSim) -> Result<Neutral> {
+    let frame = sim.frame;
+    sim.set_mode(frame.c.ie, CoordMode::Locked(0.0));
+    let (ap, ml) = find_neutral(sim, p.settle_load, 1e-6).map_err(|e| {
+        e.context(format!(
+            "protocol '{}' ({}), settling to neutral",
+            p.name, p.origin
+        ))
+    })?;
+    Ok(Neutral {
+        ap,
+        ml,
+        si: sim.data.q[frame.c.si.index()],
+    })
+}
+
 /// A coordinate's driver as applied: locks resolved to absolute values,
 /// profiles with the time their phase started.
 #[derive(Clone)]
@@ -255,14 +273,7 @@ pub fn run_on(
         .collect();
     let ctx = format!("protocol '{}' ({})", p.name, p.origin);
     let mut sim = FrameSim::new(frame);
-    sim.set_mode(frame.c.ie, CoordMode::Locked(0.0));
-    let (ap0, ml0) = find_neutral(&mut sim, p.settle_load, 1e-6)
-        .map_err(|e| e.context(format!("{ctx}, settling to neutral")))?;
-    let neutral = Neutral {
-        ap: ap0,
-        ml: ml0,
-        si: sim.data.q[frame.c.si.index()],
-    };
+    let neutral = settle(p, &mut sim)?;
     // Before the first phase: SI carries the axial load, the arm hinge is as
     // the frame options say, every other drivable coordinate is held at
     // neutral.

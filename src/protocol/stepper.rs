@@ -16,10 +16,10 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::multibody::CoordMode;
-use crate::protocol::exec::{channels_of, coord_of, offset_of, Channels, Hook};
+use crate::protocol::exec::{channels_of, coord_of, offset_of, settle, Channels, Hook};
 use crate::protocol::spec::{Compare, Driver, Protocol, StopAction, DRIVABLE};
 use crate::testframe::protocols::{row, Neutral};
-use crate::testframe::run::{find_neutral, prescribed, run_until, Flow};
+use crate::testframe::run::{prescribed, run_until, Flow};
 use crate::testframe::{FrameSim, TestFrame};
 
 /// How an outside input drives a coordinate.
@@ -112,14 +112,7 @@ impl<'f> Stepper<'f> {
         let channels = channels_of(&p, frame)?;
         let ctx = format!("protocol '{}' ({})", p.name, p.origin);
         let mut sim = FrameSim::new(frame);
-        sim.set_mode(frame.c.ie, CoordMode::Locked(0.0));
-        let (ap0, ml0) = find_neutral(&mut sim, p.settle_load, 1e-6)
-            .map_err(|e| e.context(format!("{ctx}, settling to neutral")))?;
-        let neutral = Neutral {
-            ap: ap0,
-            ml: ml0,
-            si: sim.data.q[frame.c.si.index()],
-        };
+        let neutral = settle(&p, &mut sim)?;
         let act = DRIVABLE
             .iter()
             .map(|n| match *n {

@@ -1,0 +1,57 @@
+//! Shared by the FMU tests and the bench: the cdylib of this build, packed
+//! into an FMU (and unpacked, as a host would) under a per-process folder.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+/// The repository root (the engine crate).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("fmu/ has a parent")
+        .to_path_buf()
+}
+
+/// `libtkr_fmu.so` of this build: next to the profile folder that holds the
+/// test or bench binary (`target/<profile>/deps/<binary>`).
+pub fn cdylib() -> PathBuf {
+    let exe = std::env::current_exe().expect("path of the test binary");
+    let so = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps")
+        .join("libtkr_fmu.so");
+    assert!(
+        so.exists(),
+        "{} not built (cargo builds it with the tests of tkr-fmu)",
+        so.display()
+    );
+    so
+}
+
+/// An FMU packed from [`cdylib`] and unpacked.
+pub struct Packed {
+    pub fmu: PathBuf,
+    pub dir: PathBuf,
+    pub guid: String,
+}
+
+/// Pack and unpack into `<tmp>/tkr-<tag>-<pid>`.
+pub fn packed(tag: &str) -> Packed {
+    let base = std::env::temp_dir().join(format!("tkr-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let fmu = base.join("tkr.fmu");
+    tkr::cosim::package::package(&cdylib(), &repo_root(), &fmu).expect("pack tkr.fmu");
+    let dir = base.join("unpacked");
+    tkr::cosim::package::extract(&fmu, &dir).expect("unpack tkr.fmu");
+    let md =
+        std::fs::read_to_string(dir.join("modelDescription.xml")).expect("modelDescription.xml");
+    let guid = md
+        .split("guid=\"")
+        .nth(1)
+        .and_then(|s| s.split('"').next())
+        .expect("a guid attribute")
+        .to_string();
+    Packed { fmu, dir, guid }
+}
