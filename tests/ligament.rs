@@ -363,9 +363,18 @@ fn lengths_at_30_deg_against_tabulated_slack() {
     }
     let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
     println!("mean ratio {mean:.3}");
-    // Loose: right order of magnitude (see docs/ligaments.md for the discussion).
+    // Loose (docs/ligaments.md): as given, every element is 0.6-0.85 of its
+    // tabulated slack, with a nearly uniform ratio.
     for r in &ratios {
-        assert!(*r > 0.3 && *r < 1.5, "{ratios:?}");
+        assert!(*r > 0.6 && *r < 0.85, "{ratios:?}");
+    }
+    assert!(mean > 0.68 && mean < 0.75, "{mean}");
+    // With the femoral insertions moved by the fitted femoral origin offset
+    // (+6.6, +12.7, 0) mm, every element is within 6 % of its tabulated slack.
+    let up = Pose::translation(0.0066, 0.0127, 0.0);
+    for e in &lig.elements {
+        let l = (femur * (up * e.a) - e.b).norm();
+        assert!((l / e.slack - 1.0).abs() < 0.06, "{}: {l}", e.name);
     }
 }
 
