@@ -255,7 +255,7 @@ fn run(cli: Cli) -> Result<()> {
             let (summaries, md) =
                 tkr::study::secondary_dof::run_study(&cases, &method_named(&solver)?, &out)?;
             let failed = summaries.iter().filter(|s| s.error.is_some()).count();
-            println!("{} runs in {:.1?} ({failed} failed part-way); wrote one CSV per run, {} and summary.csv in {}", summaries.len(), started.elapsed(), md.display(), out.display());
+            println!("{} runs in {:.1?} ({failed} failed or stopped part-way); wrote one CSV per run, {} and summary.csv in {}", summaries.len(), started.elapsed(), md.display(), out.display());
             Ok(())
         }
         Command::Implant {

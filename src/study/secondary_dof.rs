@@ -314,8 +314,10 @@ fn run_case(
         Ok(())
     });
     sink.finish()?;
-    if let Err(e) = r {
-        s.error = Some(e.to_string());
+    match r {
+        Err(e) => s.error = Some(e.to_string()),
+        // Stopped early (lost equilibrium, lift-off): a partial run.
+        Ok((o, _)) => s.error = o.stopped.map(|why| format!("stopped early: {why}")),
     }
     if s.min_engaged_medial == usize::MAX {
         s.min_engaged_medial = 0;
