@@ -91,7 +91,8 @@ impl TestFrame {
                 "a finite angle",
             ));
         }
-        let mut b = MultibodyBuilder::from_toml(frame_f1223::BUILTIN, &frame_f1223::default_path())?;
+        let mut b =
+            MultibodyBuilder::from_toml(frame_f1223::BUILTIN, &frame_f1223::default_path())?;
         b.gravity(Vec3::zeros());
         let axis = implant.flexion_axis.0.coords;
         for j in [frame_f1223::JOINT_FE, "femoral_placement"] {
