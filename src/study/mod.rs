@@ -2,4 +2,5 @@
 //! (rayon; each run is independent, so results do not depend on the thread
 //! count), with one CSV per run and a summary table.
 
+pub mod laxity;
 pub mod secondary_dof;
