@@ -17,6 +17,7 @@
 --   free           free secondary DOFs: ml, vv, ie (comma list; "" locks all) (vv)
 --   compliance     fixture-compliance hinge free              (false)
 --   vv_axis_m      height of the VV axis above the FE axis, m (0.128)
+--   slope_deg      extra posterior tibial slope, degrees      (0)
 --   solver         quasi-static, trbdf2, dopri5 or merson     (quasi-static)
 --   dt             sample interval, s                         (0.04)
 --   stop_force_n   end the run when |AP force| exceeds this, N (0: never)
@@ -32,6 +33,7 @@ local p = tkr.params {
   free = "vv",
   compliance = false,
   vv_axis_m = 0.128,
+  slope_deg = 0,
   solver = "quasi-static",
   dt = 0.04,
   stop_force_n = 0,
@@ -65,6 +67,7 @@ return tkr.protocol {
     flexion = tkr.deg(p.flexion_deg),
     compliance = p.compliance,
     vv_axis_height = p.vv_axis_m,
+    slope = tkr.deg(p.slope_deg),
   },
   solver = p.solver,
   sample_interval = p.dt,

@@ -582,6 +582,7 @@ fn run_test(test: RunTest) -> Result<()> {
             vv_axis_height: args.vv_axis_height,
             compliance: args.compliance,
             arm_stiffness: None,
+            slope: 0.0,
         },
     )?;
     if detect {

@@ -643,12 +643,13 @@ const PROTOCOL_KEYS: [&str; 11] = [
     "phases",
     "record",
 ];
-const MODEL_KEYS: [&str; 5] = [
+const MODEL_KEYS: [&str; 6] = [
     "implant",
     "flexion",
     "vv_axis_height",
     "compliance",
     "arm_stiffness",
+    "slope",
 ];
 const PHASE_KEYS: [&str; 6] = ["name", "duration", "axial", "drive", "stop", "hook"];
 
@@ -675,6 +676,9 @@ fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
             frame.compliance = c;
         }
         frame.arm_stiffness = num(lua, &m, "arm_stiffness", mctx)?;
+        if let Some(x) = num(lua, &m, "slope", mctx)? {
+            frame.slope = x;
+        }
     }
     let method = method_from_name(
         &string(lua, t, "solver", ctx)?.unwrap_or_else(|| "quasi-static".into()),

@@ -37,6 +37,11 @@ pub struct FrameOptions {
     pub compliance: bool,
     /// Torsional stiffness of the arm hinge, N m/rad (None: the frame file's).
     pub arm_stiffness: Option<f64>,
+    /// Extra posterior tibial slope, rad, on top of the insert's built-in
+    /// one (MODEL_SPEC 3: 0, 2, 4, 6 deg): the insert is rotated about the
+    /// ML axis (+Z) through the centre of its distal face (the bone cut),
+    /// posterior side down.
+    pub slope: f64,
 }
 
 impl Default for FrameOptions {
@@ -46,6 +51,7 @@ impl Default for FrameOptions {
             vv_axis_height: 0.128,
             compliance: false,
             arm_stiffness: None,
+            slope: 0.0,
         }
     }
 }
@@ -102,6 +108,40 @@ impl TestFrame {
             }
         }
         frame_f1223::set_vv_axis_height(&mut b, options.vv_axis_height)?;
+        if !(options.slope.is_finite() && options.slope.abs() < 0.35) {
+            return Err(crate::error::Error::parameter(
+                "test frame",
+                "slope",
+                options.slope,
+                "an extra tibial slope in radians, |slope| < 0.35 (20 deg)",
+            ));
+        }
+        if options.slope != 0.0 {
+            // Rotate the insert body about +Z through the centre of its
+            // distal face: child pose' = child pose * S, S = T(p) R T(-p),
+            // i.e. the joint's child frame C' = S^-1 C.
+            let v = implant.insert.mesh.vertices();
+            let y_min = v.iter().map(|p| p.y).fold(f64::INFINITY, f64::min);
+            let (x_lo, x_hi) = v
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                    (a.min(p.x), b.max(p.x))
+                });
+            let pivot = Vec3::new(0.5 * (x_lo + x_hi), y_min, 0.0);
+            let s = crate::math::Pose::from_parts(
+                nalgebra::Translation3::from(pivot),
+                crate::math::rot_z(options.slope),
+            ) * crate::math::Pose::translation(-pivot.x, -pivot.y, -pivot.z);
+            let j = b.joint_mut("insert_slider").ok_or_else(|| {
+                crate::error::Error::parameter(
+                    "astm_f1223 frame",
+                    "insert_slider",
+                    "missing",
+                    "the joint carrying the insert",
+                )
+            })?;
+            j.child_frame = s.inverse() * j.child_frame;
+        }
         if let Some(k) = options.arm_stiffness {
             frame_f1223::set_arm_stiffness(&mut b, k)?;
         }
