@@ -13,21 +13,29 @@ pub fn repo_root() -> PathBuf {
         .to_path_buf()
 }
 
-/// `libtkr_fmu.so` of this build: next to the profile folder that holds the
-/// test or bench binary (`target/<profile>/deps/<binary>`).
+/// `libtkr_fmu.so` of this build. The test or bench binary lives in
+/// `target/<profile>/deps/`; cargo writes the cdylib there when it builds it
+/// for the tests (no hash in a cdylib's name) and copies it up to
+/// `target/<profile>/` only when it is built as a root (`cargo build -p`).
 pub fn cdylib() -> PathBuf {
     let exe = std::env::current_exe().expect("path of the test binary");
-    let so = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps")
-        .join("libtkr_fmu.so");
-    assert!(
-        so.exists(),
-        "{} not built (cargo builds it with the tests of tkr-fmu)",
-        so.display()
-    );
-    so
+    let deps = exe.parent().expect("target/<profile>/deps");
+    let candidates = [
+        deps.join("libtkr_fmu.so"),
+        deps.parent()
+            .map(|p| p.join("libtkr_fmu.so"))
+            .unwrap_or_default(),
+    ];
+    candidates
+        .iter()
+        .find(|p| p.is_file())
+        .cloned()
+        .unwrap_or_else(|| {
+            panic!(
+                "libtkr_fmu.so not found in {} or its parent (cargo builds it with the tests of tkr-fmu)",
+                deps.display()
+            )
+        })
 }
 
 /// An FMU packed from [`cdylib`] and unpacked.
