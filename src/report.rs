@@ -203,3 +203,104 @@ pub fn write_text(dir: &Path, name: &str, text: &str) -> Result<std::path::PathB
     std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;
     Ok(path)
 }
+
+/// The plots of a frame run from its recording, into `dir` as
+/// `<stem>_force.svg` (AP force vs displacement when `drive` is `ap`, IE
+/// torque vs angle when `ie`; none otherwise), `<stem>_secondary.svg` (SI,
+/// ML, AP in mm and VV in deg vs time) and `<stem>_springs.svg` (engaged
+/// springs per region vs time). Channels the recording lacks are left out.
+pub fn run_plots(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    rec: &crate::output::Recording,
+    drive: Option<&str>,
+) -> Result<Vec<std::path::PathBuf>> {
+    use crate::plot::{line_plot_svg, Series};
+    let has = |n: &str| rec.channels.iter().any(|c| c.name == n);
+    let scaled = |n: &str, k: f64| -> Result<Vec<f64>> {
+        Ok(rec.column(n)?.iter().map(|v| v * k).collect())
+    };
+    let mut wrote = Vec::new();
+    let deg = 180.0 / std::f64::consts::PI;
+    let force = match drive {
+        Some("ap") => Some((
+            "ap",
+            "ap_force",
+            "AP displacement [mm]",
+            "AP force [N]",
+            1e3,
+        )),
+        Some("ie") => Some((
+            "ie",
+            "ie_torque",
+            "IE rotation [deg]",
+            "IE torque [N m]",
+            deg,
+        )),
+        _ => None,
+    };
+    if let Some((x, y, xl, yl, k)) = force.filter(|f| has(f.0) && has(f.1)) {
+        let (xs, ys) = (scaled(x, k)?, rec.column(y)?);
+        let svg = line_plot_svg(
+            title,
+            xl,
+            yl,
+            &[Series {
+                name: y,
+                x: &xs,
+                y: &ys,
+            }],
+        )?;
+        wrote.push(write_text(dir, &format!("{stem}_force.svg"), &svg)?);
+    }
+    if !has("time") {
+        return Ok(wrote);
+    }
+    let t = rec.column("time")?;
+    let motions: Vec<(&str, Vec<f64>)> = [
+        ("si", "SI [mm]", 1e3),
+        ("ml", "ML [mm]", 1e3),
+        ("vv", "VV [deg]", deg),
+        ("ap", "AP [mm]", 1e3),
+    ]
+    .into_iter()
+    .filter(|(n, _, _)| has(n))
+    .map(|(n, label, k)| Ok((label, scaled(n, k)?)))
+    .collect::<Result<_>>()?;
+    let series: Vec<Series> = motions
+        .iter()
+        .map(|(n, v)| Series {
+            name: n,
+            x: &t,
+            y: v,
+        })
+        .collect();
+    if !series.is_empty() {
+        let svg = line_plot_svg("secondary motions", "time [s]", "mm / deg", &series)?;
+        wrote.push(write_text(dir, &format!("{stem}_secondary.svg"), &svg)?);
+    }
+    let counts: Vec<(String, Vec<f64>)> = rec
+        .channels
+        .iter()
+        .filter_map(|c| {
+            c.name
+                .strip_prefix("engaged_springs_")
+                .map(|r| (r.to_string(), c.name.clone()))
+        })
+        .map(|(r, n)| Ok((r, rec.column(&n)?)))
+        .collect::<Result<_>>()?;
+    let series: Vec<Series> = counts
+        .iter()
+        .map(|(r, v)| Series {
+            name: r,
+            x: &t,
+            y: v,
+        })
+        .collect();
+    if !series.is_empty() {
+        let svg = line_plot_svg("engaged springs", "time [s]", "springs", &series)?;
+        wrote.push(write_text(dir, &format!("{stem}_springs.svg"), &svg)?);
+    }
+    Ok(wrote)
+}

@@ -9,7 +9,7 @@ use std::process::Command;
 use tkr::lua::{run_script, Limits, Script, ScriptRun};
 use tkr::output::Recording;
 use tkr::protocol::exec::{run_to_csv, Hook};
-use tkr::protocol::spec::Plan;
+use tkr::protocol::spec::{Plan, Protocol};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -31,6 +31,24 @@ fn quiet(_: &str, _: usize, _: usize) {}
 
 fn load_src(src: &str, s: &[(&str, &str)], limits: Limits) -> tkr::error::Result<(Script, Plan)> {
     Script::from_source(src, Path::new("tests/inline.lua"), &sets(s), limits)
+}
+
+/// The single protocol an inline script builds.
+fn protocol_of(src: &str, s: &[(&str, &str)]) -> Protocol {
+    match load_src(src, s, Limits::default()).unwrap().1 {
+        Plan::Single(p) => p,
+        Plan::Sweep(_) => panic!("a single protocol"),
+    }
+}
+
+/// Run `p` through the engine, keeping every recorded row.
+fn run_rows(p: &Protocol) -> tkr::error::Result<(tkr::protocol::exec::Outcome, Vec<Vec<f64>>)> {
+    let mut rows = Vec::new();
+    let o = tkr::protocol::exec::run_protocol(p, None, &mut |r| {
+        rows.push(r.to_vec());
+        Ok(())
+    })?;
+    Ok((o, rows))
 }
 
 fn error_of(src: &str) -> String {
@@ -220,14 +238,8 @@ fn actuator_balances_contact_and_symmetric_neutral_is_centred() {
           name = "balance", axial = 500, sample_interval = 0.2,
           phases = {{ duration = tkr.duration(m), drive = { ap = tkr.prescribe(m), vv = "free" } }},
         }"#;
-    let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
-    let Plan::Single(p) = plan else { panic!() };
-    let mut rows = Vec::new();
-    let o = tkr::protocol::exec::run_protocol(&p, None, &mut |r| {
-        rows.push(r.to_vec());
-        Ok(())
-    })
-    .unwrap();
+    let p = protocol_of(src, &[]);
+    let (o, rows) = run_rows(&p).unwrap();
     // Mirror-symmetric up to the spring clustering (as in tests/test_frame.rs).
     assert!(o.neutral.ml.abs() < 5e-5, "neutral ML {}", o.neutral.ml);
     let frame =
@@ -302,14 +314,8 @@ fn phases_switch_on_a_stop_rule_and_time_runs_on() {
             { name = "hold", duration = 0.5, drive = { ap = "lock" } },
           },
         }"#;
-    let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
-    let Plan::Single(p) = plan else { panic!() };
-    let mut rows = Vec::new();
-    let o = tkr::protocol::exec::run_protocol(&p, None, &mut |r| {
-        rows.push(r.to_vec());
-        Ok(())
-    })
-    .unwrap();
+    let p = protocol_of(src, &[]);
+    let (o, rows) = run_rows(&p).unwrap();
     assert!(o.stopped.is_none(), "{o:?}");
     let n = rows[0].len();
     let (t, ap, f, ph) = (0, 1, 2, n - 1);
@@ -440,20 +446,14 @@ fn wrong_types_and_unknown_keys_are_rejected_with_the_line_and_a_suggestion() {
         .unwrap()
         .to_string();
     assert!(e.contains("cycles=many") && e.contains("number"), "{e}");
-    let (_, plan) = load_src(src, &[("cycles", "2")], Limits::default()).unwrap();
-    let Plan::Single(p) = plan else { panic!() };
-    assert_eq!(p.phases[0].duration, 2.0);
+    assert_eq!(protocol_of(src, &[("cycles", "2")]).phases[0].duration, 2.0);
 }
 
 #[test]
 fn unknown_channels_and_nan_profiles_are_rejected_when_the_run_starts() {
     let src =
         r#"return tkr.protocol{ axial = 300, record = {"ap_forse"}, phases = {{ duration = 1 }} }"#;
-    let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
-    let Plan::Single(p) = plan else { panic!() };
-    let e = tkr::protocol::exec::run_protocol(&p, None, &mut |_| Ok(()))
-        .unwrap_err()
-        .to_string();
+    let e = run_rows(&protocol_of(src, &[])).unwrap_err().to_string();
     assert!(e.contains("did you mean 'ap_force'"), "{e}");
 
     let e =
@@ -462,15 +462,7 @@ fn unknown_channels_and_nan_profiles_are_rejected_when_the_run_starts() {
     // Finite coefficients, but the axial load overflows during the run.
     let src = r#"return tkr.protocol{ name = "overflow", axial = tkr.polynomial{300, 0, 1e308},
         sample_interval = 0.5, phases = {{ name = "load", duration = 3 }} }"#;
-    let (_, plan) = load_src(src, &[], Limits::default()).unwrap();
-    let Plan::Single(p) = plan else { panic!() };
-    let mut n = 0;
-    let e = tkr::protocol::exec::run_protocol(&p, None, &mut |_| {
-        n += 1;
-        Ok(())
-    })
-    .unwrap_err()
-    .to_string();
+    let e = run_rows(&protocol_of(src, &[])).unwrap_err().to_string();
     assert!(
         e.contains("phase 1 ('load')") && e.contains("axial profile is not finite"),
         "{e}"

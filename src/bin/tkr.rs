@@ -430,7 +430,7 @@ fn run_script(args: Vec<String>) -> Result<()> {
             protocol,
             csv,
             outcome,
-            channels,
+            ..
         } => {
             println!(
                 "{}: {} samples in {:.2?} ({})",
@@ -443,49 +443,22 @@ fn run_script(args: Vec<String>) -> Result<()> {
                 println!("stopped early: {reason}");
             }
             let rec = tkr::output::Recording::read_csv(&csv)?;
-            let mut wrote = vec![csv.display().to_string()];
-            for (x, y, xl, yl, sx) in [
-                (
-                    "ap",
-                    "ap_force",
-                    "AP displacement [mm]",
-                    "AP force [N]",
-                    1e3,
-                ),
-                (
-                    "ie",
-                    "ie_torque",
-                    "IE rotation [deg]",
-                    "IE torque [N m]",
-                    180.0 / std::f64::consts::PI,
-                ),
-            ] {
-                let driven = protocol.phases.iter().any(|ph| {
+            // The main plot follows the coordinate the protocol prescribes.
+            let drive = ["ap", "ie"].into_iter().find(|x| {
+                protocol.phases.iter().any(|ph| {
                     ph.drivers.iter().any(|(c, d)| {
                         c == x && matches!(d, tkr::protocol::spec::Driver::Prescribe(_))
                     })
-                });
-                if !driven || !channels.iter().any(|c| c == y) || !channels.iter().any(|c| c == x) {
-                    continue;
-                }
-                let xs: Vec<f64> = rec.column(x)?.iter().map(|v| v * sx).collect();
-                let ys = rec.column(y)?;
-                let svg = tkr::plot::line_plot_svg(
-                    &format!(
-                        "{}: {} ({})",
-                        protocol.name,
-                        protocol.model.implant,
-                        protocol.method.name()
-                    ),
-                    xl,
-                    yl,
-                    &[tkr::plot::Series {
-                        name: y,
-                        x: &xs,
-                        y: &ys,
-                    }],
-                )?;
-                let p = report::write_text(&out, &format!("{}_{y}.svg", protocol.name), &svg)?;
+                })
+            });
+            let title = format!(
+                "{}: {} ({})",
+                protocol.name,
+                protocol.model.implant,
+                protocol.method.name()
+            );
+            let mut wrote = vec![csv.display().to_string()];
+            for p in report::run_plots(&out, &protocol.name, &title, &rec, drive)? {
                 wrote.push(p.display().to_string());
             }
             println!("wrote {}", wrote.join(", "));
@@ -615,7 +588,7 @@ fn run_test(test: RunTest) -> Result<()> {
     std::fs::create_dir_all(&out).map_err(|e| tkr::error::Error::io(&out, e))?;
     let csv_path = out.join(format!("{name}.csv"));
     let mut sink = tkr::output::CsvSink::create(&csv_path, &set)?;
-    let mut rows: Vec<Vec<f64>> = Vec::new();
+    let mut rows = 0usize;
     let total = (spec.duration() / spec.sample_interval).ceil() as usize + 1;
     eprintln!(
         "{name}: {} on {}, {} samples with {} ...",
@@ -627,9 +600,9 @@ fn run_test(test: RunTest) -> Result<()> {
     let started = std::time::Instant::now();
     let result = run_test(&frame, &spec, &method, &mut |row| {
         sink.write_row(row)?;
-        rows.push(row.to_vec());
-        if rows.len() % (total / 10).max(1) == 0 {
-            eprintln!("  {:>3}% (t = {:.2} s)", 100 * rows.len() / total, row[0]);
+        rows += 1;
+        if rows % (total / 10).max(1) == 0 {
+            eprintln!("  {:>3}% (t = {:.2} s)", 100 * rows / total, row[0]);
         }
         Ok(())
     });
@@ -644,101 +617,19 @@ fn run_test(test: RunTest) -> Result<()> {
     if let Some(reason) = &outcome.stopped {
         println!("stopped early: {reason}");
     }
-    let col = |n: &str| -> Vec<f64> {
-        let i = defs.iter().position(|d| d.0 == n).unwrap();
-        rows.iter().map(|r| r[i]).collect()
-    };
-    let (x, y, xl, yl, scale_x) = if name == "ap-drawer" {
-        (
-            "ap",
-            "ap_force",
-            "AP displacement [mm]",
-            "AP force [N]",
-            1e3,
-        )
-    } else {
-        (
-            "ie",
-            "ie_torque",
-            "IE rotation [deg]",
-            "IE torque [N m]",
-            180.0 / std::f64::consts::PI,
-        )
-    };
-    let xs: Vec<f64> = col(x).iter().map(|v| v * scale_x).collect();
-    let ys = col(y);
-    let t = col("time");
-    let plot = tkr::plot::line_plot_svg(
-        &format!(
-            "{}: {name}, {} N, {} deg flexion ({})",
-            frame.implant.name,
-            args.load,
-            args.flexion,
-            method.name()
-        ),
-        xl,
-        yl,
-        &[tkr::plot::Series {
-            name: y,
-            x: &xs,
-            y: &ys,
-        }],
-    )?;
-    let p1 = report::write_text(&out, &format!("{name}_force.svg"), &plot)?;
-    let mm = |v: Vec<f64>| v.iter().map(|x| x * 1e3).collect::<Vec<f64>>();
-    let deg = |v: Vec<f64>| v.iter().map(|x| x.to_degrees()).collect::<Vec<f64>>();
-    let (si, ml, vv, ap) = (mm(col("si")), mm(col("ml")), deg(col("vv")), mm(col("ap")));
-    let secondary = tkr::plot::line_plot_svg(
-        "secondary motions",
-        "time [s]",
-        "mm / deg",
-        &[
-            tkr::plot::Series {
-                name: "SI [mm]",
-                x: &t,
-                y: &si,
-            },
-            tkr::plot::Series {
-                name: "ML [mm]",
-                x: &t,
-                y: &ml,
-            },
-            tkr::plot::Series {
-                name: "VV [deg]",
-                x: &t,
-                y: &vv,
-            },
-            tkr::plot::Series {
-                name: "AP [mm]",
-                x: &t,
-                y: &ap,
-            },
-        ],
-    )?;
-    let p2 = report::write_text(&out, &format!("{name}_secondary.svg"), &secondary)?;
-    let regions: Vec<String> = frame.implant.tibiofemoral.layer().region_names.clone();
-    let counts: Vec<Vec<f64>> = regions
-        .iter()
-        .map(|r| col(&format!("engaged_springs_{r}")))
-        .collect();
-    let series: Vec<tkr::plot::Series> = regions
-        .iter()
-        .zip(&counts)
-        .map(|(r, c)| tkr::plot::Series {
-            name: r,
-            x: &t,
-            y: c,
-        })
-        .collect();
-    let springs = tkr::plot::line_plot_svg("engaged springs", "time [s]", "springs", &series)?;
-    let p3 = report::write_text(&out, &format!("{name}_springs.svg"), &springs)?;
-    println!(
-        "wrote {}, {}, {}, {}",
-        csv_path.display(),
-        p1.display(),
-        p2.display(),
-        p3.display()
+    let title = format!(
+        "{}: {name}, {} N, {} deg flexion ({})",
+        frame.implant.name,
+        args.load,
+        args.flexion,
+        method.name()
     );
+    let rec = tkr::output::Recording::read_csv(&csv_path)?;
+    let drive = if name == "ap-drawer" { "ap" } else { "ie" };
+    let plots = report::run_plots(&out, name, &title, &rec, Some(drive))?;
+    let mut wrote = vec![csv_path.display().to_string()];
+    wrote.extend(plots.iter().map(|p| p.display().to_string()));
+    println!("wrote {}", wrote.join(", "));
     Ok(())
 }
 

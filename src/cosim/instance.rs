@@ -6,9 +6,10 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use crate::cosim::variables::{read_table, resolve_in, InputVar, Role, VarType, Variable};
+use crate::cosim::variables::{read_table, InputVar, Role, VarType, Variable};
 use crate::error::{Error, Result};
 use crate::lua::{Limits, Script};
+use crate::model::implant::resolve_implant_in;
 use crate::protocol::exec::{build_frame, load_implant};
 use crate::protocol::spec::Plan;
 use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, Reader, StepState};
@@ -109,6 +110,8 @@ pub struct Instance {
     set_by_master: Vec<bool>,
     pub machine: Machine,
     run: Option<Run>,
+    /// Index of each coupling input's variable (read every step).
+    input_idx: Vec<(InputVar, usize)>,
     time: f64,
     start: f64,
     terminated: bool,
@@ -142,6 +145,14 @@ impl Instance {
         let by_vr = vars.iter().enumerate().map(|(i, v)| (v.vr, i)).collect();
         let values = vars.iter().map(start_value).collect();
         let n = vars.len();
+        let input_idx = vars
+            .iter()
+            .enumerate()
+            .filter_map(|(i, v)| match v.role {
+                Role::Input(iv) => Some((iv, i)),
+                _ => None,
+            })
+            .collect();
         Ok(Instance {
             name: name.to_string(),
             resources: resources.to_path_buf(),
@@ -151,6 +162,7 @@ impl Instance {
             set_by_master: vec![false; n],
             machine: Machine::Instantiated,
             run: None,
+            input_idx,
             time: 0.0,
             start: 0.0,
             terminated: false,
@@ -281,7 +293,9 @@ impl Instance {
                 "a script that returns one tkr.protocol{...} (the FMU runs one protocol; sweeps run with tkr run or the Dask sweep)",
             ));
         };
-        p.model.implant = resolve_in(&self.resources.join("models"), &p.model.implant);
+        p.model.implant = resolve_implant_in(&self.resources.join("models"), &p.model.implant)?
+            .display()
+            .to_string();
         let frame = build_frame(&p, load_implant(&p)?)?;
         let stepper = OwnedStepper::new(p, frame)?;
         let out_idx = self
@@ -394,10 +408,10 @@ impl Instance {
     fn inputs(&self) -> Inputs {
         let mut inp = Inputs::default();
         let val = |iv: InputVar| -> Option<&Value> {
-            self.vars
+            self.input_idx
                 .iter()
-                .position(|v| v.role == Role::Input(iv))
-                .map(|i| &self.values[i])
+                .find(|(x, _)| *x == iv)
+                .map(|(_, i)| &self.values[*i])
         };
         let real = |iv| match val(iv) {
             Some(Value::Real(x)) => *x,

@@ -10,6 +10,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::lua::{Limits, ParamValue, Script};
+use crate::model::implant::resolve_implant_in;
 use crate::protocol::exec::{build_frame, channels_of};
 use crate::protocol::spec::Plan;
 
@@ -120,7 +121,9 @@ pub fn build_table(script: &Path, models: &Path) -> Result<(Vec<Variable>, Defau
             "a script that returns one tkr.protocol{...}",
         ));
     };
-    p.model.implant = resolve_in(models, &p.model.implant);
+    p.model.implant = resolve_implant_in(models, &p.model.implant)?
+        .display()
+        .to_string();
     let implant = crate::protocol::exec::load_implant(&p)?;
     let frame = build_frame(&p, implant)?;
     let ch = channels_of(&p, &frame)?;
@@ -273,20 +276,6 @@ pub fn build_table(script: &Path, models: &Path) -> Result<(Vec<Variable>, Defau
         step: p.sample_interval,
     };
     Ok((v, ex))
-}
-
-/// A bare implant name resolved in `models/implants`; paths as given.
-pub fn resolve_in(models: &Path, implant: &str) -> String {
-    let p = Path::new(implant);
-    if p.extension().is_some() || p.components().count() > 1 {
-        implant.to_string()
-    } else {
-        models
-            .join("implants")
-            .join(format!("{implant}.toml"))
-            .display()
-            .to_string()
-    }
 }
 
 fn esc(s: &str) -> String {

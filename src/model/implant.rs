@@ -220,16 +220,23 @@ pub fn models_dir() -> PathBuf {
 
 /// Resolve an implant name (`ps_medium`) or a path to a model file.
 pub fn resolve_implant(name_or_path: &str) -> Result<PathBuf> {
+    resolve_implant_in(&models_dir(), name_or_path)
+}
+
+/// [`resolve_implant`] against the models folder `models` (e.g. the FMU's
+/// `resources/models`): a bare name is `models/implants/<name>.toml`, a
+/// path is taken as it is.
+pub fn resolve_implant_in(models: &Path, name_or_path: &str) -> Result<PathBuf> {
     let p = Path::new(name_or_path);
     if p.extension().is_some() || p.components().count() > 1 {
         return Ok(p.to_path_buf());
     }
-    let dir = models_dir().join("implants");
+    let dir = models.join("implants");
     let candidate = dir.join(format!("{name_or_path}.toml"));
     if candidate.exists() {
         return Ok(candidate);
     }
-    let known = list_implants();
+    let known = list_implants_in(models);
     Err(Error::parameter(
         "implant",
         "name",
@@ -243,7 +250,12 @@ pub fn resolve_implant(name_or_path: &str) -> Result<PathBuf> {
 
 /// Names of the built-in implant models.
 pub fn list_implants() -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(models_dir().join("implants"))
+    list_implants_in(&models_dir())
+}
+
+/// Names of the implant models in `models/implants`.
+pub fn list_implants_in(models: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(models.join("implants"))
         .map(|rd| {
             rd.filter_map(|e| e.ok())
                 .filter_map(|e| {

@@ -17,6 +17,7 @@ use std::sync::Arc;
 use crate::error::{Error, Result};
 use crate::multibody::CoordMode;
 use crate::protocol::exec::{channels_of, coord_of, offset_of, settle, Channels, Hook};
+use crate::protocol::profile::Profile;
 use crate::protocol::spec::{Compare, Driver, Protocol, StopAction, DRIVABLE};
 use crate::testframe::protocols::{row, Neutral};
 use crate::testframe::run::{prescribed, run_until, Flow};
@@ -89,19 +90,62 @@ pub struct Stepper<'f> {
     frame: &'f TestFrame,
     sim: FrameSim<'f>,
     channels: Channels,
+    resolved: Resolved,
     neutral: Neutral,
     state: StepState,
 }
 
-fn profile_of<'a>(
-    p: &'a Protocol,
-    phase: usize,
-    coord: &str,
-) -> Option<&'a crate::protocol::profile::Profile> {
-    p.phases[phase].drivers.iter().find_map(|(c, d)| match d {
-        Driver::Prescribe(pr) | Driver::Load(pr) if c == coord => Some(pr),
-        _ => None,
-    })
+/// What the step loop looks up, resolved once: each phase's driver profiles
+/// by coordinate (shared, not cloned per step), its axial profile, the stop
+/// rules' channel indices and the channel names for hooks.
+struct Resolved {
+    profiles: Vec<Vec<Option<Arc<Profile>>>>,
+    axial: Vec<Option<Arc<Profile>>>,
+    stop_idx: Vec<Vec<usize>>,
+    names: Vec<String>,
+}
+
+impl Resolved {
+    fn new(p: &Protocol, ch: &Channels) -> Result<Resolved> {
+        let profiles = p
+            .phases
+            .iter()
+            .map(|ph| {
+                DRIVABLE
+                    .iter()
+                    .map(|coord| {
+                        ph.drivers.iter().find_map(|(c, d)| match d {
+                            Driver::Prescribe(pr) | Driver::Load(pr) if c == coord => {
+                                Some(Arc::new(pr.clone()))
+                            }
+                            _ => None,
+                        })
+                    })
+                    .collect()
+            })
+            .collect();
+        let axial = p
+            .phases
+            .iter()
+            .map(|ph| ph.axial.clone().map(Arc::new))
+            .collect();
+        let stop_idx = p
+            .phases
+            .iter()
+            .map(|ph| {
+                ph.stops
+                    .iter()
+                    .map(|r| ch.index(&format!("protocol '{}': stop", p.name), &r.channel))
+                    .collect::<Result<Vec<_>>>()
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Resolved {
+            profiles,
+            axial,
+            stop_idx,
+            names: ch.names(),
+        })
+    }
 }
 
 impl<'f> Stepper<'f> {
@@ -133,11 +177,13 @@ impl<'f> Stepper<'f> {
             inputs: Inputs::default(),
             row: Vec::new(),
         };
+        let resolved = Resolved::new(&p, &channels)?;
         let mut s = Stepper {
             p,
             frame,
             sim,
             channels,
+            resolved,
             neutral,
             state,
         };
@@ -265,18 +311,14 @@ impl<'f> Stepper<'f> {
                 (InputMode::Script, Act::Free) => CoordMode::Free,
                 (InputMode::Script, Act::Lock(v)) => CoordMode::Locked(v),
                 (InputMode::Script, Act::Prescribe { phase, t0, off }) => {
-                    let pr = profile_of(&self.p, phase, name)
-                        .cloned()
-                        .unwrap_or(crate::protocol::profile::Profile::Constant(0.0));
+                    let pr = self.profile(phase, i);
                     prescribed(move |t| {
                         let (x, v, a) = pr.eval(t - t0);
                         (off + x, v, a)
                     })
                 }
                 (InputMode::Script, Act::Load { phase, t0 }) => {
-                    let pr = profile_of(&self.p, phase, name)
-                        .cloned()
-                        .unwrap_or(crate::protocol::profile::Profile::Constant(0.0));
+                    let pr = self.profile(phase, i);
                     self.sim
                         .loads
                         .push((c, Arc::new(move |t| pr.eval(t - t0).0)));
@@ -295,13 +337,22 @@ impl<'f> Stepper<'f> {
             Some(w) => Arc::new(move |_| w),
             None => {
                 let (k, t0) = self.state.axial;
-                let pr = self.p.phases[k]
-                    .axial
+                let pr = self.resolved.axial[k]
                     .clone()
-                    .unwrap_or(crate::protocol::profile::Profile::Constant(0.0));
+                    .unwrap_or_else(|| Arc::new(Profile::Constant(0.0)));
                 Arc::new(move |t| pr.eval(t - t0).0)
             }
         };
+    }
+
+    /// The profile phase `phase` set for drivable coordinate `i` (a state
+    /// restored from bytes refers to it by number; absent reads as 0).
+    fn profile(&self, phase: usize, i: usize) -> Arc<Profile> {
+        self.resolved
+            .profiles
+            .get(phase)
+            .and_then(|v| v.get(i).cloned().flatten())
+            .unwrap_or_else(|| Arc::new(Profile::Constant(0.0)))
     }
 
     /// Enter the phase after the current one at `t`; false (and finished)
@@ -380,8 +431,13 @@ impl<'f> Stepper<'f> {
             self.state.row = self.make_row(&smp);
             self.save_q();
             if let (Some(h), Some(hid)) = (hook.as_deref_mut(), self.p.phases[k].hook) {
-                let names = self.channels.names();
-                for (name, v) in h.call(hid, &self.p.phases[k].name, &names, &self.state.row)? {
+                let updates = h.call(
+                    hid,
+                    &self.p.phases[k].name,
+                    &self.resolved.names,
+                    &self.state.row,
+                )?;
+                for (name, v) in updates {
                     let i = DRIVABLE.iter().position(|n| *n == name);
                     match i.map(|i| (i, self.state.act[i])) {
                         Some((i, Act::Controlled(_))) if v.is_finite() => {
@@ -399,8 +455,11 @@ impl<'f> Stepper<'f> {
                 }
             }
             let mut next = None;
-            for rule in &self.p.phases[k].stops {
-                let i = self.channels.index(&pctx, &rule.channel)?;
+            for (rule, &i) in self.p.phases[k]
+                .stops
+                .iter()
+                .zip(&self.resolved.stop_idx[k])
+            {
                 let v = self.state.row[i];
                 let hit = match rule.compare {
                     Compare::Above => v > rule.value,
