@@ -10,4 +10,6 @@
 //! Formats and conventions: `docs/lab.md`.
 
 pub mod filter;
+pub mod jcs;
+pub mod rigid;
 pub mod trc;
