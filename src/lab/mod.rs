@@ -11,5 +11,6 @@
 
 pub mod filter;
 pub mod jcs;
+pub mod register;
 pub mod rigid;
 pub mod trc;
