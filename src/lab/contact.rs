@@ -1,0 +1,262 @@
+//! Contact from measured kinematics: with the insert and the femoral
+//! component registered and placed in a measured pose, the signed distance
+//! of every insert vertex to the femoral surface, contact where it is below
+//! a detection threshold, contact area per region, and least-squares
+//! calibration of the threshold against measured contact areas (pressure
+//! film).
+//!
+//! Area: each vertex carries one third of the area of every triangle around
+//! it (the areas sum to the mesh area). The contact area of a region is
+//! `sum over its triangles of A_t / 3 x (number of contacted corners)`, so
+//! region areas add up to the total.
+//!
+//! Threshold calibration: the area `A(h) = sum_v a_v [d_v < h]` is a
+//! non-decreasing step function of the threshold `h` that only changes at
+//! the vertex distances. The least-squares threshold over cases k,
+//! `min_h sum_k (A_k(h) - A_k,measured)^2`, is therefore found exactly by a
+//! sweep over the sorted distances (the objective is constant between
+//! them); the middle of the best interval is returned.
+
+use crate::contact::TargetMesh;
+use crate::error::{Error, Result};
+use crate::geometry::{Mesh, RegionMap};
+use crate::math::Pose;
+
+/// Detection threshold of the original lab analysis (MODEL_SPEC 6), m.
+pub const DEFAULT_THRESHOLD: f64 = 0.86e-3;
+
+/// One third of the area of each triangle around each vertex, m^2.
+pub fn vertex_areas(mesh: &Mesh) -> Vec<f64> {
+    let mut a = vec![0.0; mesh.vertices().len()];
+    for (tri, area) in mesh.triangles().iter().zip(mesh.face_areas()) {
+        for &i in tri {
+            a[i as usize] += area / 3.0;
+        }
+    }
+    a
+}
+
+/// Signed distance (m, negative = inside the femoral component) of every
+/// insert vertex to the femoral surface, both meshes placed in the lab by
+/// their poses (mesh frame to lab).
+pub fn vertex_distances(
+    insert: &Mesh,
+    insert_pose: &Pose,
+    femoral: &TargetMesh,
+    femoral_pose: &Pose,
+) -> Vec<f64> {
+    let to_femoral = femoral_pose.inverse() * insert_pose;
+    insert
+        .vertices()
+        .iter()
+        .map(|v| femoral.closest_cold(&(to_femoral * v)).distance)
+        .collect()
+}
+
+/// Contact in one region of the insert.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RegionContact {
+    pub name: String,
+    /// Contact area, m^2.
+    pub area: f64,
+    /// Contacted vertices on the region's triangles.
+    pub vertices: usize,
+    /// Smallest signed distance on the region, m (the deepest point).
+    pub min_distance: f64,
+}
+
+/// Contact of the insert in one pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseContact {
+    pub threshold: f64,
+    /// Signed distance per insert vertex, m.
+    pub distances: Vec<f64>,
+    pub in_contact: Vec<bool>,
+    /// Total contact area, m^2.
+    pub area: f64,
+    pub regions: Vec<RegionContact>,
+}
+
+/// Contact where the signed distance is below `threshold`, per region.
+pub fn contact_from_distances(
+    insert: &Mesh,
+    regions: &RegionMap,
+    distances: Vec<f64>,
+    threshold: f64,
+) -> Result<PoseContact> {
+    if !threshold.is_finite() {
+        return Err(Error::parameter(
+            "contact from kinematics",
+            "threshold",
+            threshold,
+            "a finite distance in m",
+        ));
+    }
+    if distances.len() != insert.vertices().len() {
+        return Err(Error::parameter(
+            "contact from kinematics",
+            "distances",
+            distances.len(),
+            format!("one per insert vertex ({})", insert.vertices().len()),
+        ));
+    }
+    let in_contact: Vec<bool> = distances.iter().map(|d| *d < threshold).collect();
+    let mut out: Vec<RegionContact> = regions
+        .names()
+        .iter()
+        .map(|n| RegionContact {
+            name: n.clone(),
+            area: 0.0,
+            vertices: 0,
+            min_distance: f64::INFINITY,
+        })
+        .collect();
+    let mut counted = vec![vec![false; insert.vertices().len()]; out.len()];
+    for (t, tri) in insert.triangles().iter().enumerate() {
+        let r = regions.face_region()[t] as usize;
+        for &i in tri {
+            let i = i as usize;
+            out[r].min_distance = out[r].min_distance.min(distances[i]);
+            if in_contact[i] {
+                out[r].area += insert.face_areas()[t] / 3.0;
+                if !counted[r][i] {
+                    counted[r][i] = true;
+                    out[r].vertices += 1;
+                }
+            }
+        }
+    }
+    let area = out.iter().map(|r| r.area).sum();
+    Ok(PoseContact {
+        threshold,
+        distances,
+        in_contact,
+        area,
+        regions: out,
+    })
+}
+
+/// Distances and contact of a registered insert against the femoral
+/// component in a measured pose.
+pub fn contact_from_pose(
+    insert: &Mesh,
+    regions: &RegionMap,
+    insert_pose: &Pose,
+    femoral: &TargetMesh,
+    femoral_pose: &Pose,
+    threshold: f64,
+) -> Result<PoseContact> {
+    let d = vertex_distances(insert, insert_pose, femoral, femoral_pose);
+    contact_from_distances(insert, regions, d, threshold)
+}
+
+/// Contact area at threshold `h` from vertex distances and areas, m^2.
+pub fn area_at(distances: &[f64], areas: &[f64], h: f64) -> f64 {
+    distances
+        .iter()
+        .zip(areas)
+        .filter(|(d, _)| **d < h)
+        .map(|(_, a)| a)
+        .sum()
+}
+
+/// One pose with its measured contact area for [`calibrate_threshold`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct CalibrationCase {
+    pub distances: Vec<f64>,
+    pub areas: Vec<f64>,
+    /// Measured contact area, m^2.
+    pub measured_area: f64,
+}
+
+/// Result of [`calibrate_threshold`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Calibration {
+    /// The threshold returned (middle of `interval`), m.
+    pub threshold: f64,
+    /// Every threshold in `[lo, hi)` gives the same (least) squared error.
+    pub interval: (f64, f64),
+    /// RMS difference of modelled and measured areas at the answer, m^2.
+    pub rms_area_error: f64,
+}
+
+/// Least-squares detection threshold in `(0, max_threshold]`.
+pub fn calibrate_threshold(cases: &[CalibrationCase], max_threshold: f64) -> Result<Calibration> {
+    let ctx = "threshold calibration";
+    if cases.is_empty() {
+        return Err(Error::parameter(
+            ctx,
+            "cases",
+            0,
+            "at least one pose with a measured area",
+        ));
+    }
+    if !(max_threshold.is_finite() && max_threshold > 0.0) {
+        return Err(Error::parameter(
+            ctx,
+            "max_threshold",
+            max_threshold,
+            "a positive distance in m",
+        ));
+    }
+    // Events: (distance, case, area); the area of a vertex joins when h > d.
+    let mut events: Vec<(f64, usize, f64)> = Vec::new();
+    let mut current = vec![0.0; cases.len()];
+    for (k, c) in cases.iter().enumerate() {
+        if c.distances.len() != c.areas.len()
+            || !(c.measured_area.is_finite() && c.measured_area >= 0.0)
+        {
+            return Err(Error::parameter(
+                ctx,
+                format!("case {k}"),
+                format!(
+                    "{} distances, {} areas, measured {}",
+                    c.distances.len(),
+                    c.areas.len(),
+                    c.measured_area
+                ),
+                "one area per distance and a non-negative measured area",
+            ));
+        }
+        for (d, a) in c.distances.iter().zip(&c.areas) {
+            if *d <= 0.0 {
+                // In contact at every positive threshold.
+                current[k] += a;
+            } else if *d < max_threshold {
+                events.push((*d, k, *a));
+            }
+        }
+    }
+    events.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let sse = |cur: &[f64]| -> f64 {
+        cur.iter()
+            .zip(cases)
+            .map(|(a, c)| (a - c.measured_area).powi(2))
+            .sum()
+    };
+    // Interval (lo, hi] of thresholds with the current areas: h in (lo, next event].
+    let mut best = (
+        sse(&current),
+        0.0,
+        events.first().map_or(max_threshold, |e| e.0),
+    );
+    let mut i = 0;
+    while i < events.len() {
+        let d = events[i].0;
+        while i < events.len() && events[i].0 == d {
+            current[events[i].1] += events[i].2;
+            i += 1;
+        }
+        let hi = events.get(i).map_or(max_threshold, |e| e.0);
+        let e = sse(&current);
+        if e < best.0 && hi > d {
+            best = (e, d, hi);
+        }
+    }
+    let (e, lo, hi) = best;
+    Ok(Calibration {
+        threshold: 0.5 * (lo + hi),
+        interval: (lo, hi),
+        rms_area_error: (e / cases.len() as f64).sqrt(),
+    })
+}
