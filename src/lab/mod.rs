@@ -12,6 +12,7 @@
 pub mod contact;
 pub mod filter;
 pub mod jcs;
+pub mod micromotion;
 pub mod register;
 pub mod rigid;
 pub mod trc;
