@@ -15,4 +15,6 @@ pub mod jcs;
 pub mod micromotion;
 pub mod register;
 pub mod rigid;
+pub mod synthetic;
 pub mod trc;
+pub mod trial;
