@@ -19,7 +19,7 @@ use tkr::geometry::shapes::{plate, sphere_cap};
 use tkr::geometry::source::MeshSource;
 use tkr::geometry::{Component, RegionMap};
 use tkr::lab::contact::{
-    area_at, calibrate_threshold, contact_from_pose, vertex_areas, vertex_distances,
+    area_at, calibrate_threshold, contact_from_pose, seat_offset, vertex_areas, vertex_distances,
     CalibrationCase, DEFAULT_THRESHOLD,
 };
 use tkr::math::Pose;
@@ -95,7 +95,9 @@ fn calibration_recovers_the_threshold_of_measured_areas() {
     let one_area = one.measured_area;
     let cal = calibrate_threshold(&[one], 3e-3).unwrap();
     assert!(
-        cal.rms_area_error < 1e-12 * one_area && cal.interval.0 < 0.7e-3 && 0.7e-3 <= cal.interval.1,
+        cal.rms_area_error < 1e-12 * one_area
+            && cal.interval.0 < 0.7e-3
+            && 0.7e-3 <= cal.interval.1,
         "{cal:?}"
     );
     assert!(calibrate_threshold(&[], 1e-3).is_err());
@@ -129,15 +131,27 @@ fn real_meshes_distances_regions_and_calibration() {
         .into_iter()
         .fold(f64::INFINITY, f64::min)
     };
-    // Seat the femur: lower it from well above until the closest insert vertex
-    // is 0.3 mm below the surface (slight interpenetration, as measured poses are).
-    let (mut hi, mut lo) = (0.08, 0.08);
+    // Seat the femur: lower it from well above (the insert's top 1 mm under
+    // the femur's bottom) until the closest insert vertex is 0.3 mm below the
+    // surface (slight interpenetration, as measured poses are).
+    let top = insert
+        .mesh
+        .vertices()
+        .iter()
+        .map(|v| v.y)
+        .fold(f64::MIN, f64::max);
+    let bottom = femoral_mesh
+        .vertices()
+        .iter()
+        .map(|v| v.y)
+        .fold(f64::MAX, f64::min);
+    let (mut hi, mut lo) = (top - bottom + 1e-3, top - bottom + 1e-3);
     while min_at(lo) > -0.3e-3 {
         hi = lo;
-        lo -= 2e-3;
-        assert!(lo > -0.05, "never reached contact");
+        lo -= 1e-3;
+        assert!(lo > top - bottom - 0.05, "never reached contact");
     }
-    for _ in 0..25 {
+    for _ in 0..20 {
         let mid = 0.5 * (lo + hi);
         if min_at(mid) > -0.3e-3 {
             hi = mid
@@ -145,6 +159,16 @@ fn real_meshes_distances_regions_and_calibration() {
             lo = mid
         }
     }
+    // The library's seating finds the same height.
+    let dy = seat_offset(
+        &insert.mesh,
+        &Pose::identity(),
+        &femoral,
+        &Pose::identity(),
+        0.3e-3,
+    )
+    .unwrap();
+    assert!((dy - hi).abs() < 2e-6, "{dy} vs {hi}");
     let pose = Pose::translation(0.0, hi, 0.0);
     let c = contact_from_pose(
         &insert.mesh,

@@ -260,3 +260,77 @@ pub fn calibrate_threshold(cases: &[CalibrationCase], max_threshold: f64) -> Res
         rms_area_error: (e / cases.len() as f64).sqrt(),
     })
 }
+
+/// SI seating for a worked example or a pose without a measured height:
+/// the translation `dy` (m, along the lab +Y) to add to `femoral_pose` so
+/// that the deepest insert vertex is `depth` m inside the femoral surface.
+/// The search starts with the femur's lowest vertex 1 mm above the insert's
+/// highest (clear of it), steps down by 0.5 mm until the depth is passed and
+/// bisects to 1e-8 m.
+pub fn seat_offset(
+    insert: &Mesh,
+    insert_pose: &Pose,
+    femoral: &TargetMesh,
+    femoral_pose: &Pose,
+    depth: f64,
+) -> Result<f64> {
+    let stage = "SI seating";
+    if !depth.is_finite() {
+        return Err(Error::parameter(
+            stage,
+            "depth",
+            depth,
+            "a finite distance in m",
+        ));
+    }
+    let deepest = |dy: f64| {
+        let p = Pose::translation(0.0, dy, 0.0) * femoral_pose;
+        vertex_distances(insert, insert_pose, femoral, &p)
+            .into_iter()
+            .fold(f64::INFINITY, f64::min)
+    };
+    let top = insert
+        .vertices()
+        .iter()
+        .map(|v| (insert_pose * v).y)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let bottom = femoral
+        .mesh()
+        .vertices()
+        .iter()
+        .map(|v| (femoral_pose * v).y)
+        .fold(f64::INFINITY, f64::min);
+    let start = top - bottom + 1e-3;
+    let target = -depth;
+    let (mut hi, mut lo) = (start, start);
+    let mut steps = 0;
+    while deepest(lo) > target {
+        hi = lo;
+        lo -= 0.5e-3;
+        steps += 1;
+        if steps > 200 {
+            return Err(Error::numerical(
+                stage,
+                "no contact within 100 mm of travel: are the meshes placed facing each other?",
+            ));
+        }
+    }
+    if steps == 0 {
+        return Err(Error::numerical(
+            stage,
+            format!(
+                "already {} m deep with the femur clear of the insert's bounding box",
+                -deepest(lo)
+            ),
+        ));
+    }
+    while hi - lo > 1e-8 {
+        let mid = 0.5 * (lo + hi);
+        if deepest(mid) > target {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Ok(hi)
+}

@@ -9,6 +9,7 @@
 //! Everything inside is SI (m, s, rad); files in mm are converted on read.
 //! Formats and conventions: `docs/lab.md`.
 
+pub mod cli;
 pub mod contact;
 pub mod filter;
 pub mod jcs;

@@ -214,3 +214,32 @@ pub fn marker_set_toml(m: &MarkerSet) -> String {
     }
     s
 }
+
+/// `n` points uniformly distributed over a mesh's surface (triangles chosen
+/// by area, uniform barycentric coordinates), each moved by Gaussian noise of
+/// standard deviation `noise` m per coordinate: a simulated wand digitisation.
+pub fn sample_surface(mesh: &crate::geometry::Mesh, n: usize, noise: f64, seed: u64) -> Vec<Pt3> {
+    let mut rng = Rng(seed.max(1));
+    let areas = mesh.face_areas();
+    let total: f64 = areas.iter().sum();
+    let mut cum = Vec::with_capacity(areas.len());
+    let mut s = 0.0;
+    for a in areas {
+        s += a / total;
+        cum.push(s);
+    }
+    (0..n)
+        .map(|_| {
+            let u = rng.uniform();
+            let t = cum.partition_point(|c| *c < u).min(areas.len() - 1);
+            let [a, b, c] = mesh.triangle(t);
+            let (mut r1, mut r2) = (rng.uniform(), rng.uniform());
+            if r1 + r2 > 1.0 {
+                r1 = 1.0 - r1;
+                r2 = 1.0 - r2;
+            }
+            let e = Vec3::new(rng.normal(), rng.normal(), rng.normal()) * noise;
+            a + (b - a) * r1 + (c - a) * r2 + e
+        })
+        .collect()
+}
