@@ -17,7 +17,6 @@ pub mod output;
 pub mod plot;
 pub mod protocol;
 pub mod report;
-pub mod rig;
 pub mod solver;
 pub mod study;
 pub mod testframe;
