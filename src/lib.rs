@@ -17,6 +17,7 @@ pub mod output;
 pub mod plot;
 pub mod protocol;
 pub mod report;
+pub mod rig;
 pub mod solver;
 pub mod study;
 pub mod testframe;

@@ -17,6 +17,8 @@
 //!   `E = l0 k (e_t^2 / 6 + (e^2 - e_t^2) / 2 - e_t (e - e_t) / 2)`.
 //!   Optional damping `c` (N s/m) adds `c dl/dt` while the element is
 //!   stretched; the total is clamped at zero (a ligament cannot push).
+//! - linear (tendons and webbing of the knee rig): `f = k (l - l0)`, `k` in
+//!   N/m; energy `E = k (l - l0)^2 / 2`.
 //!
 //! In every law `f = dE/dl` (elastic part). The force on body A is
 //! `f u` at the world insertion point, with `u` the unit vector from A's
@@ -46,13 +48,16 @@ pub enum ForceLaw {
         transition_strain: f64,
         damping: f64,
     },
+    /// `f = k (l - l0)`; `stiffness` k in N/m (tendons and webbing of the
+    /// knee rig, docs/rig.md). Energy `E = k (l - l0)^2 / 2`.
+    Linear { stiffness: f64 },
 }
 
 impl ForceLaw {
     /// Check the parameters; `ctx` names the element in errors.
     pub fn validate(&self, ctx: &str) -> Result<()> {
         match *self {
-            ForceLaw::Quadratic { stiffness } => {
+            ForceLaw::Quadratic { stiffness } | ForceLaw::Linear { stiffness } => {
                 require_positive(ctx, "stiffness", stiffness)?;
             }
             ForceLaw::Blankevoort {
@@ -76,6 +81,7 @@ impl ForceLaw {
         }
         match *self {
             ForceLaw::Quadratic { stiffness } => stiffness * d * d,
+            ForceLaw::Linear { stiffness } => stiffness * d,
             ForceLaw::Blankevoort {
                 stiffness,
                 transition_strain: et,
@@ -99,7 +105,7 @@ impl ForceLaw {
             return 0.0;
         }
         match *self {
-            ForceLaw::Quadratic { .. } => f,
+            ForceLaw::Quadratic { .. } | ForceLaw::Linear { .. } => f,
             ForceLaw::Blankevoort { damping, .. } => (f + damping * rate).max(0.0),
         }
     }
@@ -112,6 +118,7 @@ impl ForceLaw {
         }
         match *self {
             ForceLaw::Quadratic { stiffness } => 2.0 * stiffness * d,
+            ForceLaw::Linear { stiffness } => stiffness,
             ForceLaw::Blankevoort {
                 stiffness,
                 transition_strain: et,
@@ -135,6 +142,7 @@ impl ForceLaw {
         }
         match *self {
             ForceLaw::Quadratic { stiffness } => stiffness * d * d * d / 3.0,
+            ForceLaw::Linear { stiffness } => 0.5 * stiffness * d * d,
             ForceLaw::Blankevoort {
                 stiffness: k,
                 transition_strain: et,
@@ -154,6 +162,9 @@ impl ForceLaw {
     pub fn scaled(&self, s: f64) -> ForceLaw {
         match *self {
             ForceLaw::Quadratic { stiffness } => ForceLaw::Quadratic {
+                stiffness: stiffness * s,
+            },
+            ForceLaw::Linear { stiffness } => ForceLaw::Linear {
                 stiffness: stiffness * s,
             },
             ForceLaw::Blankevoort {

@@ -1,0 +1,17 @@
+//! The Oxford-type dynamic knee rig (MODEL_SPEC 4, issue 7): the rig model
+//! (`model`: file schema, multibody tree, implant with its patellar button,
+//! tendon and cable geometry), one rig simulation with its quasi-static
+//! equilibrium and measurements (`sim`), and the squat (`squat`: a sequence
+//! of equilibria at prescribed knee flexion, tubercle calibration to a
+//! patellar height, output channels and CSV). See docs/rig.md.
+
+pub mod model;
+pub mod sim;
+pub mod squat;
+
+pub use model::{default_rig_path, ButtonDesign, RigBodies, RigCoords, RigModel};
+pub use sim::{Drive, RigLoads, RigSample, RigSim, TendonSetup};
+pub use squat::{
+    calibrate_tubercle, measure_patellar_height, run_squat, run_squat_default, solve_pose,
+    squat_channels, squat_row, write_squat_csv, SquatOptions, SquatResult, SquatSample,
+};

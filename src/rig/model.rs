@@ -1,0 +1,828 @@
+//! The rig model file (`models/rigs/*.toml`) and its compiled form
+//! [`RigModel`]: the multibody tree of the Oxford-type rig, the implant with
+//! the chosen patellar button, and the tendon and cable geometry.
+//!
+//! Tree (reduced coordinates; docs/rig.md):
+//!
+//! ```text
+//! ground -slider pelvis_y (+Y)-> pelvis -ball hip_rot(Y) hip_flexion(Z) hip_adduction(X)-> femur
+//! femur -sliders tf_ap(X) tf_si(Y) tf_ml(Z)-> -ball knee_flexion(-Z) knee_adduction(X) knee_internal(Y)-> tibia
+//! tibia -fixed (posterior slope)-> insert
+//! femur -sliders patella_ap(X) patella_si(Y) patella_ml(Z)-> -ball patella_flexion(-Z) patella_spin(X) patella_tilt(Y)-> patella
+//! ```
+//!
+//! The ankle ball closes the loop tibia-ground: it is a constraint (the
+//! tibia's ankle point stays at the world ankle centre) with a Lagrange
+//! multiplier, the ankle reaction, in the solver (`sim.rs`). The knee and
+//! patellar balls are Cardan sequences Z-X-Y of the child relative to the
+//! femur, i.e. exactly the Grood-Suntay joint-coordinate angles.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use nalgebra::{Matrix3, Translation3, UnitQuaternion};
+use serde::Deserialize;
+
+use crate::contact::{ContactPair, TargetMesh};
+use crate::error::{require_non_negative, require_positive, Error, Result};
+use crate::geometry::Mesh;
+use crate::math::{rot_z, Pose, Pt3, Vec3};
+use crate::model::implant::{models_dir, resolve_implant_in, Implant};
+use crate::multibody::{
+    BodyId, BodySpec, CoordId, CoordSpec, JointKind, JointSpec, MultibodyBuilder, MultibodyModel,
+    GROUND,
+};
+
+/// Webbing and cable stiffness: 17.8 kg/mm per layer (MODEL_SPEC 4), N/m.
+pub const WEBBING_STIFFNESS_PER_LAYER: f64 = 17.8 * 9.81 / 1e-3;
+
+/// Mass of the massless intermediate links of the 6-DOF joints (the engine
+/// needs positive masses), kg: their weight, 1e-5 N, is far below any load.
+const LINK_MASS: f64 = 1e-6;
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FemurFile {
+    length: f64,
+    shaft_ap: f64,
+    mass: f64,
+    com: [f64; 3],
+    inertia: [f64; 3],
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TibiaFile {
+    length: f64,
+    mass: f64,
+    com: [f64; 3],
+    inertia: [f64; 3],
+    insert_slope_deg: f64,
+    insert_mass: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PelvisFile {
+    mass: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PatellaFile {
+    mass: f64,
+    reference: [f64; 3],
+    quadriceps_attachment: [f64; 3],
+    patellar_tendon_attachment: [f64; 3],
+    /// Sagittal normal angle (deg) anterior of which condylar faces are left
+    /// out of the patellofemoral target; absent: the whole femoral mesh.
+    #[serde(default)]
+    condyle_trim_deg: Option<f64>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct QuadricepsFile {
+    mount_height: f64,
+    mount_ap: f64,
+    q_angle_deg: f64,
+    stiffness_per_layer: f64,
+    layers: u32,
+    max_rate: f64,
+    stroke: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TendonFile {
+    stiffness_per_layer: f64,
+    layers: u32,
+    length: f64,
+    tubercle_ap: f64,
+    tubercle_si: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HamstringsFile {
+    pulley: [f64; 3],
+    medial_insertion: [f64; 3],
+    lateral_insertion: [f64; 3],
+    mass: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RigFile {
+    #[serde(default)]
+    name: String,
+    #[serde(default)]
+    description: String,
+    implant: String,
+    gravity: [f64; 3],
+    femur: FemurFile,
+    tibia: TibiaFile,
+    pelvis: PelvisFile,
+    patella: PatellaFile,
+    quadriceps: QuadricepsFile,
+    patellar_tendon: TendonFile,
+    hamstrings: HamstringsFile,
+}
+
+/// Which patellar button the rig carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ButtonDesign {
+    /// The button of the implant model file as it is.
+    #[default]
+    Implant,
+    /// The parametric symmetric dome (11 mm polyethylene, 24 mm wide).
+    Dome,
+    /// The parametric anatomic button (median crest 5.5 mm medial).
+    Anatomic,
+}
+
+impl ButtonDesign {
+    /// Parse `implant`, `dome` or `anatomic`.
+    pub fn parse(s: &str) -> Result<ButtonDesign> {
+        match s {
+            "implant" => Ok(ButtonDesign::Implant),
+            "dome" => Ok(ButtonDesign::Dome),
+            "anatomic" => Ok(ButtonDesign::Anatomic),
+            _ => Err(Error::parameter(
+                "knee rig",
+                "button",
+                format!("\"{s}\""),
+                "`dome`, `anatomic` or `implant` (the implant file's own button)",
+            )),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ButtonDesign::Implant => "implant",
+            ButtonDesign::Dome => "dome",
+            ButtonDesign::Anatomic => "anatomic",
+        }
+    }
+}
+
+/// Coordinates of the rig tree, by role.
+#[derive(Clone, Copy, Debug)]
+pub struct RigCoords {
+    pub pelvis_y: CoordId,
+    /// Hip ball: rotation about the vertical (locked: see docs/rig.md),
+    /// flexion about Z, adduction about X.
+    pub hip: [CoordId; 3],
+    /// Tibiofemoral translations of the tibia's flexion-axis point along the
+    /// femoral X, Y, Z axes.
+    pub tf_translation: [CoordId; 3],
+    /// Grood-Suntay angles of the tibia relative to the femur: flexion,
+    /// adduction (varus), internal rotation.
+    pub knee: [CoordId; 3],
+    /// Patellar translation along the femoral X, Y, Z from the reference.
+    pub patella_translation: [CoordId; 3],
+    /// Patellar flexion (about femoral -Z), spin (AP axis), tilt (patellar
+    /// SI axis).
+    pub patella_rotation: [CoordId; 3],
+}
+
+/// Bodies of the rig tree.
+#[derive(Clone, Copy, Debug)]
+pub struct RigBodies {
+    pub pelvis: BodyId,
+    pub femur: BodyId,
+    pub tibia: BodyId,
+    pub insert: BodyId,
+    pub patella: BodyId,
+}
+
+/// A compiled, immutable rig model.
+pub struct RigModel {
+    pub name: String,
+    pub description: String,
+    pub source: PathBuf,
+    pub mb: MultibodyModel,
+    pub c: RigCoords,
+    pub b: RigBodies,
+    pub implant: Implant,
+    pub button: ButtonDesign,
+    /// World ankle centre (fixed), m.
+    pub ankle: Pt3,
+    /// The tibia's ankle point in the tibia frame, m.
+    pub ankle_on_tibia: Pt3,
+    /// Hip centre in the femoral frame, m.
+    pub hip_on_femur: Pt3,
+    /// Femoral flexion-axis point (femoral frame), m.
+    pub flexion_point: Pt3,
+    /// Mounting slope of the insert on the tibia, rad.
+    pub insert_slope: f64,
+    /// Insert pose in the tibia frame.
+    pub insert_mount: Pose,
+    /// Patellar reference position (femoral frame) at zero patellar
+    /// coordinates, m.
+    pub patella_reference: Pt3,
+    /// Quadriceps mount (femoral frame) and its attachment on the patella.
+    pub quad_mount: Pt3,
+    pub quad_on_patella: Pt3,
+    /// Linear stiffness of the quadriceps webbing line, N/m.
+    pub quad_stiffness: f64,
+    /// Actuator speed limit (m/s) and stroke (m).
+    pub quad_max_rate: f64,
+    pub quad_stroke: f64,
+    /// Patellar tendon attachment on the patella (patella frame).
+    pub tendon_on_patella: Pt3,
+    /// Patellar tendon stiffness (N/m) and default slack length (m).
+    pub tendon_stiffness: f64,
+    pub tendon_length: f64,
+    /// Tibial tubercle position before joint-line elevation (tibia frame):
+    /// AP (x) and SI (y), m.
+    pub tubercle_ap: f64,
+    pub tubercle_si: f64,
+    /// Hamstring pulley (pelvis frame) and insertions (tibia frame).
+    pub hamstring_pulley: Pt3,
+    pub hamstring_insertions: [Pt3; 2],
+    /// Default hamstring weight, kg (total, shared by the two cables).
+    pub hamstring_mass: f64,
+    /// Patellofemoral contact: the button's springs against the femoral
+    /// target (trimmed, see [`RigModel::from_toml`]).
+    pub pf_pair: ContactPair,
+    /// Mass of every body of the tree, kg.
+    pub total_mass: f64,
+    /// Lowest articular points of the medial and lateral insert dishes
+    /// along the tibial axis (tibia frame), m: the joint line (MODEL_SPEC 4,
+    /// docs/rig.md "Patellar height").
+    pub joint_line_points: [Pt3; 2],
+}
+
+fn finite3(ctx: &str, name: &str, v: [f64; 3]) -> Result<Vec3> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(Vec3::from(v))
+    } else {
+        Err(Error::parameter(
+            ctx,
+            name,
+            format!("{v:?}"),
+            "finite coordinates (m)",
+        ))
+    }
+}
+
+fn body(name: &str, mass: f64, com: Vec3, inertia: [f64; 3]) -> BodySpec {
+    BodySpec {
+        name: name.into(),
+        mass,
+        com,
+        inertia: Matrix3::from_diagonal(&Vec3::from(inertia)),
+    }
+}
+
+fn link_body(name: &str) -> BodySpec {
+    body(name, LINK_MASS, Vec3::zeros(), [1e-9, 1e-9, 1e-9])
+}
+
+fn joint(
+    name: &str,
+    kind: JointKind,
+    parent: &str,
+    child: &str,
+    parent_frame: Pose,
+    child_frame: Pose,
+    coords: Vec<CoordSpec>,
+) -> JointSpec {
+    let mut j = JointSpec::new(name, kind, parent, child, coords);
+    j.parent_frame = parent_frame;
+    j.child_frame = child_frame;
+    j
+}
+
+fn at(p: Vec3) -> Pose {
+    Pose::from_parts(Translation3::from(p), UnitQuaternion::identity())
+}
+
+/// The built-in rig model file.
+pub fn default_rig_path() -> PathBuf {
+    models_dir().join("rigs").join("oxford_rig.toml")
+}
+
+impl RigModel {
+    /// Load the rig file with the implant file's own patellar button.
+    pub fn load(path: &Path) -> Result<RigModel> {
+        RigModel::load_with(path, ButtonDesign::Implant)
+    }
+
+    /// Load the rig file with the given button.
+    pub fn load_with(path: &Path, button: ButtonDesign) -> Result<RigModel> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        RigModel::from_toml(&text, path, button)
+    }
+
+    /// Compile a rig from TOML text; `path` names it in errors and anchors
+    /// the implant's relative path.
+    pub fn from_toml(text: &str, path: &Path, button: ButtonDesign) -> Result<RigModel> {
+        let file = path.display().to_string();
+        let mut f: RigFile = toml::from_str(text).map_err(|e| Error::Model {
+            file: file.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        if f.name.is_empty() {
+            f.name = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+        }
+        let ctx = |t: &str| format!("{file}: [{t}]");
+        // ---- parameters -------------------------------------------------
+        let gravity = finite3(&file, "gravity", f.gravity)?;
+        require_positive(&ctx("femur"), "length", f.femur.length)?;
+        require_positive(&ctx("tibia"), "length", f.tibia.length)?;
+        let shaft_ap = f.femur.shaft_ap;
+        if !(shaft_ap.is_finite() && shaft_ap.abs() < 0.05) {
+            return Err(Error::parameter(
+                ctx("femur"),
+                "shaft_ap",
+                shaft_ap,
+                "an AP offset of the femoral shaft within +-0.05 m of the femoral origin",
+            ));
+        }
+        let slope_deg = f.tibia.insert_slope_deg;
+        if !(slope_deg.is_finite() && slope_deg.abs() <= 15.0) {
+            return Err(Error::parameter(
+                ctx("tibia"),
+                "insert_slope_deg",
+                slope_deg,
+                "a posterior slope in degrees within +-15",
+            ));
+        }
+        require_positive(&ctx("pelvis"), "mass", f.pelvis.mass)?;
+        require_positive(&ctx("patella"), "mass", f.patella.mass)?;
+        require_positive(&ctx("tibia"), "insert_mass", f.tibia.insert_mass)?;
+        let q = &f.quadriceps;
+        let qc = ctx("quadriceps");
+        require_positive(&qc, "mount_height", q.mount_height)?;
+        if !q.mount_ap.is_finite() {
+            return Err(Error::parameter(
+                &qc,
+                "mount_ap",
+                q.mount_ap,
+                "a finite AP position (m)",
+            ));
+        }
+        if !(q.q_angle_deg.is_finite() && q.q_angle_deg.abs() < 30.0) {
+            return Err(Error::parameter(
+                &qc,
+                "q_angle_deg",
+                q.q_angle_deg,
+                "a quadriceps angle in degrees within +-30",
+            ));
+        }
+        require_positive(&qc, "stiffness_per_layer", q.stiffness_per_layer)?;
+        require_positive(&qc, "max_rate", q.max_rate)?;
+        require_positive(&qc, "stroke", q.stroke)?;
+        if q.layers == 0 {
+            return Err(Error::parameter(
+                &qc,
+                "layers",
+                0,
+                "at least one layer of webbing",
+            ));
+        }
+        let t = &f.patellar_tendon;
+        let tc = ctx("patellar_tendon");
+        require_positive(&tc, "stiffness_per_layer", t.stiffness_per_layer)?;
+        require_positive(&tc, "length", t.length)?;
+        if t.layers == 0 {
+            return Err(Error::parameter(
+                &tc,
+                "layers",
+                0,
+                "at least one layer of webbing",
+            ));
+        }
+        if !(t.tubercle_ap.is_finite() && t.tubercle_si.is_finite() && t.tubercle_si < 0.0) {
+            return Err(Error::parameter(
+                &tc,
+                "tubercle_si",
+                t.tubercle_si,
+                "a finite tubercle position below the joint line (tubercle_si < 0)",
+            ));
+        }
+        let h = &f.hamstrings;
+        require_non_negative(&ctx("hamstrings"), "mass", h.mass)?;
+        let pulley = finite3(&ctx("hamstrings"), "pulley", h.pulley)?;
+        let ham_m = finite3(&ctx("hamstrings"), "medial_insertion", h.medial_insertion)?;
+        let ham_l = finite3(&ctx("hamstrings"), "lateral_insertion", h.lateral_insertion)?;
+        let p_ref = finite3(&ctx("patella"), "reference", f.patella.reference)?;
+        let p_quad = finite3(
+            &ctx("patella"),
+            "quadriceps_attachment",
+            f.patella.quadriceps_attachment,
+        )?;
+        let p_tendon = finite3(
+            &ctx("patella"),
+            "patellar_tendon_attachment",
+            f.patella.patellar_tendon_attachment,
+        )?;
+        let femur_com = finite3(&ctx("femur"), "com", f.femur.com)?;
+        let tibia_com = finite3(&ctx("tibia"), "com", f.tibia.com)?;
+
+        // ---- implant with the chosen button -------------------------------
+        let models = path
+            .parent()
+            .and_then(|p| p.parent())
+            .map(Path::to_path_buf)
+            .unwrap_or_else(models_dir);
+        let implant_path = resolve_implant_in(&models, &f.implant)
+            .or_else(|_| resolve_implant_in(&models_dir(), &f.implant))
+            .map_err(|e| e.context(format!("{file}: implant")))?;
+        let implant = load_implant_with_button(&implant_path, button)?;
+        if implant.patellofemoral.is_none() {
+            return Err(Error::parameter(
+                format!("{file}: implant"),
+                "patella",
+                implant_path.display(),
+                "an implant model with a [patella] button and [[springs.patella]] layers",
+            ));
+        }
+        let (flex_point, flex_dir) = implant.flexion_axis;
+        if (flex_dir - Vec3::z()).norm() > 1e-9 {
+            return Err(Error::parameter(
+                format!("{file}: implant"),
+                "flexion_axis.direction",
+                format!("{:?}", flex_dir.as_slice()),
+                "the femoral ML axis [0, 0, 1] (the rig's knee angles are about it)",
+            ));
+        }
+
+        // ---- tree -----------------------------------------------------------
+        let slope = slope_deg.to_radians();
+        let mount = Pose::from_parts(Translation3::identity(), rot_z(slope));
+        let hip_on_femur = Pt3::new(shaft_ap, f.femur.length, 0.0);
+        let ankle_on_tibia = Pt3::new(0.0, -f.tibia.length, 0.0);
+        let mut b = MultibodyBuilder::new(&f.name);
+        b.gravity(gravity);
+        b.add_body(body(
+            "pelvis",
+            f.pelvis.mass,
+            Vec3::zeros(),
+            [1e-3, 1e-3, 1e-3],
+        ));
+        b.add_body(body("femur", f.femur.mass, femur_com, f.femur.inertia));
+        for n in ["tf_link_x", "tf_link_y", "tf_link_z"] {
+            b.add_body(link_body(n));
+        }
+        b.add_body(body("tibia", f.tibia.mass, tibia_com, f.tibia.inertia));
+        b.add_body(body(
+            "insert",
+            f.tibia.insert_mass,
+            Vec3::zeros(),
+            [1e-5, 1e-5, 1e-5],
+        ));
+        for n in ["pf_link_x", "pf_link_y", "pf_link_z"] {
+            b.add_body(link_body(n));
+        }
+        b.add_body(body(
+            "patella",
+            f.patella.mass,
+            Vec3::zeros(),
+            [2e-6, 2e-6, 2e-6],
+        ));
+        let id = Pose::identity();
+        let cs = |n: &str, a: Vec3| CoordSpec::new(n, a);
+        b.add_joint(joint(
+            "pelvis_slider",
+            JointKind::Slider,
+            GROUND,
+            "pelvis",
+            id,
+            id,
+            vec![cs("pelvis_y", Vec3::y())],
+        ));
+        b.add_joint(joint(
+            "hip",
+            JointKind::Ball,
+            "pelvis",
+            "femur",
+            id,
+            at(hip_on_femur.coords),
+            vec![
+                cs("hip_rot", Vec3::y()).locked(true),
+                cs("hip_flexion", Vec3::z()),
+                cs("hip_adduction", Vec3::x()),
+            ],
+        ));
+        b.add_joint(joint(
+            "tf_x",
+            JointKind::Slider,
+            "femur",
+            "tf_link_x",
+            at(flex_point.coords),
+            id,
+            vec![cs("tf_ap", Vec3::x())],
+        ));
+        b.add_joint(joint(
+            "tf_y",
+            JointKind::Slider,
+            "tf_link_x",
+            "tf_link_y",
+            id,
+            id,
+            vec![cs("tf_si", Vec3::y())],
+        ));
+        b.add_joint(joint(
+            "tf_z",
+            JointKind::Slider,
+            "tf_link_y",
+            "tf_link_z",
+            id,
+            id,
+            vec![cs("tf_ml", Vec3::z())],
+        ));
+        // Child frame at R(slope) P in the tibia: at zero knee coordinates the
+        // femur is the neutral seat rotated by -slope about its flexion axis,
+        // i.e. bone axes aligned (see the module header of docs/rig.md).
+        let p_t = rot_z(slope) * flex_point.coords;
+        b.add_joint(joint(
+            "knee",
+            JointKind::Ball,
+            "tf_link_z",
+            "tibia",
+            id,
+            at(p_t),
+            vec![
+                cs("knee_flexion", -Vec3::z()),
+                cs("knee_adduction", Vec3::x()),
+                cs("knee_internal", Vec3::y()),
+            ],
+        ));
+        b.add_joint(joint(
+            "insert_mount",
+            JointKind::Fixed,
+            "tibia",
+            "insert",
+            mount,
+            id,
+            vec![],
+        ));
+        b.add_joint(joint(
+            "pf_x",
+            JointKind::Slider,
+            "femur",
+            "pf_link_x",
+            at(p_ref),
+            id,
+            vec![cs("patella_ap", Vec3::x())],
+        ));
+        b.add_joint(joint(
+            "pf_y",
+            JointKind::Slider,
+            "pf_link_x",
+            "pf_link_y",
+            id,
+            id,
+            vec![cs("patella_si", Vec3::y())],
+        ));
+        b.add_joint(joint(
+            "pf_z",
+            JointKind::Slider,
+            "pf_link_y",
+            "pf_link_z",
+            id,
+            id,
+            vec![cs("patella_ml", Vec3::z())],
+        ));
+        b.add_joint(joint(
+            "patellofemoral",
+            JointKind::Ball,
+            "pf_link_z",
+            "patella",
+            id,
+            id,
+            vec![
+                cs("patella_flexion", -Vec3::z()),
+                cs("patella_spin", Vec3::x()),
+                cs("patella_tilt", Vec3::y()),
+            ],
+        ));
+        let mb = b
+            .compile()
+            .map_err(|e| e.context(format!("{file}: rig tree")))?;
+        let fc = |n: &str| mb.find_coord(n);
+        let c = RigCoords {
+            pelvis_y: fc("pelvis_y")?,
+            hip: [fc("hip_rot")?, fc("hip_flexion")?, fc("hip_adduction")?],
+            tf_translation: [fc("tf_ap")?, fc("tf_si")?, fc("tf_ml")?],
+            knee: [
+                fc("knee_flexion")?,
+                fc("knee_adduction")?,
+                fc("knee_internal")?,
+            ],
+            patella_translation: [fc("patella_ap")?, fc("patella_si")?, fc("patella_ml")?],
+            patella_rotation: [
+                fc("patella_flexion")?,
+                fc("patella_spin")?,
+                fc("patella_tilt")?,
+            ],
+        };
+        let bodies = RigBodies {
+            pelvis: mb.find_body("pelvis")?,
+            femur: mb.find_body("femur")?,
+            tibia: mb.find_body("tibia")?,
+            insert: mb.find_body("insert")?,
+            patella: mb.find_body("patella")?,
+        };
+        // Quadriceps mount: `mount_height` above the joint line, `mount_ap`
+        // anterior, and lateral so that the line from the patella's
+        // reference attachment makes the quadriceps angle with the shaft.
+        let att_ref = p_ref + p_quad;
+        let rise = q.mount_height - att_ref.y;
+        if rise <= 0.0 {
+            return Err(Error::parameter(
+                &qc,
+                "mount_height",
+                q.mount_height,
+                format!(
+                    "a mount above the patella's quadriceps attachment ({:.4} m in the femoral frame)",
+                    att_ref.y
+                ),
+            ));
+        }
+        let quad_mount = Pt3::new(
+            q.mount_ap,
+            q.mount_height,
+            att_ref.z + rise * q.q_angle_deg.to_radians().tan(),
+        );
+        let total_mass = mb.total_mass();
+        let joint_line_points = dish_bottoms(&implant.insert.mesh, &mount).ok_or_else(|| {
+            Error::parameter(
+                format!("{file}: implant"),
+                "insert",
+                implant_path.display(),
+                "an insert with upward-facing articular surfaces on both sides of the midline (z < 0 and z > 0)",
+            )
+        })?;
+        let pf_pair = pf_pair(&implant, f.patella.condyle_trim_deg, &ctx("patella"))?;
+        Ok(RigModel {
+            name: f.name,
+            description: f.description,
+            source: path.to_path_buf(),
+            mb,
+            c,
+            b: bodies,
+            implant,
+            button,
+            ankle: Pt3::origin(),
+            ankle_on_tibia,
+            hip_on_femur,
+            flexion_point: flex_point,
+            insert_slope: slope,
+            insert_mount: mount,
+            patella_reference: Pt3::from(p_ref),
+            quad_mount,
+            quad_on_patella: Pt3::from(p_quad),
+            quad_stiffness: q.stiffness_per_layer * q.layers as f64,
+            quad_max_rate: q.max_rate,
+            quad_stroke: q.stroke,
+            tendon_on_patella: Pt3::from(p_tendon),
+            tendon_stiffness: t.stiffness_per_layer * t.layers as f64,
+            tendon_length: t.length,
+            tubercle_ap: t.tubercle_ap,
+            tubercle_si: t.tubercle_si,
+            hamstring_pulley: Pt3::from(pulley),
+            hamstring_insertions: [Pt3::from(ham_m), Pt3::from(ham_l)],
+            hamstring_mass: h.mass,
+            total_mass,
+            joint_line_points,
+            pf_pair,
+        })
+    }
+
+    /// The button mesh (patella frame).
+    pub fn button_mesh(&self) -> &Mesh {
+        &self
+            .implant
+            .patella
+            .as_ref()
+            .expect("checked at load: the rig's implant has a button")
+            .mesh
+    }
+}
+
+/// The lowest vertex along the tibial axis (+Y of the tibia frame) of the
+/// insert's upward-facing triangles (normal within 45 deg of the axis), on
+/// the medial (z < 0) and lateral (z > 0) side; tibia frame.
+fn dish_bottoms(mesh: &Mesh, mount: &Pose) -> Option<[Pt3; 2]> {
+    let mut best: [Option<Pt3>; 2] = [None, None];
+    for (t, tri) in mesh.triangles().iter().enumerate() {
+        let n = mount.rotation * mesh.face_normals()[t];
+        if n.y < std::f64::consts::FRAC_1_SQRT_2 {
+            continue;
+        }
+        for &v in tri {
+            let p = mount * mesh.vertices()[v as usize];
+            let side = if p.z < 0.0 { 0 } else { 1 };
+            if p.z == 0.0 {
+                continue;
+            }
+            if best[side].is_none_or(|b| p.y < b.y) {
+                best[side] = Some(p);
+            }
+        }
+    }
+    Some([best[0]?, best[1]?])
+}
+
+/// The patellofemoral pair of the rig: the implant's button springs against
+/// its femoral mesh, without the condylar faces whose outward normal points
+/// anterior of `trim_deg` on the sagittal arc (angle `atan2(-n_x, -n_y)`,
+/// 0 = facing distally, negative = anterior), when given. Why: the
+/// parametric trochlea overlaps the condyles' anterior end (docs/implants.md,
+/// `trochlea_start_deg` -30 vs `condyle_anterior_end_deg` -40), two open
+/// patches one above the other, and a button spring whose closest point
+/// jumps between them sees its penetration jump: the PF force is then
+/// discontinuous and no equilibrium exists there. Trimmed, each patch meets
+/// the other at its rim, where the rim-limited contact law (docs/contact.md)
+/// takes the force continuously to zero.
+fn pf_pair(implant: &Implant, trim_deg: Option<f64>, ctx: &str) -> Result<ContactPair> {
+    let pair = implant
+        .patellofemoral
+        .as_ref()
+        .expect("checked by the caller: the implant has a button");
+    let Some(trim) = trim_deg else {
+        return ContactPair::new(
+            pair.layer().clone(),
+            Arc::new(TargetMesh::new(implant.femoral.mesh.clone())?),
+            *pair.params(),
+        );
+    };
+    if !(trim.is_finite() && (-90.0..=0.0).contains(&trim)) {
+        return Err(Error::parameter(
+            ctx,
+            "condyle_trim_deg",
+            trim,
+            "a sagittal angle in [-90, 0] deg",
+        ));
+    }
+    let mesh = &implant.femoral.mesh;
+    let regions = &implant.femoral.regions;
+    let condyles: Vec<usize> = ["medial", "lateral"]
+        .iter()
+        .filter_map(|n| regions.index(n))
+        .collect();
+    let labels = regions.face_region();
+    let keep: Vec<usize> = (0..mesh.num_triangles())
+        .filter(|&t| {
+            let r = labels[t] as usize;
+            if !condyles.contains(&r) {
+                return true;
+            }
+            let n = mesh.face_normals()[t];
+            (-n.x).atan2(-n.y).to_degrees() >= trim
+        })
+        .collect();
+    let target = mesh.subset(&keep, format!("{}/patellofemoral target", mesh.name()))?;
+    ContactPair::new(
+        pair.layer().clone(),
+        Arc::new(TargetMesh::new(target)?),
+        *pair.params(),
+    )
+}
+
+/// Load an implant model, replacing its button's shape by the parametric
+/// dome or anatomic button when asked (the rest of the `[patella]` table,
+/// e.g. diameter and thickness, is kept).
+fn load_implant_with_button(path: &Path, button: ButtonDesign) -> Result<Implant> {
+    let shape = match button {
+        ButtonDesign::Implant => return Implant::load(path),
+        ButtonDesign::Dome => "dome",
+        ButtonDesign::Anatomic => "anatomic",
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let file = path.display().to_string();
+    let mut table: toml::Table = toml::from_str(&text).map_err(|e| Error::Model {
+        file: file.clone(),
+        message: e.to_string().trim_end().to_string(),
+    })?;
+    let patella = table
+        .entry("patella")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    let toml::Value::Table(p) = patella else {
+        return Err(Error::parameter(
+            &file,
+            "patella",
+            "not a table",
+            "a [patella] table",
+        ));
+    };
+    let parametric = p.get("source").and_then(|v| v.as_str()) == Some("parametric");
+    if !parametric {
+        // A mesh button: replace the whole table by the parametric one.
+        p.clear();
+        p.insert("source".into(), toml::Value::String("parametric".into()));
+    }
+    p.insert("shape".into(), toml::Value::String(shape.into()));
+    let text = toml::to_string(&table).map_err(|e| Error::Model {
+        file: file.clone(),
+        message: format!("re-writing the [patella] table: {e}"),
+    })?;
+    Implant::from_toml(&text, path)
+}

@@ -1,0 +1,944 @@
+//! One rig simulation: the loads (body weight, tendons, hamstring cables,
+//! contact, gravity), the ankle loop closure and the quasi-static
+//! equilibrium solve, and the measurements of a solved pose (Grood-Suntay
+//! knee angles, patellar kinematics, contact forces, patellar height).
+//!
+//! Equilibrium (docs/rig.md "What is solved"). With `R(q, T, lambda) = tau -
+//! b(q)` the generalised-force residual (`tau` the applied loads, `b` the
+//! gravity part of the bias forces, velocities zero) on every coordinate
+//! except the locked hip rotation, and `C(q) = p_ankle(q) - ankle` the loop
+//! closure, the solver finds
+//!
+//! ```text
+//! R(q, T, lambda) = tau_loads(q, T) + G(q)^T lambda - b(q) = 0,   C(q) = 0
+//! ```
+//!
+//! with `G` the Jacobian of the tibia's ankle point and `lambda` the force of
+//! the ground on the tibia at the ankle (its multiplier). The unknowns are the
+//! free coordinates, `lambda` and, when the knee flexion is prescribed, the
+//! quadriceps tension `T` (the square system: flexion row balanced by `T`).
+//! Newton's matrix is the analytic contact stiffness `-J_rel^T K J_rel` of
+//! both contact pairs (as the test frame, `testframe::sim`) plus central
+//! differences of everything else with the contact wrenches frozen (tendons,
+//! cables, gravity, body weight, the ankle multiplier and the geometric
+//! terms `dJ^T/dq W` of the contact wrenches), which are cheap: no contact
+//! evaluation.
+
+use nalgebra::{DMatrix, DVector, Matrix6xX};
+
+use crate::contact::{ContactResult, SearchMode, SearchState};
+use crate::error::{Error, Result};
+use crate::ligament::{Element, ForceLaw};
+use crate::math::{Pose, Pt3, Vec3, Velocity, Wrench};
+use crate::multibody::{
+    bias_forces, body_jacobian, fwd_position, fwd_velocity, generalised_force_of_wrench, BodyId,
+    MultibodyData,
+};
+use crate::rig::model::RigModel;
+
+/// Stretch of the patellar tendon in the initial guess, m (0.3 mm: about
+/// 100 N of the doubled webbing), so that the tendon holds the patella from
+/// the first iteration.
+const PT_PRESTRETCH: f64 = 3e-4;
+
+/// Newton iterations of [`RigSim::solve`] before it gives up.
+const MAX_ITER: usize = 300;
+
+/// How the knee is driven in a quasi-static solve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Drive {
+    /// Knee flexion (Grood-Suntay, rad) prescribed; the quadriceps tension
+    /// that holds the pose is solved for.
+    Flexion(f64),
+    /// Quadriceps tension prescribed (N, >= 0); the knee flexion is solved.
+    Force(f64),
+    /// Quadriceps line's unstretched length prescribed (m; the actuator
+    /// position: shorter = pulled in); tension `k max(0, l - l_u)`; the knee
+    /// flexion is solved.
+    Excursion(f64),
+    /// Knee flexion (rad) held by the fixture and the quadriceps at a set
+    /// tension (N): the set-up pose of the patellar-height measurement
+    /// (the flexion moment is taken by the fixture, not balanced).
+    Fixture { flexion: f64, tension: f64 },
+}
+
+/// Patellar-tendon and tubercle set-up of one run (MODEL_SPEC 4.1).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TendonSetup {
+    /// Slack length of the patellar tendon webbing, m.
+    pub tendon_length: f64,
+    /// Joint-line elevation, m: the tubercle moved distally by this much
+    /// relative to the joint line (pseudo patella baja).
+    pub joint_line_elevation: f64,
+    /// Extra SI shift of the tubercle (tibia frame, m; + proximal), e.g. from
+    /// a patellar-height calibration.
+    pub tubercle_shift: f64,
+}
+
+/// Loads of one run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RigLoads {
+    /// Weights above the hip minus the counterweight, kg (may be 0).
+    pub body_mass: f64,
+    /// Hamstring weight, kg, shared by the two cables (0: no hamstrings).
+    pub hamstring_mass: f64,
+}
+
+/// A solved pose, measured (SI units; angles in rad).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RigSample {
+    /// Grood-Suntay angles of the tibia relative to the femur: flexion,
+    /// adduction (varus +), internal rotation (+).
+    pub knee_flexion: f64,
+    pub knee_adduction: f64,
+    pub knee_internal: f64,
+    /// Translation of the tibia's flexion-axis point along the femoral X
+    /// (anterior), Y (superior), Z (lateral) axes from the neutral seat, m.
+    pub tf_translation: [f64; 3],
+    /// Hip centre height above the ankle centre, m.
+    pub hip_height: f64,
+    pub hip_flexion: f64,
+    pub hip_adduction: f64,
+    /// Quadriceps tension (N), path length mount-patella (m) and
+    /// unstretched length `l - T/k` (m, the actuator's position).
+    pub quadriceps_tension: f64,
+    pub quadriceps_length: f64,
+    pub quadriceps_unstretched: f64,
+    pub patellar_tendon_tension: f64,
+    pub patellar_tendon_length: f64,
+    /// Patellar button origin in the femoral frame (AP, SI, ML), m.
+    pub patella_position: [f64; 3],
+    /// Patellar Cardan angles relative to the femur: flexion (about femoral
+    /// -Z, like knee flexion), spin (about the floating AP axis), tilt
+    /// (about the patellar SI axis; + lateral facet anterior... see docs).
+    pub patella_flexion: f64,
+    pub patella_spin: f64,
+    pub patella_tilt: f64,
+    /// Contact force on the tibia (insert) and on the patella, world, N.
+    pub tf_force: [f64; 3],
+    pub pf_force: [f64; 3],
+    pub tf_engaged: usize,
+    pub pf_engaged: usize,
+    /// Force of the ground on the tibia at the ankle, world, N.
+    pub ankle_force: [f64; 3],
+    /// Patellar height (MODEL_SPEC 4), m.
+    pub patellar_height: f64,
+    /// All coordinates (model order).
+    pub q: Vec<f64>,
+}
+
+impl RigSample {
+    pub fn tf_force_magnitude(&self) -> f64 {
+        Vec3::from(self.tf_force).norm()
+    }
+    pub fn pf_force_magnitude(&self) -> f64 {
+        Vec3::from(self.pf_force).norm()
+    }
+}
+
+/// A rig simulation; create with [`RigSim::new`], place it with
+/// [`RigSim::set_guess`], then [`RigSim::solve`] and [`RigSim::sample`].
+pub struct RigSim<'m> {
+    pub model: &'m RigModel,
+    pub data: MultibodyData,
+    pub tf: ContactResult,
+    pub pf: ContactResult,
+    tf_state: SearchState,
+    pf_state: SearchState,
+    /// Patellar tendon (body A = patella, body B = tibia).
+    pub tendon: Element,
+    /// Tubercle in the tibia frame, m.
+    pub tubercle: Pt3,
+    /// Body weight on the pelvis slider, N.
+    pub body_weight: f64,
+    /// Tension of each hamstring cable, N.
+    pub hamstring_tension: f64,
+    /// Quadriceps tension of the last evaluation, N.
+    pub quad_tension: f64,
+    /// Ankle force (ground on tibia, world), N.
+    pub ankle_force: Vec3,
+    drive: Drive,
+    tau: DVector<f64>,
+    jac: Matrix6xX<f64>,
+    jb: Matrix6xX<f64>,
+    /// Coordinates whose residual is solved (all but the locked hip
+    /// rotation).
+    rows: Vec<usize>,
+}
+
+/// Frozen contact wrenches: world force and moment about the body origin.
+#[derive(Clone, Copy)]
+struct Frozen {
+    tf_target: Wrench,
+    tf_base: Wrench,
+    pf_target: Wrench,
+    pf_base: Wrench,
+}
+
+impl<'m> RigSim<'m> {
+    pub fn new(model: &'m RigModel, setup: &TendonSetup, loads: &RigLoads) -> Result<RigSim<'m>> {
+        let ctx = "knee rig";
+        for (name, v) in [
+            ("body_mass", loads.body_mass),
+            ("hamstring_mass", loads.hamstring_mass),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::parameter(ctx, name, v, "a finite mass >= 0 (kg)"));
+            }
+        }
+        let e = setup.joint_line_elevation;
+        if !(e.is_finite() && e.abs() < 0.03) {
+            return Err(Error::parameter(
+                ctx,
+                "joint_line_elevation",
+                e,
+                "a finite elevation within +-0.03 m",
+            ));
+        }
+        if !setup.tubercle_shift.is_finite() {
+            return Err(Error::parameter(
+                ctx,
+                "tubercle_shift",
+                setup.tubercle_shift,
+                "a finite shift (m)",
+            ));
+        }
+        let tubercle = Pt3::new(
+            model.tubercle_ap,
+            model.tubercle_si - e + setup.tubercle_shift,
+            0.0,
+        );
+        if tubercle.y >= -0.005 {
+            return Err(Error::parameter(
+                ctx,
+                "tubercle",
+                format!("{:.4} m", tubercle.y),
+                "a tubercle at least 5 mm below the joint line (the tibia frame's y = 0)",
+            ));
+        }
+        let l = setup.tendon_length;
+        let tendon = Element::new(
+            "patellar_tendon",
+            "patellar_tendon",
+            model.tendon_on_patella,
+            tubercle,
+            ForceLaw::Linear {
+                stiffness: model.tendon_stiffness,
+            },
+            l,
+        )
+        .map_err(|e| e.context(ctx))?;
+        // The patella's inferior attachment cannot reach below the joint
+        // line (the insert is there): the tendon must at least span the
+        // tubercle's depth below it.
+        if l <= -tubercle.y {
+            return Err(Error::parameter(
+                ctx,
+                "tendon_length",
+                format!("{l} m"),
+                format!(
+                    "a patellar tendon longer than the tubercle's depth below the joint line ({:.4} m): a shorter one would pull the patella below the joint line",
+                    -tubercle.y
+                ),
+            ));
+        }
+        let g = model.mb.gravity.norm();
+        let n = model.mb.n_coords();
+        let rows = (0..n).filter(|&i| i != model.c.hip[0].index()).collect();
+        let tfp = &model.implant.tibiofemoral;
+        let pfp = &model.pf_pair;
+        Ok(RigSim {
+            model,
+            data: MultibodyData::new(&model.mb),
+            tf: tfp.new_result(),
+            pf: pfp.new_result(),
+            tf_state: tfp.new_state(),
+            pf_state: pfp.new_state(),
+            tendon,
+            tubercle,
+            body_weight: loads.body_mass * g,
+            hamstring_tension: 0.5 * loads.hamstring_mass * g,
+            quad_tension: 0.0,
+            ankle_force: Vec3::zeros(),
+            drive: Drive::Force(0.0),
+            tau: DVector::zeros(n),
+            jac: Matrix6xX::zeros(n),
+            jb: Matrix6xX::zeros(n),
+            rows,
+        })
+    }
+
+    /// An initial guess at knee flexion `flexion` (rad): femur and tibia
+    /// tilted by half the flexion each (hip above the ankle), neutral seat,
+    /// patella rotated about the flexion axis by 0.7 of the flexion, then
+    /// both contacts opened (the solver closes them).
+    pub fn set_guess(&mut self, flexion: f64) -> Result<()> {
+        let m = self.model;
+        let c = &m.c;
+        self.data.q.fill(0.0);
+        self.data.u.fill(0.0);
+        let half = 0.5 * flexion;
+        let lf = (m.hip_on_femur - m.flexion_point).norm();
+        let lt = (m.ankle_on_tibia.coords - m.flexion_point.coords).norm();
+        self.data.q[c.pelvis_y.index()] = (lf + lt) * half.cos();
+        self.data.q[c.hip[1].index()] = half;
+        self.data.q[c.knee[0].index()] = flexion;
+        let gamma = 0.7 * flexion;
+        let p = m.patella_reference - m.flexion_point;
+        let rot = crate::math::rot_z(-gamma);
+        let moved = rot * p - p;
+        for k in 0..3 {
+            self.data.q[c.patella_translation[k].index()] = moved[k];
+        }
+        self.data.q[c.patella_rotation[0].index()] = gamma;
+        // Patella along the femoral SI axis until the patellar tendon is at
+        // its slack length (the tendon runs roughly along that axis).
+        for _ in 0..5 {
+            fwd_position(&m.mb, &mut self.data);
+            let l = self
+                .tendon
+                .calc_length(self.pose(m.b.patella), self.pose(m.b.tibia));
+            self.data.q[c.patella_translation[1].index()] += self.tendon.slack + PT_PRESTRETCH - l;
+        }
+        // Close the loop kinematically first (the ankle constraint only).
+        self.close_loop()?;
+        self.open_contacts()?;
+        self.close_contacts()?;
+        self.quad_tension = PT_PRESTRETCH * m.tendon_stiffness;
+        self.ankle_force = Vec3::zeros();
+        Ok(())
+    }
+
+    /// Newton on the ankle closure alone, moving pelvis height and hip
+    /// angles (minimum-norm steps).
+    fn close_loop(&mut self) -> Result<()> {
+        let m = self.model;
+        let cols = [m.c.pelvis_y.index(), m.c.hip[1].index(), m.c.hip[2].index()];
+        for _ in 0..50 {
+            fwd_position(&m.mb, &mut self.data);
+            let cst = self.constraint();
+            if cst.norm() < 1e-12 {
+                return Ok(());
+            }
+            let p = self.data.body_pose[m.b.tibia.index()] * m.ankle_on_tibia;
+            body_jacobian(&m.mb, &self.data, m.b.tibia, &p, &mut self.jac);
+            let g = DMatrix::from_fn(3, 3, |i, j| self.jac[(i, cols[j])]);
+            let dq = g
+                .lu()
+                .solve(&(-cst))
+                .ok_or_else(|| Error::numerical("knee rig", "the ankle loop cannot be closed: the hip, knee and ankle are aligned (singular)"))?;
+            for (k, &ci) in cols.iter().enumerate() {
+                self.data.q[ci] += dq[k];
+            }
+        }
+        Err(Error::numerical(
+            "knee rig",
+            "the ankle loop did not close in 50 Newton steps: the segment lengths cannot reach the ankle at this flexion",
+        ))
+    }
+
+    /// Move the patella away from the flexion axis and the tibia distally
+    /// until no spring is engaged, so that the solve starts from an open
+    /// contact (a guess deeper than `max_penetration` would not be seen).
+    fn open_contacts(&mut self) -> Result<()> {
+        let m = self.model;
+        for _ in 0..200 {
+            self.eval_contacts()?;
+            if self.tf.engaged == 0 && self.pf.engaged == 0 {
+                return Ok(());
+            }
+            if self.pf.engaged > 0 {
+                let ip = m.c.patella_translation;
+                let cur = m.patella_reference
+                    + Vec3::new(self.data.q[ip[0].index()], self.data.q[ip[1].index()], 0.0);
+                let mut d = cur - m.flexion_point;
+                d.z = 0.0;
+                let d = d.normalize() * 2e-4;
+                self.data.q[ip[0].index()] += d.x;
+                self.data.q[ip[1].index()] += d.y;
+            }
+            if self.tf.engaged > 0 {
+                self.data.q[m.c.tf_translation[1].index()] -= 2e-4;
+                self.close_loop()?;
+            }
+        }
+        Err(Error::numerical(
+            "knee rig",
+            "could not open the contacts of the initial guess (40 mm of separation)",
+        ))
+    }
+
+    /// From open contacts, bring the tibia up and the patella towards the
+    /// flexion axis in 20 um steps until a spring of each pair engages, so
+    /// that Newton starts with some contact stiffness in both joints.
+    fn close_contacts(&mut self) -> Result<()> {
+        let m = self.model;
+        for _ in 0..500 {
+            self.eval_contacts()?;
+            if self.tf.engaged > 0 && self.pf.engaged > 0 {
+                return Ok(());
+            }
+            if self.pf.engaged == 0 {
+                let ip = m.c.patella_translation;
+                let cur = m.patella_reference
+                    + Vec3::new(self.data.q[ip[0].index()], self.data.q[ip[1].index()], 0.0);
+                let mut d = cur - m.flexion_point;
+                d.z = 0.0;
+                let d = d.normalize() * 2e-5;
+                self.data.q[ip[0].index()] -= d.x;
+                self.data.q[ip[1].index()] -= d.y;
+            }
+            if self.tf.engaged == 0 {
+                self.data.q[m.c.tf_translation[1].index()] += 2e-5;
+                self.close_loop()?;
+            }
+        }
+        Err(Error::numerical(
+            "knee rig",
+            "the initial guess does not bring the femur onto the insert and the patella onto the trochlea within 10 mm (patella out of its groove?)",
+        ))
+    }
+
+    /// Contact evaluation at the current `data.q` (positions stage run
+    /// here), bodies at rest.
+    fn eval_contacts(&mut self) -> Result<()> {
+        let m = self.model;
+        fwd_position(&m.mb, &mut self.data);
+        let fem = self.data.body_pose[m.b.femur.index()];
+        let ins = self.data.body_pose[m.b.insert.index()];
+        let pat = self.data.body_pose[m.b.patella.index()];
+        m.implant.tibiofemoral.evaluate(
+            &mut self.tf_state,
+            &mut self.tf,
+            &fem,
+            &Velocity::ZERO,
+            &ins,
+            &Velocity::ZERO,
+            SearchMode::Warm,
+        )?;
+        m.pf_pair.evaluate(
+            &mut self.pf_state,
+            &mut self.pf,
+            &fem,
+            &Velocity::ZERO,
+            &pat,
+            &Velocity::ZERO,
+            SearchMode::Warm,
+        )?;
+        Ok(())
+    }
+
+    fn frozen(&self) -> Frozen {
+        Frozen {
+            tf_target: Wrench {
+                force: self.tf.force_on_target,
+                moment: self.tf.moment_on_target,
+            },
+            tf_base: Wrench {
+                force: self.tf.force_on_base,
+                moment: self.tf.moment_on_base,
+            },
+            pf_target: Wrench {
+                force: self.pf.force_on_target,
+                moment: self.pf.moment_on_target,
+            },
+            pf_base: Wrench {
+                force: self.pf.force_on_base,
+                moment: self.pf.moment_on_base,
+            },
+        }
+    }
+
+    /// World point of a body-fixed point.
+    pub fn world(&self, body: BodyId, p: &Pt3) -> Pt3 {
+        self.data.body_pose[body.index()] * p
+    }
+
+    pub fn pose(&self, body: BodyId) -> &Pose {
+        &self.data.body_pose[body.index()]
+    }
+
+    /// Quadriceps path: world mount point, world patellar attachment.
+    pub fn quad_points(&self) -> (Pt3, Pt3) {
+        let m = self.model;
+        (
+            self.world(m.b.femur, &m.quad_mount),
+            self.world(m.b.patella, &m.quad_on_patella),
+        )
+    }
+
+    /// Quadriceps path length at the current positions, m.
+    pub fn quad_length(&self) -> f64 {
+        let (a, b) = self.quad_points();
+        (a - b).norm()
+    }
+
+    /// Ankle closure `p_ankle - ankle` (world), m. Needs positions.
+    fn constraint(&self) -> Vec3 {
+        let m = self.model;
+        self.world(m.b.tibia, &m.ankle_on_tibia) - m.ankle
+    }
+
+    fn add_force(&mut self, body: BodyId, point: &Pt3, force: Vec3) {
+        let w = Wrench {
+            force,
+            moment: Vec3::zeros(),
+        };
+        generalised_force_of_wrench(&self.model.mb, &self.data, body, point, &w, &mut self.tau);
+    }
+
+    fn add_wrench_at_origin(&mut self, body: BodyId, w: &Wrench) {
+        let o = Pt3::from(self.data.body_pose[body.index()].translation.vector);
+        generalised_force_of_wrench(&self.model.mb, &self.data, body, &o, w, &mut self.tau);
+    }
+
+    /// Every load at the current positions, with the contact wrenches of
+    /// `frozen` (or freshly evaluated when `None`); residual rows and the
+    /// closure. Quadriceps tension from the drive (or `t_quad` when the
+    /// flexion is prescribed).
+    fn residual(&mut self, frozen: Option<Frozen>) -> Result<(DVector<f64>, Vec3)> {
+        let m = self.model;
+        let w = match frozen {
+            Some(w) => {
+                fwd_position(&m.mb, &mut self.data);
+                w
+            }
+            None => {
+                self.eval_contacts()?;
+                self.frozen()
+            }
+        };
+        fwd_velocity(&m.mb, &mut self.data);
+        bias_forces(&m.mb, &mut self.data);
+        self.tau.fill(0.0);
+        self.tau[m.c.pelvis_y.index()] -= self.body_weight;
+        let (bf, bi, bp, bt) = (m.b.femur, m.b.insert, m.b.patella, m.b.tibia);
+        self.add_wrench_at_origin(bf, &w.tf_target);
+        self.add_wrench_at_origin(bi, &w.tf_base);
+        self.add_wrench_at_origin(bf, &w.pf_target);
+        self.add_wrench_at_origin(bp, &w.pf_base);
+        // Patellar tendon.
+        let pat_pose = *self.pose(bp);
+        let tib_pose = *self.pose(bt);
+        let st = self
+            .tendon
+            .calc_state(&pat_pose, &tib_pose, &Velocity::ZERO, &Velocity::ZERO);
+        self.add_force(bp, &st.point_a, st.force_a);
+        self.add_force(bt, &st.point_b, -st.force_a);
+        // Quadriceps: tension along mount <- patella.
+        let (mount, att) = self.quad_points();
+        let d = mount - att;
+        let l = d.norm();
+        let u = d / l;
+        let t = match self.drive {
+            Drive::Flexion(_) | Drive::Force(_) | Drive::Fixture { .. } => self.quad_tension,
+            Drive::Excursion(lu) => m.quad_stiffness * (l - lu).max(0.0),
+        };
+        self.quad_tension = t;
+        self.add_force(bp, &att, t * u);
+        self.add_force(bf, &mount, -t * u);
+        // Hamstrings: each cable pulls its tibial insertion towards the
+        // pulley; the pulley carries both cable runs (towards the tibia and
+        // down to the weight).
+        let ft = self.hamstring_tension;
+        if ft > 0.0 {
+            let pulley = self.world(m.b.pelvis, &m.hamstring_pulley);
+            for ins in m.hamstring_insertions {
+                let p = self.world(bt, &ins);
+                let u = (pulley - p).normalize();
+                self.add_force(bt, &p, ft * u);
+                self.add_force(m.b.pelvis, &pulley, -ft * u - ft * Vec3::y());
+            }
+        }
+        // Ankle multiplier.
+        let pa = self.world(bt, &m.ankle_on_tibia);
+        let lam = self.ankle_force;
+        self.add_force(bt, &pa, lam);
+        let r = DVector::from_iterator(
+            self.rows.len(),
+            self.rows.iter().map(|&i| self.tau[i] - self.data.bias[i]),
+        );
+        for x in r.iter() {
+            if !x.is_finite() {
+                return Err(Error::numerical(
+                    "knee rig",
+                    "non-finite generalised force (a tendon of zero length?)",
+                ));
+            }
+        }
+        Ok((r, self.constraint()))
+    }
+
+    /// `J_rel^T K J_rel` of one pair (target femur, base `base`), all
+    /// coordinates. Needs positions and that pair's evaluation.
+    fn contact_matrix(&mut self, base: BodyId, pf: bool) -> DMatrix<f64> {
+        let m = self.model;
+        let ot = Pt3::from(self.data.body_pose[m.b.femur.index()].translation.vector);
+        body_jacobian(&m.mb, &self.data, m.b.femur, &ot, &mut self.jac);
+        body_jacobian(&m.mb, &self.data, base, &ot, &mut self.jb);
+        let jrel = &self.jac - &self.jb;
+        let k = if pf {
+            &self.pf.stiffness
+        } else {
+            &self.tf.stiffness
+        };
+        jrel.transpose() * (k * &jrel)
+    }
+
+    /// Free coordinates for a drive.
+    fn free(&self) -> Vec<usize> {
+        let flex = self.model.c.knee[0].index();
+        self.rows
+            .iter()
+            .copied()
+            .filter(|&i| !(matches!(self.drive, Drive::Flexion(_)) && i == flex))
+            .collect()
+    }
+
+    /// Residual rows for a drive: every coordinate but the locked hip
+    /// rotation, and but the knee flexion when the fixture holds it.
+    fn set_rows(&mut self) {
+        let c = &self.model.c;
+        let (hip, flex) = (c.hip[0].index(), c.knee[0].index());
+        let fixture = matches!(self.drive, Drive::Fixture { .. });
+        self.rows = (0..self.model.mb.n_coords())
+            .filter(|&i| i != hip && !(fixture && i == flex))
+            .collect();
+    }
+
+    fn step_limit(&self, i: usize) -> f64 {
+        let c = &self.model.c;
+        if i == c.pelvis_y.index() {
+            0.02
+        } else if i == c.hip[1].index() || i == c.hip[2].index() {
+            0.05
+        } else if self
+            .model
+            .mb
+            .coord_is_rotational(crate::multibody::CoordId(i as u32))
+        {
+            0.01
+        } else {
+            3e-4
+        }
+    }
+
+    fn merit(r: &DVector<f64>, c: &Vec3) -> f64 {
+        r.norm() + 1e5 * c.norm()
+    }
+
+    /// Quasi-static equilibrium under `drive` from the current state, to a
+    /// residual of `tol` (N, N m) and a closure error below 1e-9 m. Returns
+    /// the Newton iterations used.
+    pub fn solve(&mut self, drive: Drive, tol: f64) -> Result<usize> {
+        let m = self.model;
+        match drive {
+            Drive::Flexion(f) if !f.is_finite() => {
+                return Err(Error::parameter(
+                    "knee rig",
+                    "flexion",
+                    f,
+                    "a finite angle (rad)",
+                ))
+            }
+            Drive::Force(t) if !(t.is_finite() && t >= 0.0) => {
+                return Err(Error::parameter(
+                    "knee rig",
+                    "quadriceps force",
+                    t,
+                    "a finite tension >= 0 (N)",
+                ))
+            }
+            Drive::Excursion(l) if !(l.is_finite() && l > 0.0) => {
+                return Err(Error::parameter(
+                    "knee rig",
+                    "quadriceps unstretched length",
+                    l,
+                    "a finite length > 0 (m)",
+                ))
+            }
+            Drive::Fixture { flexion, tension }
+                if !(flexion.is_finite() && tension.is_finite() && tension >= 0.0) =>
+            {
+                return Err(Error::parameter(
+                    "knee rig",
+                    "fixture",
+                    format!("flexion {flexion} rad, tension {tension} N"),
+                    "a finite flexion and a finite quadriceps tension >= 0",
+                ))
+            }
+            _ => {}
+        }
+        self.drive = drive;
+        self.set_rows();
+        match drive {
+            Drive::Flexion(f) => self.data.q[m.c.knee[0].index()] = f,
+            Drive::Force(t) => self.quad_tension = t,
+            Drive::Excursion(_) => {}
+            Drive::Fixture { flexion, tension } => {
+                self.data.q[m.c.knee[0].index()] = flexion;
+                self.quad_tension = tension;
+            }
+        }
+        // The new prescribed flexion (or a predicted state) opens the ankle
+        // loop: close it kinematically first, with the pelvis and hip.
+        fwd_position(&m.mb, &mut self.data);
+        if self.constraint().norm() > 1e-9 {
+            self.close_loop()?;
+        }
+        let free = self.free();
+        let has_t = matches!(drive, Drive::Flexion(_));
+        let nf = free.len();
+        let nu = nf + usize::from(has_t) + 3;
+        let nr = self.rows.len() + 3;
+        debug_assert_eq!(nu, nr);
+        let (mut r, mut c) = self.residual(None)?;
+        // After a step that found no decrease, the next matrix is a full
+        // central difference (contact included): at a change of the engaged
+        // set the analytic stiffness of one side can point the wrong way.
+        let mut full_fd = false;
+        for it in 0..MAX_ITER {
+            if r.amax() <= tol && c.amax() <= 1e-9 {
+                return Ok(it);
+            }
+            // Newton matrix.
+            let mut a = DMatrix::zeros(nr, nu);
+            let frozen = self.frozen();
+            let kc = {
+                let k1 = self.contact_matrix(m.b.insert, false);
+                let k2 = self.contact_matrix(m.b.patella, true);
+                k1 + k2
+            };
+            for (col, &j) in free.iter().enumerate() {
+                let h = if m
+                    .mb
+                    .coord_is_rotational(crate::multibody::CoordId(j as u32))
+                {
+                    1e-7
+                } else {
+                    1e-8
+                };
+                let q0 = self.data.q[j];
+                self.data.q[j] = q0 + h;
+                let fz = if full_fd { None } else { Some(frozen) };
+                let (rp, cp) = self.residual(fz)?;
+                self.data.q[j] = q0 - h;
+                let (rm, cm) = self.residual(fz)?;
+                self.data.q[j] = q0;
+                for (row, &i) in self.rows.iter().enumerate() {
+                    let kij = if full_fd { 0.0 } else { kc[(i, j)] };
+                    a[(row, col)] = (rp[row] - rm[row]) / (2.0 * h) - kij;
+                }
+                for k in 0..3 {
+                    a[(self.rows.len() + k, col)] = (cp[k] - cm[k]) / (2.0 * h);
+                }
+            }
+            if full_fd {
+                // Restore the contact evaluation of the current point.
+                self.residual(None)?;
+            }
+            // Columns linear in their unknown: unit increments, exact.
+            let (r0, _) = self.residual(Some(frozen))?;
+            let mut col = nf;
+            if has_t {
+                let t0 = self.quad_tension;
+                self.quad_tension = t0 + 1.0;
+                let (rt, _) = self.residual(Some(frozen))?;
+                self.quad_tension = t0;
+                for row in 0..self.rows.len() {
+                    a[(row, col)] = rt[row] - r0[row];
+                }
+                col += 1;
+            }
+            for k in 0..3 {
+                let l0 = self.ankle_force;
+                self.ankle_force[k] += 1.0;
+                let (rl, _) = self.residual(Some(frozen))?;
+                self.ankle_force = l0;
+                for row in 0..self.rows.len() {
+                    a[(row, col + k)] = rl[row] - r0[row];
+                }
+            }
+            // Regularise coordinates nothing holds yet (open contact).
+            let scale = (0..nf).map(|i| a[(i, i)].abs()).fold(1.0, f64::max);
+            for (k, &j) in free.iter().enumerate() {
+                let row = self
+                    .rows
+                    .iter()
+                    .position(|&i| i == j)
+                    .expect("free is a row");
+                a[(row, k)] -= 1e-9 * scale;
+            }
+            let mut rhs = DVector::zeros(nr);
+            for i in 0..self.rows.len() {
+                rhs[i] = -r[i];
+            }
+            for k in 0..3 {
+                rhs[self.rows.len() + k] = -c[k];
+            }
+            // Newton step, scaled down uniformly to the step limits (coordinates
+            // as in the test frame; tension and ankle force 200 N).
+            let dz = a.lu().solve(&rhs).ok_or_else(|| {
+                Error::numerical(
+                    "knee rig",
+                    "singular equilibrium matrix: a coordinate is held by nothing (patella out of its groove or a slack tendon?)",
+                )
+            })?;
+            let mut f: f64 = 1.0;
+            for (k, &j) in free.iter().enumerate() {
+                f = f.min(self.step_limit(j) / dz[k].abs().max(1e-300));
+            }
+            for k in nf..nu {
+                f = f.min(200.0 / dz[k].abs().max(1e-300));
+            }
+            let dz = dz * f.min(1.0);
+            // Backtracking on the merit |R| + 1e5 |C|.
+            let m0 = Self::merit(&r, &c);
+            let q_save = self.data.q.clone();
+            let (t_save, l_save) = (self.quad_tension, self.ankle_force);
+            let mut s = 1.0;
+            let mut accepted = None;
+            for _ in 0..12 {
+                self.apply(&free, has_t, &dz, s, &q_save, t_save, l_save);
+                let (r1, c1) = self.residual(None)?;
+                if Self::merit(&r1, &c1) < m0 {
+                    accepted = Some((r1, c1));
+                    break;
+                }
+                s *= 0.5;
+            }
+            full_fd = full_fd || accepted.is_none();
+            let (r1, c1) = match accepted {
+                Some(x) => x,
+                None => {
+                    // No decrease along the Newton direction (a kink of the
+                    // contact law, where springs engage): take the smallest
+                    // step and go on, as the test frame's Newton phase.
+                    self.residual(None)?
+                }
+            };
+            r = r1;
+            c = c1;
+        }
+        let flex = self.data.q[m.c.knee[0].index()].to_degrees();
+        Err(Error::numerical(
+            "knee rig",
+            format!(
+                "no equilibrium (Newton stalled or {MAX_ITER} iterations) at {flex:.2} deg knee flexion (residual {:.3e}, closure {:.3e} m, TF springs {}, PF springs {}): the patella may be out of its groove or the knee dislocated",
+                r.amax(),
+                c.amax(),
+                self.tf.engaged,
+                self.pf.engaged
+            ),
+        ))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn apply(
+        &mut self,
+        free: &[usize],
+        has_t: bool,
+        dz: &DVector<f64>,
+        s: f64,
+        q0: &DVector<f64>,
+        t0: f64,
+        l0: Vec3,
+    ) {
+        self.data.q.copy_from(q0);
+        for (k, &j) in free.iter().enumerate() {
+            self.data.q[j] += s * dz[k];
+        }
+        let mut col = free.len();
+        self.quad_tension = t0;
+        if has_t {
+            self.quad_tension = t0 + s * dz[col];
+            col += 1;
+        }
+        self.ankle_force = l0 + s * Vec3::new(dz[col], dz[col + 1], dz[col + 2]);
+    }
+
+    /// Patellar height (MODEL_SPEC 4): distance from the most inferior point
+    /// of the button to the joint-line plane (through the lowest points of
+    /// the medial and lateral dishes, containing the tibial AP axis), along
+    /// the plane's normal. Needs positions. m.
+    pub fn patellar_height(&self) -> f64 {
+        let m = self.model;
+        let tib = self.pose(m.b.tibia);
+        let [pm, pl] = m.joint_line_points;
+        let ml = pl - pm;
+        let n_local = Vec3::x().cross(&ml).normalize();
+        let n_local = if n_local.y < 0.0 { -n_local } else { n_local };
+        let n = tib.rotation * n_local;
+        let o = tib * pm;
+        let pat = self.pose(m.b.patella);
+        m.button_mesh()
+            .vertices()
+            .iter()
+            .map(|v| (pat * v - o).dot(&n))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Measure the current (solved) state; evaluates the stages once.
+    pub fn sample(&mut self) -> Result<RigSample> {
+        let (_, _) = self.residual(None)?;
+        let m = self.model;
+        let q = |c: crate::multibody::CoordId| self.data.q[c.index()];
+        let c = &m.c;
+        let pat_pose = *self.pose(m.b.patella);
+        let tib_pose = *self.pose(m.b.tibia);
+        let st = self
+            .tendon
+            .calc_state(&pat_pose, &tib_pose, &Velocity::ZERO, &Velocity::ZERO);
+        let ql = self.quad_length();
+        let pp = m.patella_reference.coords
+            + Vec3::new(
+                q(c.patella_translation[0]),
+                q(c.patella_translation[1]),
+                q(c.patella_translation[2]),
+            );
+        let hip = self.world(m.b.femur, &m.hip_on_femur);
+        let v3 = |v: Vec3| [v.x, v.y, v.z];
+        Ok(RigSample {
+            knee_flexion: q(c.knee[0]),
+            knee_adduction: q(c.knee[1]),
+            knee_internal: q(c.knee[2]),
+            tf_translation: [
+                q(c.tf_translation[0]),
+                q(c.tf_translation[1]),
+                q(c.tf_translation[2]),
+            ],
+            hip_height: hip.y - m.ankle.y,
+            hip_flexion: q(c.hip[1]),
+            hip_adduction: q(c.hip[2]),
+            quadriceps_tension: self.quad_tension,
+            quadriceps_length: ql,
+            quadriceps_unstretched: ql - self.quad_tension / m.quad_stiffness,
+            patellar_tendon_tension: st.tension,
+            patellar_tendon_length: st.length,
+            patella_position: v3(pp),
+            patella_flexion: q(c.patella_rotation[0]),
+            patella_spin: q(c.patella_rotation[1]),
+            patella_tilt: q(c.patella_rotation[2]),
+            tf_force: v3(self.tf.force_on_base),
+            pf_force: v3(self.pf.force_on_base),
+            tf_engaged: self.tf.engaged,
+            pf_engaged: self.pf.engaged,
+            ankle_force: v3(self.ankle_force),
+            patellar_height: self.patellar_height(),
+            q: self.data.q.iter().copied().collect(),
+        })
+    }
+
+    /// Contact wrenches of the last evaluation (target femur): TF on the
+    /// insert and PF on the patella, world force and moment about the
+    /// body origin. For equilibrium checks.
+    pub fn contact_wrenches(&self) -> (Wrench, Wrench) {
+        let f = self.frozen();
+        (f.tf_base, f.pf_base)
+    }
+
+    /// Current drive.
+    pub fn drive(&self) -> Drive {
+        self.drive
+    }
+}

@@ -1,0 +1,575 @@
+//! The quasi-static squat of the rig (MODEL_SPEC 4): the knee extended from
+//! 63 deg to full extension under the body weight, as a sequence of
+//! equilibria at prescribed knee flexion (the quadriceps tension that holds
+//! each pose is solved for; docs/rig.md "Why the flexion is prescribed"),
+//! sampled at the squat's angular rate for the time axis; the tubercle
+//! calibration to a patellar height; the output channels and CSV.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::DVector;
+
+use crate::error::{Error, Result};
+use crate::output::{ChannelSet, CsvSink};
+use crate::rig::model::{default_rig_path, ButtonDesign, RigModel};
+use crate::rig::sim::{Drive, RigLoads, RigSample, RigSim, TendonSetup};
+
+/// Options of a squat. Angles in degrees (as a protocol states them),
+/// everything else SI.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SquatOptions {
+    /// Start and end knee flexion, deg (63 -> 0 in MODEL_SPEC 4).
+    pub start_flexion_deg: f64,
+    pub end_flexion_deg: f64,
+    /// Flexion step between solved poses, deg.
+    pub step_deg: f64,
+    /// Extension rate, deg/s (about 7.5): the time axis and the actuator
+    /// rate check.
+    pub rate_deg_s: f64,
+    /// Weights above the hip, kg (9.1 kg in MODEL_SPEC 4).
+    pub body_mass: f64,
+    /// Counterweight offloading the pelvis, kg.
+    pub counterweight: f64,
+    /// Hamstring weight, kg; `None`: the rig file's.
+    pub hamstring_mass: Option<f64>,
+    /// Patellar tendon slack length, m; `None`: the rig file's.
+    pub tendon_length: Option<f64>,
+    /// Joint-line elevation, m (pseudo patella baja).
+    pub joint_line_elevation: f64,
+    /// Patellar height to set, m: the tubercle is moved (SI) until the
+    /// height measured at full extension equals it. `None`: no calibration.
+    pub patellar_height: Option<f64>,
+    /// Button design (used by [`run_squat_default`], which loads the rig).
+    pub button: ButtonDesign,
+    /// Quadriceps tension of the set-up pose where the patellar height is
+    /// measured (full extension held by the fixture), N.
+    pub setup_tension: f64,
+    /// The squat ends where the quadriceps tension that holds the knee
+    /// falls below this (N): the body weight then holds the knee in
+    /// extension by itself, and "full extension" is reached.
+    pub min_tension: f64,
+    /// Residual tolerance of each equilibrium, N and N m.
+    pub tolerance: f64,
+}
+
+impl Default for SquatOptions {
+    fn default() -> Self {
+        SquatOptions {
+            start_flexion_deg: 50.0,
+            end_flexion_deg: 0.0,
+            step_deg: 1.0,
+            rate_deg_s: 7.5,
+            body_mass: 9.1,
+            counterweight: 0.0,
+            hamstring_mass: None,
+            tendon_length: None,
+            joint_line_elevation: 0.0,
+            patellar_height: None,
+            button: ButtonDesign::Implant,
+            setup_tension: 50.0,
+            min_tension: 2.0,
+            tolerance: 1e-4,
+        }
+    }
+}
+
+/// One sample of the squat: time (s) and the solved pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SquatSample {
+    pub t: f64,
+    pub pose: RigSample,
+    /// Actuator excursion since the start (m; + pulled in) and its rate
+    /// (m/s) from the previous sample.
+    pub excursion: f64,
+    pub excursion_rate: f64,
+}
+
+/// Result of a squat.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SquatResult {
+    pub samples: Vec<SquatSample>,
+    /// Peak quadriceps tension (N) and the knee flexion where it occurs (rad).
+    pub peak_quadriceps_tension: f64,
+    pub peak_flexion: f64,
+    /// The set-up used (after any calibration) and the patellar height
+    /// measured in the set-up pose (m).
+    pub setup: TendonSetup,
+    pub setup_patellar_height: f64,
+    /// Why the squat ended (end angle, or full extension under the load).
+    pub end_reason: String,
+    /// Largest actuator rate over the squat (m/s), and whether it exceeds
+    /// the rig's motor limit (the physical rig could not follow the rate).
+    pub max_excursion_rate: f64,
+    pub motor_limited: bool,
+}
+
+fn check(name: &str, v: f64, ok: bool, expected: &str) -> Result<f64> {
+    if v.is_finite() && ok {
+        Ok(v)
+    } else {
+        Err(Error::parameter("squat", name, v, expected))
+    }
+}
+
+impl SquatOptions {
+    fn validate(&self) -> Result<()> {
+        check(
+            "start_flexion_deg",
+            self.start_flexion_deg,
+            (-10.0..=120.0).contains(&self.start_flexion_deg),
+            "a knee flexion in [-10, 120] deg",
+        )?;
+        check(
+            "end_flexion_deg",
+            self.end_flexion_deg,
+            (-10.0..=120.0).contains(&self.end_flexion_deg),
+            "a knee flexion in [-10, 120] deg",
+        )?;
+        check(
+            "step_deg",
+            self.step_deg,
+            self.step_deg > 0.0 && self.step_deg <= 10.0,
+            "a step in (0, 10] deg",
+        )?;
+        check(
+            "rate_deg_s",
+            self.rate_deg_s,
+            self.rate_deg_s > 0.0,
+            "a rate > 0 deg/s",
+        )?;
+        check(
+            "body_mass",
+            self.body_mass,
+            self.body_mass >= 0.0,
+            "a mass >= 0 kg",
+        )?;
+        check(
+            "counterweight",
+            self.counterweight,
+            self.counterweight >= 0.0 && self.counterweight <= self.body_mass,
+            "a counterweight in [0, body_mass] kg",
+        )?;
+        if let Some(h) = self.hamstring_mass {
+            check("hamstring_mass", h, h >= 0.0, "a mass >= 0 kg")?;
+        }
+        if let Some(l) = self.tendon_length {
+            check("tendon_length", l, l > 0.0, "a length > 0 m")?;
+        }
+        if let Some(h) = self.patellar_height {
+            check(
+                "patellar_height",
+                h,
+                h > 0.0 && h < 0.1,
+                "a height in (0, 0.1) m",
+            )?;
+        }
+        check(
+            "setup_tension",
+            self.setup_tension,
+            self.setup_tension > 0.0,
+            "a quadriceps tension > 0 N",
+        )?;
+        check(
+            "min_tension",
+            self.min_tension,
+            self.min_tension >= 0.0,
+            "a quadriceps tension >= 0 N",
+        )?;
+        check(
+            "tolerance",
+            self.tolerance,
+            self.tolerance > 0.0,
+            "a residual tolerance > 0 (N)",
+        )?;
+        Ok(())
+    }
+
+    fn loads(&self, model: &RigModel) -> RigLoads {
+        RigLoads {
+            body_mass: self.body_mass - self.counterweight,
+            hamstring_mass: self.hamstring_mass.unwrap_or(model.hamstring_mass),
+        }
+    }
+}
+
+/// Solve one pose at knee flexion `flexion_deg` (quadriceps tension solved),
+/// reaching it by continuation from 30 deg (the initial guess is good
+/// there; the patella stays in its groove along the way).
+pub fn solve_pose(
+    model: &RigModel,
+    setup: &TendonSetup,
+    loads: &RigLoads,
+    flexion_deg: f64,
+    tol: f64,
+) -> Result<RigSample> {
+    let mut sim = RigSim::new(model, setup, loads)?;
+    reach(&mut sim, flexion_deg, tol)?;
+    sim.sample()
+}
+
+/// Angle (deg) where the initial guess is solved before continuation.
+const GUESS_DEG: f64 = 15.0;
+/// Continuation step, deg.
+const REACH_STEP_DEG: f64 = 1.0;
+
+/// Bring `sim` from its solved state at `from` deg to `to` deg in steps of
+/// at most [`REACH_STEP_DEG`], each predicted by linear extrapolation of the
+/// last two solutions; `drive` gives the drive at an angle (rad).
+fn walk(
+    sim: &mut RigSim,
+    from: f64,
+    to: f64,
+    tol: f64,
+    drive: &dyn Fn(f64) -> Drive,
+) -> Result<()> {
+    let n = ((to - from).abs() / REACH_STEP_DEG).ceil() as usize;
+    let mut prev: Option<DVector<f64>> = None;
+    for k in 1..=n {
+        let d = from + (to - from) * k as f64 / n as f64;
+        let q = sim.data.q.clone();
+        if let Some(p) = &prev {
+            let pred = &q + (&q - p);
+            sim.data.q.copy_from(&pred);
+        }
+        prev = Some(q);
+        sim.solve(drive(d.to_radians()), tol)
+            .map_err(|e| e.context(format!("reaching the pose at {d:.1} deg")))?;
+    }
+    Ok(())
+}
+
+/// Bring `sim` to the equilibrium at `deg` (quadriceps solved) by
+/// continuation from [`GUESS_DEG`].
+fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
+    let f0 = GUESS_DEG.to_radians();
+    sim.set_guess(f0)?;
+    sim.solve(Drive::Flexion(f0), tol)
+        .map_err(|e| e.context(format!("first pose at {GUESS_DEG} deg")))?;
+    walk(sim, GUESS_DEG, deg, tol, &Drive::Flexion)
+}
+
+/// Patellar height (m) in the set-up pose: full extension (0 deg) held by
+/// the fixture, the quadriceps at `tension` (N).
+pub fn measure_patellar_height(
+    model: &RigModel,
+    setup: &TendonSetup,
+    loads: &RigLoads,
+    tension: f64,
+    tol: f64,
+) -> Result<RigSample> {
+    let mut sim = RigSim::new(model, setup, loads)?;
+    reach(&mut sim, 10.0, tol)?;
+    // Hold the knee in the fixture at 10 deg, then walk it to full extension
+    // with the quadriceps at the set-up tension.
+    let fix = |f: f64| Drive::Fixture {
+        flexion: f,
+        tension,
+    };
+    sim.solve(fix(f64::to_radians(10.0)), tol)
+        .map_err(|e| e.context("set-up pose at 10 deg"))?;
+    walk(&mut sim, 10.0, 0.0, tol, &fix).map_err(|e| e.context("set-up pose"))?;
+    sim.sample()
+}
+
+/// The tubercle SI shift that gives patellar height `target` (m) in the
+/// set-up pose (secant iterations on full solves; the height moves about
+/// 1:1 with the tubercle).
+pub fn calibrate_tubercle(
+    model: &RigModel,
+    setup: &TendonSetup,
+    loads: &RigLoads,
+    target: f64,
+    tension: f64,
+    tol: f64,
+) -> Result<TendonSetup> {
+    let mut s = *setup;
+    let height = |s: &TendonSetup| -> Result<f64> {
+        measure_patellar_height(model, s, loads, tension, tol)
+            .map(|p| p.patellar_height)
+            .map_err(|e| {
+                e.context(format!(
+                    "patellar height {:.1} mm cannot be reached with a {:.1} mm tendon (tubercle shifted {:.1} mm)",
+                    target * 1e3,
+                    s.tendon_length * 1e3,
+                    s.tubercle_shift * 1e3
+                ))
+            })
+    };
+    let mut x0 = s.tubercle_shift;
+    let mut h0 = height(&s)?;
+    if (h0 - target).abs() < 1e-6 {
+        return Ok(s);
+    }
+    let mut x1 = x0 + (target - h0);
+    for _ in 0..12 {
+        s.tubercle_shift = x1;
+        let h1 = height(&s)?;
+        if (h1 - target).abs() < 1e-6 {
+            return Ok(s);
+        }
+        let slope = (h1 - h0) / (x1 - x0);
+        if !(slope.is_finite() && slope > 0.1) {
+            return Err(Error::parameter(
+                "squat",
+                "patellar_height",
+                format!("{:.1} mm", target * 1e3),
+                "a height the tubercle can set (the height does not follow the tubercle here)",
+            ));
+        }
+        x0 = x1;
+        h0 = h1;
+        x1 += (target - h1) / slope;
+    }
+    Err(Error::parameter(
+        "squat",
+        "patellar_height",
+        format!("{:.1} mm", target * 1e3),
+        "a height the rig geometry can reach (the tubercle calibration did not converge)",
+    ))
+}
+
+/// Run a squat on a compiled rig: from `start` towards `end` in steps,
+/// until the end angle or until the quadriceps tension that holds the knee
+/// falls below `min_tension` (full extension reached under the load).
+pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
+    opts.validate()?;
+    let loads = opts.loads(model);
+    let mut setup = TendonSetup {
+        tendon_length: opts.tendon_length.unwrap_or(model.tendon_length),
+        joint_line_elevation: opts.joint_line_elevation,
+        tubercle_shift: 0.0,
+    };
+    if let Some(h) = opts.patellar_height {
+        setup = calibrate_tubercle(model, &setup, &loads, h, opts.setup_tension, opts.tolerance)?;
+    }
+    let setup_height =
+        measure_patellar_height(model, &setup, &loads, opts.setup_tension, opts.tolerance)?
+            .patellar_height;
+    let mut sim = RigSim::new(model, &setup, &loads)?;
+    let (a, b) = (opts.start_flexion_deg, opts.end_flexion_deg);
+    reach(&mut sim, a, opts.tolerance)?;
+    let n = ((a - b).abs() / opts.step_deg).ceil().max(1.0) as usize;
+    let mut samples: Vec<SquatSample> = Vec::with_capacity(n + 1);
+    let mut prev: Option<DVector<f64>> = None;
+    let mut end_reason = format!("end angle {b} deg reached");
+    for k in 0..=n {
+        let deg = a + (b - a) * k as f64 / n as f64;
+        let f = deg.to_radians();
+        let q = sim.data.q.clone();
+        let t_save = sim.quad_tension;
+        let lam_save = sim.ankle_force;
+        if let Some(p) = &prev {
+            // Linear extrapolation of the last two solutions.
+            let pred = &q + (&q - p);
+            sim.data.q.copy_from(&pred);
+        }
+        let solved = sim.solve(Drive::Flexion(f), opts.tolerance);
+        let below = solved.is_ok() && sim.quad_tension < opts.min_tension;
+        if below || (solved.is_err() && t_save < 10.0 * opts.min_tension.max(1.0) && k > 0) {
+            // The knee no longer needs the quadriceps: it is held in
+            // extension by the load. Keep the last solved pose.
+            sim.data.q.copy_from(&q);
+            sim.quad_tension = t_save;
+            sim.ankle_force = lam_save;
+            end_reason = format!(
+                "quadriceps tension below {} N at {deg:.2} deg: full extension under the load",
+                opts.min_tension
+            );
+            break;
+        }
+        solved.map_err(|e| e.context(format!("squat at {deg:.2} deg")))?;
+        prev = Some(q);
+        let pose = sim.sample()?;
+        let t = (deg - a).abs() / opts.rate_deg_s;
+        let (excursion, rate) = match samples.first() {
+            None => (0.0, 0.0),
+            Some(s0) => {
+                let e = s0.pose.quadriceps_unstretched - pose.quadriceps_unstretched;
+                let last = samples.last().expect("non-empty");
+                let dt = t - last.t;
+                (e, (e - last.excursion) / dt)
+            }
+        };
+        samples.push(SquatSample {
+            t,
+            pose,
+            excursion,
+            excursion_rate: rate,
+        });
+    }
+    let (peak_t, peak_f) = samples
+        .iter()
+        .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
+        .fold(
+            (f64::NEG_INFINITY, 0.0),
+            |a, b| if b.0 > a.0 { b } else { a },
+        );
+    let max_rate = samples
+        .iter()
+        .map(|s| s.excursion_rate.abs())
+        .fold(0.0, f64::max);
+    Ok(SquatResult {
+        samples,
+        peak_quadriceps_tension: peak_t,
+        peak_flexion: peak_f,
+        setup,
+        setup_patellar_height: setup_height,
+        max_excursion_rate: max_rate,
+        motor_limited: max_rate > model.quad_max_rate,
+        end_reason,
+    })
+}
+
+/// Load the built-in rig with `opts.button` and run the squat.
+pub fn run_squat_default(opts: &SquatOptions) -> Result<SquatResult> {
+    let model = RigModel::load_with(&default_rig_path(), opts.button)?;
+    run_squat(&model, opts)
+}
+
+/// The squat's output channels (name, SI unit, description), in CSV order.
+pub fn squat_channels() -> ChannelSet {
+    let mut c = ChannelSet::new();
+    let list: &[(&str, &str, &str)] = &[
+        ("time", "s", "squat time at the extension rate"),
+        (
+            "knee_flexion",
+            "rad",
+            "Grood-Suntay knee flexion (tibia vs femur)",
+        ),
+        ("knee_adduction", "rad", "Grood-Suntay adduction (varus +)"),
+        (
+            "knee_internal",
+            "rad",
+            "Grood-Suntay internal rotation of the tibia",
+        ),
+        (
+            "tf_ap",
+            "m",
+            "tibial flexion-axis point along femoral X (anterior)",
+        ),
+        (
+            "tf_si",
+            "m",
+            "tibial flexion-axis point along femoral Y (superior)",
+        ),
+        (
+            "tf_ml",
+            "m",
+            "tibial flexion-axis point along femoral Z (lateral)",
+        ),
+        ("hip_height", "m", "hip centre above the ankle centre"),
+        (
+            "quadriceps_tension",
+            "N",
+            "quadriceps tension that holds the pose",
+        ),
+        (
+            "quadriceps_excursion",
+            "m",
+            "actuator excursion since the start (+ pulled in)",
+        ),
+        ("quadriceps_rate", "m/s", "actuator excursion rate"),
+        ("patellar_tendon_tension", "N", "patellar tendon tension"),
+        ("patellar_tendon_length", "m", "patellar tendon length"),
+        (
+            "patella_ap",
+            "m",
+            "patellar button origin, femoral X (anterior)",
+        ),
+        (
+            "patella_si",
+            "m",
+            "patellar button origin, femoral Y (superior)",
+        ),
+        (
+            "patella_lateral_shift",
+            "m",
+            "patellar button origin, femoral Z (lateral)",
+        ),
+        (
+            "patella_flexion",
+            "rad",
+            "patellar flexion relative to the femur",
+        ),
+        (
+            "patella_spin",
+            "rad",
+            "patellar spin about the floating AP axis",
+        ),
+        ("patella_tilt", "rad", "patellar tilt about its SI axis"),
+        ("tf_force", "N", "tibiofemoral contact force magnitude"),
+        (
+            "tf_force_x",
+            "N",
+            "tibiofemoral contact force on the tibia, world X",
+        ),
+        (
+            "tf_force_y",
+            "N",
+            "tibiofemoral contact force on the tibia, world Y",
+        ),
+        (
+            "tf_force_z",
+            "N",
+            "tibiofemoral contact force on the tibia, world Z",
+        ),
+        ("pf_force", "N", "patellofemoral contact force magnitude"),
+        ("tf_engaged", "1", "engaged tibiofemoral springs"),
+        ("pf_engaged", "1", "engaged patellofemoral springs"),
+        (
+            "ankle_force_y",
+            "N",
+            "vertical ground reaction at the ankle",
+        ),
+        ("patellar_height", "m", "patellar height (MODEL_SPEC 4)"),
+    ];
+    for (n, u, d) in list {
+        c.add(n, u, d).expect("unique channel names");
+    }
+    c
+}
+
+/// One CSV row of a sample, in [`squat_channels`] order.
+pub fn squat_row(s: &SquatSample) -> Vec<f64> {
+    let p = &s.pose;
+    vec![
+        s.t,
+        p.knee_flexion,
+        p.knee_adduction,
+        p.knee_internal,
+        p.tf_translation[0],
+        p.tf_translation[1],
+        p.tf_translation[2],
+        p.hip_height,
+        p.quadriceps_tension,
+        s.excursion,
+        s.excursion_rate,
+        p.patellar_tendon_tension,
+        p.patellar_tendon_length,
+        p.patella_position[0],
+        p.patella_position[1],
+        p.patella_position[2],
+        p.patella_flexion,
+        p.patella_spin,
+        p.patella_tilt,
+        p.tf_force_magnitude(),
+        p.tf_force[0],
+        p.tf_force[1],
+        p.tf_force[2],
+        p.pf_force_magnitude(),
+        p.tf_engaged as f64,
+        p.pf_engaged as f64,
+        p.ankle_force[1],
+        p.patellar_height,
+    ]
+}
+
+/// Write the squat as CSV (header `name [unit]`); returns the path.
+pub fn write_squat_csv(path: &Path, result: &SquatResult) -> Result<PathBuf> {
+    let set = squat_channels();
+    let mut sink = CsvSink::create(path, &set)?;
+    for s in &result.samples {
+        sink.write_row(&squat_row(s))?;
+    }
+    sink.finish()
+}
