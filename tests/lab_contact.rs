@@ -131,36 +131,11 @@ fn real_meshes_distances_regions_and_calibration() {
         .into_iter()
         .fold(f64::INFINITY, f64::min)
     };
-    // Seat the femur: lower it from well above (the insert's top 1 mm under
-    // the femur's bottom) until the closest insert vertex is 0.3 mm below the
-    // surface (slight interpenetration, as measured poses are).
-    let top = insert
-        .mesh
-        .vertices()
-        .iter()
-        .map(|v| v.y)
-        .fold(f64::MIN, f64::max);
-    let bottom = femoral_mesh
-        .vertices()
-        .iter()
-        .map(|v| v.y)
-        .fold(f64::MAX, f64::min);
-    let (mut hi, mut lo) = (top - bottom + 1e-3, top - bottom + 1e-3);
-    while min_at(lo) > -0.3e-3 {
-        hi = lo;
-        lo -= 1e-3;
-        assert!(lo > top - bottom - 0.05, "never reached contact");
-    }
-    for _ in 0..20 {
-        let mid = 0.5 * (lo + hi);
-        if min_at(mid) > -0.3e-3 {
-            hi = mid
-        } else {
-            lo = mid
-        }
-    }
-    // The library's seating finds the same height.
-    let dy = seat_offset(
+    // Seat the femur so the closest insert vertex is 0.3 mm below the surface
+    // (slight interpenetration, as measured poses are). Checked here without
+    // a second search: at the answer the deepest vertex is at 0.3 mm, and
+    // 1 um lower it is deeper (the first crossing from above).
+    let hi = seat_offset(
         &insert.mesh,
         &Pose::identity(),
         &femoral,
@@ -168,7 +143,11 @@ fn real_meshes_distances_regions_and_calibration() {
         0.3e-3,
     )
     .unwrap();
-    assert!((dy - hi).abs() < 2e-6, "{dy} vs {hi}");
+    let at = min_at(hi);
+    assert!(at >= -0.3e-3 && at < -0.3e-3 + 1e-9, "{at}");
+    assert!(min_at(hi - 1e-6) < -0.3e-3);
+    let above = min_at(hi + 1e-3);
+    assert!(above > -0.3e-3 && above < 1e-3, "{above}");
     let pose = Pose::translation(0.0, hi, 0.0);
     let c = contact_from_pose(
         &insert.mesh,

@@ -264,9 +264,13 @@ pub fn calibrate_threshold(cases: &[CalibrationCase], max_threshold: f64) -> Res
 /// SI seating for a worked example or a pose without a measured height:
 /// the translation `dy` (m, along the lab +Y) to add to `femoral_pose` so
 /// that the deepest insert vertex is `depth` m inside the femoral surface.
+///
 /// The search starts with the femur's lowest vertex 1 mm above the insert's
-/// highest (clear of it), steps down by 0.5 mm until the depth is passed and
-/// bisects to 1e-8 m.
+/// highest (clear of it) and marches down by the current excess
+/// `deepest - (-depth)`: a distance changes by at most the translation, so a
+/// step of that size cannot pass the target (sphere tracing). Where the
+/// rim rule makes the signed distance jump, a step that does pass it is
+/// undone by bisection. Converged to 1e-10 m in depth.
 pub fn seat_offset(
     insert: &Mesh,
     insert_pose: &Pose,
@@ -300,37 +304,45 @@ pub fn seat_offset(
         .iter()
         .map(|v| (femoral_pose * v).y)
         .fold(f64::INFINITY, f64::min);
-    let start = top - bottom + 1e-3;
     let target = -depth;
-    let (mut hi, mut lo) = (start, start);
-    let mut steps = 0;
-    while deepest(lo) > target {
-        hi = lo;
-        lo -= 0.5e-3;
-        steps += 1;
-        if steps > 200 {
-            return Err(Error::numerical(
-                stage,
-                "no contact within 100 mm of travel: are the meshes placed facing each other?",
-            ));
-        }
-    }
-    if steps == 0 {
+    let mut dy = top - bottom + 1e-3;
+    let mut excess = deepest(dy) - target;
+    if excess <= 0.0 {
         return Err(Error::numerical(
             stage,
             format!(
-                "already {} m deep with the femur clear of the insert's bounding box",
-                -deepest(lo)
+                "already {:.3e} m deep with the femur clear of the insert's bounding box",
+                -(excess + target)
             ),
         ));
     }
-    while hi - lo > 1e-8 {
-        let mid = 0.5 * (lo + hi);
-        if deepest(mid) > target {
-            hi = mid;
-        } else {
-            lo = mid;
+    for _ in 0..200 {
+        if excess < 1e-10 {
+            return Ok(dy);
         }
+        let next = dy - excess;
+        let e = deepest(next) - target;
+        if e < 0.0 {
+            // Passed the target (a sign jump at a rim): bisect the step.
+            let (mut hi, mut lo) = (dy, next);
+            while hi - lo > 1e-10 {
+                let mid = 0.5 * (lo + hi);
+                if deepest(mid) > target {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            return Ok(hi);
+        }
+        if !e.is_finite() || dy - next > 0.2 {
+            break;
+        }
+        dy = next;
+        excess = e;
     }
-    Ok(hi)
+    Err(Error::numerical(
+        stage,
+        "no contact reached: are the meshes placed facing each other?",
+    ))
 }
