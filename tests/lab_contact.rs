@@ -144,7 +144,7 @@ fn real_meshes_distances_regions_and_calibration() {
     )
     .unwrap();
     let at = min_at(hi);
-    assert!(at >= -0.3e-3 && at < -0.3e-3 + 1e-9, "{at}");
+    assert!((-0.3e-3..-0.3e-3 + 1e-9).contains(&at), "{at}");
     assert!(min_at(hi - 1e-6) < -0.3e-3);
     let above = min_at(hi + 1e-3);
     assert!(above > -0.3e-3 && above < 1e-3, "{above}");
