@@ -166,6 +166,59 @@ pub struct RigSim<'m> {
     rows: Vec<usize>,
 }
 
+/// The tubercle (tibia frame) and patellar tendon of a set-up, checked.
+fn tendon_for(model: &RigModel, setup: &TendonSetup) -> Result<(Pt3, Element)> {
+    let ctx = "knee rig";
+    if !setup.tubercle_shift.is_finite() {
+        return Err(Error::parameter(
+            ctx,
+            "tubercle_shift",
+            setup.tubercle_shift,
+            "a finite shift (m)",
+        ));
+    }
+    let tubercle = Pt3::new(
+        model.tubercle_ap,
+        model.tubercle_si - setup.joint_line_elevation + setup.tubercle_shift,
+        0.0,
+    );
+    if tubercle.y >= -0.005 {
+        return Err(Error::parameter(
+            ctx,
+            "tubercle",
+            format!("{:.4} m", tubercle.y),
+            "a tubercle at least 5 mm below the joint line (the tibia frame's y = 0)",
+        ));
+    }
+    let l = setup.tendon_length;
+    let tendon = Element::new(
+        "patellar_tendon",
+        "patellar_tendon",
+        model.tendon_on_patella,
+        tubercle,
+        ForceLaw::Linear {
+            stiffness: model.tendon_stiffness,
+        },
+        l,
+    )
+    .map_err(|e| e.context(ctx))?;
+    // The patella's inferior attachment cannot reach below the joint
+    // line (the insert is there): the tendon must at least span the
+    // tubercle's depth below it.
+    if l <= -tubercle.y {
+        return Err(Error::parameter(
+                ctx,
+                "tendon_length",
+                format!("{l} m"),
+                format!(
+                    "a patellar tendon longer than the tubercle's depth below the joint line ({:.4} m): a shorter one would pull the patella below the joint line",
+                    -tubercle.y
+                ),
+            ));
+    }
+    Ok((tubercle, tendon))
+}
+
 /// Frozen contact wrenches: world force and moment about the body origin.
 #[derive(Clone, Copy)]
 struct Frozen {
@@ -203,45 +256,7 @@ impl<'m> RigSim<'m> {
                 "a finite shift (m)",
             ));
         }
-        let tubercle = Pt3::new(
-            model.tubercle_ap,
-            model.tubercle_si - e + setup.tubercle_shift,
-            0.0,
-        );
-        if tubercle.y >= -0.005 {
-            return Err(Error::parameter(
-                ctx,
-                "tubercle",
-                format!("{:.4} m", tubercle.y),
-                "a tubercle at least 5 mm below the joint line (the tibia frame's y = 0)",
-            ));
-        }
-        let l = setup.tendon_length;
-        let tendon = Element::new(
-            "patellar_tendon",
-            "patellar_tendon",
-            model.tendon_on_patella,
-            tubercle,
-            ForceLaw::Linear {
-                stiffness: model.tendon_stiffness,
-            },
-            l,
-        )
-        .map_err(|e| e.context(ctx))?;
-        // The patella's inferior attachment cannot reach below the joint
-        // line (the insert is there): the tendon must at least span the
-        // tubercle's depth below it.
-        if l <= -tubercle.y {
-            return Err(Error::parameter(
-                ctx,
-                "tendon_length",
-                format!("{l} m"),
-                format!(
-                    "a patellar tendon longer than the tubercle's depth below the joint line ({:.4} m): a shorter one would pull the patella below the joint line",
-                    -tubercle.y
-                ),
-            ));
-        }
+        let (tubercle, tendon) = tendon_for(model, setup)?;
         let g = model.mb.gravity.norm();
         let n = model.mb.n_coords();
         let rows = (0..n).filter(|&i| i != model.c.hip[0].index()).collect();
@@ -266,6 +281,16 @@ impl<'m> RigSim<'m> {
             jb: Matrix6xX::zeros(n),
             rows,
         })
+    }
+
+    /// Change the tendon set-up (tendon length, elevation, tubercle shift)
+    /// of this simulation, keeping its state (calibration re-solves from
+    /// the last equilibrium).
+    pub fn set_tendon(&mut self, setup: &TendonSetup) -> Result<()> {
+        let (tubercle, tendon) = tendon_for(self.model, setup)?;
+        self.tubercle = tubercle;
+        self.tendon = tendon;
+        Ok(())
     }
 
     /// An initial guess at knee flexion `flexion` (rad): femur and tibia
@@ -697,6 +722,7 @@ impl<'m> RigSim<'m> {
         // central difference (contact included): at a change of the engaged
         // set the analytic stiffness of one side can point the wrong way.
         let mut full_fd = false;
+        let mut mu: f64 = 0.0;
         for it in 0..MAX_ITER {
             if r.amax() <= tol && c.amax() <= 1e-9 {
                 return Ok(it);
@@ -777,7 +803,33 @@ impl<'m> RigSim<'m> {
                 rhs[self.rows.len() + k] = -c[k];
             }
             // Newton step, scaled down uniformly to the step limits (coordinates
-            // as in the test frame; tension and ankle force 200 N).
+            // as in the test frame; tension and ankle force 200 N). After a
+            // step without decrease, Levenberg-Marquardt damping `mu` of the
+            // free coordinates (and of the quadriceps tension, against the
+            // flexion row it balances, as if through a 5 cm lever) until a
+            // step decreases the merit again: the patella held by a few
+            // springs has nearly free tilt and spin, along which plain
+            // Newton overshoots.
+            if mu > 0.0 {
+                for (k, &j) in free.iter().enumerate() {
+                    let row = self
+                        .rows
+                        .iter()
+                        .position(|&i| i == j)
+                        .expect("free is a row");
+                    let d = a[(row, k)].abs().max(1e-4 * scale);
+                    a[(row, k)] -= mu * d;
+                }
+                if has_t {
+                    let flex = m.c.knee[0].index();
+                    let row = self
+                        .rows
+                        .iter()
+                        .position(|&i| i == flex)
+                        .expect("flexion is a row");
+                    a[(row, nf)] -= mu * 0.05 * 1e-4 * scale;
+                }
+            }
             let dz = a.lu().solve(&rhs).ok_or_else(|| {
                 Error::numerical(
                     "knee rig",
@@ -809,11 +861,21 @@ impl<'m> RigSim<'m> {
             }
             full_fd = full_fd || accepted.is_none();
             let (r1, c1) = match accepted {
-                Some(x) => x,
+                Some(x) => {
+                    mu = if mu > 1e-3 { mu / 10.0 } else { 0.0 };
+                    x
+                }
                 None => {
                     // No decrease along the Newton direction (a kink of the
-                    // contact law, where springs engage): take the smallest
-                    // step and go on, as the test frame's Newton phase.
+                    // contact law, where springs engage): back to the last
+                    // point with more damping.
+                    self.data.q.copy_from(&q_save);
+                    self.quad_tension = t_save;
+                    self.ankle_force = l_save;
+                    mu = (mu * 10.0).max(1e-3);
+                    if mu > 1e8 {
+                        break;
+                    }
                     self.residual(None)?
                 }
             };

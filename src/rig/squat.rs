@@ -207,8 +207,10 @@ pub fn solve_pose(
     sim.sample()
 }
 
-/// Angle (deg) where the initial guess is solved before continuation.
-const GUESS_DEG: f64 = 15.0;
+/// Angles (deg) where the initial guess is tried, in order, before
+/// continuation: the guess (docs/rig.md) is good where the patella sits on
+/// the trochlea; the first that solves is used.
+const GUESS_DEG: [f64; 5] = [15.0, 20.0, 10.0, 25.0, 30.0];
 /// Continuation step, deg.
 const REACH_STEP_DEG: f64 = 1.0;
 
@@ -222,30 +224,74 @@ fn walk(
     tol: f64,
     drive: &dyn Fn(f64) -> Drive,
 ) -> Result<()> {
-    let n = ((to - from).abs() / REACH_STEP_DEG).ceil() as usize;
-    let mut prev: Option<DVector<f64>> = None;
-    for k in 1..=n {
-        let d = from + (to - from) * k as f64 / n as f64;
+    walk_steps(sim, from, to, REACH_STEP_DEG, tol, drive)
+}
+
+/// [`walk`] with a given step (deg). A step whose solve fails is retried
+/// from the last solution in halves, down to 1/16 of the step (adaptive
+/// continuation); the failure is reported when that does not help.
+fn walk_steps(
+    sim: &mut RigSim,
+    from: f64,
+    to: f64,
+    step: f64,
+    tol: f64,
+    drive: &dyn Fn(f64) -> Drive,
+) -> Result<()> {
+    let dir = if to >= from { 1.0 } else { -1.0 };
+    let mut at = from;
+    let mut h = step;
+    let mut prev: Option<(f64, DVector<f64>)> = None;
+    while (to - at) * dir > 1e-12 {
+        let d = if (to - at) * dir <= h + 1e-12 {
+            to
+        } else {
+            at + dir * h
+        };
         let q = sim.data.q.clone();
-        if let Some(p) = &prev {
-            let pred = &q + (&q - p);
+        let (t, l) = (sim.quad_tension, sim.ankle_force);
+        if let Some((pa, p)) = &prev {
+            // Linear extrapolation of the last two solutions.
+            let w = (d - at) / (at - pa);
+            let pred = &q + (&q - p) * w;
             sim.data.q.copy_from(&pred);
         }
-        prev = Some(q);
-        sim.solve(drive(d.to_radians()), tol)
-            .map_err(|e| e.context(format!("reaching the pose at {d:.1} deg")))?;
+        match sim.solve(drive(d.to_radians()), tol) {
+            Ok(_) => {
+                prev = Some((at, q));
+                at = d;
+                h = (h * 2.0).min(step);
+            }
+            Err(e) => {
+                sim.data.q.copy_from(&q);
+                sim.quad_tension = t;
+                sim.ankle_force = l;
+                if h <= step / 16.0 {
+                    return Err(e.context(format!("reaching the pose at {d:.2} deg")));
+                }
+                h *= 0.5;
+                prev = None;
+            }
+        }
     }
     Ok(())
 }
 
 /// Bring `sim` to the equilibrium at `deg` (quadriceps solved) by
-/// continuation from [`GUESS_DEG`].
+/// continuation from the first of [`GUESS_DEG`] whose guess solves.
 fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
-    let f0 = GUESS_DEG.to_radians();
-    sim.set_guess(f0)?;
-    sim.solve(Drive::Flexion(f0), tol)
-        .map_err(|e| e.context(format!("first pose at {GUESS_DEG} deg")))?;
-    walk(sim, GUESS_DEG, deg, tol, &Drive::Flexion)
+    let mut first = None;
+    for g in GUESS_DEG {
+        let f0 = g.to_radians();
+        sim.set_guess(f0)?;
+        match sim.solve(Drive::Flexion(f0), tol) {
+            Ok(_) => return walk(sim, g, deg, tol, &Drive::Flexion),
+            Err(e) => {
+                first.get_or_insert(e.context(format!("first pose at {g} deg")));
+            }
+        }
+    }
+    Err(first.expect("at least one guess angle"))
 }
 
 /// Patellar height (m) in the set-up pose: full extension (0 deg) held by
@@ -258,22 +304,27 @@ pub fn measure_patellar_height(
     tol: f64,
 ) -> Result<RigSample> {
     let mut sim = RigSim::new(model, setup, loads)?;
-    reach(&mut sim, 10.0, tol)?;
-    // Hold the knee in the fixture at 10 deg, then walk it to full extension
-    // with the quadriceps at the set-up tension.
-    let fix = |f: f64| Drive::Fixture {
-        flexion: f,
-        tension,
-    };
-    sim.solve(fix(f64::to_radians(10.0)), tol)
-        .map_err(|e| e.context("set-up pose at 10 deg"))?;
-    walk(&mut sim, 10.0, 0.0, tol, &fix).map_err(|e| e.context("set-up pose"))?;
+    set_up_pose(&mut sim, tension, tol)?;
     sim.sample()
 }
 
+/// Bring `sim` to the set-up pose: the squat's equilibrium at 10 deg, then
+/// held by the fixture while flexion and tension are walked together to
+/// full extension and `tension` (a continuous path of equilibria).
+fn set_up_pose(sim: &mut RigSim, tension: f64, tol: f64) -> Result<()> {
+    reach(sim, 10.0, tol)?;
+    let t10 = sim.quad_tension;
+    let fix = |f: f64| Drive::Fixture {
+        flexion: f,
+        tension: tension + (t10 - tension) * (f / f64::to_radians(10.0)).clamp(0.0, 1.0),
+    };
+    walk_steps(sim, 10.0, 0.0, 0.5, tol, &fix).map_err(|e| e.context("set-up pose"))
+}
+
 /// The tubercle SI shift that gives patellar height `target` (m) in the
-/// set-up pose (secant iterations on full solves; the height moves about
-/// 1:1 with the tubercle).
+/// set-up pose (full extension in the fixture, quadriceps at `tension`):
+/// secant iterations, each re-solving the set-up pose from the last one
+/// with the tubercle moved (the height moves about 1:1 with it).
 pub fn calibrate_tubercle(
     model: &RigModel,
     setup: &TendonSetup,
@@ -282,28 +333,36 @@ pub fn calibrate_tubercle(
     tension: f64,
     tol: f64,
 ) -> Result<TendonSetup> {
+    let fail = |s: &TendonSetup, e: Error| {
+        e.context(format!(
+            "patellar height {:.1} mm cannot be reached with a {:.1} mm tendon (tubercle shifted {:.1} mm)",
+            target * 1e3,
+            s.tendon_length * 1e3,
+            s.tubercle_shift * 1e3
+        ))
+    };
     let mut s = *setup;
-    let height = |s: &TendonSetup| -> Result<f64> {
-        measure_patellar_height(model, s, loads, tension, tol)
-            .map(|p| p.patellar_height)
-            .map_err(|e| {
-                e.context(format!(
-                    "patellar height {:.1} mm cannot be reached with a {:.1} mm tendon (tubercle shifted {:.1} mm)",
-                    target * 1e3,
-                    s.tendon_length * 1e3,
-                    s.tubercle_shift * 1e3
-                ))
-            })
+    let mut sim = RigSim::new(model, &s, loads).map_err(|e| fail(&s, e))?;
+    set_up_pose(&mut sim, tension, tol).map_err(|e| fail(&s, e))?;
+    let fixture = Drive::Fixture {
+        flexion: 0.0,
+        tension,
     };
     let mut x0 = s.tubercle_shift;
-    let mut h0 = height(&s)?;
+    let mut h0 = sim.patellar_height();
     if (h0 - target).abs() < 1e-6 {
         return Ok(s);
     }
     let mut x1 = x0 + (target - h0);
     for _ in 0..12 {
         s.tubercle_shift = x1;
-        let h1 = height(&s)?;
+        sim.set_tendon(&s).map_err(|e| fail(&s, e))?;
+        if sim.solve(fixture, tol).is_err() {
+            // Too far from the last pose: the whole set-up path again.
+            sim = RigSim::new(model, &s, loads).map_err(|e| fail(&s, e))?;
+            set_up_pose(&mut sim, tension, tol).map_err(|e| fail(&s, e))?;
+        }
+        let h1 = sim.patellar_height();
         if (h1 - target).abs() < 1e-6 {
             return Ok(s);
         }
