@@ -539,7 +539,35 @@ struct LigamentFile {
     /// Release order of elements and the cumulative counts per release.
     release_order: Vec<String>,
     release_counts: Vec<usize>,
+    /// Correction of the source's femoral frame, applied to every femoral
+    /// insertion (docs/ligaments.md, "Frame convention").
+    #[serde(default)]
+    femur_frame: Option<FemurFrameSpec>,
     element: Vec<ElementSpec>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FemurFrameSpec {
+    #[serde(default)]
+    mirror_z: bool,
+    #[serde(default)]
+    offset: [f64; 3],
+}
+
+/// How the femoral insertions of a data file map into the femoral-component
+/// frame: `p = (x, y, z mirrored when mirror_z) + offset` (m).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FemurFrame {
+    pub mirror_z: bool,
+    pub offset: Vec3,
+}
+
+impl FemurFrame {
+    pub fn apply(&self, p: &Pt3) -> Pt3 {
+        let z = if self.mirror_z { -p.z } else { p.z };
+        Pt3::new(p.x, p.y, z) + self.offset
+    }
 }
 
 /// One element as read from a data file, before a slack length is chosen.
@@ -547,7 +575,11 @@ struct LigamentFile {
 pub struct ElementData {
     pub name: String,
     pub bundle: String,
+    /// Femoral insertion in the femoral-component frame (after the file's
+    /// `femur_frame` correction).
     pub femur: Pt3,
+    /// As written in the file (before the correction).
+    pub femur_source: Pt3,
     pub tibia: Pt3,
     pub law: ForceLaw,
     /// Tabulated normal and tight slack lengths (m).
@@ -581,6 +613,8 @@ pub struct LigamentData {
     pub reference_flexion_deg: f64,
     /// Slack factor per bundle for the tight condition.
     pub tight_factor: Vec<(String, f64)>,
+    /// The correction applied to the file's femoral insertions.
+    pub femur_frame: FemurFrame,
     pub elements: Vec<ElementData>,
     /// Cumulative release steps (element names).
     pub release_steps: Vec<Vec<String>>,
@@ -620,6 +654,23 @@ impl LigamentData {
                 "at least one [[element]]",
             ));
         }
+        let femur_frame = match &spec.femur_frame {
+            None => FemurFrame::default(),
+            Some(f) => {
+                if f.offset.iter().any(|x| !x.is_finite()) {
+                    return Err(Error::parameter(
+                        format!("{file}: femur_frame"),
+                        "offset",
+                        format!("{:?}", f.offset),
+                        "finite offsets in metres",
+                    ));
+                }
+                FemurFrame {
+                    mirror_z: f.mirror_z,
+                    offset: Vec3::from(f.offset),
+                }
+            }
+        };
         let mut elements = Vec::with_capacity(spec.element.len());
         for (i, e) in spec.element.iter().enumerate() {
             let ctx = format!("{file}: element {} `{}`", i + 1, e.name);
@@ -674,7 +725,8 @@ impl LigamentData {
             elements.push(ElementData {
                 name: e.name.clone(),
                 bundle: e.bundle.clone(),
-                femur,
+                femur: femur_frame.apply(&femur),
+                femur_source: femur,
                 tibia,
                 law,
                 slack_normal: e.slack_normal,
@@ -738,6 +790,7 @@ impl LigamentData {
             source: path.to_path_buf(),
             reference_flexion_deg: spec.reference_flexion_deg,
             tight_factor,
+            femur_frame,
             elements,
             release_steps,
         })

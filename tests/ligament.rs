@@ -231,7 +231,7 @@ fn pcl_file_has_eleven_elements_and_the_tabulated_values() {
     }
     let al1 = &d.elements[0];
     assert_eq!(al1.name, "AL-1");
-    assert!(close(al1.femur.x, -0.0198, 1e-12) && close(al1.tibia.z, -0.0064, 1e-12));
+    assert!(close(al1.femur_source.x, -0.0198, 1e-12) && close(al1.tibia.z, -0.0064, 1e-12));
     assert!(close(al1.slack_normal, 0.027, 1e-12) && close(al1.slack_tight, 0.0245, 1e-12));
     // Missing PM-3/PM-4: inside the PM-1/PM-2 footprint (between them in every coordinate).
     let p1 = &d.elements[7];
@@ -346,36 +346,49 @@ fn lengths_at_30_deg_against_tabulated_slack() {
     let (p, dir) = fp.flexion_axis();
     let femur = pose_about_axis(&p, &dir, 30f64.to_radians());
     let lig = d.build(&Slack::TableNormal).unwrap();
-    println!("| element | length at 30 deg (mm) | tabulated slack (mm) | ratio |");
-    println!("|---|---|---|---|");
+    println!("| element | tabulated slack (mm) | as given (mm) | ratio | corrected (mm) | ratio |");
+    println!("|---|---|---|---|---|---|");
     let mut ratios = Vec::new();
-    for e in &lig.elements {
-        let l = e.calc_length(&femur, &Pose::identity());
-        let r = l / e.slack;
+    for (e, data) in lig.elements.iter().zip(&d.elements) {
+        // As written in the source (no femoral frame correction).
+        let raw = (femur * data.femur_source - e.b).norm();
+        let r = raw / e.slack;
         ratios.push(r);
+        let l = e.calc_length(&femur, &Pose::identity());
         println!(
-            "| {} | {:.1} | {:.1} | {:.2} |",
+            "| {} | {:.1} | {:.1} | {:.2} | {:.1} | {:.2} |",
             e.name,
-            l * 1e3,
             e.slack * 1e3,
-            r
+            raw * 1e3,
+            r,
+            l * 1e3,
+            l / e.slack
         );
+        // With the file's correction (mirrored z, femoral origin offset),
+        // every element of the source is within 5 % of its tabulated slack;
+        // PM-3 and PM-4, placed by us, within 10 %.
+        let tol = if e.name == "PM-3" || e.name == "PM-4" {
+            0.10
+        } else {
+            0.05
+        };
+        assert!((l / e.slack - 1.0).abs() < tol, "{}: {l}", e.name);
     }
     let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
-    println!("mean ratio {mean:.3}");
+    println!("mean ratio as given {mean:.3}");
     // Loose (docs/ligaments.md): as given, every element is 0.6-0.85 of its
     // tabulated slack, with a nearly uniform ratio.
     for r in &ratios {
         assert!(*r > 0.6 && *r < 0.85, "{ratios:?}");
     }
     assert!(mean > 0.68 && mean < 0.75, "{mean}");
-    // With the femoral insertions moved by the fitted femoral origin offset
-    // (+6.6, +12.7, 0) mm, every element is within 6 % of its tabulated slack.
-    let up = Pose::translation(0.0066, 0.0127, 0.0);
+    // The correction puts every femoral insertion medial of its tibial one,
+    // by less than 6 mm: a PCL running nearly in the sagittal plane.
     for e in &lig.elements {
-        let l = (femur * (up * e.a) - e.b).norm();
-        assert!((l / e.slack - 1.0).abs() < 0.06, "{}: {l}", e.name);
+        let dz = e.a.z - e.b.z;
+        assert!(dz < 0.0 && dz > -0.006, "{}: {dz}", e.name);
     }
+    assert!(d.femur_frame.mirror_z);
 }
 
 #[test]

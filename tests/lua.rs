@@ -10,6 +10,7 @@ use tkr::lua::{run_script, Limits, Script, ScriptRun};
 use tkr::output::Recording;
 use tkr::protocol::exec::{run_to_csv, Hook};
 use tkr::protocol::spec::{Plan, Protocol};
+use tkr::protocol::sweep::SweepOptions;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -27,7 +28,14 @@ fn sets(s: &[(&str, &str)]) -> Vec<(String, String)> {
         .collect()
 }
 
-fn quiet(_: &str, _: usize, _: usize) {}
+fn quiet(_: tkr::protocol::sweep::SweepProgress) {}
+
+fn threads(n: usize) -> SweepOptions {
+    SweepOptions {
+        threads: Some(n),
+        resume: false,
+    }
+}
 
 fn load_src(src: &str, s: &[(&str, &str)], limits: Limits) -> tkr::error::Result<(Script, Plan)> {
     Script::from_source(src, Path::new("tests/inline.lua"), &sets(s), limits)
@@ -76,6 +84,13 @@ fn short_settings(script: &str) -> Vec<(&'static str, &'static str)> {
             ("only", "ps_ap"),
             ("ie_amplitude_deg", "5"),
         ],
+        "pcl_laxity.lua" => vec![("travel_mm", "4"), ("dt", "0.2"), ("threshold_n", "30")],
+        "pcl_study.lua" => vec![
+            ("quick", "true"),
+            ("only", "cond_normal_f00"),
+            ("dt", "0.2"),
+            ("threshold_n", "30"),
+        ],
         other => panic!("lua/{other} has no short settings in tests/lua.rs"),
     }
 }
@@ -97,8 +112,14 @@ fn every_script_in_lua_runs() {
             "{name}: needs a header comment saying what it does and its parameters"
         );
         let out = tmp(&name.replace(".lua", ""));
-        let r = run_script(&path, &sets(&short_settings(&name)), &out, Some(2), &quiet)
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let r = run_script(
+            &path,
+            &sets(&short_settings(&name)),
+            &out,
+            threads(2),
+            &quiet,
+        )
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
         match r {
             ScriptRun::Single { outcome, csv, .. } => {
                 assert!(outcome.samples > 5, "{name}: {outcome:?}");
@@ -201,8 +222,9 @@ fn three_methods_agree_on_a_slow_drawer_through_the_script() {
             ("dt", "0.1"),
             ("solver", solver),
         ];
-        let ScriptRun::Single { csv, .. } = run_script(&script, &sets(&s), &out, None, &quiet)
-            .unwrap_or_else(|e| panic!("{solver}: {e}"))
+        let ScriptRun::Single { csv, .. } =
+            run_script(&script, &sets(&s), &out, SweepOptions::default(), &quiet)
+                .unwrap_or_else(|e| panic!("{solver}: {e}"))
         else {
             panic!()
         };
@@ -284,15 +306,16 @@ fn a_sweep_is_bit_identical_on_one_and_two_threads() {
         ("ie_amplitude_deg", "5"),
     ]);
     let (a, b) = (tmp("threads1"), tmp("threads2"));
-    run_script(&script, &s, &a, Some(1), &quiet).unwrap();
-    run_script(&script, &s, &b, Some(2), &quiet).unwrap();
+    run_script(&script, &s, &a, threads(1), &quiet).unwrap();
+    run_script(&script, &s, &b, threads(2), &quiet).unwrap();
     let mut files: Vec<_> = std::fs::read_dir(&a)
         .unwrap()
         .map(|e| e.unwrap().file_name())
         .collect();
     files.sort();
-    assert_eq!(files.len(), 4 + 2, "{files:?}");
-    for f in files {
+    // Four CSVs, the two summaries and the folder of run records.
+    assert_eq!(files.len(), 4 + 2 + 1, "{files:?}");
+    for f in files.into_iter().filter(|f| f != ".runs") {
         assert_eq!(
             std::fs::read(a.join(&f)).unwrap(),
             std::fs::read(b.join(&f)).unwrap(),

@@ -143,8 +143,8 @@ fn fmpy_simulate_matches_tkr_run() {
         &root().join("lua/ap_drawer.lua"),
         &sets,
         &out,
-        None,
-        &|_, _, _| {},
+        tkr::protocol::sweep::SweepOptions::default(),
+        &|_| {},
     )
     .unwrap_or_else(|e| panic!("tkr run lua/ap_drawer.lua: {e}"));
     let tkr::lua::ScriptRun::Single { csv, .. } = ran else {

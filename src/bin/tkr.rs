@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 use tkr::contact::press::{press, press_free_vv};
 use tkr::error::Result;
 use tkr::model::implant::{list_implants, resolve_implant, Implant};
+use tkr::protocol::sweep::{SweepOptions, SweepProgress};
 use tkr::report;
 
 /// Simulator of total-knee-replacement bench tests.
@@ -47,6 +48,22 @@ enum Command {
     Study {
         #[command(subcommand)]
         study: StudyKind,
+    },
+    /// Run a sweep definition (a TOML grid over a protocol script's
+    /// parameters, docs/protocol-api.md): one CSV per run and a summary
+    /// table; a rerun resumes, skipping runs already finished.
+    Sweep {
+        /// The sweep definition (.toml).
+        grid: PathBuf,
+        /// Output folder (default: results/<grid name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Run every run again, ignoring the records of finished runs.
+        #[arg(long)]
+        fresh: bool,
     },
     /// Implant models: list them or export their meshes.
     Implant {
@@ -169,6 +186,9 @@ struct ScriptArgs {
     /// Worker threads for a sweep (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// A sweep reruns every run, ignoring the records of finished runs.
+    #[arg(long)]
+    fresh: bool,
 }
 
 #[derive(Subcommand)]
@@ -190,6 +210,23 @@ enum StudyKind {
         solver: String,
         /// Output folder.
         #[arg(long, default_value = "results/secondary-dof")]
+        out: PathBuf,
+    },
+    /// The PCL treatment study (MODEL_SPEC 3, lua/pcl_study.lua): AP laxity
+    /// and neutral point vs flexion for both CR inserts, normal and tight
+    /// PCL, releases and tibial slopes, the sensitivity runs; tables, plots.
+    Pcl {
+        /// Every 45 deg instead of every 15 deg, no sensitivity runs.
+        #[arg(long)]
+        quick: bool,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Run every run again, ignoring the records of finished runs.
+        #[arg(long)]
+        fresh: bool,
+        /// Output folder.
+        #[arg(long, default_value = "results/pcl")]
         out: PathBuf,
     },
 }
@@ -258,6 +295,21 @@ fn run(cli: Cli) -> Result<()> {
             println!("{} runs in {:.1?} ({failed} failed or stopped part-way); wrote one CSV per run, {} and summary.csv in {}", summaries.len(), started.elapsed(), md.display(), out.display());
             Ok(())
         }
+        Command::Sweep {
+            grid,
+            out,
+            threads,
+            fresh,
+        } => sweep(&grid, out, threads, fresh),
+        Command::Study {
+            study:
+                StudyKind::Pcl {
+                    quick,
+                    threads,
+                    fresh,
+                    out,
+                },
+        } => pcl_study(quick, threads, fresh, &out),
         Command::Implant {
             action: ImplantAction::List,
         } => {
@@ -416,16 +468,14 @@ fn run_script(args: Vec<String>) -> Result<()> {
         .unwrap_or_else(|| PathBuf::from("results").join(&stem));
     eprintln!("{}: running into {} ...", a.script.display(), out.display());
     let started = std::time::Instant::now();
-    let last = std::sync::Mutex::new(0usize);
-    let progress = |label: &str, done: usize, total: usize| {
-        let pct = 100 * done / total.max(1);
-        let mut l = last.lock().unwrap_or_else(|p| p.into_inner());
-        if pct >= *l + 10 || done == total {
-            *l = pct;
-            eprintln!("  {pct:>3}% ({label}, {done}/{total})");
-        }
+    let progress = Progress::new();
+    let opts = SweepOptions {
+        threads: a.threads,
+        resume: !a.fresh,
     };
-    match tkr::lua::run_script(&a.script, &sets, &out, a.threads, &progress)? {
+    let ran = tkr::lua::run_script(&a.script, &sets, &out, opts, &|p| progress.update(p));
+    progress.finish();
+    match ran? {
         tkr::lua::ScriptRun::Single {
             protocol,
             csv,
@@ -442,12 +492,20 @@ fn run_script(args: Vec<String>) -> Result<()> {
             if let Some(reason) = &outcome.stopped {
                 println!("stopped early: {reason}");
             }
+            if let Some(reason) = &outcome.ended {
+                println!("ended by its stop rule: {reason}");
+            }
             let rec = tkr::output::Recording::read_csv(&csv)?;
             // The main plot follows the coordinate the protocol prescribes.
             let drive = ["ap", "ie"].into_iter().find(|x| {
                 protocol.phases.iter().any(|ph| {
                     ph.drivers.iter().any(|(c, d)| {
-                        c == x && matches!(d, tkr::protocol::spec::Driver::Prescribe(_))
+                        c == x
+                            && matches!(
+                                d,
+                                tkr::protocol::spec::Driver::Prescribe(_)
+                                    | tkr::protocol::spec::Driver::PrescribeFromHere(_)
+                            )
                     })
                 })
             });
@@ -464,19 +522,166 @@ fn run_script(args: Vec<String>) -> Result<()> {
             println!("wrote {}", wrote.join(", "));
         }
         tkr::lua::ScriptRun::Sweep { summaries, summary } => {
-            let failed = summaries.iter().filter(|s| s.error.is_some()).count();
-            println!(
-                "{} runs in {:.2?} ({failed} failed); wrote {} CSVs and {}",
-                summaries.len(),
-                started.elapsed(),
-                summaries.len(),
-                summary.display()
-            );
-            for s in summaries.iter().filter(|s| s.error.is_some()) {
-                println!("  {}: {}", s.name, s.error.as_deref().unwrap_or(""));
-            }
+            report_sweep(&summaries, &summary, started.elapsed())
         }
     }
+    Ok(())
+}
+
+fn report_sweep(
+    summaries: &[tkr::protocol::sweep::RunSummary],
+    summary: &std::path::Path,
+    took: std::time::Duration,
+) {
+    let failed = summaries.iter().filter(|s| s.error.is_some()).count();
+    let reused = summaries.iter().filter(|s| s.reused).count();
+    println!(
+        "{} runs in {took:.2?} ({failed} failed, {reused} taken from earlier runs); wrote one CSV per run and {} (and summary.csv)",
+        summaries.len(),
+        summary.display()
+    );
+    for s in summaries.iter().filter(|s| s.error.is_some()) {
+        let params: Vec<String> = s.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        println!(
+            "  {} [{}]: {}",
+            s.name,
+            params.join(" "),
+            s.error.as_deref().unwrap_or("")
+        );
+    }
+}
+
+/// Progress on stderr: a bar on a terminal, a line every 10 % otherwise;
+/// the ETA counts only the work actually run (runs reused from an earlier
+/// sweep finish at once).
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    last: std::sync::Mutex<usize>,
+    started: std::time::Instant,
+}
+
+impl Progress {
+    fn new() -> Progress {
+        use std::io::IsTerminal;
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new(0);
+            if let Ok(style) =
+                indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {elapsed}")
+            {
+                b.set_style(style);
+            }
+            b
+        });
+        Progress {
+            bar,
+            last: std::sync::Mutex::new(0),
+            started: std::time::Instant::now(),
+        }
+    }
+
+    fn eta(&self, p: &SweepProgress) -> String {
+        let ran = p.done.saturating_sub(p.reused);
+        if ran == 0 || p.done >= p.total {
+            return String::new();
+        }
+        let per = self.started.elapsed().as_secs_f64() / ran as f64;
+        format!(", ETA {:.0} s", per * (p.total - p.done) as f64)
+    }
+
+    fn update(&self, p: SweepProgress) {
+        let extra = if p.reused + p.failed > 0 {
+            format!(" ({} reused, {} failed)", p.reused, p.failed)
+        } else {
+            String::new()
+        };
+        if let Some(b) = &self.bar {
+            b.set_length(p.total as u64);
+            b.set_position(p.done as u64);
+            b.set_message(format!("{}{extra}{}", p.name, self.eta(&p)));
+            return;
+        }
+        let pct = 100 * p.done / p.total.max(1);
+        let mut l = self.last.lock().unwrap_or_else(|e| e.into_inner());
+        if pct >= *l + 10 || p.done == p.total {
+            *l = pct;
+            eprintln!(
+                "  {pct:>3}% ({}, {}/{}{extra}{})",
+                p.name,
+                p.done,
+                p.total,
+                self.eta(&p)
+            );
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+fn sweep(
+    grid: &std::path::Path,
+    out: Option<PathBuf>,
+    threads: Option<usize>,
+    fresh: bool,
+) -> Result<()> {
+    let g = tkr::protocol::grid::Grid::load(grid)?;
+    let out = out.unwrap_or_else(|| PathBuf::from("results").join(&g.name));
+    eprintln!(
+        "sweep '{}': {} runs of {} into {} ...",
+        g.name,
+        g.runs.len(),
+        g.script.display(),
+        out.display()
+    );
+    let s = g.to_sweep()?;
+    let started = std::time::Instant::now();
+    let progress = Progress::new();
+    let ran = tkr::protocol::sweep::run_sweep(
+        &s,
+        &out,
+        SweepOptions {
+            threads,
+            resume: !fresh,
+        },
+        &|p| progress.update(p),
+    );
+    progress.finish();
+    let (summaries, md) = ran?;
+    report_sweep(&summaries, &md, started.elapsed());
+    Ok(())
+}
+
+fn pcl_study(
+    quick: bool,
+    threads: Option<usize>,
+    fresh: bool,
+    out: &std::path::Path,
+) -> Result<()> {
+    let started = std::time::Instant::now();
+    let progress = Progress::new();
+    let ran = tkr::study::pcl::run(
+        quick,
+        SweepOptions {
+            threads,
+            resume: !fresh,
+        },
+        out,
+        &|p| progress.update(p),
+    );
+    progress.finish();
+    let r = ran?;
+    report_sweep(&r.summaries, &r.summary, started.elapsed());
+    println!(
+        "wrote {}",
+        r.written
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     Ok(())
 }
 
@@ -556,6 +761,7 @@ fn run_test(test: RunTest) -> Result<()> {
             compliance: args.compliance,
             arm_stiffness: None,
             slope: 0.0,
+            ligament: None,
         },
     )?;
     if detect {

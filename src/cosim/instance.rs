@@ -296,6 +296,14 @@ impl Instance {
         p.model.implant = resolve_implant_in(&self.resources.join("models"), &p.model.implant)?
             .display()
             .to_string();
+        if let Some(l) = p.model.frame.ligament.as_mut() {
+            l.file = crate::testframe::ligament::resolve_ligament_in(
+                &self.resources.join("models"),
+                &l.file,
+            )?
+            .display()
+            .to_string();
+        }
         let frame = build_frame(&p, load_implant(&p)?)?;
         let stepper = OwnedStepper::new(p, frame)?;
         let out_idx = self

@@ -124,6 +124,11 @@ pub fn build_table(script: &Path, models: &Path) -> Result<(Vec<Variable>, Defau
     p.model.implant = resolve_implant_in(models, &p.model.implant)?
         .display()
         .to_string();
+    if let Some(l) = p.model.frame.ligament.as_mut() {
+        l.file = crate::testframe::ligament::resolve_ligament_in(models, &l.file)?
+            .display()
+            .to_string();
+    }
     let implant = crate::protocol::exec::load_implant(&p)?;
     let frame = build_frame(&p, implant)?;
     let ch = channels_of(&p, &frame)?;

@@ -16,7 +16,7 @@ use crate::protocol::spec::{
     method_from_name, Compare, Driver, ModelSpec, Phase, Plan, Protocol, Reduce, StopAction,
     StopRule, SummaryColumn, Sweep, DRIVABLE,
 };
-use crate::testframe::FrameOptions;
+use crate::testframe::{FrameOptions, LigamentSpec, SlackMode};
 
 pub(super) struct State {
     name: String,
@@ -27,6 +27,9 @@ pub(super) struct State {
     pub(super) hooks: Vec<Function>,
     /// The parameters `tkr.params` declared, with their defaults, by name.
     pub(super) declared: Vec<(String, super::ParamValue)>,
+    /// Their values after `--set`, as text, by name: recorded with every
+    /// protocol the script builds.
+    resolved: Vec<(String, String)>,
 }
 
 pub(super) type Shared = Rc<RefCell<State>>;
@@ -265,6 +268,7 @@ pub(super) fn install(
         params_called: false,
         hooks: Vec::new(),
         declared: Vec::new(),
+        resolved: Vec::new(),
     }));
     let tkr = lua.create_table()?;
     tkr.raw_set("version", env!("CARGO_PKG_VERSION"))?;
@@ -360,6 +364,16 @@ pub(super) fn install(
                     _ => Value::String(lua.create_string(text)?),
                 };
                 out.raw_set(key.as_str(), v)?;
+            }
+            for k in &keys {
+                let text = match out.raw_get::<Value>(k.as_str())? {
+                    Value::Integer(i) => i.to_string(),
+                    Value::Number(x) => format!("{x}"),
+                    Value::Boolean(b) => b.to_string(),
+                    Value::String(x) => x.to_string_lossy().to_string(),
+                    _ => String::new(),
+                };
+                s.resolved.push((k.clone(), text));
             }
             Ok(out)
         })?,
@@ -530,10 +544,20 @@ pub(super) fn install(
     )?;
     tkr.raw_set(
         "prescribe",
-        lua.create_function(|lua, v: Value| {
+        lua.create_function(|lua, (v, from): (Value, Option<String>)| {
             let p = profile_of(lua, &v, "tkr.prescribe")?
                 .ok_or_else(|| err(lua, "tkr.prescribe: expected a profile"))?;
-            lua.create_userdata(LDriver(Driver::Prescribe(p)))
+            let d = match from.as_deref() {
+                None | Some("neutral") => Driver::Prescribe(p),
+                Some("here") => Driver::PrescribeFromHere(p),
+                Some(other) => {
+                    return Err(err(
+                        lua,
+                        format!("tkr.prescribe: the second argument is \"neutral\" (profile from the neutral position, the default) or \"here\" (from where the coordinate is when the phase starts), got \"{other}\""),
+                    ))
+                }
+            };
+            lua.create_userdata(LDriver(d))
         })?,
     )?;
     tkr.raw_set(
@@ -601,6 +625,17 @@ pub(super) fn install(
 
     let st = state.clone();
     tkr.raw_set(
+        "load_protocol",
+        lua.create_function(
+            move |lua, (script, params, name): (String, Option<Table>, Option<String>)| {
+                let p = load_protocol(lua, &st, &script, params, name)?;
+                lua.create_userdata(LProtocol(p))
+            },
+        )?,
+    )?;
+
+    let st = state.clone();
+    tkr.raw_set(
         "protocol",
         lua.create_function(move |lua, t: Value| {
             let Value::Table(t) = t else {
@@ -630,6 +665,88 @@ pub(super) fn install(
     Ok(state)
 }
 
+thread_local! {
+    /// Nesting depth of `tkr.load_protocol` (a script loading itself).
+    static LOAD_DEPTH: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+/// `tkr.load_protocol(script, params[, name])`: run another protocol script
+/// (path relative to this script's folder) in its own sandbox with `params`
+/// as its `--set` overrides and return the protocol it builds, renamed to
+/// `name` when given. Studies build their runs from one protocol script this
+/// way, so a study run and a single run of that script are the same protocol.
+fn load_protocol(
+    lua: &Lua,
+    st: &Shared,
+    script: &str,
+    params: Option<Table>,
+    name: Option<String>,
+) -> mlua::Result<Protocol> {
+    let ctx = format!("tkr.load_protocol(\"{script}\")");
+    let path = st.borrow().base_dir.join(script);
+    let mut sets = Vec::new();
+    if let Some(t) = params {
+        for pair in t.pairs::<Value, Value>() {
+            let (k, v) = pair?;
+            let Value::String(k) = k else {
+                return Err(err(
+                    lua,
+                    format!(
+                        "{ctx}: params is a table name = value, got a {} key",
+                        type_of(&k)
+                    ),
+                ));
+            };
+            let k = k.to_string_lossy().to_string();
+            let v = match v {
+                Value::Integer(i) => i.to_string(),
+                Value::Number(x) => format!("{x}"),
+                Value::Boolean(b) => b.to_string(),
+                Value::String(s) => s.to_string_lossy().to_string(),
+                other => {
+                    return Err(err(
+                        lua,
+                        format!(
+                            "{ctx}: params.{k} must be a number, string or boolean, got {}",
+                            type_of(&other)
+                        ),
+                    ))
+                }
+            };
+            sets.push((k, v));
+        }
+    }
+    // Lua's table order is not defined: keep messages deterministic.
+    sets.sort();
+    let depth = LOAD_DEPTH.with(|d| d.get());
+    if depth >= 4 {
+        return Err(err(
+            lua,
+            format!("{ctx}: nested more than 4 deep (does a script load itself?)"),
+        ));
+    }
+    LOAD_DEPTH.with(|d| d.set(depth + 1));
+    let loaded = super::Script::load(&path, &sets, super::Limits::default());
+    LOAD_DEPTH.with(|d| d.set(depth));
+    let (_, plan) = loaded.map_err(|e| err(lua, format!("{ctx}: {e}")))?;
+    let Plan::Single(mut p) = plan else {
+        return Err(err(
+            lua,
+            format!("{ctx}: the script returns a sweep; expected one tkr.protocol{{...}}"),
+        ));
+    };
+    if p.has_hooks() {
+        return Err(err(
+            lua,
+            format!("{ctx}: the protocol has a hook, which cannot leave its own script"),
+        ));
+    }
+    if let Some(n) = name {
+        p.name = n;
+    }
+    Ok(p)
+}
+
 const PROTOCOL_KEYS: [&str; 11] = [
     "name",
     "model",
@@ -643,14 +760,103 @@ const PROTOCOL_KEYS: [&str; 11] = [
     "phases",
     "record",
 ];
-const MODEL_KEYS: [&str; 6] = [
+const MODEL_KEYS: [&str; 7] = [
     "implant",
     "flexion",
     "vv_axis_height",
     "compliance",
     "arm_stiffness",
     "slope",
+    "ligament",
 ];
+const LIGAMENT_KEYS: [&str; 7] = [
+    "file",
+    "slack",
+    "release",
+    "cut",
+    "femur_shift",
+    "tibia_shift",
+    "stiffness",
+];
+
+/// `model.ligament`: a data-file name (normal slack, intact) or a table
+/// `{file, slack, release, cut, femur_shift, tibia_shift, stiffness}`.
+fn ligament(lua: &Lua, v: Value) -> mlua::Result<Option<LigamentSpec>> {
+    let ctx = "tkr.protocol: model.ligament";
+    let t = match v {
+        Value::Nil => return Ok(None),
+        Value::String(s) => return Ok(Some(LigamentSpec::new(&s.to_string_lossy()))),
+        Value::Table(t) => t,
+        other => {
+            return Err(err(
+                lua,
+                format!(
+                    "{ctx}: expected a ligament name or a table, got {}",
+                    type_of(&other)
+                ),
+            ))
+        }
+    };
+    check_keys(lua, &t, &LIGAMENT_KEYS, ctx)?;
+    let file = string(lua, &t, "file", ctx)?
+        .ok_or_else(|| err(lua, format!("{ctx}: `file` is required (e.g. \"pcl\")")))?;
+    let mut spec = LigamentSpec::new(&file);
+    if let Some(s) = string(lua, &t, "slack", ctx)? {
+        spec.slack = SlackMode::from_name(ctx, &s).map_err(|e| engine(lua, e))?;
+    }
+    if let Some(r) = num(lua, &t, "release", ctx)? {
+        if !(r >= 0.0 && r.fract() == 0.0 && r < 1e6) {
+            return Err(err(
+                lua,
+                format!("{ctx}: `release` must be a whole number >= 0 (0 = intact), got {r}"),
+            ));
+        }
+        spec.release = r as usize;
+    }
+    let cut: Value = t.raw_get("cut")?;
+    if !cut.is_nil() {
+        spec.cut = str_list(lua, cut, &format!("{ctx}: cut"))?;
+    }
+    for (key, dst) in [
+        ("femur_shift", &mut spec.femur_shift),
+        ("tibia_shift", &mut spec.tibia_shift),
+    ] {
+        if let Some(v) = table(lua, &t, key, ctx)? {
+            let xs = num_list(lua, &v, &format!("{ctx}: {key}"))?;
+            if xs.len() != 3 {
+                return Err(err(
+                    lua,
+                    format!(
+                        "{ctx}: `{key}` must be {{x, y, z}} in metres, got {} numbers",
+                        xs.len()
+                    ),
+                ));
+            }
+            dst.copy_from_slice(&xs);
+        }
+    }
+    if let Some(k) = table(lua, &t, "stiffness", ctx)? {
+        for pair in k.pairs::<Value, Value>() {
+            let (key, val) = pair?;
+            let Value::String(b) = key else {
+                return Err(err(
+                    lua,
+                    format!(
+                        "{ctx}: `stiffness` is a table bundle = value, got a {} key",
+                        type_of(&key)
+                    ),
+                ));
+            };
+            let b = b.to_string_lossy().to_string();
+            let x = num_value(lua, &val, &format!("{ctx}: stiffness"), &b)?
+                .ok_or_else(|| err(lua, format!("{ctx}: stiffness.{b} is nil")))?;
+            spec.stiffness.push((b, x));
+        }
+        // Lua's table order is not defined; keep the result deterministic.
+        spec.stiffness.sort_by(|a, b| a.0.cmp(&b.0));
+    }
+    Ok(Some(spec))
+}
 const PHASE_KEYS: [&str; 6] = ["name", "duration", "axial", "drive", "stop", "hook"];
 
 fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
@@ -679,6 +885,7 @@ fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
         if let Some(x) = num(lua, &m, "slope", mctx)? {
             frame.slope = x;
         }
+        frame.ligament = ligament(lua, m.raw_get("ligament")?)?;
     }
     let method = method_from_name(
         &string(lua, t, "solver", ctx)?.unwrap_or_else(|| "quasi-static".into()),
@@ -824,6 +1031,7 @@ fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
         method,
         phases,
         record,
+        params: st.borrow().resolved.clone(),
     };
     p.validate().map_err(|e| engine(lua, e))?;
     Ok(p)
@@ -866,7 +1074,12 @@ fn sweep(lua: &Lua, t: &Table) -> mlua::Result<Sweep> {
                     format!("{sctx}: expected a table {{title, channel, reduce [, scale]}}"),
                 ));
             };
-            check_keys(lua, &c, &["title", "channel", "reduce", "scale"], &sctx)?;
+            check_keys(
+                lua,
+                &c,
+                &["title", "channel", "reduce", "scale", "level"],
+                &sctx,
+            )?;
             let channels = str_list(
                 lua,
                 c.raw_get::<Value>("channel")?,
@@ -879,6 +1092,7 @@ fn sweep(lua: &Lua, t: &Table) -> mlua::Result<Sweep> {
                 channels,
                 reduce: Reduce::from_name(&sctx, &reduce).map_err(|e| engine(lua, e))?,
                 scale: num(lua, &c, "scale", &sctx)?.unwrap_or(1.0),
+                level: num(lua, &c, "level", &sctx)?.unwrap_or(70.0),
             });
         }
     }

@@ -14,6 +14,7 @@
 
 mod api;
 
+use crate::protocol::sweep::{SweepOptions, SweepProgress};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -300,22 +301,22 @@ pub enum ScriptRun {
     },
     /// A sweep: the summary and where it went.
     Sweep {
-        summaries: Vec<crate::protocol::exec::RunSummary>,
+        summaries: Vec<crate::protocol::sweep::RunSummary>,
         summary: PathBuf,
     },
 }
 
 /// Load the script at `path` with `sets`, run what it returns into `out`
 /// (one protocol: `<out>/<name>.csv`; a sweep: a CSV per run and
-/// `summary.csv` / `summary.md`, on `threads` workers), reporting progress
-/// as (label, done, total). A run that fails part-way keeps its CSV and
-/// returns the error.
+/// `summary.csv` / `summary.md`, as `opts` say), reporting progress (one
+/// protocol: samples done of the most it can take; a sweep: runs). A run
+/// that fails part-way keeps its CSV and returns the error.
 pub fn run_script(
     path: &Path,
     sets: &[(String, String)],
     out: &Path,
-    threads: Option<usize>,
-    progress: &(dyn Fn(&str, usize, usize) + Sync),
+    opts: SweepOptions,
+    progress: &(dyn Fn(SweepProgress) + Sync),
 ) -> Result<ScriptRun> {
     let (mut script, plan) = Script::load(path, sets, Limits::default())?;
     match plan {
@@ -331,7 +332,13 @@ pub fn run_script(
             let (r, ch, csv) =
                 crate::protocol::exec::run_to_csv(&p, implant, out, hook, &mut |_| {
                     n += 1;
-                    progress(&p.name, n, total);
+                    progress(SweepProgress {
+                        name: &p.name,
+                        done: n,
+                        total,
+                        reused: 0,
+                        failed: 0,
+                    });
                 })?;
             let outcome = r?;
             let names = ch.recorded.iter().map(|&i| ch.all[i].0.clone()).collect();
@@ -343,8 +350,7 @@ pub fn run_script(
             })
         }
         Plan::Sweep(s) => {
-            let (summaries, summary) =
-                crate::protocol::exec::run_sweep(&s, out, threads, progress)?;
+            let (summaries, summary) = crate::protocol::sweep::run_sweep(&s, out, opts, progress)?;
             Ok(ScriptRun::Sweep { summaries, summary })
         }
     }

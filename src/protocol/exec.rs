@@ -9,16 +9,12 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use rayon::prelude::*;
-
 use crate::error::{Error, Result};
 use crate::model::implant::{resolve_implant, Implant};
 use crate::multibody::{CoordId, CoordMode};
-use crate::output::{markdown_table, ChannelSet, CsvSink};
+use crate::output::{ChannelSet, CsvSink};
 use crate::protocol::profile::Profile;
-use crate::protocol::spec::{
-    unknown, Compare, Driver, Plan, Protocol, Reduce, StopAction, Sweep, DRIVABLE,
-};
+use crate::protocol::spec::{unknown, Compare, Driver, Plan, Protocol, StopAction, DRIVABLE};
 use crate::testframe::protocols::{channels, row, ChannelDef, Neutral};
 use crate::testframe::run::{find_neutral, prescribed, run_until, sample_times, Flow};
 use crate::testframe::{FrameSim, TestFrame};
@@ -72,9 +68,11 @@ impl Channels {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Outcome {
     pub samples: usize,
-    /// Why it ended before its last phase finished, if it did (a stop rule
-    /// with `End`, dislocation, lift-off).
+    /// Why it ended before its last phase finished, if something went
+    /// wrong (dislocation, lift-off).
     pub stopped: Option<String>,
+    /// The stop rule with `End` that ended it as designed, if one did.
+    pub ended: Option<String>,
     /// Solver work per phase.
     pub work: Vec<String>,
     pub neutral: Neutral,
@@ -288,6 +286,7 @@ pub fn run_on(
     let mut axial: Option<(Profile, f64)> = None;
     let mut written = 0usize;
     let mut stopped = None;
+    let mut ended = None;
     let mut work = Vec::new();
     let mut t_start = 0.0;
     for (k, ph) in p.phases.iter().enumerate() {
@@ -302,6 +301,9 @@ pub fn run_on(
                 Driver::Lock(None) => Active::Lock(sim.data.q[c.index()]),
                 Driver::Lock(Some(v)) => Active::Lock(off + v),
                 Driver::Prescribe(pr) => Active::Prescribe(pr.clone(), t_start, off),
+                Driver::PrescribeFromHere(pr) => {
+                    Active::Prescribe(pr.clone(), t_start, sim.data.q[c.index()])
+                }
                 Driver::Load(pr) => Active::Load(pr.clone(), t_start),
                 Driver::Controlled(v) => {
                     let cell = Arc::new(AtomicU64::new(v.to_bits()));
@@ -409,7 +411,7 @@ pub fn run_on(
         match fired {
             Some((StopAction::NextPhase, _)) => t_start = last_t,
             Some((StopAction::End, reason)) => {
-                stopped = Some(reason);
+                ended = Some(reason);
                 break;
             }
             None => {
@@ -424,6 +426,7 @@ pub fn run_on(
     Ok(Outcome {
         samples: written,
         stopped,
+        ended,
         work,
         neutral,
     })
@@ -459,170 +462,6 @@ pub fn run_to_csv(
     });
     let path = sink.finish()?;
     Ok((r, ch, path))
-}
-
-/// One row of a sweep's summary.
-#[derive(Clone, Debug, PartialEq)]
-pub struct RunSummary {
-    pub name: String,
-    pub samples: usize,
-    pub values: Vec<f64>,
-    pub stopped: Option<String>,
-    pub error: Option<String>,
-}
-
-fn summarise(sweep: &Sweep, ch: &Channels, rows: &[Vec<f64>]) -> Result<Vec<f64>> {
-    let mut out = Vec::new();
-    for col in &sweep.summary {
-        let mut acc: Option<f64> = None;
-        for name in &col.channels {
-            let i = ch.index(
-                &format!("sweep '{}': summary '{}'", sweep.name, col.title),
-                name,
-            )?;
-            let Some(j) = ch.recorded.iter().position(|&r| r == i) else {
-                return Err(Error::parameter(
-                    format!("sweep '{}': summary '{}'", sweep.name, col.title),
-                    "channel",
-                    name,
-                    "a recorded channel (add it to `record`)",
-                ));
-            };
-            for r in rows {
-                let v = r[j];
-                acc = Some(match (col.reduce, acc) {
-                    (Reduce::MaxAbs, a) => a.unwrap_or(0.0).max(v.abs()),
-                    (_, None) => v,
-                    (Reduce::Max, Some(a)) => a.max(v),
-                    (Reduce::Min, Some(a)) => a.min(v),
-                    (Reduce::Last, _) => v,
-                });
-            }
-        }
-        out.push(acc.map_or(f64::NAN, |a| a * col.scale));
-    }
-    Ok(out)
-}
-
-/// Run every protocol of `sweep` on a pool of `threads` workers (None: all
-/// cores), each to `<dir>/<name>.csv`, and write `summary.csv` and
-/// `summary.md`. A failed run is a row with its error; the sweep goes on.
-/// Results do not depend on the thread count (runs are independent and the
-/// summary is in run order).
-pub fn run_sweep(
-    sweep: &Sweep,
-    dir: &Path,
-    threads: Option<usize>,
-    progress: &(dyn Fn(&str, usize, usize) + Sync),
-) -> Result<(Vec<RunSummary>, PathBuf)> {
-    sweep.validate()?;
-    if sweep.runs.iter().any(Protocol::has_hooks) {
-        return Err(Error::parameter(
-            format!("sweep '{}'", sweep.name),
-            "hook",
-            "a phase with a hook",
-            "no hooks in a sweep (hooks run in the script's single interpreter; run such protocols one at a time)",
-        ));
-    }
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let mut implants: Vec<(String, Arc<Implant>)> = Vec::new();
-    for r in &sweep.runs {
-        if !implants.iter().any(|(n, _)| n == &r.model.implant) {
-            implants.push((r.model.implant.clone(), load_implant(r)?));
-        }
-    }
-    let total = sweep.runs.len();
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let work = || -> Vec<RunSummary> {
-        sweep
-            .runs
-            .par_iter()
-            .map(|p| {
-                let implant = implants
-                    .iter()
-                    .find(|(n, _)| n == &p.model.implant)
-                    .map(|(_, i)| i.clone())
-                    .expect("implant loaded above");
-                let mut rows: Vec<Vec<f64>> = Vec::new();
-                let mut s = RunSummary {
-                    name: p.name.clone(),
-                    samples: 0,
-                    values: vec![f64::NAN; sweep.summary.len()],
-                    stopped: None,
-                    error: None,
-                };
-                match run_to_csv(p, implant, dir, None, &mut |r| rows.push(r.to_vec())) {
-                    Ok((r, ch, _)) => {
-                        s.samples = rows.len();
-                        match r {
-                            Ok(o) => s.stopped = o.stopped,
-                            Err(e) => s.error = Some(e.to_string()),
-                        }
-                        match summarise(sweep, &ch, &rows) {
-                            Ok(v) => s.values = v,
-                            Err(e) => s.error = Some(e.to_string()),
-                        }
-                    }
-                    Err(e) => s.error = Some(e.to_string()),
-                }
-                let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-                progress(&p.name, n, total);
-                s
-            })
-            .collect()
-    };
-    let summaries = match threads {
-        None => work(),
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .map_err(|e| Error::parameter("sweep", "threads", n, e.to_string()))?
-            .install(work),
-    };
-    let mut header = vec!["run".to_string(), "samples".to_string()];
-    header.extend(sweep.summary.iter().map(|c| c.title.clone()));
-    header.push("stopped".into());
-    header.push("error".into());
-    let rows: Vec<Vec<String>> = summaries
-        .iter()
-        .map(|s| {
-            let mut r = vec![s.name.clone(), s.samples.to_string()];
-            r.extend(s.values.iter().map(|v| format!("{v}")));
-            r.push(s.stopped.clone().unwrap_or_default());
-            r.push(s.error.clone().unwrap_or_default());
-            r
-        })
-        .collect();
-    let md = dir.join("summary.md");
-    let pretty: Vec<Vec<String>> = summaries
-        .iter()
-        .zip(&rows)
-        .map(|(s, r)| {
-            let mut p = r.clone();
-            for (k, v) in s.values.iter().enumerate() {
-                p[2 + k] = format!("{v:.4}");
-            }
-            p
-        })
-        .collect();
-    std::fs::write(
-        &md,
-        format!(
-            "# Sweep {}\n\n{}",
-            sweep.name,
-            markdown_table(&header, &pretty)
-        ),
-    )
-    .map_err(|e| Error::io(&md, e))?;
-    let sp = dir.join("summary.csv");
-    let io = |e: csv::Error| Error::format(sp.display().to_string(), "summary", e.to_string());
-    let mut w = csv::Writer::from_path(&sp).map_err(io)?;
-    w.write_record(&header).map_err(io)?;
-    for r in &rows {
-        w.write_record(r).map_err(io)?;
-    }
-    w.flush().map_err(|e| Error::io(&sp, e))?;
-    Ok((summaries, md))
 }
 
 /// The runs of a plan, for front ends that treat both kinds alike.

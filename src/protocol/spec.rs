@@ -36,6 +36,9 @@ pub enum Driver {
     /// Follows `profile` (phase time, from neutral); its actuator channel is
     /// the generalised force that takes.
     Prescribe(Profile),
+    /// Follows `profile` (phase time) added to where the coordinate is when
+    /// the phase starts: a ramp that goes on from a stop-rule's position.
+    PrescribeFromHere(Profile),
     /// Free, with this applied generalised force (N or N m; phase time).
     Load(Profile),
     /// Free, with an applied force the phase's hook sets after each sample
@@ -48,7 +51,7 @@ impl Driver {
         match self {
             Driver::Free => "free",
             Driver::Lock(_) => "lock",
-            Driver::Prescribe(_) => "prescribe",
+            Driver::Prescribe(_) | Driver::PrescribeFromHere(_) => "prescribe",
             Driver::Load(_) => "load",
             Driver::Controlled(_) => "controlled",
         }
@@ -110,6 +113,9 @@ pub struct Protocol {
     pub phases: Vec<Phase>,
     /// Recorded channels (time always first); None records all.
     pub record: Option<Vec<String>>,
+    /// The script parameters it was built with (name, value as text; empty
+    /// for protocols built in Rust): sweep summaries list them per run.
+    pub params: Vec<(String, String)>,
 }
 
 /// How a sweep summarises one recorded channel (or the largest of several).
@@ -121,6 +127,9 @@ pub struct SummaryColumn {
     pub reduce: Reduce,
     /// Factor applied to the reduced value (e.g. -1 for a peak posterior force).
     pub scale: f64,
+    /// The force level of the laxity and `at` reductions (N; laxity: the
+    /// threshold, MODEL_SPEC 3.3: 70).
+    pub level: f64,
 }
 
 /// Reduction of a channel over a run.
@@ -130,10 +139,37 @@ pub enum Reduce {
     Min,
     MaxAbs,
     Last,
+    /// Laxity (channels: displacement, force; crate::study::laxity): the
+    /// displacement where the force first rises through +level.
+    Anterior,
+    /// ... first falls through -level.
+    Posterior,
+    /// ... crosses 0 between the two (the neutral point).
+    Neutral,
+    /// Channels (x, f): x where f first crosses `level` (splined), moving
+    /// away from its first sample (e.g. the PCL force at a -50 N drawer).
+    At,
 }
 
 impl Reduce {
-    pub const NAMES: [&'static str; 4] = ["max", "min", "maxabs", "last"];
+    pub const NAMES: [&'static str; 8] = [
+        "max",
+        "min",
+        "maxabs",
+        "last",
+        "laxity_anterior",
+        "laxity_posterior",
+        "laxity_neutral",
+        "at",
+    ];
+
+    /// How many channels the reduction takes (None: one or more).
+    pub fn channels(&self) -> Option<usize> {
+        match self {
+            Reduce::Max | Reduce::Min | Reduce::MaxAbs | Reduce::Last => None,
+            _ => Some(2),
+        }
+    }
 
     pub fn from_name(context: &str, name: &str) -> Result<Reduce> {
         match name {
@@ -141,6 +177,10 @@ impl Reduce {
             "min" => Ok(Reduce::Min),
             "maxabs" => Ok(Reduce::MaxAbs),
             "last" => Ok(Reduce::Last),
+            "laxity_anterior" => Ok(Reduce::Anterior),
+            "laxity_posterior" => Ok(Reduce::Posterior),
+            "laxity_neutral" => Ok(Reduce::Neutral),
+            "at" => Ok(Reduce::At),
             other => Err(unknown(context, "reduce", other, &Reduce::NAMES)),
         }
     }
@@ -156,6 +196,8 @@ pub struct Sweep {
 
 /// What a script or front end produced: one run or a sweep.
 #[derive(Clone, Debug)]
+// Built once per script and matched at once: boxing the protocol buys nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Plan {
     Single(Protocol),
     Sweep(Sweep),
@@ -243,7 +285,9 @@ impl Protocol {
                 }
                 let dctx = format!("{pctx}: drive.{name}");
                 match d {
-                    Driver::Prescribe(p) | Driver::Load(p) => p.validate(&dctx)?,
+                    Driver::Prescribe(p) | Driver::PrescribeFromHere(p) | Driver::Load(p) => {
+                        p.validate(&dctx)?
+                    }
                     Driver::Lock(Some(v)) | Driver::Controlled(v) if !v.is_finite() => {
                         return Err(Error::parameter(&dctx, d.describe(), v, "a finite value"))
                     }
@@ -343,6 +387,24 @@ impl Sweep {
                     "summary scale",
                     c.scale,
                     "a finite factor",
+                ));
+            }
+            if let Some(n) = c.reduce.channels() {
+                if c.channels.len() != n {
+                    return Err(Error::parameter(
+                        &ctx,
+                        format!("summary '{}': channel", c.title),
+                        c.channels.join(", "),
+                        "two channels {displacement, force} for the laxity and `at` reductions",
+                    ));
+                }
+            }
+            if !c.level.is_finite() {
+                return Err(Error::parameter(
+                    &ctx,
+                    format!("summary '{}': level", c.title),
+                    c.level,
+                    "a finite force level",
                 ));
             }
         }

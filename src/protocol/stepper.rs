@@ -115,7 +115,11 @@ impl Resolved {
                     .iter()
                     .map(|coord| {
                         ph.drivers.iter().find_map(|(c, d)| match d {
-                            Driver::Prescribe(pr) | Driver::Load(pr) if c == coord => {
+                            Driver::Prescribe(pr)
+                            | Driver::PrescribeFromHere(pr)
+                            | Driver::Load(pr)
+                                if c == coord =>
+                            {
                                 Some(Arc::new(pr.clone()))
                             }
                             _ => None,
@@ -276,6 +280,11 @@ impl<'f> Stepper<'f> {
                 Driver::Lock(None) => Act::Lock(self.state.q[c.index()]),
                 Driver::Lock(Some(v)) => Act::Lock(off + v),
                 Driver::Prescribe(_) => Act::Prescribe { phase: k, t0, off },
+                Driver::PrescribeFromHere(_) => Act::Prescribe {
+                    phase: k,
+                    t0,
+                    off: self.state.q[c.index()],
+                },
                 Driver::Load(_) => Act::Load { phase: k, t0 },
                 Driver::Controlled(v) => Act::Controlled(*v),
             };

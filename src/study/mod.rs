@@ -3,4 +3,5 @@
 //! count), with one CSV per run and a summary table.
 
 pub mod laxity;
+pub mod pcl;
 pub mod secondary_dof;

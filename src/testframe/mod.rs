@@ -11,6 +11,7 @@
 //! `J_rel^T W` and its derivatives `-J_rel^T K J_rel` (pose) and
 //! `-J_rel^T C J_rel` (velocity), K and C from the contact core.
 
+pub mod ligament;
 pub mod protocols;
 pub mod run;
 pub mod sim;
@@ -20,10 +21,12 @@ pub use sim::{FrameSim, Sample};
 use std::sync::Arc;
 
 use crate::error::{require_positive, Result};
-use crate::math::Vec3;
+use crate::math::{Pose, Vec3};
 use crate::model::implant::Implant;
 use crate::multibody::frame_f1223::{self, COORD_ARM_DEFLECTION, COORD_PLACEMENT};
+use crate::multibody::{fwd_position, MultibodyData};
 use crate::multibody::{BodyId, CoordId, MultibodyBuilder, MultibodyModel};
+pub use ligament::{FrameLigament, LigamentSpec, SlackMode};
 
 /// How the frame is set up around an implant.
 #[derive(Clone, Debug)]
@@ -42,6 +45,9 @@ pub struct FrameOptions {
     /// ML axis (+Z) through the centre of its distal face (the bone cut),
     /// posterior side down.
     pub slope: f64,
+    /// A ligament between the femoral component and the tibia (e.g. the
+    /// PCL of MODEL_SPEC 3), or none.
+    pub ligament: Option<LigamentSpec>,
 }
 
 impl Default for FrameOptions {
@@ -52,6 +58,7 @@ impl Default for FrameOptions {
             compliance: false,
             arm_stiffness: None,
             slope: 0.0,
+            ligament: None,
         }
     }
 }
@@ -79,6 +86,8 @@ pub struct TestFrame {
     pub insert: BodyId,
     pub c: Coords,
     pub options: FrameOptions,
+    /// The ligament, built (slack lengths set) for this frame.
+    pub ligament: Option<FrameLigament>,
 }
 
 impl TestFrame {
@@ -116,6 +125,7 @@ impl TestFrame {
                 "an extra tibial slope in radians, |slope| < 0.35 (20 deg)",
             ));
         }
+        let mut tibia_offset = Pose::identity();
         if options.slope != 0.0 {
             // Rotate the insert body about +Z through the centre of its
             // distal face: child pose' = child pose * S, S = T(p) R T(-p),
@@ -141,6 +151,7 @@ impl TestFrame {
                 )
             })?;
             j.child_frame = s.inverse() * j.child_frame;
+            tibia_offset = s.inverse();
         }
         if let Some(k) = options.arm_stiffness {
             frame_f1223::set_arm_stiffness(&mut b, k)?;
@@ -161,13 +172,33 @@ impl TestFrame {
                 mb.find_coord(COORD_PLACEMENT[2])?,
             ],
         };
+        let femoral = mb.find_body(frame_f1223::BODY_FEMORAL)?;
+        let insert = mb.find_body(frame_f1223::BODY_INSERT)?;
+        let ligament = match &options.ligament {
+            None => None,
+            Some(spec) => {
+                // The femur in the tibial frame at a flexion angle with every
+                // other coordinate at zero: the frame's own kinematics, so
+                // the reference pose of the slack lengths is the one the
+                // frame reaches at that flexion.
+                let reference = |angle: f64| -> Result<Pose> {
+                    let mut d = MultibodyData::new(&mb);
+                    d.q[c.fe.index()] = angle;
+                    fwd_position(&mb, &mut d);
+                    let tibia = d.body_pose[insert.index()] * tibia_offset;
+                    Ok(tibia.inverse() * d.body_pose[femoral.index()])
+                };
+                Some(FrameLigament::build(spec, reference, tibia_offset)?)
+            }
+        };
         Ok(TestFrame {
-            femoral: mb.find_body(frame_f1223::BODY_FEMORAL)?,
-            insert: mb.find_body(frame_f1223::BODY_INSERT)?,
+            femoral,
+            insert,
             mb,
             implant,
             c,
             options,
+            ligament,
         })
     }
 }

@@ -248,6 +248,7 @@ impl TestSpec {
                 hook: None,
             }],
             record: None,
+            params: Vec::new(),
         }
     }
 }
@@ -311,6 +312,37 @@ pub fn channels(frame: &TestFrame) -> Vec<ChannelDef> {
             format!("normal contact force on the insert's {r} region"),
         ));
     }
+    if let Some(fl) = &frame.ligament {
+        let l = &fl.ligament;
+        let n = &l.name;
+        for e in &l.elements {
+            v.push((
+                format!("{n}_{}_force", e.name),
+                "N",
+                format!("tension of {n} element {}", e.name),
+            ));
+            v.push((
+                format!("{n}_{}_strain", e.name),
+                "1",
+                format!(
+                    "strain (l - l0) / l0 of {n} element {} (negative: slack)",
+                    e.name
+                ),
+            ));
+        }
+        for b in l.bundles() {
+            v.push((
+                format!("{n}_{b}_force"),
+                "N",
+                format!("sum of the {n} {b} element tensions"),
+            ));
+        }
+        v.push((
+            format!("{n}_force"),
+            "N",
+            format!("sum of all {n} element tensions"),
+        ));
+    }
     v
 }
 
@@ -335,6 +367,24 @@ pub fn row(frame: &TestFrame, n: &Neutral, s: &Sample) -> Vec<f64> {
     for (e, f) in s.engaged.iter().zip(&s.region_force) {
         v.push(*e as f64);
         v.push(*f);
+    }
+    if let Some(fl) = &frame.ligament {
+        let l = &fl.ligament;
+        for (f, e) in s.ligament_tension.iter().zip(&s.ligament_strain) {
+            v.push(*f);
+            v.push(*e);
+        }
+        for b in l.bundles() {
+            v.push(
+                l.elements
+                    .iter()
+                    .zip(&s.ligament_tension)
+                    .filter(|(e, _)| e.bundle == b)
+                    .map(|(_, f)| f)
+                    .sum(),
+            );
+        }
+        v.push(s.ligament_tension.iter().sum());
     }
     v
 }

@@ -8,6 +8,7 @@ use nalgebra::{DMatrix, DVector, Matrix6xX};
 
 use crate::contact::{ContactResult, SearchMode, SearchState};
 use crate::error::{Error, Result};
+use crate::ligament::LigamentState;
 use crate::math::{Pt3, Velocity, Wrench};
 use crate::multibody::{
     apply_modes, bias_forces, body_jacobian, constrained_dynamics, fwd_position, fwd_velocity,
@@ -41,6 +42,10 @@ pub struct Sample {
     /// Engaged springs and normal force per insert region.
     pub engaged: Vec<usize>,
     pub region_force: Vec<f64>,
+    /// Tension (N) and strain of each ligament element, in the ligament's
+    /// order (empty without a ligament).
+    pub ligament_tension: Vec<f64>,
+    pub ligament_strain: Vec<f64>,
 }
 
 /// A simulation of one frame; create with [`FrameSim::new`], set modes and
@@ -55,6 +60,8 @@ pub struct FrameSim<'f> {
     pub loads: Vec<(CoordId, LoadFn)>,
     pub data: MultibodyData,
     pub contact: ContactResult,
+    /// The ligament's state at the last evaluation (empty without one).
+    pub ligament: LigamentState,
     search: SearchState,
     tau: DVector<f64>,
     jt: Matrix6xX<f64>,
@@ -99,6 +106,7 @@ impl<'f> FrameSim<'f> {
             loads: Vec::new(),
             data: MultibodyData::new(&frame.mb),
             contact: pair.new_result(),
+            ligament: LigamentState::default(),
             search: pair.new_state(),
             tau: DVector::zeros(n),
             jt: Matrix6xX::zeros(n),
@@ -217,7 +225,61 @@ impl<'f> FrameSim<'f> {
         };
         generalised_force_of_wrench(m, &self.data, self.frame.femoral, &ot, &wt, &mut self.tau);
         generalised_force_of_wrench(m, &self.data, self.frame.insert, &ob, &wb, &mut self.tau);
+        if let Some(fl) = &self.frame.ligament {
+            let pose_t = self.data.body_pose[ib] * fl.tibia_offset;
+            let o_t = Pt3::from(pose_t.translation.vector);
+            let vt = Velocity {
+                v: vi.at(&ob, &o_t),
+                w: vi.w,
+            };
+            let st = fl
+                .ligament
+                .calc_state(&self.data.body_pose[fb], &pose_t, &vf, &vt);
+            generalised_force_of_wrench(
+                m,
+                &self.data,
+                self.frame.femoral,
+                &ot,
+                &st.wrench_a,
+                &mut self.tau,
+            );
+            generalised_force_of_wrench(
+                m,
+                &self.data,
+                self.frame.insert,
+                &o_t,
+                &st.wrench_b,
+                &mut self.tau,
+            );
+            if st.elements.iter().any(|e| !e.tension.is_finite()) {
+                return Err(Error::numerical(
+                    "test frame",
+                    format!("ligament force is not finite at t = {t} s"),
+                ));
+            }
+            self.ligament = st;
+        }
         Ok(())
+    }
+
+    /// Add the ligament's stiffness (and damping) on all coordinates to `k`
+    /// (and `c`). Needs [`FrameSim::forces`] first.
+    fn add_ligament(&mut self, k: &mut DMatrix<f64>, c: Option<&mut DMatrix<f64>>) {
+        let Some(fl) = &self.frame.ligament else {
+            return;
+        };
+        let m = &self.frame.mb;
+        let data = &self.data;
+        let (fb, ib) = (self.frame.femoral, self.frame.insert);
+        fl.add_matrices(
+            &self.ligament,
+            |p, j| body_jacobian(m, data, fb, p, j),
+            |p, j| body_jacobian(m, data, ib, p, j),
+            &mut self.jt,
+            &mut self.jb,
+            k,
+            c,
+        );
     }
 
     /// `J_rel^T X J_rel` for the contact matrix X (stiffness or damping),
@@ -391,7 +453,8 @@ impl<'f> FrameSim<'f> {
     /// contact; the step limit then walks it in). Needs the stages first.
     fn free_stiffness(&mut self) -> DMatrix<f64> {
         let nf = self.free.len();
-        let k = self.contact_matrix(true);
+        let mut k = self.contact_matrix(true);
+        self.add_ligament(&mut k, None);
         let mut a = DMatrix::from_fn(nf, nf, |i, j| k[(self.free[i], self.free[j])]);
         let mut scale: f64 = 0.0;
         for (i, &c) in self.free.iter().enumerate() {
@@ -487,6 +550,8 @@ impl<'f> FrameSim<'f> {
                 .iter()
                 .map(|r| r.normal_force)
                 .collect(),
+            ligament_tension: self.ligament.elements.iter().map(|e| e.tension).collect(),
+            ligament_strain: self.ligament.elements.iter().map(|e| e.strain).collect(),
         }
     }
 
@@ -541,8 +606,9 @@ impl OdeSystem for FrameOde<'_, '_> {
         self.sim.set_state(y);
         self.sim.dynamics(t)?;
         let nf = self.sim.free.len();
-        let k = self.sim.contact_matrix(true);
-        let c = self.sim.contact_matrix(false);
+        let mut k = self.sim.contact_matrix(true);
+        let mut c = self.sim.contact_matrix(false);
+        self.sim.add_ligament(&mut k, Some(&mut c));
         let free = self.sim.free.clone();
         let model = &self.sim.frame.mb;
         let mff = DMatrix::from_fn(nf, nf, |i, j| self.sim.data.mass[(free[i], free[j])]);

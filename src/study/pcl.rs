@@ -1,0 +1,402 @@
+//! The PCL treatment study (MODEL_SPEC 3.3, issue 6): runs
+//! `lua/pcl_study.lua` on the sweep engine, then turns its per-run summary
+//! into the tables a surgeon reads: anterior and posterior laxity and the
+//! neutral point against flexion for every condition (insert, PCL, release,
+//! slope), the PCL force under a 50 N posterior drawer for the normal and
+//! tight PCL, the sensitivity runs against their baseline, and plots of
+//! laxity against flexion. docs/studies/pcl.md explains how to read them.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+use crate::output::markdown_table;
+use crate::plot::{line_plot_svg, Series};
+use crate::protocol::sweep::{format_summary_value, RunSummary, SweepOptions, SweepProgress};
+use crate::report::write_text;
+
+/// Summary columns of `lua/pcl_study.lua`, in its order.
+pub const COLUMNS: [&str; 6] = [
+    "anterior laxity [mm]",
+    "posterior laxity [mm]",
+    "neutral point [mm]",
+    "PCL force at posterior drawer [N]",
+    "AL force at posterior drawer [N]",
+    "PM force at posterior drawer [N]",
+];
+
+/// What `run` wrote.
+pub struct StudyResult {
+    pub summaries: Vec<RunSummary>,
+    /// The sweep's summary.md.
+    pub summary: PathBuf,
+    /// The study tables and plots.
+    pub written: Vec<PathBuf>,
+}
+
+/// The study script, next to the models.
+pub fn script_path() -> PathBuf {
+    crate::model::implant::models_dir()
+        .parent()
+        .map(|p| p.join("lua/pcl_study.lua"))
+        .unwrap_or_else(|| PathBuf::from("lua/pcl_study.lua"))
+}
+
+/// Run the study (`quick`: every 45 deg, no sensitivity runs) into `out`.
+pub fn run(
+    quick: bool,
+    opts: SweepOptions,
+    out: &Path,
+    progress: &(dyn Fn(SweepProgress) + Sync),
+) -> Result<StudyResult> {
+    let sets = vec![("quick".to_string(), quick.to_string())];
+    run_script(&script_path(), &sets, opts, out, progress)
+}
+
+/// [`run`] with any sweep script whose runs and summary follow
+/// `lua/pcl_study.lua` (its parameters and [`COLUMNS`]).
+pub fn run_script(
+    script: &Path,
+    sets: &[(String, String)],
+    opts: SweepOptions,
+    out: &Path,
+    progress: &(dyn Fn(SweepProgress) + Sync),
+) -> Result<StudyResult> {
+    let ran = crate::lua::run_script(script, sets, out, opts, progress)?;
+    let crate::lua::ScriptRun::Sweep { summaries, summary } = ran else {
+        return Err(Error::parameter(
+            "pcl study",
+            "script",
+            script.display(),
+            "a sweep script (tkr.sweep{...})",
+        ));
+    };
+    let written = write_tables(&summaries, out)?;
+    Ok(StudyResult {
+        summaries,
+        summary,
+        written,
+    })
+}
+
+fn param<'a>(s: &'a RunSummary, key: &str) -> &'a str {
+    s.params
+        .iter()
+        .find(|(k, _)| k == key)
+        .map(|(_, v)| v.as_str())
+        .unwrap_or("")
+}
+
+/// A study condition: everything but the flexion angle.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+struct Condition {
+    implant: String,
+    pcl: String,
+    release: String,
+    slope: String,
+    /// Sensitivity change, or empty.
+    change: String,
+}
+
+impl Condition {
+    fn of(s: &RunSummary) -> Condition {
+        let change = match s.name.split_once("_sens_") {
+            Some((_, rest)) => rest.trim_end_matches("_f00").to_string(),
+            None => String::new(),
+        };
+        Condition {
+            implant: param(s, "implant").to_string(),
+            pcl: param(s, "pcl").to_string(),
+            release: param(s, "release").to_string(),
+            slope: param(s, "slope_deg").to_string(),
+            change,
+        }
+    }
+
+    fn label(&self) -> String {
+        let mut l = format!("{} {} PCL", self.implant, self.pcl);
+        if self.release != "0" {
+            l += &format!(", release {}", self.release);
+        }
+        if self.slope != "0" {
+            l += &format!(", slope +{} deg", self.slope);
+        }
+        l
+    }
+}
+
+fn value_text(s: &RunSummary, col: usize) -> String {
+    match s.values.get(col) {
+        Some(v) if v.is_finite() => format_summary_value(*v, Some(2)),
+        _ => {
+            // Say which way it failed rather than only "n/a".
+            let why = s.notes.get(col).map(String::as_str).unwrap_or("");
+            if s.error.is_some() {
+                "failed".into()
+            } else if why.contains("stopped") || why.contains("edge") {
+                "edge".into()
+            } else {
+                "n/a".into()
+            }
+        }
+    }
+}
+
+fn column(title: &str, summaries: &[RunSummary]) -> Result<usize> {
+    COLUMNS
+        .iter()
+        .position(|c| *c == title)
+        .ok_or_else(|| {
+            Error::parameter(
+                "pcl study",
+                "summary column",
+                title,
+                format!("one of {COLUMNS:?}"),
+            )
+        })
+        .and_then(|i| {
+            if summaries.iter().all(|s| s.values.len() == COLUMNS.len()) {
+                Ok(i)
+            } else {
+                Err(Error::parameter(
+                    "pcl study",
+                    "summary",
+                    "other columns",
+                    format!("the columns {COLUMNS:?} of lua/pcl_study.lua"),
+                ))
+            }
+        })
+}
+
+/// Write the study tables and plots into `out`; returns their paths.
+pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    // Condition -> flexion (deg) -> run.
+    let mut by_cond: BTreeMap<Condition, BTreeMap<i64, &RunSummary>> = BTreeMap::new();
+    for s in summaries {
+        let f: f64 = param(s, "flexion_deg").parse().unwrap_or(f64::NAN);
+        if !f.is_finite() {
+            continue;
+        }
+        by_cond
+            .entry(Condition::of(s))
+            .or_default()
+            .insert(f.round() as i64, s);
+    }
+    let angles: Vec<i64> = {
+        let mut a: Vec<i64> = by_cond
+            .iter()
+            .filter(|(c, _)| c.change.is_empty())
+            .flat_map(|(_, m)| m.keys().copied())
+            .collect();
+        a.sort();
+        a.dedup();
+        a
+    };
+    let main: Vec<(&Condition, &BTreeMap<i64, &RunSummary>)> = by_cond
+        .iter()
+        .filter(|(c, _)| c.change.is_empty())
+        .collect();
+
+    // Long table: one row per condition and angle.
+    let mut long = String::from(
+        "implant,pcl,release,slope_deg,flexion_deg,anterior_laxity [mm],posterior_laxity [mm],neutral_point [mm],notes\n",
+    );
+    let (ia, ip, inn) = (
+        column(COLUMNS[0], summaries)?,
+        column(COLUMNS[1], summaries)?,
+        column(COLUMNS[2], summaries)?,
+    );
+    for (c, m) in &main {
+        for (f, s) in m.iter() {
+            let notes: Vec<&str> = s
+                .notes
+                .iter()
+                .take(3)
+                .filter(|n| !n.is_empty())
+                .map(String::as_str)
+                .chain(s.error.as_deref())
+                .collect();
+            long += &format!(
+                "{},{},{},{},{f},{},{},{},\"{}\"\n",
+                c.implant,
+                c.pcl,
+                c.release,
+                c.slope,
+                value_text(s, ia),
+                value_text(s, ip),
+                value_text(s, inn),
+                notes.join("; ").replace('"', "'")
+            );
+        }
+    }
+    written.push(write_text(out, "laxity.csv", &long)?);
+
+    // Markdown: one table per measure, conditions x angles.
+    let mut header = vec!["condition".to_string()];
+    header.extend(angles.iter().map(|a| format!("{a} deg")));
+    let mut md = String::from(
+        "# PCL study: AP laxity and neutral point vs flexion\n\nDisplacements of the insert from its settled position, mm (+ anterior). \"edge\": the threshold was not reached before the insert's edge or a dislocation; \"failed\": the run failed (see summary.md).\n",
+    );
+    for (title, col) in [
+        ("Anterior laxity (+70 N) [mm]", ia),
+        ("Posterior laxity (-70 N) [mm]", ip),
+        ("Neutral point (0 N) [mm]", inn),
+    ] {
+        let rows: Vec<Vec<String>> = main
+            .iter()
+            .map(|(c, m)| {
+                let mut r = vec![c.label()];
+                r.extend(
+                    angles
+                        .iter()
+                        .map(|a| m.get(a).map_or(String::new(), |s| value_text(s, col))),
+                );
+                r
+            })
+            .collect();
+        md += &format!("\n## {title}\n\n{}", markdown_table(&header, &rows));
+    }
+    written.push(write_text(out, "laxity.md", &md)?);
+
+    // PCL force under the posterior drawer, normal and tight, intact, no slope.
+    let cols = [
+        column(COLUMNS[3], summaries)?,
+        column(COLUMNS[4], summaries)?,
+        column(COLUMNS[5], summaries)?,
+    ];
+    let mut fmd = String::from("# PCL force under a 50 N posterior drawer [N]\n\nSum of the element tensions (total, AL bundle, PM bundle) where the AP force first reaches -50 N, intact PCL, no extra slope.\n");
+    let mut fcsv = String::from("implant,pcl,flexion_deg,total [N],AL [N],PM [N]\n");
+    let mut fheader = vec!["condition".to_string()];
+    fheader.extend(angles.iter().map(|a| format!("{a} deg")));
+    let mut frows = Vec::new();
+    for (c, m) in &main {
+        if c.release != "0" || c.slope != "0" {
+            continue;
+        }
+        let mut r = vec![c.label()];
+        for a in &angles {
+            r.push(m.get(a).map_or(String::new(), |s| {
+                cols.iter()
+                    .map(|&k| value_text(s, k))
+                    .collect::<Vec<_>>()
+                    .join(" / ")
+            }));
+        }
+        frows.push(r);
+        for (f, s) in m.iter() {
+            fcsv += &format!(
+                "{},{},{f},{},{},{}\n",
+                c.implant,
+                c.pcl,
+                value_text(s, cols[0]),
+                value_text(s, cols[1]),
+                value_text(s, cols[2])
+            );
+        }
+    }
+    fmd += &format!(
+        "\nEach cell: total / AL / PM.\n\n{}",
+        markdown_table(&fheader, &frows)
+    );
+    written.push(write_text(out, "pcl_force.md", &fmd)?);
+    written.push(write_text(out, "pcl_force.csv", &fcsv)?);
+
+    // Sensitivity at 0 deg against the normal PCL at 0 deg of the same insert.
+    let sens: Vec<(&Condition, &RunSummary)> = by_cond
+        .iter()
+        .filter(|(c, _)| !c.change.is_empty())
+        .filter_map(|(c, m)| m.get(&0).map(|s| (c, *s)))
+        .collect();
+    if !sens.is_empty() {
+        let sh: Vec<String> = [
+            "insert",
+            "change",
+            "anterior [mm]",
+            "change [mm]",
+            "posterior [mm]",
+            "change [mm]",
+            "neutral [mm]",
+            "change [mm]",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let mut rows = Vec::new();
+        for (c, s) in sens {
+            let base = by_cond
+                .iter()
+                .find(|(b, _)| {
+                    b.change.is_empty()
+                        && b.implant == c.implant
+                        && b.pcl == "normal"
+                        && b.release == "0"
+                        && b.slope == "0"
+                })
+                .and_then(|(_, m)| m.get(&0));
+            let mut r = vec![c.implant.clone(), c.change.clone()];
+            for col in [ia, ip, inn] {
+                r.push(value_text(s, col));
+                let d = base.map(|b| s.values[col] - b.values[col]);
+                r.push(match d {
+                    Some(d) if d.is_finite() => format!("{d:+.2}"),
+                    _ => "n/a".into(),
+                });
+            }
+            rows.push(r);
+        }
+        let text = format!("# PCL study: sensitivity at 0 deg flexion (normal PCL)\n\nChange against the unchanged normal PCL at 0 deg of the same insert.\n\n{}", markdown_table(&sh, &rows));
+        written.push(write_text(out, "sensitivity.md", &text)?);
+    }
+
+    // Plots: laxity vs flexion, one per insert and part of the study.
+    let implants: Vec<String> = {
+        let mut v: Vec<String> = main.iter().map(|(c, _)| c.implant.clone()).collect();
+        v.dedup();
+        v
+    };
+    for imp in &implants {
+        for (stem, select) in [("normal_tight", true), ("releases_slopes", false)] {
+            let mut owned: Vec<(String, Vec<f64>, Vec<f64>)> = Vec::new();
+            for (c, m) in &main {
+                if &c.implant != imp {
+                    continue;
+                }
+                let part1 = c.release == "0" && c.slope == "0";
+                if select != part1 || (!select && c.pcl != "tight") {
+                    continue;
+                }
+                for (side, col) in [("ant", ia), ("post", ip)] {
+                    let (x, y): (Vec<f64>, Vec<f64>) = m
+                        .iter()
+                        .filter(|(_, s)| s.values[col].is_finite())
+                        .map(|(a, s)| (*a as f64, s.values[col]))
+                        .unzip();
+                    if x.len() >= 2 {
+                        let name = if select {
+                            format!("{} {side}", c.pcl)
+                        } else {
+                            format!("r{} s{} {side}", c.release, c.slope)
+                        };
+                        owned.push((name, x, y));
+                    }
+                }
+            }
+            if owned.is_empty() {
+                continue;
+            }
+            let series: Vec<Series> = owned
+                .iter()
+                .map(|(n, x, y)| Series { name: n, x, y })
+                .collect();
+            let svg = line_plot_svg(
+                &format!("{imp}: AP laxity at +-70 N vs flexion"),
+                "flexion [deg]",
+                "insert AP displacement [mm]",
+                &series,
+            )?;
+            written.push(write_text(out, &format!("laxity_{imp}_{stem}.svg"), &svg)?);
+        }
+    }
+    Ok(written)
+}

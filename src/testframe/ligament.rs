@@ -1,0 +1,256 @@
+//! A ligament carried by the test frame (issue 6): which data file, how its
+//! slack lengths are set, releases and sensitivity changes
+//! ([`LigamentSpec`], plain data for protocols and sweeps), and the built
+//! ligament attached to the frame ([`FrameLigament`]): body A is the femoral
+//! component, body B the tibia. The tibia is the insert body before the
+//! extra slope of [`crate::testframe::FrameOptions::slope`]: the ligament
+//! inserts on bone, and adding slope tilts the cut and the insert on it, not
+//! the bone. The element forces enter the frame's generalised forces, and
+//! their stiffness and damping matrices the quasi-static Newton iteration and
+//! the implicit solver's Jacobian, like the contact's.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{DMatrix, Matrix3, Matrix6xX};
+
+use crate::error::{Error, Result};
+use crate::ligament::{ForceLaw, Ligament, LigamentData, LigamentState, Slack};
+use crate::math::{Pose, Pt3, Vec3};
+use crate::protocol::spec::unknown;
+
+/// How the slack lengths are set (MODEL_SPEC 3.2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SlackMode {
+    /// Each element's length in the reference pose (the file's
+    /// `reference_flexion_deg`, 30 deg for the PCL): the normal ligament.
+    Normal,
+    /// The normal slack times the bundle's `tight_factor` (AL 0.90, PM 0.95).
+    Tight,
+    /// The tabulated normal slack lengths of the data file.
+    TableNormal,
+    /// The tabulated tight slack lengths.
+    TableTight,
+}
+
+impl SlackMode {
+    pub const NAMES: [&'static str; 4] = ["normal", "tight", "table_normal", "table_tight"];
+
+    pub fn from_name(context: &str, name: &str) -> Result<SlackMode> {
+        Ok(match name {
+            "normal" => SlackMode::Normal,
+            "tight" => SlackMode::Tight,
+            "table_normal" => SlackMode::TableNormal,
+            "table_tight" => SlackMode::TableTight,
+            _ => return Err(unknown(context, "slack", name, &SlackMode::NAMES)),
+        })
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            SlackMode::Normal => "normal",
+            SlackMode::Tight => "tight",
+            SlackMode::TableNormal => "table_normal",
+            SlackMode::TableTight => "table_tight",
+        }
+    }
+}
+
+/// A ligament on the frame, as data.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LigamentSpec {
+    /// Name under `models/ligaments/` (e.g. `pcl`) or a path to a TOML file.
+    pub file: String,
+    pub slack: SlackMode,
+    /// Surgical release step (0 = intact; the file's `release_counts`).
+    pub release: usize,
+    /// Further elements cut by name.
+    pub cut: Vec<String>,
+    /// Every femoral insertion moved by this (femoral frame, m) after the
+    /// slack lengths are set: the sensitivity runs of MODEL_SPEC 3.3 keep the
+    /// ligament's slack and move where it attaches.
+    pub femur_shift: [f64; 3],
+    /// Every tibial insertion moved by this (tibial frame, m), likewise.
+    pub tibia_shift: [f64; 3],
+    /// Stiffness per bundle replacing the file's (N/m^2 for quadratic
+    /// elements, N for Blankevoort ones).
+    pub stiffness: Vec<(String, f64)>,
+}
+
+impl LigamentSpec {
+    /// The ligament `file` with normal slack, intact, unchanged.
+    pub fn new(file: &str) -> LigamentSpec {
+        LigamentSpec {
+            file: file.to_string(),
+            slack: SlackMode::Normal,
+            release: 0,
+            cut: Vec::new(),
+            femur_shift: [0.0; 3],
+            tibia_shift: [0.0; 3],
+            stiffness: Vec::new(),
+        }
+    }
+}
+
+/// The ligament data files in `models/ligaments` of the models folder.
+pub fn list_ligaments_in(models: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(models.join("ligaments"))
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter_map(|e| {
+                    let p = e.path();
+                    (p.extension()? == "toml")
+                        .then(|| p.file_stem().map(|s| s.to_string_lossy().into_owned()))?
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Resolve a ligament name (`pcl`) against the models folder `models`
+/// (`models/ligaments/<name>.toml`); a path is taken as it is.
+pub fn resolve_ligament_in(models: &Path, name_or_path: &str) -> Result<PathBuf> {
+    let p = Path::new(name_or_path);
+    if p.extension().is_some() || p.components().count() > 1 {
+        return Ok(p.to_path_buf());
+    }
+    let candidate = models
+        .join("ligaments")
+        .join(format!("{name_or_path}.toml"));
+    if candidate.exists() {
+        return Ok(candidate);
+    }
+    let known = list_ligaments_in(models);
+    let names: Vec<&str> = known.iter().map(String::as_str).collect();
+    Err(unknown(
+        &format!("ligament (models folder {})", models.display()),
+        "ligament",
+        name_or_path,
+        &names,
+    ))
+}
+
+fn law_stiffness(law: &ForceLaw) -> f64 {
+    match *law {
+        ForceLaw::Quadratic { stiffness } | ForceLaw::Linear { stiffness } => stiffness,
+        ForceLaw::Blankevoort { stiffness, .. } => stiffness,
+    }
+}
+
+/// A built ligament on the frame.
+#[derive(Clone, Debug)]
+pub struct FrameLigament {
+    pub ligament: Ligament,
+    /// Tibia pose in the insert body's frame: `X_tibia = X_insert * offset`
+    /// (the inverse of the extra slope rotation; identity without slope).
+    pub tibia_offset: Pose,
+}
+
+impl FrameLigament {
+    /// Build the ligament of `spec`. `reference` is the femoral pose in the
+    /// tibial frame at the file's reference flexion (the caller computes it
+    /// with the frame's own kinematics, so the slack pose is the frame's).
+    pub fn build(
+        spec: &LigamentSpec,
+        reference: impl Fn(f64) -> Result<Pose>,
+        tibia_offset: Pose,
+    ) -> Result<FrameLigament> {
+        let path = resolve_ligament_in(&crate::model::implant::models_dir(), &spec.file)?;
+        let data = LigamentData::load(&path)?;
+        let ctx = format!("ligament {}", path.display());
+        let slack = match spec.slack {
+            SlackMode::TableNormal => Slack::TableNormal,
+            SlackMode::TableTight => Slack::TableTight,
+            SlackMode::Normal | SlackMode::Tight => Slack::Reference {
+                femur: reference(data.reference_flexion_deg.to_radians())?,
+                tibia: Pose::identity(),
+                tight: spec.slack == SlackMode::Tight,
+            },
+        };
+        let mut lig = data
+            .build(&slack)?
+            .release(spec.release)
+            .map_err(|e| e.context(&ctx))?;
+        let cut: Vec<&str> = spec.cut.iter().map(String::as_str).collect();
+        lig = lig.released(&cut).map_err(|e| e.context(&ctx))?;
+        let fs = Vec3::from(spec.femur_shift);
+        let ts = Vec3::from(spec.tibia_shift);
+        if !(fs.iter().chain(ts.iter()).all(|v| v.is_finite())) {
+            return Err(Error::parameter(
+                &ctx,
+                "femur_shift / tibia_shift",
+                format!("{:?} / {:?}", spec.femur_shift, spec.tibia_shift),
+                "finite offsets in metres",
+            ));
+        }
+        let bundles = lig.bundles();
+        for (b, k) in &spec.stiffness {
+            if !bundles.contains(b) {
+                let names: Vec<&str> = bundles.iter().map(String::as_str).collect();
+                return Err(unknown(&format!("{ctx}: stiffness"), "bundle", b, &names));
+            }
+            if !(k.is_finite() && *k >= 0.0) {
+                return Err(Error::parameter(
+                    format!("{ctx}: stiffness"),
+                    b,
+                    k,
+                    "a finite stiffness >= 0 (N/m^2 for quadratic elements)",
+                ));
+            }
+        }
+        for e in &mut lig.elements {
+            e.a += fs;
+            e.b += ts;
+            if let Some((_, k)) = spec.stiffness.iter().find(|(b, _)| *b == e.bundle) {
+                let k0 = law_stiffness(&e.law);
+                if *k == 0.0 {
+                    e.released = true;
+                } else {
+                    e.law = e.law.scaled(k / k0);
+                }
+            }
+        }
+        Ok(FrameLigament {
+            ligament: lig,
+            tibia_offset,
+        })
+    }
+
+    /// The stiffness and damping contributions of the ligament on all
+    /// coordinates (n x n, added to `k` and `c` as the positive matrices
+    /// `J^T K_pp J`): per element the point-pair stiffness
+    /// `K_pp = k_t u u^T + (f / l)(I - u u^T)` (the second term turns the
+    /// line of action as the insertions move sideways) with the relative
+    /// point Jacobian `J = J_A(p_A) - J_B(p_B)`; damping `c u u^T`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_matrices(
+        &self,
+        state: &LigamentState,
+        mut jacobian_a: impl FnMut(&Pt3, &mut Matrix6xX<f64>),
+        mut jacobian_b: impl FnMut(&Pt3, &mut Matrix6xX<f64>),
+        ja: &mut Matrix6xX<f64>,
+        jb: &mut Matrix6xX<f64>,
+        k: &mut DMatrix<f64>,
+        c: Option<&mut DMatrix<f64>>,
+    ) {
+        let mut c = c;
+        for (e, s) in self.ligament.elements.iter().zip(&state.elements) {
+            if e.released || s.tension <= 0.0 || s.length <= 0.0 {
+                continue;
+            }
+            jacobian_a(&s.point_a, ja);
+            jacobian_b(&s.point_b, jb);
+            let jrel = ja.fixed_rows::<3>(0) - jb.fixed_rows::<3>(0);
+            let u = (s.point_b - s.point_a) / s.length;
+            let uu = u * u.transpose();
+            let kpp = uu * s.stiffness + (Matrix3::identity() - uu) * (s.tension / s.length);
+            *k += jrel.transpose() * (kpp * &jrel);
+            if let (Some(c), ForceLaw::Blankevoort { damping, .. }) = (c.as_deref_mut(), e.law) {
+                if damping > 0.0 {
+                    *c += jrel.transpose() * ((uu * damping) * &jrel);
+                }
+            }
+        }
+    }
+}
