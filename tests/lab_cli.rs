@@ -82,6 +82,24 @@ fn worked_example_filter_angles_register_contact_export() {
             );
         }
     }
+    let rep = dir.join("replay");
+    run(LabCommand::Replay {
+        angles: ang.join("trial_filtered_angles.csv"),
+        implant: "grand_challenge_dm".into(),
+        seat_load: 700.0,
+        out: rep.clone(),
+    })
+    .unwrap();
+    let r = csv(&rep.join("replay.csv"));
+    assert_eq!(r.names[2], "force_y");
+    assert_eq!(r.units[2].as_deref(), Some("N"));
+    assert_eq!(r.num_rows(), 201);
+    assert!(
+        (r.columns[2][0] - 700.0).abs() < 1.0,
+        "seated at 700 N: {}",
+        r.columns[2][0]
+    );
+    assert!(r.names.iter().any(|n| n == "medial_area"));
     let mot = read_mot(&ang.join("trial_filtered_angles.mot")).unwrap();
     assert_eq!(mot.rows.len(), 201);
     assert!(mot.in_degrees);

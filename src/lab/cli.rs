@@ -158,6 +158,19 @@ pub enum LabCommand {
         #[arg(long, default_value = "results/lab/micromotion")]
         out: PathBuf,
     },
+    /// Replay measured tibiofemoral kinematics (a CSV as written by `angles`)
+    /// on the simulated implant: contact force, area, peak pressure and
+    /// centre of pressure per region and frame, seated once at the first frame.
+    Replay {
+        angles: PathBuf,
+        #[arg(long, default_value = "grand_challenge_dm")]
+        implant: String,
+        /// Axial load the first frame is seated under, N.
+        #[arg(long, default_value_t = 700.0)]
+        seat_load: f64,
+        #[arg(long, default_value = "results/lab/replay")]
+        out: PathBuf,
+    },
     /// Convert a tkr results CSV (`name [unit]` headers, time first) to an
     /// OpenSim .mot (rad columns written in degrees).
     ExportMot {
@@ -462,6 +475,12 @@ pub fn run(cmd: LabCommand) -> Result<()> {
             no_filter,
             out,
         } => micromotion_cmd(&setup, &readings, no_filter, &out),
+        LabCommand::Replay {
+            angles,
+            implant,
+            seat_load,
+            out,
+        } => replay_cmd(&angles, &implant, seat_load, &out),
         LabCommand::ExportMot { csv, out } => {
             let a = read_analog_csv(&csv)?;
             let table =
@@ -824,6 +843,113 @@ fn micromotion_cmd(setup: &Path, readings: &Path, no_filter: bool, out: &Path) -
     for (pl, (v, f)) in planes.iter().zip(&m.trial_max) {
         println!("  {}: max {:.1} um at t = {} s", pl.name, v * 1e6, time[*f]);
     }
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+fn replay_cmd(angles: &Path, implant: &str, seat_load: f64, out: &Path) -> Result<()> {
+    let a = read_analog_csv(angles)?;
+    let file = angles.display().to_string();
+    let col = |n: &str, units: &[(&str, f64)]| -> Result<Vec<f64>> {
+        let i = a.channel(n).ok_or_else(|| {
+            Error::format(
+                &file,
+                "line 1",
+                format!("no column `{n}` (expected the CSV of `tkr lab angles`)"),
+            )
+        })?;
+        let u = a.units[i].clone().unwrap_or_default();
+        let f = units
+            .iter()
+            .find(|(name, _)| *name == u)
+            .map(|(_, f)| *f)
+            .ok_or_else(|| {
+                Error::format(
+                    &file,
+                    "line 1",
+                    format!(
+                        "unit `{u}` of `{n}`: expected one of {:?}",
+                        units.iter().map(|x| x.0).collect::<Vec<_>>()
+                    ),
+                )
+            })?;
+        Ok(a.columns[i].iter().map(|v| v * f).collect())
+    };
+    let ang = [("deg", std::f64::consts::PI / 180.0), ("rad", 1.0)];
+    let len = [("m", 1.0), ("mm", 1e-3)];
+    let time = col("time", &[("s", 1.0)])?;
+    let c = [
+        col("tf_flexion", &ang)?,
+        col("tf_adduction", &ang)?,
+        col("tf_internal_rotation", &ang)?,
+        col("tf_lateral", &len)?,
+        col("tf_anterior", &len)?,
+        col("tf_superior", &len)?,
+    ];
+    let kin: Vec<(f64, crate::lab::jcs::TibiofemoralAngles)> = (0..time.len())
+        .map(|i| {
+            (
+                time[i],
+                crate::lab::jcs::TibiofemoralAngles {
+                    flexion: c[0][i],
+                    adduction: c[1][i],
+                    internal_rotation: c[2][i],
+                    lateral: c[3][i],
+                    anterior: c[4][i],
+                    superior: c[5][i],
+                },
+            )
+        })
+        .collect();
+    let imp = Implant::load(&resolve_implant(implant)?)?;
+    let r = crate::lab::replay::replay(&imp.tibiofemoral, &imp.flexion_axis, &kin, seat_load)
+        .map_err(|e| e.context(file.clone()))?;
+    mkdir(out)?;
+    let names: Vec<String> = r.frames.first().map_or(Vec::new(), |f| {
+        f.regions.iter().map(|g| g.name.clone()).collect()
+    });
+    let mut s = String::from("time [s],force_x [N],force_y [N],force_z [N],engaged_springs [1]");
+    for n in &names {
+        let _ = write!(s, ",{n}_area [m^2],{n}_normal_force [N],{n}_peak_pressure [Pa],{n}_cop_x [m],{n}_cop_z [m]");
+    }
+    s.push('\n');
+    for f in &r.frames {
+        let _ = write!(
+            s,
+            "{},{},{},{},{}",
+            f.time, f.force.x, f.force.y, f.force.z, f.engaged
+        );
+        for g in &f.regions {
+            let _ = write!(
+                s,
+                ",{},{},{},{},{}",
+                g.area,
+                g.normal_force,
+                g.peak_pressure,
+                g.centre_of_pressure.x,
+                g.centre_of_pressure.z
+            );
+        }
+        s.push('\n');
+    }
+    let path = out.join("replay.csv");
+    write(&path, &s)?;
+    let skipped = kin.len() - r.frames.len();
+    if skipped > 0 {
+        println!("{skipped} frames without tracked kinematics skipped");
+    }
+    let peak = r
+        .frames
+        .iter()
+        .map(|f| f.force.y)
+        .fold(f64::NEG_INFINITY, f64::max);
+    println!(
+        "replayed {} frames on {} (seated at {seat_load} N, SI offset {:.3} mm); peak axial contact force {:.1} N",
+        r.frames.len(),
+        imp.name,
+        r.si_offset * 1e3,
+        peak
+    );
     println!("wrote {}", path.display());
     Ok(())
 }

@@ -15,6 +15,7 @@ pub mod filter;
 pub mod jcs;
 pub mod micromotion;
 pub mod register;
+pub mod replay;
 pub mod rigid;
 pub mod synthetic;
 pub mod trc;
