@@ -268,3 +268,47 @@ fn micromotion_command_on_known_motion() {
     assert!(e.to_string().contains("no column `s2`"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn wand_command_static_point_and_rejection() {
+    use tkr::lab::trc::{write_trc, MarkerData};
+    let dir = scratch("wand");
+    let base = Pt3::new(0.1, 0.2, 0.3);
+    let u = Vec3::new(0.0, 0.6, 0.8);
+    let m = [base, base + u * 0.05, base + u * 0.12];
+    let mut data = MarkerData {
+        rate: 100.0,
+        camera_rate: 100.0,
+        names: vec!["W1".into(), "W2".into(), "W3".into()],
+        frames: vec![1, 2, 3],
+        time: vec![0.0, 0.01, 0.02],
+        positions: vec![m.map(Some).to_vec(); 3],
+    };
+    write_trc(&dir.join("ok.trc"), &data, "mm").unwrap();
+    let out = dir.join("out");
+    let names = vec!["W1".to_string(), "W2".to_string(), "W3".to_string()];
+    run(LabCommand::Wand {
+        trc: dir.join("ok.trc"),
+        markers: names.clone(),
+        offset_mm: 80.0,
+        static_trial: true,
+        out: out.clone(),
+    })
+    .unwrap();
+    let t = csv(&out.join("tips.csv"));
+    assert_eq!(t.units[2].as_deref(), Some("m"));
+    let tip = base + u * 0.20;
+    assert!((t.columns[2][0] - tip.x).abs() < 1e-9 && (t.columns[4][0] - tip.z).abs() < 1e-9);
+    data.positions[2][1] = Some(m[1] + Vec3::x() * 0.6e-3);
+    write_trc(&dir.join("bent.trc"), &data, "mm").unwrap();
+    let e = run(LabCommand::Wand {
+        trc: dir.join("bent.trc"),
+        markers: names,
+        offset_mm: 80.0,
+        static_trial: true,
+        out,
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("rejected: frame 3"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -225,3 +225,40 @@ fn wand_tip_and_collinearity_check() {
     let (mean, spread) = wand_static(&[m, m], 0.08, WAND_COLLINEAR_TOL).unwrap();
     assert!((mean - tip).norm() < 1e-14 && spread < 1e-14);
 }
+
+#[test]
+fn wand_through_a_trial_lists_rejected_frames() {
+    use tkr::lab::register::wand_trial;
+    use tkr::lab::trc::MarkerData;
+    let base = Pt3::new(0.1, 0.2, 0.3);
+    let u = Vec3::new(0.0, 0.6, 0.8);
+    let perp = Vec3::x();
+    let m = [base, base + u * 0.05, base + u * 0.12];
+    let mut positions = vec![m.map(Some).to_vec(); 4];
+    positions[1][1] = Some(m[1] + perp * 0.7e-3); // bent: rejected
+    positions[2][2] = None; // missing marker
+    let data = MarkerData {
+        rate: 100.0,
+        camera_rate: 100.0,
+        names: vec!["W1".into(), "W2".into(), "W3".into()],
+        frames: vec![1, 2, 3, 4],
+        time: vec![0.0, 0.01, 0.02, 0.03],
+        positions,
+    };
+    let names = ["W1".to_string(), "W2".to_string(), "W3".to_string()];
+    let w = wand_trial(&data, &names, 0.08, WAND_COLLINEAR_TOL).unwrap();
+    let tip = base + u * 0.20;
+    assert!((w.tips[0].unwrap() - tip).norm() < 1e-14);
+    assert!((w.tips[3].unwrap() - tip).norm() < 1e-14);
+    assert_eq!(
+        w.rejected.iter().map(|r| r.0).collect::<Vec<_>>(),
+        vec![1, 2]
+    );
+    assert!(
+        w.rejected[0].1.contains("0.700 mm off the line"),
+        "{}",
+        w.rejected[0].1
+    );
+    let bad = ["W1".to_string(), "W2".to_string(), "W9".to_string()];
+    assert!(wand_trial(&data, &bad, 0.08, WAND_COLLINEAR_TOL).is_err());
+}

@@ -117,6 +117,22 @@ pub enum LabCommand {
         #[arg(long, default_value = "results/lab/register")]
         out: PathBuf,
     },
+    /// Digitising-wand tips from a marker trial: per frame, or one static
+    /// point (every frame must pass the 0.5 mm collinearity check).
+    Wand {
+        trc: PathBuf,
+        /// The three wand markers, far end first (`W1,W2,W3`).
+        #[arg(long, value_delimiter = ',', num_args = 3)]
+        markers: Vec<String>,
+        /// Tip offset beyond the third marker along the wand axis, mm.
+        #[arg(long)]
+        offset_mm: f64,
+        /// Treat the trial as one static digitisation: write the mean tip.
+        #[arg(long = "static")]
+        static_trial: bool,
+        #[arg(long, default_value = "results/lab/wand")]
+        out: PathBuf,
+    },
     /// Contact from a measured pose: signed distances of the insert vertices
     /// to the femoral component, contact by threshold, area per region.
     Contact {
@@ -325,12 +341,20 @@ pub fn run(cmd: LabCommand) -> Result<()> {
             if let Some((m, q)) = &fid {
                 let lm = refine_fiducials(m, q, &r.mesh_to_lab, 100)?;
                 pose = lm.mesh_to_lab;
+                // Surface errors at the pose written (the refined one).
+                let d = crate::lab::register::surface_distances(&pts, &target, &pose);
+                let n = d.len().max(1) as f64;
                 reg = PoseFile {
-                    surface_mean_mm: reg.surface_mean_mm,
-                    surface_max_mm: reg.surface_max_mm,
+                    surface_mean_mm: Some(d.iter().sum::<f64>() / n * 1e3),
+                    surface_max_mm: Some(d.iter().fold(0.0, |a: f64, b| a.max(*b)) * 1e3),
                     icp_iterations: reg.icp_iterations,
                     ..PoseFile::new(&pose)
                 };
+                println!(
+                    "surface at the refined pose: mean {:.3} mm, max {:.3} mm",
+                    reg.surface_mean_mm.unwrap_or(f64::NAN),
+                    reg.surface_max_mm.unwrap_or(f64::NAN)
+                );
                 reg.fiducial_mean_mm = Some(lm.error.mean * 1e3);
                 reg.fiducial_max_mm = Some(lm.error.max * 1e3);
             }
@@ -475,6 +499,13 @@ pub fn run(cmd: LabCommand) -> Result<()> {
             no_filter,
             out,
         } => micromotion_cmd(&setup, &readings, no_filter, &out),
+        LabCommand::Wand {
+            trc,
+            markers,
+            offset_mm,
+            static_trial,
+            out,
+        } => wand_cmd(&trc, &markers, offset_mm, static_trial, &out),
         LabCommand::Replay {
             angles,
             implant,
@@ -535,6 +566,7 @@ pub struct PoseFile {
     pub quaternion: [f64; 4],
     /// The same rotation as Euler ZYX angles `[z, y, x]`, degrees (information).
     pub rotation_zyx_deg: [f64; 3],
+    /// Distances of the digitised surface points to the mesh at this pose, mm.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub surface_mean_mm: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -843,6 +875,91 @@ fn micromotion_cmd(setup: &Path, readings: &Path, no_filter: bool, out: &Path) -
     for (pl, (v, f)) in planes.iter().zip(&m.trial_max) {
         println!("  {}: max {:.1} um at t = {} s", pl.name, v * 1e6, time[*f]);
     }
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+fn wand_cmd(
+    trc: &Path,
+    markers: &[String],
+    offset_mm: f64,
+    static_trial: bool,
+    out: &Path,
+) -> Result<()> {
+    let names: [String; 3] = markers.to_vec().try_into().map_err(|_| {
+        Error::parameter(
+            "wand",
+            "markers",
+            markers.len(),
+            "three marker names, far end first",
+        )
+    })?;
+    if !offset_mm.is_finite() {
+        return Err(Error::parameter(
+            "wand",
+            "offset_mm",
+            offset_mm,
+            "a finite offset in mm",
+        ));
+    }
+    let data = read_trc(trc)?;
+    let file = trc.display().to_string();
+    let w = crate::lab::register::wand_trial(
+        &data,
+        &names,
+        offset_mm * 1e-3,
+        crate::lab::register::WAND_COLLINEAR_TOL,
+    )
+    .map_err(|e| e.context(file.clone()))?;
+    mkdir(out)?;
+    let mut s = String::from("frame,time [s],x [m],y [m],z [m]\n");
+    if static_trial {
+        if let Some((f, why)) = w.rejected.first() {
+            return Err(Error::numerical(
+                format!("{file}: static wand trial"),
+                format!(
+                    "rejected: frame {} ({} of {} frames fail): {why}",
+                    data.frames[*f],
+                    w.rejected.len(),
+                    data.num_frames()
+                ),
+            ));
+        }
+        let tips: Vec<Pt3> = w.tips.iter().flatten().copied().collect();
+        let mean =
+            Pt3::from(tips.iter().fold(Vec3::zeros(), |a, t| a + t.coords) / tips.len() as f64);
+        let spread = tips.iter().map(|t| (t - mean).norm()).fold(0.0, f64::max);
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{}",
+            data.frames[0], data.time[0], mean.x, mean.y, mean.z
+        );
+        println!(
+            "static tip from {} frames, largest frame deviation {:.3} mm",
+            tips.len(),
+            spread * 1e3
+        );
+    } else {
+        for (f, t) in w.tips.iter().enumerate() {
+            if let Some(t) = t {
+                let _ = writeln!(
+                    s,
+                    "{},{},{},{},{}",
+                    data.frames[f], data.time[f], t.x, t.y, t.z
+                );
+            }
+        }
+        println!(
+            "{} tips, {} frames rejected",
+            w.tips.len() - w.rejected.len(),
+            w.rejected.len()
+        );
+        for (f, why) in w.rejected.iter().take(5) {
+            println!("  frame {}: {why}", data.frames[*f]);
+        }
+    }
+    let path = out.join("tips.csv");
+    write(&path, &s)?;
     println!("wrote {}", path.display());
     Ok(())
 }

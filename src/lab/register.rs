@@ -410,3 +410,49 @@ pub fn wand_static(frames: &[[Pt3; 3]], offset: f64, tol: f64) -> Result<(Pt3, f
     let spread = tips.iter().map(|t| (t - mean).norm()).fold(0.0, f64::max);
     Ok((mean, spread))
 }
+
+/// Wand tips through a marker trial.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WandTrial {
+    /// Tip per frame; `None` where a marker is missing or the frame failed
+    /// the collinearity check.
+    pub tips: Vec<Option<Pt3>>,
+    /// Frames without a tip and why.
+    pub rejected: Vec<(usize, String)>,
+}
+
+/// Tip of the wand (markers `names`, `m1` far from the tip, `m3` nearest)
+/// in every frame of a trial; frames that cannot give a tip are listed.
+pub fn wand_trial(
+    data: &crate::lab::trc::MarkerData,
+    names: &[String; 3],
+    offset: f64,
+    tol: f64,
+) -> Result<WandTrial> {
+    let ctx = "digitising wand";
+    let idx: Vec<usize> = names
+        .iter()
+        .map(|n| data.require_marker(n, ctx))
+        .collect::<Result<_>>()?;
+    let mut out = WandTrial {
+        tips: Vec::with_capacity(data.num_frames()),
+        rejected: Vec::new(),
+    };
+    for (f, row) in data.positions.iter().enumerate() {
+        match (row[idx[0]], row[idx[1]], row[idx[2]]) {
+            (Some(a), Some(b), Some(c)) => match wand_tip([a, b, c], offset, tol) {
+                Ok(t) => out.tips.push(Some(t)),
+                Err(e) => {
+                    out.tips.push(None);
+                    out.rejected.push((f, e.to_string()));
+                }
+            },
+            _ => {
+                out.tips.push(None);
+                out.rejected
+                    .push((f, "a wand marker is missing".to_string()));
+            }
+        }
+    }
+    Ok(out)
+}
