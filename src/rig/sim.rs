@@ -648,6 +648,19 @@ impl<'m> RigSim<'m> {
         }
     }
 
+    /// Fall-through guard: every spring of both pairs less than half the
+    /// pair's `max_penetration` deep. A spring deeper than `max_penetration`
+    /// stops pushing (docs/contact.md), so a Newton step that drove a
+    /// condyle or the button that deep would find a false equilibrium with
+    /// the body inside the other; the rig's loads press springs a few tenths
+    /// of a millimetre at most.
+    fn penetration_ok(&self) -> bool {
+        let m = self.model;
+        let deepest = |r: &ContactResult| r.spring_penetration.iter().copied().fold(0.0, f64::max);
+        deepest(&self.tf) < 0.5 * m.implant.tibiofemoral.params().max_penetration
+            && deepest(&self.pf) < 0.5 * m.pf_pair.params().max_penetration
+    }
+
     fn merit(r: &DVector<f64>, c: &Vec3) -> f64 {
         r.norm() + 1e5 * c.norm()
     }
@@ -853,7 +866,7 @@ impl<'m> RigSim<'m> {
             for _ in 0..12 {
                 self.apply(&free, has_t, &dz, s, &q_save, t_save, l_save);
                 let (r1, c1) = self.residual(None)?;
-                if Self::merit(&r1, &c1) < m0 {
+                if Self::merit(&r1, &c1) < m0 && self.penetration_ok() {
                     accepted = Some((r1, c1));
                     break;
                 }
