@@ -1,0 +1,283 @@
+//! Command-line glue of the knee rig (`tkr rig ...`), independent of the Lua
+//! layer: a `clap` subcommand enum and [`run`], which the `tkr` binary can
+//! mount as `Command::Rig { #[command(subcommand)] rig: RigCommand }` and
+//! dispatch with `tkr::rig::cli::run(rig)`. Orchestration only: every number
+//! comes from `run_squat` / `measure_patellar_height`.
+
+use std::path::{Path, PathBuf};
+
+use clap::Subcommand;
+
+use crate::error::{Error, Result};
+use crate::output::markdown_table;
+use crate::plot::{line_plot_svg, Series};
+use crate::rig::model::{ButtonDesign, RigModel};
+use crate::rig::sim::{RigLoads, TendonSetup};
+use crate::rig::squat::{
+    measure_patellar_height, run_squat, write_squat_csv, SquatOptions, SquatResult,
+};
+
+/// Knee-rig commands.
+#[derive(Subcommand, Clone, Debug)]
+pub enum RigCommand {
+    /// Quasi-static squat: extend the knee from `--start` towards `--end`
+    /// under the body weight; quadriceps tension, patellar kinematics and
+    /// contact forces vs flexion (CSV with units, SVG plots, summary).
+    Squat {
+        /// Rig model file.
+        #[arg(long, default_value_os_t = crate::rig::model::default_rig_path())]
+        rig: PathBuf,
+        /// Patellar button: dome, anatomic or implant (the implant file's).
+        #[arg(long, default_value = "implant")]
+        button: String,
+        /// Start and end knee flexion, degrees.
+        #[arg(long, default_value_t = 50.0)]
+        start: f64,
+        #[arg(long, default_value_t = 0.0)]
+        end: f64,
+        /// Flexion step, degrees.
+        #[arg(long, default_value_t = 1.0)]
+        step: f64,
+        /// Extension rate, deg/s.
+        #[arg(long, default_value_t = 7.5)]
+        rate: f64,
+        /// Weights above the hip and counterweight, kg.
+        #[arg(long, default_value_t = 9.1)]
+        body_mass: f64,
+        #[arg(long, default_value_t = 0.0)]
+        counterweight: f64,
+        /// Hamstring weight, kg (default: the rig file's).
+        #[arg(long)]
+        hamstrings: Option<f64>,
+        /// Patellar tendon length, mm (default: the rig file's).
+        #[arg(long)]
+        tendon_mm: Option<f64>,
+        /// Joint-line elevation, mm.
+        #[arg(long, default_value_t = 0.0)]
+        elevation_mm: f64,
+        /// Patellar height to set by moving the tubercle, mm.
+        #[arg(long)]
+        height_mm: Option<f64>,
+        /// Output folder.
+        #[arg(long, default_value = "results/rig-squat")]
+        out: PathBuf,
+    },
+    /// Patellar height (MODEL_SPEC 4) of the rig in its set-up pose (full
+    /// extension held, quadriceps at the set-up tension).
+    Height {
+        #[arg(long, default_value_os_t = crate::rig::model::default_rig_path())]
+        rig: PathBuf,
+        #[arg(long, default_value = "implant")]
+        button: String,
+        /// Patellar tendon length, mm (default: the rig file's).
+        #[arg(long)]
+        tendon_mm: Option<f64>,
+        /// Joint-line elevation, mm.
+        #[arg(long, default_value_t = 0.0)]
+        elevation_mm: f64,
+        /// Quadriceps tension of the set-up pose, N.
+        #[arg(long, default_value_t = 50.0)]
+        tension: f64,
+        /// Weights above the hip, kg (the squat's load, used on the way to
+        /// the set-up pose).
+        #[arg(long, default_value_t = 9.1)]
+        body_mass: f64,
+    },
+}
+
+/// Run a rig command; prints a short summary on stdout.
+pub fn run(cmd: RigCommand) -> Result<()> {
+    match cmd {
+        RigCommand::Squat {
+            rig,
+            button,
+            start,
+            end,
+            step,
+            rate,
+            body_mass,
+            counterweight,
+            hamstrings,
+            tendon_mm,
+            elevation_mm,
+            height_mm,
+            out,
+        } => {
+            let button = ButtonDesign::parse(&button)?;
+            let model = RigModel::load_with(&rig, button)?;
+            let opts = SquatOptions {
+                start_flexion_deg: start,
+                end_flexion_deg: end,
+                step_deg: step,
+                rate_deg_s: rate,
+                body_mass,
+                counterweight,
+                hamstring_mass: hamstrings,
+                tendon_length: tendon_mm.map(|t| t * 1e-3),
+                joint_line_elevation: elevation_mm * 1e-3,
+                patellar_height: height_mm.map(|h| h * 1e-3),
+                button,
+                ..Default::default()
+            };
+            let result = run_squat(&model, &opts)?;
+            std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+            let csv = write_squat_csv(&out.join("squat.csv"), &result)?;
+            write_plots(&out, &result)?;
+            let summary = summary_markdown(&result);
+            let md = out.join("summary.md");
+            std::fs::write(&md, &summary).map_err(|e| Error::io(&md, e))?;
+            print!("{summary}");
+            println!("wrote {}, {}", csv.display(), md.display());
+            Ok(())
+        }
+        RigCommand::Height {
+            rig,
+            button,
+            tendon_mm,
+            elevation_mm,
+            tension,
+            body_mass,
+        } => {
+            let model = RigModel::load_with(&rig, ButtonDesign::parse(&button)?)?;
+            let setup = TendonSetup {
+                tendon_length: tendon_mm.map(|t| t * 1e-3).unwrap_or(model.tendon_length),
+                joint_line_elevation: elevation_mm * 1e-3,
+                tubercle_shift: 0.0,
+            };
+            let loads = RigLoads {
+                body_mass,
+                hamstring_mass: 0.0,
+            };
+            let s = measure_patellar_height(&model, &setup, &loads, tension, 1e-6)?;
+            println!(
+                "patellar height {:.2} mm (tendon {:.1} mm, joint-line elevation {:.1} mm, quadriceps {tension} N)",
+                s.patellar_height * 1e3,
+                setup.tendon_length * 1e3,
+                elevation_mm
+            );
+            Ok(())
+        }
+    }
+}
+
+/// The squat's summary as Markdown: set-up, peak tension and its angle,
+/// end reason, actuator rate.
+pub fn summary_markdown(r: &SquatResult) -> String {
+    let rows = vec![
+        vec![
+            "peak quadriceps tension".to_string(),
+            format!("{:.1} N", r.peak_quadriceps_tension),
+        ],
+        vec![
+            "knee flexion at peak".to_string(),
+            format!("{:.1} deg", r.peak_flexion.to_degrees()),
+        ],
+        vec![
+            "patellar height (set-up pose)".to_string(),
+            format!("{:.2} mm", r.setup_patellar_height * 1e3),
+        ],
+        vec![
+            "patellar tendon length".to_string(),
+            format!("{:.1} mm", r.setup.tendon_length * 1e3),
+        ],
+        vec![
+            "tubercle shift (calibration)".to_string(),
+            format!("{:.2} mm", r.setup.tubercle_shift * 1e3),
+        ],
+        vec![
+            "largest actuator rate".to_string(),
+            format!(
+                "{:.2} mm/s{}",
+                r.max_excursion_rate * 1e3,
+                if r.motor_limited {
+                    " (above the motor limit)"
+                } else {
+                    ""
+                }
+            ),
+        ],
+        vec!["end".to_string(), r.end_reason.clone()],
+    ];
+    format!(
+        "# Knee-rig squat\n\n{}",
+        markdown_table(&["quantity".to_string(), "value".to_string()], &rows)
+    )
+}
+
+fn write_plots(out: &Path, r: &SquatResult) -> Result<()> {
+    let flex: Vec<f64> = r
+        .samples
+        .iter()
+        .map(|s| s.pose.knee_flexion.to_degrees())
+        .collect();
+    let col = |f: &dyn Fn(&crate::rig::SquatSample) -> f64| -> Vec<f64> {
+        r.samples.iter().map(f).collect()
+    };
+    let quad = col(&|s| s.pose.quadriceps_tension);
+    let pt = col(&|s| s.pose.patellar_tendon_tension);
+    let tf = col(&|s| s.pose.tf_force_magnitude());
+    let pf = col(&|s| s.pose.pf_force_magnitude());
+    let forces = line_plot_svg(
+        "Knee-rig squat: forces",
+        "knee flexion [deg]",
+        "force [N]",
+        &[
+            Series {
+                name: "quadriceps",
+                x: &flex,
+                y: &quad,
+            },
+            Series {
+                name: "patellar tendon",
+                x: &flex,
+                y: &pt,
+            },
+            Series {
+                name: "tibiofemoral contact",
+                x: &flex,
+                y: &tf,
+            },
+            Series {
+                name: "patellofemoral contact",
+                x: &flex,
+                y: &pf,
+            },
+        ],
+    )?;
+    let shift = col(&|s| s.pose.patella_position[2] * 1e3);
+    let ap = col(&|s| s.pose.patella_position[0] * 1e3);
+    let pflex = col(&|s| s.pose.patella_flexion.to_degrees());
+    let tilt = col(&|s| s.pose.patella_tilt.to_degrees());
+    let patella = line_plot_svg(
+        "Knee-rig squat: patellar kinematics (femoral frame)",
+        "knee flexion [deg]",
+        "[mm] / [deg]",
+        &[
+            Series {
+                name: "lateral shift [mm]",
+                x: &flex,
+                y: &shift,
+            },
+            Series {
+                name: "AP position [mm]",
+                x: &flex,
+                y: &ap,
+            },
+            Series {
+                name: "patellar flexion [deg]",
+                x: &flex,
+                y: &pflex,
+            },
+            Series {
+                name: "patellar tilt [deg]",
+                x: &flex,
+                y: &tilt,
+            },
+        ],
+    )?;
+    for (name, svg) in [("forces.svg", forces), ("patella.svg", patella)] {
+        let p = out.join(name);
+        std::fs::write(&p, svg).map_err(|e| Error::io(&p, e))?;
+    }
+    Ok(())
+}

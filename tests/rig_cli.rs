@@ -1,0 +1,52 @@
+//! The rig's command-line glue: parses like a `tkr` subcommand and writes
+//! the squat's CSV (units in the header), plots and summary.
+
+use clap::Parser;
+use tkr::rig::cli::{run, RigCommand};
+
+#[derive(Parser)]
+struct Cli {
+    #[command(subcommand)]
+    rig: RigCommand,
+}
+
+#[test]
+fn squat_command_writes_csv_plots_and_summary() {
+    let out = std::env::temp_dir().join("tkr_rig_cli_test");
+    let _ = std::fs::remove_dir_all(&out);
+    let cli = Cli::try_parse_from([
+        "tkr-rig",
+        "squat",
+        "--start",
+        "20",
+        "--end",
+        "17",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap();
+    run(cli.rig).unwrap();
+    let csv = std::fs::read_to_string(out.join("squat.csv")).unwrap();
+    assert!(csv
+        .lines()
+        .next()
+        .unwrap()
+        .contains("quadriceps_tension [N]"));
+    assert_eq!(csv.lines().count(), 1 + 4);
+    for f in ["forces.svg", "patella.svg"] {
+        let svg = std::fs::read_to_string(out.join(f)).unwrap();
+        assert!(svg.starts_with("<svg") || svg.contains("<svg"), "{f}");
+    }
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(md.contains("peak quadriceps tension"), "{md}");
+}
+
+#[test]
+fn bad_arguments_are_errors() {
+    let cli = Cli::try_parse_from(["tkr-rig", "squat", "--button", "mushroom"]).unwrap();
+    let e = run(cli.rig).unwrap_err().to_string();
+    assert!(e.contains("button"), "{e}");
+    let cli = Cli::try_parse_from(["tkr-rig", "squat", "--step=-1"]).unwrap();
+    let e = run(cli.rig).unwrap_err().to_string();
+    assert!(e.contains("step_deg"), "{e}");
+}
