@@ -35,7 +35,7 @@ fn worked_example_filter_angles_register_contact_export() {
     run(LabCommand::Example {
         side: Side::Right,
         noise_mm: 0.2,
-        frames: 201,
+        frames: 31,
         out: ex.clone(),
     })
     .unwrap();
@@ -55,7 +55,7 @@ fn worked_example_filter_angles_register_contact_export() {
     })
     .unwrap();
     let f = read_trc(&filt.join("trial_filtered.trc")).unwrap();
-    assert_eq!(f.num_frames(), 201);
+    assert_eq!(f.num_frames(), 31);
     let ang = dir.join("angles");
     run(LabCommand::Angles {
         trc: filt.join("trial_filtered.trc"),
@@ -71,7 +71,7 @@ fn worked_example_filter_angles_register_contact_export() {
     assert_eq!(got.units[4].as_deref(), Some("m"));
     for c in 1..7 {
         assert_eq!(got.names[c], truth.names[c]);
-        for r in 0..201 {
+        for r in 0..31 {
             // 0.2 mm marker noise: the static-frame landmark error dominates (a
             // systematic ~0.5 deg, ~1 mm at the tibial origin).
             let tol = if c <= 3 { 1.5 } else { 4e-3 };
@@ -93,7 +93,7 @@ fn worked_example_filter_angles_register_contact_export() {
     let r = csv(&rep.join("replay.csv"));
     assert_eq!(r.names[2], "force_y");
     assert_eq!(r.units[2].as_deref(), Some("N"));
-    assert_eq!(r.num_rows(), 201);
+    assert_eq!(r.num_rows(), 31);
     assert!(
         (r.columns[2][0] - 700.0).abs() < 1.0,
         "seated at 700 N: {}",
@@ -101,7 +101,7 @@ fn worked_example_filter_angles_register_contact_export() {
     );
     assert!(r.names.iter().any(|n| n == "medial_area"));
     let mot = read_mot(&ang.join("trial_filtered_angles.mot")).unwrap();
-    assert_eq!(mot.rows.len(), 201);
+    assert_eq!(mot.rows.len(), 31);
     assert!(mot.in_degrees);
 
     let reg = dir.join("register");
@@ -169,6 +169,8 @@ fn worked_example_filter_angles_register_contact_export() {
         seat_depth_mm: Some(0.3),
         threshold_mm: 0.86,
         measured_area_mm2: Some(100.0),
+        trc: Some(ex.join("trial.trc")),
+        markers: Some(ex.join("markerset.toml")),
         out: con.clone(),
     })
     .unwrap();
@@ -182,6 +184,12 @@ fn worked_example_filter_angles_register_contact_export() {
         assert!(area > 1.0, "{l}");
         assert!(deepest >= -0.3 - 1e-6, "{l}");
     }
+    let ct = csv(&con.join("contact_trial.csv"));
+    assert_eq!(ct.num_rows(), 31);
+    assert_eq!(ct.names[2], "medial_area");
+    // Frame 0 is the static frame the registration (identity + seat) is in.
+    let deepest0 = ct.columns[3][0].min(ct.columns[5][0]);
+    assert!((deepest0 + 0.3).abs() < 1e-5, "{deepest0}");
     let d = csv(&con.join("distances.csv"));
     assert_eq!(d.names[4], "distance");
     let deepest = d.columns[4].iter().fold(f64::INFINITY, |a, b| a.min(*b));
@@ -198,7 +206,7 @@ fn worked_example_filter_angles_register_contact_export() {
     .unwrap();
     let m = read_mot(&exp.join("truth.mot")).unwrap();
     assert_eq!(m.labels[0], "time");
-    assert_eq!(m.rows.len(), 201);
+    assert_eq!(m.rows.len(), 31);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -221,3 +221,76 @@ fn real_meshes_distances_regions_and_calibration() {
         "{cal:?}"
     );
 }
+
+#[test]
+fn contact_through_a_tracked_trial_matches_the_known_poses() {
+    use tkr::lab::contact::contact_through_trial;
+    use tkr::lab::jcs::{tibiofemoral_compose, Side};
+    use tkr::lab::synthetic::synthetic_trial;
+    use tkr::lab::trial::segment_tracks;
+    let insert = part("insert");
+    let femoral = TargetMesh::new(part("femoral").mesh).unwrap();
+    let t = synthetic_trial(Side::Right, 5, 100.0, 0.0, 1);
+    let tracks = segment_tracks(&t.data, &t.markers).unwrap();
+    let femur: Vec<_> = tracks.femur.poses.clone();
+    let tibia: Vec<_> = tracks.tibia.poses.clone();
+    // Registrations at the static frame: the femoral component in the femur's
+    // anatomical frame, the insert 45 mm up in the tibia's (so the two touch).
+    let lift = Pose::translation(0.0, 0.045, 0.0);
+    let femur0 = t.femur;
+    let tibia0 = tibiofemoral_compose(&femur0, &t.truth[0].tibiofemoral, Side::Right);
+    let reg_f = femur0;
+    let reg_i = tibia0 * lift;
+    let c = contact_through_trial(
+        &insert.mesh,
+        &insert.regions,
+        &femoral,
+        &femur,
+        &tibia,
+        0,
+        &reg_f,
+        &reg_i,
+        DEFAULT_THRESHOLD,
+    )
+    .unwrap();
+    for (f, cf) in c.iter().enumerate() {
+        // Truth: the meshes at the known segment poses of frame f.
+        let tib = tibiofemoral_compose(&femur0, &t.truth[f].tibiofemoral, Side::Right);
+        let want = vertex_distances(&insert.mesh, &(tib * lift), &femoral, &femur0);
+        let got = &cf.as_ref().unwrap().distances;
+        let err = got
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-9, "frame {f}: {err}");
+    }
+    // A lost tibia frame is None; a lost static frame is an error.
+    let mut tib2 = tibia.clone();
+    tib2[3] = None;
+    let c = contact_through_trial(
+        &insert.mesh,
+        &insert.regions,
+        &femoral,
+        &femur,
+        &tib2,
+        0,
+        &reg_f,
+        &reg_i,
+        DEFAULT_THRESHOLD,
+    )
+    .unwrap();
+    assert!(c[3].is_none() && c[2].is_some());
+    assert!(contact_through_trial(
+        &insert.mesh,
+        &insert.regions,
+        &femoral,
+        &femur,
+        &tib2,
+        3,
+        &reg_f,
+        &reg_i,
+        DEFAULT_THRESHOLD
+    )
+    .is_err());
+}

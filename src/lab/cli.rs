@@ -157,6 +157,14 @@ pub enum LabCommand {
         /// Measured contact area, mm^2: also calibrate the threshold to it.
         #[arg(long)]
         measured_area_mm2: Option<f64>,
+        /// A marker trial: the poses are then registrations made in its
+        /// static frame, carried by the femur and tibia clusters frame by
+        /// frame (writes contact_trial.csv).
+        #[arg(long, requires = "markers")]
+        trc: Option<PathBuf>,
+        /// Marker set of the trial (as for `angles`).
+        #[arg(long, requires = "trc")]
+        markers: Option<PathBuf>,
         #[arg(long, default_value = "results/lab/contact")]
         out: PathBuf,
     },
@@ -398,6 +406,8 @@ pub fn run(cmd: LabCommand) -> Result<()> {
             seat_depth_mm,
             threshold_mm,
             measured_area_mm2,
+            trc,
+            markers,
             out,
         } => {
             let femoral = implant_part(&implant, Part::Femoral)?;
@@ -491,6 +501,51 @@ pub fn run(cmd: LabCommand) -> Result<()> {
                 );
             }
             println!("wrote {} and {}", path.display(), dpath.display());
+            if let (Some(trc), Some(markers)) = (trc, markers) {
+                let data = read_trc(&trc)?;
+                let set = MarkerSet::load(&markers)?;
+                let tracks = crate::lab::trial::segment_tracks(&data, &set)
+                    .map_err(|e| e.context(trc.display().to_string()))?;
+                let per = crate::lab::contact::contact_through_trial(
+                    &insert.mesh,
+                    &insert.regions,
+                    &target,
+                    &tracks.femur.poses,
+                    &tracks.tibia.poses,
+                    set.static_frame,
+                    &fpose,
+                    &ipose,
+                    threshold_mm * 1e-3,
+                )
+                .map_err(|e| e.context(trc.display().to_string()))?;
+                let names = insert.regions.names();
+                let mut s = String::from("time [s],area [mm^2]");
+                for n in names {
+                    let _ = write!(s, ",{n}_area [mm^2],{n}_min_distance [mm]");
+                }
+                s.push('\n');
+                for (f, c) in per.iter().enumerate() {
+                    let _ = write!(s, "{}", data.time[f]);
+                    match c {
+                        Some(c) => {
+                            let _ = write!(s, ",{}", c.area * 1e6);
+                            for r in &c.regions {
+                                let _ = write!(s, ",{},{}", r.area * 1e6, r.min_distance * 1e3);
+                            }
+                        }
+                        None => s.push_str(&",".repeat(1 + 2 * names.len())),
+                    }
+                    s.push('\n');
+                }
+                let tpath = out.join("contact_trial.csv");
+                write(&tpath, &s)?;
+                let lost = per.iter().filter(|c| c.is_none()).count();
+                println!(
+                    "contact through {} frames ({lost} untracked): wrote {}",
+                    per.len(),
+                    tpath.display()
+                );
+            }
             Ok(())
         }
         LabCommand::Micromotion {

@@ -53,6 +53,41 @@ pub fn vertex_distances(
         .collect()
 }
 
+/// [`vertex_distances`] warm-started from the closest triangles of the
+/// previous call (`seeds`, one per vertex; empty = cold), which are updated.
+/// The warm path is exact (its certificate falls back to the cold search),
+/// so the result equals the cold one; it is faster through a trial.
+pub fn vertex_distances_warm(
+    insert: &Mesh,
+    insert_pose: &Pose,
+    femoral: &TargetMesh,
+    femoral_pose: &Pose,
+    seeds: &mut Vec<u32>,
+) -> Vec<f64> {
+    let to_femoral = femoral_pose.inverse() * insert_pose;
+    let n = insert.vertices().len();
+    let cold = seeds.len() != n;
+    if cold {
+        seeds.clear();
+        seeds.resize(n, 0);
+    }
+    insert
+        .vertices()
+        .iter()
+        .zip(seeds.iter_mut())
+        .map(|(v, seed)| {
+            let q = to_femoral * v;
+            let c = if cold {
+                femoral.closest_cold(&q)
+            } else {
+                femoral.closest_warm(&q, *seed).0
+            };
+            *seed = c.triangle;
+            c.distance
+        })
+        .collect()
+}
+
 /// Contact in one region of the insert.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RegionContact {
@@ -148,6 +183,73 @@ pub fn contact_from_pose(
 ) -> Result<PoseContact> {
     let d = vertex_distances(insert, insert_pose, femoral, femoral_pose);
     contact_from_distances(insert, regions, d, threshold)
+}
+
+/// Mesh pose in frame `f` of a registration made in the static frame: the
+/// mesh rides on its segment, `T_f = A_f A_static^-1 T_reg` (`A` the
+/// segment's tracked frame, `T_reg` mesh to lab at the static frame).
+pub fn carried_pose(
+    track: &[Option<Pose>],
+    static_frame: usize,
+    registration: &Pose,
+    f: usize,
+) -> Option<Pose> {
+    let a0 = track.get(static_frame).copied().flatten()?;
+    let af = track.get(f).copied().flatten()?;
+    Some(af * a0.inverse() * registration)
+}
+
+/// Contact in every frame of a trial: the femoral component and the insert
+/// registered in the lab at `static_frame` and carried by the femur and
+/// tibia tracks. `None` where either segment is not tracked.
+#[allow(clippy::too_many_arguments)]
+pub fn contact_through_trial(
+    insert: &Mesh,
+    regions: &RegionMap,
+    femoral: &TargetMesh,
+    femur_track: &[Option<Pose>],
+    tibia_track: &[Option<Pose>],
+    static_frame: usize,
+    femoral_registration: &Pose,
+    insert_registration: &Pose,
+    threshold: f64,
+) -> Result<Vec<Option<PoseContact>>> {
+    if femur_track.len() != tibia_track.len() {
+        return Err(Error::parameter(
+            "contact through a trial",
+            "tracks",
+            format!(
+                "{} femur, {} tibia frames",
+                femur_track.len(),
+                tibia_track.len()
+            ),
+            "the same number of frames",
+        ));
+    }
+    for (name, track) in [("femur", femur_track), ("tibia", tibia_track)] {
+        if track.get(static_frame).copied().flatten().is_none() {
+            return Err(Error::parameter(
+                "contact through a trial",
+                format!("{name} in the static frame {static_frame}"),
+                "not tracked",
+                "a tracked segment in the frame the registrations were made in",
+            ));
+        }
+    }
+    (0..femur_track.len())
+        .map(|f| {
+            let fp = carried_pose(femur_track, static_frame, femoral_registration, f);
+            let ip = carried_pose(tibia_track, static_frame, insert_registration, f);
+            match (fp, ip) {
+                (Some(fp), Some(ip)) => {
+                    contact_from_pose(insert, regions, &ip, femoral, &fp, threshold)
+                        .map(Some)
+                        .map_err(|e| e.context(format!("frame {f}")))
+                }
+                _ => Ok(None),
+            }
+        })
+        .collect()
 }
 
 /// Contact area at threshold `h` from vertex distances and areas, m^2.

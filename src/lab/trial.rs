@@ -40,7 +40,7 @@ use serde::Deserialize;
 
 use crate::error::{Error, Result};
 use crate::lab::jcs::{patellofemoral, segment_frame, tibiofemoral, Landmarks, Side};
-use crate::lab::rigid::{track_cluster, Cluster};
+use crate::lab::rigid::{track_cluster, Cluster, ClusterTrack};
 use crate::lab::trc::{MarkerData, MotionTable};
 use crate::math::{Pose, Pt3};
 
@@ -218,21 +218,40 @@ impl JointAngles {
     }
 }
 
-/// Grood-Suntay coordinates of the knee (and patella) through a trial.
-pub fn joint_angles(data: &MarkerData, set: &MarkerSet) -> Result<JointAngles> {
+/// Anatomical frame (anatomical to lab) of each segment per frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SegmentTracks {
+    pub femur: ClusterTrack,
+    pub tibia: ClusterTrack,
+    pub patella: Option<ClusterTrack>,
+}
+
+/// Track every segment of the marker set through the trial.
+pub fn segment_tracks(data: &MarkerData, set: &MarkerSet) -> Result<SegmentTracks> {
     let fr = set.static_frame;
     let femur = anatomical_cluster(data, &set.femur, "femur", set.side, fr)?;
     let tibia = anatomical_cluster(data, &set.tibia, "tibia", set.side, fr)?;
     let patella = match &set.patella {
-        Some(p) => Some(anatomical_cluster(data, p, "patella", set.side, fr)?),
+        Some(p) => Some(track_cluster(
+            data,
+            &anatomical_cluster(data, p, "patella", set.side, fr)?,
+        )?),
         None => None,
     };
-    let tf = track_cluster(data, &femur)?;
-    let tt = track_cluster(data, &tibia)?;
-    let tp = match &patella {
-        Some(p) => Some(track_cluster(data, p)?),
-        None => None,
-    };
+    Ok(SegmentTracks {
+        femur: track_cluster(data, &femur)?,
+        tibia: track_cluster(data, &tibia)?,
+        patella,
+    })
+}
+
+/// Grood-Suntay coordinates of the knee (and patella) through a trial.
+pub fn joint_angles(data: &MarkerData, set: &MarkerSet) -> Result<JointAngles> {
+    let SegmentTracks {
+        femur: tf,
+        tibia: tt,
+        patella: tp,
+    } = segment_tracks(data, set)?;
     let mut labels: Vec<String> = [
         "tf_flexion",
         "tf_adduction",
