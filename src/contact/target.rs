@@ -78,6 +78,15 @@ pub struct TargetMesh {
     sep: Vec<f64>,
     /// Largest `sep`: beyond it from its seed a point goes to the BVH.
     sep_max: f64,
+    /// Per triangle t, every triangle s whose bounding spheres come closer
+    /// than `near_reach` to t's (compressed rows): a superset of the
+    /// triangles within `near_reach` of t. A point at distance a from t has
+    /// its closest triangle within 2a of t, so for 2a < near_reach that
+    /// triangle is in t's list: an exact answer without the BVH for the
+    /// points the ring cannot certify (springs 0.2-2 mm from the femur).
+    near_start: Vec<u32>,
+    near: Vec<u32>,
+    near_reach: f64,
     rim: Vec<f64>,
     /// Boundary edges as a polyline with its own BVH (None for a closed mesh).
     rim_line: Option<Polyline>,
@@ -169,6 +178,7 @@ impl TargetMesh {
             .map(|p| p.coords.norm())
             .fold(0.0, f64::max);
         let sep = separation_bounds(&tris, &ring_start, &ring);
+        let (near_reach, near_start, near) = near_lists(&tris);
         let rim_line = rim_polyline(&mesh);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
         let mut rim_edge = std::collections::HashSet::new();
@@ -221,6 +231,9 @@ impl TargetMesh {
             ring,
             sep_max: sep.iter().copied().fold(0.0, f64::max),
             sep,
+            near_start,
+            near,
+            near_reach,
             rim,
             rim_line,
             rim_vertex,
@@ -324,6 +337,35 @@ impl TargetMesh {
         self.finish(best, q)
     }
 
+    /// The exact closest point for a point at distance `a` from triangle
+    /// `t` (the warm walk's best): from t's near list when `2a` is inside its
+    /// reach, else from the BVH within `a`.
+    #[inline]
+    fn closest_near(&self, q: &Pt3, t: u32, a: f64) -> (Closest, bool) {
+        if 2.0 * a * (1.0 + 1e-9) + 1e-15 >= self.near_reach {
+            return (self.closest_within(q, a * (1.0 + 1e-9) + 1e-15), false);
+        }
+        let list = &self.near
+            [self.near_start[t as usize] as usize..self.near_start[t as usize + 1] as usize];
+        let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
+        let mut b = best.1.sqrt();
+        for &s in list {
+            let tri = &self.tris[s as usize];
+            let reach = tri.radius + b;
+            if (q.coords - tri.centre).norm_squared() > reach * reach {
+                continue;
+            }
+            let d2 = sq_dist(tri, &q.coords);
+            if d2 < best.1 || (d2 == best.1 && s < best.0) {
+                best = (s, d2);
+                b = d2.sqrt();
+            }
+        }
+        // The same canonical choice among ties as the BVH path.
+        let (best, _) = self.best_in_ring(best.0, q);
+        (self.finish(best, q), true)
+    }
+
     /// parry3d's closest-triangle query within `max` of `p`.
     fn project(&self, p: PVec, max: f64) -> Option<u32> {
         CompositeShapeRef(&self.bvh)
@@ -343,7 +385,7 @@ impl TargetMesh {
         // bound the seed's distance already gives.
         let a0 = sq_dist(&self.tris[t as usize], &q.coords).sqrt();
         if a0 > self.sep_max {
-            return (self.closest_within(q, a0 * (1.0 + 1e-9) + 1e-15), false);
+            return self.closest_near(q, t, a0);
         }
         let mut a = f64::MAX;
         for _ in 0..6 {
@@ -358,8 +400,8 @@ impl TargetMesh {
             }
             t = best;
         }
-        // The walk attained distance a: the global answer lies within it.
-        (self.closest_within(q, a * (1.0 + 1e-9) + 1e-15), false)
+        // The walk attained distance a (at t): the global answer lies within it.
+        self.closest_near(q, t, a)
     }
 
     /// Best triangle (smallest distance; ties to the lower index) among the
@@ -540,6 +582,58 @@ fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {
 /// median triangle radii): triangles are hashed into every grid cell their
 /// bounding box touches, so any triangle not found near t is farther than
 /// `reach` from it.
+/// The near lists of [`TargetMesh`]: reach 8 median triangle radii.
+fn near_lists(tris: &[Tri]) -> (f64, Vec<u32>, Vec<u32>) {
+    let mut radii: Vec<f64> = tris.iter().map(|t| t.radius).collect();
+    radii.sort_by(f64::total_cmp);
+    let median = radii[radii.len() / 2];
+    let r_max = radii[radii.len() - 1];
+    let reach = 8.0 * median;
+    let cell = reach;
+    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
+    for (i, t) in tris.iter().enumerate() {
+        grid.entry(cell_of(&t.centre, cell))
+            .or_default()
+            .push(i as u32);
+    }
+    let lists: Vec<Vec<u32>> = (0..tris.len())
+        .into_par_iter()
+        .map(|t| {
+            let tri = &tris[t];
+            let half = Vec3::repeat(tri.radius + reach + r_max);
+            let (a, b) = (
+                cell_of(&(tri.centre - half), cell),
+                cell_of(&(tri.centre + half), cell),
+            );
+            let mut v = Vec::new();
+            for x in a.0..=b.0 {
+                for y in a.1..=b.1 {
+                    for z in a.2..=b.2 {
+                        if let Some(list) = grid.get(&(x, y, z)) {
+                            for &s in list {
+                                let o = &tris[s as usize];
+                                if (tri.centre - o.centre).norm() - tri.radius - o.radius < reach {
+                                    v.push(s);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            v.sort_unstable();
+            v
+        })
+        .collect();
+    let mut start = Vec::with_capacity(tris.len() + 1);
+    let mut flat = Vec::with_capacity(lists.iter().map(Vec::len).sum());
+    start.push(0u32);
+    for l in lists {
+        flat.extend_from_slice(&l);
+        start.push(flat.len() as u32);
+    }
+    (reach, start, flat)
+}
+
 fn separation_bounds(tris: &[Tri], ring_start: &[u32], ring: &[u32]) -> Vec<f64> {
     let mut radii: Vec<f64> = tris.iter().map(|t| t.radius).collect();
     radii.sort_by(f64::total_cmp);

@@ -293,12 +293,32 @@ pub fn run_sweep(
                 .flatten()
         })
         .collect();
-    let mut implants: Vec<(String, Arc<Implant>)> = Vec::new();
+    // Each implant once (in parallel: building one is seconds of work).
+    let mut needed: Vec<&Protocol> = Vec::new();
     for (r, prior) in sweep.runs.iter().zip(&prior) {
-        if prior.is_none() && !implants.iter().any(|(n, _)| n == &r.model.implant) {
-            implants.push((r.model.implant.clone(), load_implant(r)?));
+        if prior.is_none() && !needed.iter().any(|n| n.model.implant == r.model.implant) {
+            needed.push(r);
         }
     }
+    let load = || -> Result<Vec<(String, Arc<Implant>)>> {
+        needed
+            .par_iter()
+            .map(|r| Ok((r.model.implant.clone(), load_implant(r)?)))
+            .collect()
+    };
+    let pool = match opts.threads {
+        None => None,
+        Some(t) => Some(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .map_err(|e| Error::parameter("sweep", "threads", t, e.to_string()))?,
+        ),
+    };
+    let implants = match &pool {
+        None => load()?,
+        Some(p) => p.install(load)?,
+    };
     let total = sweep.runs.len();
     let counts = Mutex::new((0usize, 0usize, 0usize));
     let record_error: Mutex<Option<Error>> = Mutex::new(None);
@@ -352,13 +372,9 @@ pub fn run_sweep(
             })
             .collect()
     };
-    let summaries = match opts.threads {
+    let summaries = match &pool {
         None => work(),
-        Some(t) => rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build()
-            .map_err(|e| Error::parameter("sweep", "threads", t, e.to_string()))?
-            .install(work),
+        Some(p) => p.install(work),
     };
     let md = write_summary(sweep, dir, &summaries)?;
     if let Some(e) = record_error.into_inner().unwrap_or_else(|e| e.into_inner()) {
