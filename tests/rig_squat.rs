@@ -223,6 +223,17 @@ fn bad_input_is_reported() {
         e.contains("stiffness_per_layer") && e.contains("> 0"),
         "{e}"
     );
+    // Quadriceps routed through the femoral component: a low mount behind
+    // the anterior flange.
+    let bad = text
+        .replacen("mount_ap = 0.060", "mount_ap = -0.03", 1)
+        .replacen("mount_height = 0.30", "mount_height = 0.07", 1);
+    assert_ne!(bad, text);
+    let mb = RigModel::from_toml(&bad, &default_rig_path(), ButtonDesign::Implant).unwrap();
+    let e = solve_pose(&mb, &normal_setup(&mb), &LOADS, 30.0, 1e-6)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("quadriceps route"), "{e}");
     // Unknown field.
     let bad = text.replacen("[pelvis]", "[pelvis]\nheight = 1.0", 1);
     let e = RigModel::from_toml(&bad, &default_rig_path(), ButtonDesign::Implant)

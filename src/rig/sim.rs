@@ -109,8 +109,8 @@ pub struct RigSample {
     /// Patellar button origin in the femoral frame (AP, SI, ML), m.
     pub patella_position: [f64; 3],
     /// Patellar Cardan angles relative to the femur: flexion (about femoral
-    /// -Z, like knee flexion), spin (about the floating AP axis), tilt
-    /// (about the patellar SI axis; + lateral facet anterior... see docs).
+    /// -Z, like knee flexion), spin (about the floating AP axis, right-handed
+    /// about +X), tilt (about the patellar SI axis, right-handed about +Y).
     pub patella_flexion: f64,
     pub patella_spin: f64,
     pub patella_tilt: f64,
@@ -327,6 +327,7 @@ impl<'m> RigSim<'m> {
         }
         // Close the loop kinematically first (the ankle constraint only).
         self.close_loop()?;
+        self.check_quadriceps_route()?;
         self.open_contacts()?;
         self.close_contacts()?;
         self.quad_tension = PT_PRESTRETCH * m.tendon_stiffness;
@@ -953,9 +954,44 @@ impl<'m> RigSim<'m> {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// The quadriceps line must run outside the femoral component: points
+    /// along it (mount to patella) less than 20 mm behind the femoral
+    /// surface (signed distance in (-0.02, 0) m; farther behind, the sign of
+    /// an open mesh is not meaningful) mean it is routed through the
+    /// femur: an error naming the place. Needs positions.
+    pub fn check_quadriceps_route(&self) -> Result<()> {
+        let m = self.model;
+        let fem = self.pose(m.b.femur);
+        let (mount, att) = self.quad_points();
+        let (a, b) = (fem.inverse() * mount, fem.inverse() * att);
+        let target = m.implant.tibiofemoral.target();
+        for k in 0..=40 {
+            let p = a + (b - a) * (k as f64 / 40.0);
+            let d = target.closest_cold(&p).distance;
+            if d < 0.0 && d > -0.02 {
+                return Err(Error::parameter(
+                    "knee rig",
+                    "quadriceps route",
+                    format!(
+                        "{:.1} mm inside the femoral component at femoral ({:.1}, {:.1}, {:.1}) mm, knee flexion {:.1} deg",
+                        -d * 1e3,
+                        p.x * 1e3,
+                        p.y * 1e3,
+                        p.z * 1e3,
+                        self.data.q[m.c.knee[0].index()].to_degrees()
+                    ),
+                    "a quadriceps mount from which the line to the patella clears the femoral component (move [quadriceps] mount_ap anterior)",
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Measure the current (solved) state; evaluates the stages once.
+    /// Errors when the quadriceps is routed through the femur.
     pub fn sample(&mut self) -> Result<RigSample> {
         let (_, _) = self.residual(None)?;
+        self.check_quadriceps_route()?;
         let m = self.model;
         let q = |c: crate::multibody::CoordId| self.data.q[c.index()];
         let c = &m.c;
