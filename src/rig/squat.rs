@@ -1,5 +1,6 @@
-//! The quasi-static squat of the rig (MODEL_SPEC 4): the knee extended from
-//! 63 deg to full extension under the body weight, as a sequence of
+//! The quasi-static squat of the rig (MODEL_SPEC 4): the knee extended
+//! towards full extension under the body weight (MODEL_SPEC starts at
+//! 63 deg; the default here is 50 deg, docs/rig.md "Limitations"), as a sequence of
 //! equilibria at prescribed knee flexion (the quadriceps tension that holds
 //! each pose is solved for; docs/rig.md "Why the flexion is prescribed"),
 //! sampled at the squat's angular rate for the time axis; the tubercle
@@ -18,7 +19,9 @@ use crate::rig::sim::{Drive, RigLoads, RigSample, RigSim, TendonSetup};
 /// everything else SI.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SquatOptions {
-    /// Start and end knee flexion, deg (63 -> 0 in MODEL_SPEC 4).
+    /// Start and end knee flexion, deg (63 -> 0 in MODEL_SPEC 4; default
+    /// 50 -> 0: beyond about 55 deg the PS cam-spine transition is not yet
+    /// solved, docs/rig.md).
     pub start_flexion_deg: f64,
     pub end_flexion_deg: f64,
     /// Flexion step between solved poses, deg.
