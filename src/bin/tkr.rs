@@ -65,6 +65,17 @@ enum Command {
         #[arg(long)]
         fresh: bool,
     },
+    /// The dynamic knee rig (Oxford type, docs/rig.md): squat, patellar height.
+    Rig {
+        #[command(subcommand)]
+        action: tkr::rig::cli::RigCommand,
+    },
+    /// The lab toolkit (docs/lab.md): marker files, filtering, joint angles,
+    /// implant registration, contact from kinematics, micromotion, replay.
+    Lab {
+        #[command(subcommand)]
+        action: tkr::lab::cli::LabCommand,
+    },
     /// Implant models: list them or export their meshes.
     Implant {
         #[command(subcommand)]
@@ -295,6 +306,8 @@ fn run(cli: Cli) -> Result<()> {
             println!("{} runs in {:.1?} ({failed} failed or stopped part-way); wrote one CSV per run, {} and summary.csv in {}", summaries.len(), started.elapsed(), md.display(), out.display());
             Ok(())
         }
+        Command::Rig { action } => tkr::rig::cli::run(action),
+        Command::Lab { action } => tkr::lab::cli::run(action),
         Command::Sweep {
             grid,
             out,

@@ -4,7 +4,8 @@
 //! force first rises through +threshold, the posterior laxity where it first
 //! falls through -threshold, and the neutral point the displacement where the
 //! force crosses 0 between the two (or, when only one is reached, its first
-//! crossing of 0 after the start). A threshold the run never reaches is
+//! crossing of 0 after the start), counting only stable crossings (the force
+//! rising with the displacement). A threshold the run never reaches is
 //! reported with the reason (dislocation, or the insert's edge / travel
 //! limit) instead of a number.
 
@@ -194,18 +195,48 @@ pub fn laxity(
     let tp = f.first_crossing(-threshold, -1, t0);
     let anterior = ta.map_or_else(|| missing("anterior", fmax), at);
     let posterior = tp.map_or_else(|| missing("posterior", fmin), at);
+    // The neutral point is a stable zero of the force: one where the force
+    // rises with the displacement (a restoring drawer stiffness). Where the
+    // femur rides over the insert's edge the force also returns through
+    // zero, falling with displacement: an unstable equilibrium, not the
+    // neutral point.
+    let stable = |tz: f64| -> bool {
+        let h = 1e-6 * (time[time.len() - 1] - t0).max(1e-9);
+        let df = f.eval(tz + h) - f.eval(tz - h);
+        let dx = x.eval(tz + h) - x.eval(tz - h);
+        df * dx > 0.0
+    };
+    let stable_zero = |from: f64, to: f64| -> Option<f64> {
+        let mut t = from;
+        while let Some(tz) = f.first_crossing(0.0, 0, t) {
+            if tz > to {
+                return None;
+            }
+            if stable(tz) {
+                return Some(tz);
+            }
+            t = tz + 1e-9 * (1.0 + tz.abs());
+        }
+        None
+    };
+    let t_end = time[time.len() - 1];
     let neutral = match (ta, tp) {
         (Some(a), Some(p)) => {
             let (lo, hi) = if a < p { (a, p) } else { (p, a) };
-            match f.first_crossing(0.0, 0, lo) {
-                Some(tz) if tz <= hi => at(tz),
-                _ => Laxity::NotReached("no zero-force crossing between the two thresholds".into()),
+            match stable_zero(lo, hi) {
+                Some(tz) => at(tz),
+                None => Laxity::NotReached(
+                    "no stable zero-force crossing between the two thresholds".into(),
+                ),
             }
         }
-        _ => match f.first_crossing(0.0, 0, t0) {
+        _ => match stable_zero(t0, t_end) {
             Some(tz) => at(tz),
             None if force[0] == 0.0 => at(t0),
-            None => Laxity::NotReached("the force never crosses 0".into()),
+            None => Laxity::NotReached(
+                "the force never crosses 0 rising with the displacement (no stable neutral point)"
+                    .into(),
+            ),
         },
     };
     Ok(LaxityReport {
