@@ -216,6 +216,23 @@ fn bad_ligament_settings_are_clear_errors() {
     assert!(e.contains("release") && e.contains("0..=3"), "{e}");
     let e = build(LigamentSpec::new("acl"));
     assert!(e.contains("acl") && e.contains("pcl"), "{e}");
+    // Insertions inside the implant: femoral ones moved 10 mm down and
+    // medially, behind the medial condyle's surface; tibial ones 8 mm up,
+    // into the polyethylene.
+    let mut s = LigamentSpec::new("pcl");
+    s.femur_shift = [0.0, -0.01, -0.01];
+    let e = build(s);
+    assert!(
+        e.contains("AL-1 femoral insertion") && e.contains("behind"),
+        "{e}"
+    );
+    let mut s = LigamentSpec::new("pcl");
+    s.tibia_shift = [0.0, 0.008, 0.0];
+    let e = build(s);
+    assert!(
+        e.contains("AL-1 tibial insertion") && e.contains("inside the insert"),
+        "{e}"
+    );
 }
 
 /// `pcl_laxity.lua` at 0 deg with no PCL, the normal and the tight one: the

@@ -16,6 +16,7 @@ use nalgebra::{DMatrix, Matrix3, Matrix6xX};
 use crate::error::{Error, Result};
 use crate::ligament::{ForceLaw, Ligament, LigamentData, LigamentState, Slack};
 use crate::math::{Pose, Pt3, Vec3};
+use crate::model::implant::Implant;
 use crate::protocol::spec::unknown;
 
 /// How the slack lengths are set (MODEL_SPEC 3.2).
@@ -138,6 +139,54 @@ fn law_stiffness(law: &ForceLaw) -> f64 {
     }
 }
 
+/// A ligament cannot insert inside the implant: a femoral insertion behind
+/// the femoral component's articular surface (inside the component or the
+/// condyle it covers; a cruciate inserts in the notch, outside it), or a
+/// tibial one inside the insert's bounding box (the polyethylene, or the
+/// joint space above it), is an error naming the element.
+fn check_insertions(ctx: &str, lig: &Ligament, implant: &Implant) -> Result<()> {
+    let target = implant.tibiofemoral.target();
+    let v = implant.insert.mesh.vertices();
+    let (lo, hi) = v.iter().fold(
+        (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)),
+        |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
+    );
+    for e in &lig.elements {
+        let d = target.closest_cold(&e.a).distance;
+        if d < 0.0 {
+            return Err(Error::parameter(
+                ctx,
+                format!("element {} femoral insertion", e.name),
+                format!(
+                    "({:.1}, {:.1}, {:.1}) mm, {:.1} mm behind the femoral component's articular surface",
+                    e.a.x * 1e3,
+                    e.a.y * 1e3,
+                    e.a.z * 1e3,
+                    -d * 1e3
+                ),
+                "a point outside the femoral component (a cruciate inserts in the intercondylar notch)",
+            ));
+        }
+        let b = e.b.coords;
+        if (0..3).all(|k| b[k] > lo[k] && b[k] < hi[k]) {
+            return Err(Error::parameter(
+                ctx,
+                format!("element {} tibial insertion", e.name),
+                format!(
+                    "({:.1}, {:.1}, {:.1}) mm, inside the insert ({:.1}..{:.1} mm high)",
+                    b.x * 1e3,
+                    b.y * 1e3,
+                    b.z * 1e3,
+                    lo.y * 1e3,
+                    hi.y * 1e3
+                ),
+                "a point on the tibia outside the insert (below its distal face or behind it)",
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// A built ligament on the frame.
 #[derive(Clone, Debug)]
 pub struct FrameLigament {
@@ -153,6 +202,7 @@ impl FrameLigament {
     /// with the frame's own kinematics, so the slack pose is the frame's).
     pub fn build(
         spec: &LigamentSpec,
+        implant: &Implant,
         reference: impl Fn(f64) -> Result<Pose>,
         tibia_offset: Pose,
     ) -> Result<FrameLigament> {
@@ -211,6 +261,7 @@ impl FrameLigament {
                 }
             }
         }
+        check_insertions(&ctx, &lig, implant)?;
         Ok(FrameLigament {
             ligament: lig,
             tibia_offset,

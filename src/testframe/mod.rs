@@ -188,7 +188,12 @@ impl TestFrame {
                     let tibia = d.body_pose[insert.index()] * tibia_offset;
                     Ok(tibia.inverse() * d.body_pose[femoral.index()])
                 };
-                Some(FrameLigament::build(spec, reference, tibia_offset)?)
+                Some(FrameLigament::build(
+                    spec,
+                    &implant,
+                    reference,
+                    tibia_offset,
+                )?)
             }
         };
         Ok(TestFrame {
