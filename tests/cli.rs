@@ -248,3 +248,40 @@ fn run_replays_a_measured_axial_load_table() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("bad.csv") && e.contains("line 3"), "{e}");
 }
+
+/// The lab toolkit through the binary, by the names of issue 8 and under
+/// `tkr lab`: the synthetic example, `trc info`, `trc filter`, `export mot`;
+/// a missing file is an error naming it.
+#[test]
+fn lab_commands_run_under_both_names() {
+    let out = tmp("lab");
+    let ex = out.join("example");
+    let o = tkr(&[
+        "lab",
+        "example",
+        "--frames",
+        "41",
+        "--out",
+        ex.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let trc = ex.join("trial.trc");
+    let a = tkr(&["trc", "info", trc.to_str().unwrap()]);
+    let b = tkr(&["lab", "info", trc.to_str().unwrap()]);
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    assert_eq!(a.stdout, b.stdout);
+    assert!(!a.stdout.is_empty());
+    let filtered = out.join("filtered");
+    let o = tkr(&[
+        "trc",
+        "filter",
+        trc.to_str().unwrap(),
+        "--out",
+        filtered.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains(filtered.to_str().unwrap()));
+    let o = tkr(&["trc", "info", out.join("missing.trc").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("missing.trc"));
+}

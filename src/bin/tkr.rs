@@ -70,7 +70,7 @@ enum Command {
         #[command(subcommand)]
         action: tkr::rig::cli::RigCommand,
     },
-    /// The lab toolkit (docs/lab.md): marker files, filtering, joint angles,
+    /// The lab toolkit (docs/toolkit.md): marker files, filtering, joint angles,
     /// implant registration, contact from kinematics, micromotion, replay.
     Lab {
         #[command(subcommand)]
@@ -256,8 +256,32 @@ enum ImplantAction {
     },
 }
 
+/// The lab toolkit's commands by the names of issue 8 (docs/toolkit.md):
+/// `tkr trc info|filter`, `tkr kinematics`, `tkr register`,
+/// `tkr contact-from-pose`, `tkr export mot` are `tkr lab info|filter`,
+/// `lab angles`, `lab register`, `lab contact`, `lab export-mot`.
+fn lab_aliases(mut args: Vec<String>) -> Vec<String> {
+    let Some(first) = args.get(1).cloned() else {
+        return args;
+    };
+    let second = args.get(2).cloned().unwrap_or_default();
+    let replace = |args: &mut Vec<String>, n: usize, with: &[&str]| {
+        args.splice(1..1 + n, with.iter().map(|s| s.to_string()));
+    };
+    match (first.as_str(), second.as_str()) {
+        ("trc", "info") => replace(&mut args, 2, &["lab", "info"]),
+        ("trc", "filter") => replace(&mut args, 2, &["lab", "filter"]),
+        ("kinematics", _) => replace(&mut args, 1, &["lab", "angles"]),
+        ("register", _) => replace(&mut args, 1, &["lab", "register"]),
+        ("contact-from-pose", _) => replace(&mut args, 1, &["lab", "contact"]),
+        ("export", "mot") => replace(&mut args, 2, &["lab", "export-mot"]),
+        _ => {}
+    }
+    args
+}
+
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    match run(Cli::parse_from(lab_aliases(std::env::args().collect()))) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");

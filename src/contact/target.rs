@@ -347,20 +347,7 @@ impl TargetMesh {
         }
         let list = &self.near
             [self.near_start[t as usize] as usize..self.near_start[t as usize + 1] as usize];
-        let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
-        let mut b = best.1.sqrt();
-        for &s in list {
-            let tri = &self.tris[s as usize];
-            let reach = tri.radius + b;
-            if (q.coords - tri.centre).norm_squared() > reach * reach {
-                continue;
-            }
-            let d2 = sq_dist(tri, &q.coords);
-            if d2 < best.1 || (d2 == best.1 && s < best.0) {
-                best = (s, d2);
-                b = d2.sqrt();
-            }
-        }
+        let best = self.best_among(t, list, q);
         // The same canonical choice among ties as the BVH path.
         let (best, _) = self.best_in_ring(best.0, q);
         (self.finish(best, q), true)
@@ -410,9 +397,16 @@ impl TargetMesh {
     fn best_in_ring(&self, t: u32, q: &Pt3) -> (u32, f64) {
         let ring = &self.ring
             [self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
+        self.best_among(t, ring, q)
+    }
+
+    /// Best triangle among `t` and `list` (smallest distance; ties to the
+    /// lower index), with its squared distance.
+    #[inline]
+    fn best_among(&self, t: u32, list: &[u32], q: &Pt3) -> (u32, f64) {
         let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
         let mut b = best.1.sqrt();
-        for &s in ring {
+        for &s in list {
             if s == t {
                 continue;
             }

@@ -79,7 +79,7 @@ pub enum LabCommand {
     /// Grood-Suntay joint angles and translations of a trial: CSV and OpenSim .mot.
     Angles {
         trc: PathBuf,
-        /// Marker-set TOML (clusters and landmarks; see docs/lab.md).
+        /// Marker-set TOML (clusters and landmarks; see docs/toolkit.md).
         #[arg(long)]
         markers: PathBuf,
         /// Low-pass the markers first (lab default 4th order; cutoff in Hz).
@@ -170,7 +170,7 @@ pub enum LabCommand {
     },
     /// Micromotion per cut plane from three displacement sensors.
     Micromotion {
-        /// Sensor setup TOML (sensors, cut planes, channel names; docs/lab.md).
+        /// Sensor setup TOML (sensors, cut planes, channel names; docs/toolkit.md).
         #[arg(long)]
         setup: PathBuf,
         /// CSV of the sensor channels and the quadriceps force.

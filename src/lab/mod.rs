@@ -10,7 +10,7 @@
 //! trials with known answers ([`synthetic`]) and the CLI glue ([`cli`]).
 //!
 //! Everything inside is SI (m, s, rad); files in mm are converted on read.
-//! Formats and conventions: `docs/lab.md`.
+//! Formats and conventions: `docs/toolkit.md`.
 
 pub mod cli;
 pub mod contact;

@@ -1,5 +1,5 @@
 //! Synthetic marker trials with known kinematics: the worked example of
-//! `docs/lab.md` and the truth the end-to-end tests compare against.
+//! `docs/toolkit.md` and the truth the end-to-end tests compare against.
 //!
 //! The femur is fixed in the lab (a bench rig) at a tilted pose; the tibia
 //! and patella move by prescribed Grood-Suntay coordinates
