@@ -465,6 +465,49 @@ fn bad_input_is_an_error_naming_the_variable_or_file() {
     assert!(i.last_log().contains("GUID"), "{:?}", i.log());
 }
 
+/// Another packaged protocol through the FMU: `pcl_laxity.lua` (the CR
+/// implant with its PCL) drives the insert, and the PCL's channels, outputs
+/// of the FMU besides the default protocol's, carry its tension: positive,
+/// and the bundle sums add up to the total.
+#[test]
+fn the_pcl_protocol_runs_with_its_ligament_outputs() {
+    let i = instantiate();
+    assert_eq!(i.set_string("protocol", "pcl_laxity.lua"), OK);
+    assert_eq!(
+        i.set_string(
+            "settings",
+            "travel_mm=2;dt=0.2;threshold_n=20;flexion_deg=30"
+        ),
+        OK
+    );
+    assert_eq!(i.init(), OK, "{:?}", i.log());
+    let mut t = 0.0;
+    for _ in 0..5 {
+        assert_eq!(i.step(t, 0.2), OK, "{:?}", i.log());
+        t += 0.2;
+    }
+    let (total, al, pm) = (
+        i.get_real("pcl_force"),
+        i.get_real("pcl_AL_force"),
+        i.get_real("pcl_PM_force"),
+    );
+    assert!(total > 0.0, "pcl_force {total}");
+    assert!(
+        (al + pm - total).abs() <= 1e-9 * total,
+        "{al} + {pm} vs {total}"
+    );
+    let elements: f64 = [
+        "AL-1", "AL-2", "AL-3", "AL-4", "AL-5", "AL-6", "AL-7", "PM-1", "PM-2", "PM-3", "PM-4",
+    ]
+    .iter()
+    .map(|e| i.get_real(&format!("pcl_{e}_force")))
+    .sum();
+    assert!(
+        (elements - total).abs() <= 1e-9 * total,
+        "{elements} vs {total}"
+    );
+}
+
 #[test]
 fn resource_locations_parse_in_every_form() {
     use tkr::cosim::package::resource_path;

@@ -68,7 +68,12 @@ fn header(src: &str) -> String {
 pub fn package(so: &Path, root: &Path, out: &Path) -> Result<PathBuf> {
     let lua = root.join("lua");
     let models = root.join("models");
-    let (vars, ex) = build_table(&lua.join("ap_drawer.lua"), &models)?;
+    // Outputs: the default protocol's channels plus the PCL's.
+    let (vars, ex) = build_table(
+        &lua.join("ap_drawer.lua"),
+        &[lua.join("pcl_laxity.lua")],
+        &models,
+    )?;
     let lib = std::fs::read(so).map_err(|e| Error::io(so, e))?;
     let md = model_description(&vars, &guid(&lib), &ex);
     let mut scripts = Vec::new();

@@ -6,12 +6,12 @@
 //! XML and the running code cannot disagree.
 
 use std::fmt::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 use crate::lua::{Limits, ParamValue, Script};
 use crate::model::implant::resolve_implant_in;
-use crate::protocol::exec::{build_frame, channels_of};
+use crate::protocol::exec::{build_frame, channels_of, Channels};
 use crate::protocol::spec::Plan;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -109,9 +109,12 @@ fn display_unit(unit: &str) -> Option<(&'static str, f64)> {
     }
 }
 
-/// The table for the default script `script` (its parameters) run on its
-/// model (its channels), implants resolved in `models`.
-pub fn build_table(script: &Path, models: &Path) -> Result<(Vec<Variable>, DefaultExperiment)> {
+/// A packaged script with its default parameters: the script, its protocol
+/// and its channels (implants and ligaments resolved in `models`).
+fn script_channels(
+    script: &Path,
+    models: &Path,
+) -> Result<(Script, crate::protocol::spec::Protocol, Channels)> {
     let (s, plan) = Script::load(script, &[], Limits::default())?;
     let Plan::Single(mut p) = plan else {
         return Err(Error::parameter(
@@ -132,6 +135,20 @@ pub fn build_table(script: &Path, models: &Path) -> Result<(Vec<Variable>, Defau
     let implant = crate::protocol::exec::load_implant(&p)?;
     let frame = build_frame(&p, implant)?;
     let ch = channels_of(&p, &frame)?;
+    Ok((s, p, ch))
+}
+
+/// The table for the default script `script` (its parameters) run on its
+/// model (its channels), then the channels of the `extra` scripts (with
+/// their defaults) that the default lacks (e.g. the PCL's of
+/// `pcl_laxity.lua`), so another packaged protocol's outputs exist too; a
+/// channel the running protocol lacks reads 0. Implants resolved in `models`.
+pub fn build_table(
+    script: &Path,
+    extra: &[PathBuf],
+    models: &Path,
+) -> Result<(Vec<Variable>, DefaultExperiment)> {
+    let (s, p, ch) = script_channels(script, models)?;
     let mut v = Vec::new();
     let fname = script
         .file_name()
@@ -274,6 +291,35 @@ pub fn build_table(script: &Path, models: &Path) -> Result<(Vec<Variable>, Defau
             description: desc.clone(),
             role: Role::Channel(name.clone()),
         });
+    }
+    let mut next = v.iter().map(|x| x.vr).max().unwrap_or(1000) + 1;
+    for e in extra {
+        let (_, _, ech) = script_channels(e, models)?;
+        let fname = e
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        for (name, unit, desc) in &ech.all {
+            if name == "time" || v.iter().any(|x| &x.name == name) {
+                continue;
+            }
+            v.push(Variable {
+                vr: next,
+                name: name.clone(),
+                ty: VarType::Real,
+                causality: "output",
+                variability: "continuous",
+                start: None,
+                unit: if *unit == "1" {
+                    String::new()
+                } else {
+                    unit.to_string()
+                },
+                description: format!("{desc} (with {fname}; 0 in protocols without it)"),
+                role: Role::Channel(name.clone()),
+            });
+            next += 1;
+        }
     }
     let ex = DefaultExperiment {
         start: 0.0,
