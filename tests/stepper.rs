@@ -1,5 +1,6 @@
-//! The stepped protocol (what the FMU runs): agrees with the one-shot engine
-//! to the Newton tolerance, continues bit for bit from a restored or
+//! The stepped protocol (what the FMU runs): quasi-static, stepped at the
+//! sample interval, bit for bit the one-shot engine; continues bit for bit
+//! from a restored or
 //! deserialised state, hands coordinates to outside inputs, and ends with a
 //! reason.
 
@@ -33,7 +34,6 @@ fn stepping_at_the_sample_interval_matches_the_engine_and_restores_bit_for_bit()
     })
     .unwrap();
     let mut st = Stepper::new(p.clone(), &frame).unwrap();
-    let peak = rows.iter().fold(0.0f64, |m, r| m.max(r[2].abs()));
     let mut stepped = vec![st.row().to_vec()];
     let mut saved: Option<(StepState, usize)> = None;
     let mut k = 1;
@@ -52,16 +52,18 @@ fn stepping_at_the_sample_interval_matches_the_engine_and_restores_bit_for_bit()
         "no steps after the end"
     );
     assert_eq!(stepped.len(), rows.len());
+    // Quasi-static: the same Newton iterations (same predictor) as one long
+    // run, so every channel is bit for bit the engine's.
     for (a, b) in stepped.iter().zip(&rows) {
-        assert_eq!(a[0], b[0]);
-        // Newton tolerance 1e-6 N on the residual; the drawer force follows.
-        assert!(
-            (a[2] - b[2]).abs() <= 1e-4 * peak,
-            "t = {}: {} vs {}",
-            a[0],
-            a[2],
-            b[2]
-        );
+        assert_eq!(a.len(), b.len());
+        for (k, (x, y)) in a.iter().zip(b).enumerate() {
+            assert_eq!(
+                x.to_bits(),
+                y.to_bits(),
+                "t = {}, column {k}: {x} vs {y}",
+                a[0]
+            );
+        }
     }
     // Roll back to step 7 (also through bytes) and continue: bit-identical.
     let (s7, n7) = saved.unwrap();

@@ -7,10 +7,11 @@
 //! bit for bit (the warm contact search only changes speed, never values).
 //!
 //! Each step starts the time integrator afresh from the current state (the
-//! communication point is where inputs may jump), and the quasi-static
-//! Newton starts from the previous equilibrium; so a run stepped at the
-//! protocol's sample interval matches `tkr run` to the Newton tolerance or
-//! the integrator's, not bit for bit.
+//! communication point is where inputs may jump); the quasi-static Newton
+//! continues within a phase with the same linear predictor as one long run
+//! (`QsCarry`), so a quasi-static protocol stepped at its sample interval
+//! gives `tkr run`'s numbers bit for bit; a dynamic one matches to the
+//! integrator's tolerance.
 
 use std::sync::Arc;
 
@@ -20,7 +21,7 @@ use crate::protocol::exec::{channels_of, coord_of, offset_of, settle, Channels, 
 use crate::protocol::profile::Profile;
 use crate::protocol::spec::{Compare, Driver, Protocol, StopAction, DRIVABLE};
 use crate::testframe::protocols::{row, Neutral};
-use crate::testframe::run::{prescribed, run_until, Flow};
+use crate::testframe::run::{prescribed, run_until_carry, Flow, QsCarry};
 use crate::testframe::{FrameSim, TestFrame};
 
 /// How an outside input drives a coordinate.
@@ -82,6 +83,8 @@ pub struct StepState {
     pub inputs: Inputs,
     /// The channel row at `t` (all channels).
     row: Vec<f64>,
+    /// The quasi-static continuation within the current phase.
+    carry: QsCarry,
 }
 
 /// A protocol being stepped on a frame.
@@ -180,6 +183,7 @@ impl<'f> Stepper<'f> {
             finished: None,
             inputs: Inputs::default(),
             row: Vec::new(),
+            carry: QsCarry::default(),
         };
         let resolved = Resolved::new(&p, &channels)?;
         let mut s = Stepper {
@@ -195,11 +199,13 @@ impl<'f> Stepper<'f> {
         s.apply();
         let method = s.p.method.clone();
         let mut first = None;
-        run_until(&mut s.sim, &[0.0], &method, &mut |smp| {
+        let mut carry = QsCarry::default();
+        run_until_carry(&mut s.sim, &[0.0], &method, &mut carry, &mut |smp| {
             first = Some(smp.clone());
             Ok(Flow::Continue)
         })
         .map_err(|e| e.context(format!("{ctx}, phase 1 ('{}')", s.p.phases[0].name)))?;
+        s.state.carry = carry;
         let smp = first.ok_or_else(|| Error::numerical(&ctx, "no initial sample"))?;
         s.state.row = s.make_row(&smp);
         s.save_q();
@@ -267,6 +273,8 @@ impl<'f> Stepper<'f> {
     fn enter_phase(&mut self, k: usize, t0: f64) {
         self.state.phase = k;
         self.state.phase_start = t0;
+        // New drivers: the next step starts with an equilibrium under them.
+        self.state.carry = QsCarry::default();
         let ph = &self.p.phases[k];
         if ph.axial.is_some() {
             self.state.axial = (k, t0);
@@ -419,11 +427,19 @@ impl<'f> Stepper<'f> {
             let method = self.p.method.clone();
             let t0 = self.state.t;
             let mut last = None;
-            let out = run_until(&mut self.sim, &[t0, target], &method, &mut |smp| {
-                last = Some(smp.clone());
-                Ok(Flow::Continue)
-            })
-            .map_err(|e| e.context(pctx.clone()))?;
+            let mut carry = std::mem::take(&mut self.state.carry);
+            let ran = run_until_carry(
+                &mut self.sim,
+                &[t0, target],
+                &method,
+                &mut carry,
+                &mut |smp| {
+                    last = Some(smp.clone());
+                    Ok(Flow::Continue)
+                },
+            );
+            self.state.carry = carry;
+            let out = ran.map_err(|e| e.context(pctx.clone()))?;
             let smp = last.ok_or_else(|| Error::numerical(&pctx, "no sample"))?;
             if let Some(reason) = out.stopped {
                 if smp.t < target {
@@ -579,6 +595,17 @@ impl StepState {
                 }
             }
         }
+        b.push(self.carry.settled as u8);
+        match &self.carry.prev {
+            None => b.push(0),
+            Some(p) => {
+                b.push(1);
+                n(&mut b, p.len());
+                for x in p {
+                    f(&mut b, *x);
+                }
+            }
+        }
         b
     }
 
@@ -660,6 +687,26 @@ impl StepState {
                 _ => return Err(bad()),
             });
         }
+        let settled = match r.u8().ok_or_else(bad)? {
+            0 => false,
+            1 => true,
+            _ => return Err(bad()),
+        };
+        let prev = match r.u8().ok_or_else(bad)? {
+            0 => None,
+            1 => {
+                let len = r.n().ok_or_else(bad)?;
+                if len > bytes.len() {
+                    return Err(bad());
+                }
+                let mut v = Vec::with_capacity(len);
+                for _ in 0..len {
+                    v.push(r.f().ok_or_else(bad)?);
+                }
+                Some(v)
+            }
+            _ => return Err(bad()),
+        };
         if r.i != bytes.len() {
             return Err(bad());
         }
@@ -682,6 +729,7 @@ impl StepState {
                 flexion: opts[1],
             },
             row,
+            carry: QsCarry { settled, prev },
         })
     }
 }

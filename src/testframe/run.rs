@@ -131,6 +131,30 @@ pub fn run_until(
     method: &Method,
     out: &mut dyn FnMut(&Sample) -> Result<Flow>,
 ) -> Result<RunOutcome> {
+    run_until_carry(sim, times, method, &mut QsCarry::default(), out)
+}
+
+/// What a quasi-static run carries from one call of [`run_until_carry`] to
+/// the next within a phase: whether the start is already an equilibrium
+/// under the current modes, and the equilibrium before it (the linear
+/// predictor's second point). A run stepped one sample per call with its
+/// carry takes the very same Newton iterations as one call over all the
+/// samples, so the FMU gives `tkr run`'s numbers bit for bit.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct QsCarry {
+    pub settled: bool,
+    pub prev: Option<Vec<f64>>,
+}
+
+/// [`run_until`] continuing from `carry` (quasi-static; dynamic methods
+/// ignore it) and leaving it for the next call.
+pub fn run_until_carry(
+    sim: &mut FrameSim,
+    times: &[f64],
+    method: &Method,
+    carry: &mut QsCarry,
+    out: &mut dyn FnMut(&Sample) -> Result<Flow>,
+) -> Result<RunOutcome> {
     let tol_qs = match method {
         Method::QuasiStatic { tol } => *tol,
         Method::Dynamic { .. } => 1e-6,
@@ -144,13 +168,18 @@ pub fn run_until(
         ));
     }
     let t0 = times.first().copied().unwrap_or(0.0);
-    sim.equilibrium(t0, tol_qs)?;
+    let continuing = matches!(method, Method::QuasiStatic { .. }) && carry.settled;
+    if !continuing {
+        sim.equilibrium(t0, tol_qs)?;
+    }
     match method {
         Method::QuasiStatic { tol } => {
             let mut iterations = 0;
             // Linear predictor from the last two equilibria: Newton starts
             // near the answer when the drive is smooth.
-            let mut prev: Option<Vec<f64>> = None;
+            let nf = sim.free().len();
+            let mut prev: Option<Vec<f64>> =
+                carry.prev.take().filter(|p| continuing && p.len() == nf);
             let mut stopped = None;
             let mut written = 0;
             for (k, &t) in times.iter().enumerate() {
@@ -184,6 +213,8 @@ pub fn run_until(
                     break;
                 }
             }
+            carry.settled = stopped.is_none();
+            carry.prev = prev;
             let w = sim.contact_work;
             Ok(RunOutcome {
                 samples: written,

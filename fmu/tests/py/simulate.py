@@ -9,11 +9,9 @@ written by
 
     tkr run lua/ap_drawer.lua --set cycles=0.5 --set dt=0.1 --set axial_n=400
 
-at equal times. Tolerance: 1e-4 x peak |ap_force| of the tkr run. The FMU
-steps the quasi-static Newton from the previous equilibrium (one step per
-communication interval, no look-ahead), while `tkr run` starts each sample
-from a linear predictor: both converge to the same equilibrium within the
-Newton tolerance (1e-6 N residual), not bit for bit. Also checks the FMU ran
+at equal times. Tolerance: 1e-4 x peak |ap_force| of the tkr run (the
+stepped engine is bit for bit `tkr run`'s, tests/stepper.rs; the tolerance
+covers the text round trip of fmpy's result file). Also checks the FMU ran
 the whole protocol (8 s: 0.5 cycle at 0.125 Hz plus the two quarter-period
 ramps) and that every tkr sample time has an FMU row. Prints the worst
 difference; exits non-zero on failure.
