@@ -158,3 +158,120 @@ fn pythonfmu_pi_controller_closes_the_force_loop() {
     let s = setup();
     script(s, "closed_loop.py", &[&s.fmu]);
 }
+
+/// issue 9: the same sweep definition on the local rayon engine (`tkr
+/// sweep`) and on a Dask LocalCluster of two worker processes through
+/// tkr.fmu (`examples/dask_sweep.py`): identical summary tables. A rerun
+/// takes every run from its record; a worker that dies mid-run loses
+/// nothing; an unknown parameter and an unreachable scheduler are errors
+/// before any task is submitted.
+#[test]
+fn a_dask_sweep_matches_the_local_engine() {
+    let s = setup();
+    let dir = s.work.join("dask");
+    std::fs::create_dir_all(&dir).unwrap();
+    let grid = dir.join("dof8.toml");
+    let text = format!(
+        r#"name = "dof8"
+script = "{}"
+[set]
+cycles = 0.5
+dt = 0.2
+axial_n = 300
+[grid]
+free = ["", "ml", "vv", "ie", "ml,vv", "ml,ie", "vv,ie", "ml,vv,ie"]
+[[summary]]
+title = "peak anterior force [N]"
+channel = "ap_force"
+reduce = "max"
+[[summary]]
+title = "peak posterior force [N]"
+channel = "ap_force"
+reduce = "min"
+scale = -1
+[[summary]]
+title = "largest secondary displacement [m]"
+channel = ["ml", "si"]
+reduce = "maxabs"
+[[summary]]
+title = "final IE [rad]"
+channel = "ie"
+reduce = "last"
+"#,
+        root().join("lua/ap_drawer.lua").display()
+    );
+    std::fs::write(&grid, &text).unwrap();
+    let local = dir.join("local");
+    let sweep = tkr::protocol::grid::Grid::load(&grid)
+        .and_then(|g| g.to_sweep())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let opts = tkr::protocol::sweep::SweepOptions {
+        threads: Some(2),
+        resume: false,
+    };
+    tkr::protocol::sweep::run_sweep(&sweep, &local, opts, &|_| {}).unwrap();
+    let dask = |out: &Path, extra: &[&str]| -> std::process::Output {
+        Command::new(&s.python)
+            .arg(root().join("examples/dask_sweep.py"))
+            .arg(&grid)
+            .arg("--fmu")
+            .arg(&s.fmu)
+            .arg("--out")
+            .arg(out)
+            .args(["--workers", "2"])
+            .args(extra)
+            .current_dir(&s.work)
+            .output()
+            .unwrap()
+    };
+    let same = |out: &Path| {
+        for f in ["summary.csv", "summary.md"] {
+            let a = std::fs::read_to_string(local.join(f)).unwrap();
+            let b = std::fs::read_to_string(out.join(f)).unwrap();
+            assert_eq!(a, b, "{f}: tkr sweep vs Dask");
+        }
+    };
+    let ok = |o: &std::process::Output, what: &str| {
+        assert!(
+            o.status.success(),
+            "{what}: {}\n{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8_lossy(&o.stdout).to_string()
+    };
+    let d = dir.join("on-dask");
+    ok(&dask(&d, &[]), "dask sweep");
+    same(&d);
+    let again = ok(&dask(&d, &[]), "dask rerun");
+    assert!(again.contains("8 taken from earlier runs"), "{again}");
+    same(&d);
+    // A worker process dies in the middle of one run: Dask runs it again on
+    // a worker that lives, and the tables are the same.
+    let c = dir.join("crash");
+    ok(&dask(&c, &["--crash-once", "free-vv"]), "dask with a crash");
+    assert!(c.join(".runs/free-vv.crashed").exists());
+    same(&c);
+    // Unreachable scheduler: a clear error, quickly.
+    let o = dask(
+        &dir.join("nowhere"),
+        &["--scheduler", "tcp://127.0.0.1:1", "--timeout", "3"],
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("cannot reach the Dask scheduler at tcp://127.0.0.1:1"),
+        "{err}"
+    );
+    // A parameter the FMU does not have: rejected before any task.
+    std::fs::write(&grid, text.replace("axial_n = 300", "axial_nn = 300")).unwrap();
+    let bad = dir.join("bad");
+    let o = dask(&bad, &[]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("axial_nn") && err.contains("did you mean 'axial_n'"),
+        "{err}"
+    );
+    assert!(!bad.exists(), "nothing written for a rejected grid");
+}
