@@ -668,7 +668,11 @@ impl InstanceState {
 /// work). Building is deterministic, so a cached implant is the one a fresh
 /// build would give.
 fn cached_implant(p: &crate::protocol::spec::Protocol) -> Result<std::sync::Arc<Implant>> {
-    type Cache = Vec<(PathBuf, Option<std::time::SystemTime>, std::sync::Arc<Implant>)>;
+    type Cache = Vec<(
+        PathBuf,
+        Option<std::time::SystemTime>,
+        std::sync::Arc<Implant>,
+    )>;
     static CACHE: std::sync::OnceLock<std::sync::Mutex<Cache>> = std::sync::OnceLock::new();
     let path = PathBuf::from(&p.model.implant);
     let stamp = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
