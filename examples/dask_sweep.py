@@ -20,10 +20,11 @@ FMU file (sent with each task's arguments as its path: use a path all
 workers can read, or copy it there). Without --scheduler a LocalCluster of
 --workers processes (one thread each) starts on loopback.
 
-Progress is printed as runs finish. A run that fails is retried once by Dask
-(on any worker); a run still failing is a row with its error and its
-parameters, and the sweep goes on; a worker that dies mid-run has its run
-rescheduled elsewhere. Finished runs leave `.runs/<name>.dask.json`; a rerun
+Progress is printed as runs finish. A run that fails is retried once (on
+any worker): a task that raises by Dask, a run that fails part-way by the
+client; a run still failing is a row with its error, its parameters and the
+rows it recorded, and the sweep goes on; a worker that dies mid-run has its
+run rescheduled elsewhere. Finished runs leave `.runs/<name>.dask.json`; a rerun
 into the same folder skips them (--fresh runs all). Unknown grid parameters,
 an FMU that is not tkr's and an unreachable scheduler are errors before any
 task is submitted.
@@ -475,11 +476,22 @@ def sweep(grid, fmu, protocol, out, a):
             futures[f] = (name, sets)
         total, done = len(grid["runs"]), len(results)
         print(f"sweep '{grid['name']}': {len(todo)} runs to do, {done} reused, on {len(client.scheduler_info()['workers'])} workers", file=sys.stderr)
-        for f in as_completed(futures):
+        pending = as_completed(futures)
+        retried = set()
+        for f in pending:
             name, sets = futures[f]
             r = {"name": name, "params": [list(s) for s in sets], "sets": [list(s) for s in sets], "fmu": os.path.getsize(fmu)}
             try:
                 header, rows, failed = f.result()
+                if failed and name not in retried:
+                    # A run that failed part-way is tried once more (on
+                    # whichever worker is free) before it is recorded.
+                    retried.add(name)
+                    g = client.submit(run_one, fmu, protocol, sets, out, name, None,
+                                      key=f"tkr-{grid['name']}-{name}-retry", retries=0, pure=False)
+                    futures[g] = (name, sets)
+                    pending.add(g)
+                    continue
                 with open(os.path.join(out, f"{name}.csv"), "w", newline="") as fh:
                     w = csv.writer(fh, lineterminator="\n")
                     w.writerow(header)
