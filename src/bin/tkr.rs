@@ -58,12 +58,8 @@ enum Command {
         /// Output folder (default: results/<grid name>).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        /// Run every run again, ignoring the records of finished runs.
-        #[arg(long)]
-        fresh: bool,
+        #[command(flatten)]
+        flags: SweepFlags,
     },
     /// The dynamic knee rig (Oxford type, docs/rig.md): squat, patellar height.
     Rig {
@@ -194,12 +190,29 @@ struct ScriptArgs {
     /// Output folder (default: results/<script name>).
     #[arg(long)]
     out: Option<PathBuf>,
+    #[command(flatten)]
+    flags: SweepFlags,
+}
+
+/// How a sweep runs, from the command line.
+#[derive(clap::Args, Clone, Copy)]
+struct SweepFlags {
     /// Worker threads for a sweep (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
-    /// A sweep reruns every run, ignoring the records of finished runs.
+    /// Run every run again, ignoring the records of finished runs (a sweep
+    /// otherwise resumes from its output folder).
     #[arg(long)]
     fresh: bool,
+}
+
+impl SweepFlags {
+    fn options(self) -> SweepOptions {
+        SweepOptions {
+            threads: self.threads,
+            resume: !self.fresh,
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -230,12 +243,8 @@ enum StudyKind {
         /// Every 45 deg instead of every 15 deg, no sensitivity runs.
         #[arg(long)]
         quick: bool,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        /// Run every run again, ignoring the records of finished runs.
-        #[arg(long)]
-        fresh: bool,
+        #[command(flatten)]
+        flags: SweepFlags,
         /// Output folder.
         #[arg(long, default_value = "results/pcl")]
         out: PathBuf,
@@ -332,21 +341,10 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Rig { action } => tkr::rig::cli::run(action),
         Command::Lab { action } => tkr::lab::cli::run(action),
-        Command::Sweep {
-            grid,
-            out,
-            threads,
-            fresh,
-        } => sweep(&grid, out, threads, fresh),
+        Command::Sweep { grid, out, flags } => sweep(&grid, out, flags.options()),
         Command::Study {
-            study:
-                StudyKind::Pcl {
-                    quick,
-                    threads,
-                    fresh,
-                    out,
-                },
-        } => pcl_study(quick, threads, fresh, &out),
+            study: StudyKind::Pcl { quick, flags, out },
+        } => pcl_study(quick, flags.options(), &out),
         Command::Implant {
             action: ImplantAction::List,
         } => {
@@ -506,10 +504,7 @@ fn run_script(args: Vec<String>) -> Result<()> {
     eprintln!("{}: running into {} ...", a.script.display(), out.display());
     let started = std::time::Instant::now();
     let progress = Progress::new();
-    let opts = SweepOptions {
-        threads: a.threads,
-        resume: !a.fresh,
-    };
+    let opts = a.flags.options();
     let ran = tkr::lua::run_script(&a.script, &sets, &out, opts, &|p| progress.update(p));
     progress.finish();
     match ran? {
@@ -658,12 +653,7 @@ impl Progress {
     }
 }
 
-fn sweep(
-    grid: &std::path::Path,
-    out: Option<PathBuf>,
-    threads: Option<usize>,
-    fresh: bool,
-) -> Result<()> {
+fn sweep(grid: &std::path::Path, out: Option<PathBuf>, opts: SweepOptions) -> Result<()> {
     let g = tkr::protocol::grid::Grid::load(grid)?;
     let out = out.unwrap_or_else(|| PathBuf::from("results").join(&g.name));
     eprintln!(
@@ -676,38 +666,17 @@ fn sweep(
     let s = g.to_sweep()?;
     let started = std::time::Instant::now();
     let progress = Progress::new();
-    let ran = tkr::protocol::sweep::run_sweep(
-        &s,
-        &out,
-        SweepOptions {
-            threads,
-            resume: !fresh,
-        },
-        &|p| progress.update(p),
-    );
+    let ran = tkr::protocol::sweep::run_sweep(&s, &out, opts, &|p| progress.update(p));
     progress.finish();
     let (summaries, md) = ran?;
     report_sweep(&summaries, &md, started.elapsed());
     Ok(())
 }
 
-fn pcl_study(
-    quick: bool,
-    threads: Option<usize>,
-    fresh: bool,
-    out: &std::path::Path,
-) -> Result<()> {
+fn pcl_study(quick: bool, opts: SweepOptions, out: &std::path::Path) -> Result<()> {
     let started = std::time::Instant::now();
     let progress = Progress::new();
-    let ran = tkr::study::pcl::run(
-        quick,
-        SweepOptions {
-            threads,
-            resume: !fresh,
-        },
-        out,
-        &|p| progress.update(p),
-    );
+    let ran = tkr::study::pcl::run(quick, opts, out, &|p| progress.update(p));
     progress.finish();
     let r = ran?;
     report_sweep(&r.summaries, &r.summary, started.elapsed());

@@ -45,7 +45,6 @@ pub fn press_with(
     load: f64,
     state: &mut SearchState,
 ) -> Result<Seated> {
-    require_non_negative("press", "load", load)?;
     if !flexion.is_finite() {
         return Err(Error::parameter(
             "press",
@@ -54,6 +53,20 @@ pub fn press_with(
             "a finite angle",
         ));
     }
+    press_lifted(pair, &|y| femur_pose(axis, flexion, y), load, state)
+}
+
+/// [`press_with`] for any femoral pose: `lift(y)` is the femur lifted by
+/// `y` along the insert's +Y (the pose to seat is `lift(0)` moved in SI).
+/// Safeguarded Newton on y with the analytic stiffness `K_yy`, bisection
+/// where Newton leaves the bracket.
+pub fn press_lifted(
+    pair: &ContactPair,
+    lift: &dyn Fn(f64) -> Pose,
+    load: f64,
+    state: &mut SearchState,
+) -> Result<Seated> {
+    require_non_negative("press", "load", load)?;
     let layer = pair.layer();
     let top = layer
         .points
@@ -65,7 +78,7 @@ pub fn press_with(
         .iter()
         .map(|p| p.y)
         .fold(f64::INFINITY, f64::min);
-    let rotated = femur_pose(axis, flexion, 0.0);
+    let rotated = lift(0.0);
     let low = pair
         .target()
         .mesh()
@@ -82,7 +95,7 @@ pub fn press_with(
         pair.evaluate(
             state,
             out,
-            &femur_pose(axis, flexion, y),
+            &lift(y),
             &Velocity::ZERO,
             &base,
             &Velocity::ZERO,
@@ -116,7 +129,7 @@ pub fn press_with(
             r = eval(y, &mut out)?;
         }
         if r.abs() <= tol_f || (hi - lo) < 1e-12 {
-            let pose = femur_pose(axis, flexion, y);
+            let pose = lift(y);
             return Ok(Seated {
                 y,
                 pose,

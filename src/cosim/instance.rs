@@ -10,7 +10,6 @@ use crate::cosim::variables::{read_table, InputVar, Role, VarType, Variable};
 use crate::error::{Error, Result};
 use crate::lua::{Limits, Script};
 use crate::model::implant::resolve_implant_in;
-use crate::model::implant::Implant;
 use crate::protocol::exec::{build_frame, load_implant};
 use crate::protocol::spec::Plan;
 use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, Reader, StepState};
@@ -305,7 +304,7 @@ impl Instance {
             .display()
             .to_string();
         }
-        let frame = build_frame(&p, cached_implant(&p)?)?;
+        let frame = build_frame(&p, load_implant(&p)?)?;
         let stepper = OwnedStepper::new(p, frame)?;
         let out_idx = self
             .vars
@@ -659,35 +658,4 @@ impl InstanceState {
             step,
         })
     }
-}
-
-/// The implants this process has built, by model file and its modification
-/// time: a sweep that resets one instance per run (fmpy's and the Dask
-/// sweep's pattern), or runs several instances, builds each implant once
-/// instead of at every initialisation (seconds of mesh and spring-layer
-/// work). Building is deterministic, so a cached implant is the one a fresh
-/// build would give.
-fn cached_implant(p: &crate::protocol::spec::Protocol) -> Result<std::sync::Arc<Implant>> {
-    type Cache = Vec<(
-        PathBuf,
-        Option<std::time::SystemTime>,
-        std::sync::Arc<Implant>,
-    )>;
-    static CACHE: std::sync::OnceLock<std::sync::Mutex<Cache>> = std::sync::OnceLock::new();
-    let path = PathBuf::from(&p.model.implant);
-    let stamp = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
-    let cache = CACHE.get_or_init(|| std::sync::Mutex::new(Vec::new()));
-    if let Some((_, _, i)) = cache
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .iter()
-        .find(|(q, t, _)| *q == path && *t == stamp)
-    {
-        return Ok(i.clone());
-    }
-    let implant = load_implant(p)?;
-    let mut c = cache.lock().unwrap_or_else(|e| e.into_inner());
-    c.retain(|(q, _, _)| *q != path);
-    c.push((path, stamp, implant.clone()));
-    Ok(implant)
 }

@@ -272,25 +272,26 @@ pub fn build_table(
             role: Role::ScriptParam(name.clone()),
         });
     }
+    // A channel as a Real output (a dimensionless "1" has no FMI unit).
+    let channel = |vr: u32, name: &str, unit: &str, description: String| Variable {
+        vr,
+        name: name.to_string(),
+        ty: VarType::Real,
+        causality: "output",
+        variability: "continuous",
+        start: None,
+        unit: if unit == "1" {
+            String::new()
+        } else {
+            unit.to_string()
+        },
+        description,
+        role: Role::Channel(name.to_string()),
+    };
     for (k, (name, unit, desc)) in ch.all.iter().enumerate() {
-        if name == "time" {
-            continue;
+        if name != "time" {
+            v.push(channel(1000 + k as u32, name, unit, desc.clone()));
         }
-        v.push(Variable {
-            vr: 1000 + k as u32,
-            name: name.clone(),
-            ty: VarType::Real,
-            causality: "output",
-            variability: "continuous",
-            start: None,
-            unit: if *unit == "1" {
-                String::new()
-            } else {
-                unit.to_string()
-            },
-            description: desc.clone(),
-            role: Role::Channel(name.clone()),
-        });
     }
     let mut next = v.iter().map(|x| x.vr).max().unwrap_or(1000) + 1;
     for e in extra {
@@ -303,21 +304,12 @@ pub fn build_table(
             if name == "time" || v.iter().any(|x| &x.name == name) {
                 continue;
             }
-            v.push(Variable {
-                vr: next,
-                name: name.clone(),
-                ty: VarType::Real,
-                causality: "output",
-                variability: "continuous",
-                start: None,
-                unit: if *unit == "1" {
-                    String::new()
-                } else {
-                    unit.to_string()
-                },
-                description: format!("{desc} (with {fname}; 0 in protocols without it)"),
-                role: Role::Channel(name.clone()),
-            });
+            v.push(channel(
+                next,
+                name,
+                unit,
+                format!("{desc} (with {fname}; 0 in protocols without it)"),
+            ));
             next += 1;
         }
     }

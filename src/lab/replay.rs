@@ -22,7 +22,7 @@
 //! contact force then follows the measured motion: a replay of kinematics,
 //! not a simulation of the rig's loads.
 
-use crate::contact::{ContactPair, ContactResult, RegionSummary, SearchMode, SearchState};
+use crate::contact::{ContactPair, RegionSummary, SearchMode, SearchState};
 use crate::error::{Error, Result};
 use crate::lab::jcs::{tibiofemoral_compose, Side, TibiofemoralAngles};
 use crate::math::{Pose, Pt3, Vec3, Velocity};
@@ -53,69 +53,14 @@ pub fn seat_under_load(
             "a positive load in N",
         ));
     }
-    let top = pair
-        .layer()
-        .points
-        .iter()
-        .map(|p| p.y)
-        .fold(f64::NEG_INFINITY, f64::max);
-    let bottom = pair
-        .layer()
-        .points
-        .iter()
-        .map(|p| p.y)
-        .fold(f64::INFINITY, f64::min);
-    let low = pair
-        .target()
-        .mesh()
-        .vertices()
-        .iter()
-        .map(|v| (pose * v).y)
-        .fold(f64::INFINITY, f64::min);
-    let (mut hi, mut lo) = (top - low + 1e-3, bottom - low - 5e-3);
-    let mut out = pair.new_result();
-    let mut eval = |y: f64, out: &mut ContactResult| -> Result<f64> {
-        pair.evaluate(
-            state,
-            out,
-            &(Pose::translation(0.0, y, 0.0) * pose),
-            &Velocity::ZERO,
-            &Pose::identity(),
-            &Velocity::ZERO,
-            SearchMode::Warm,
-        )?;
-        Ok(out.force_on_target.y - load)
-    };
-    if eval(lo, &mut out)? < 0.0 {
-        return Err(Error::numerical(
-            stage,
-            format!("the contact cannot carry {load} N at the first frame's pose even deep in the insert"),
-        ));
-    }
-    let tol = 1e-6 * load;
-    let mut y = hi;
-    for _ in 0..200 {
-        let r = eval(y, &mut out)?;
-        if r.abs() <= tol || hi - lo < 1e-12 {
-            return Ok(y);
-        }
-        if r > 0.0 {
-            lo = y;
-        } else {
-            hi = y;
-        }
-        let kyy = out.stiffness[(1, 1)];
-        let newton = if kyy > 0.0 { y + r / kyy } else { f64::NAN };
-        y = if newton > lo && newton < hi {
-            newton
-        } else {
-            0.5 * (lo + hi)
-        };
-    }
-    Err(Error::numerical(
-        stage,
-        format!("no seat after 200 iterations (bracket {lo} .. {hi} m)"),
-    ))
+    crate::contact::press::press_lifted(
+        pair,
+        &|y| Pose::translation(0.0, y, 0.0) * pose,
+        load,
+        state,
+    )
+    .map(|seated| seated.y)
+    .map_err(|e| e.context(stage))
 }
 
 /// Contact of one replayed frame.

@@ -227,18 +227,30 @@ pub fn resolve_implant(name_or_path: &str) -> Result<PathBuf> {
 /// `resources/models`): a bare name is `models/implants/<name>.toml`, a
 /// path is taken as it is.
 pub fn resolve_implant_in(models: &Path, name_or_path: &str) -> Result<PathBuf> {
+    resolve_model_in(models, "implants", "implant", name_or_path)
+}
+
+/// A model file by name in `models/<kind>/` (`<name>.toml`), or a path
+/// taken as it is; an unknown name is an error listing the known ones.
+/// `what` names the kind in the message ("implant", "ligament").
+pub fn resolve_model_in(
+    models: &Path,
+    kind: &str,
+    what: &str,
+    name_or_path: &str,
+) -> Result<PathBuf> {
     let p = Path::new(name_or_path);
     if p.extension().is_some() || p.components().count() > 1 {
         return Ok(p.to_path_buf());
     }
-    let dir = models.join("implants");
+    let dir = models.join(kind);
     let candidate = dir.join(format!("{name_or_path}.toml"));
     if candidate.exists() {
         return Ok(candidate);
     }
-    let known = list_implants_in(models);
+    let known = list_models_in(models, kind);
     Err(Error::parameter(
-        "implant",
+        what,
         "name",
         name_or_path,
         format!(
@@ -255,13 +267,18 @@ pub fn list_implants() -> Vec<String> {
 
 /// Names of the implant models in `models/implants`.
 pub fn list_implants_in(models: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(models.join("implants"))
+    list_models_in(models, "implants")
+}
+
+/// Names (file stems) of the `.toml` model files in `models/<kind>`, sorted.
+pub fn list_models_in(models: &Path, kind: &str) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(models.join(kind))
         .map(|rd| {
             rd.filter_map(|e| e.ok())
                 .filter_map(|e| {
                     let p = e.path();
                     (p.extension()? == "toml")
-                        .then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
+                        .then(|| p.file_stem().map(|s| s.to_string_lossy().into_owned()))?
                 })
                 .collect()
         })

@@ -84,11 +84,33 @@ pub fn build_frame(p: &Protocol, implant: Arc<Implant>) -> Result<TestFrame> {
         .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))
 }
 
-/// Load the protocol's implant.
+/// Load the protocol's implant. Built implants are kept for the process,
+/// by model file and its modification time: a study's sweeps, or an FMU
+/// reset between runs (fmpy's and the Dask sweep's pattern), build each
+/// implant once instead of at every run (seconds of mesh and spring-layer
+/// work). Building is deterministic, so a kept implant is the one a fresh
+/// build would give.
 pub fn load_implant(p: &Protocol) -> Result<Arc<Implant>> {
+    type Cache = Vec<(PathBuf, Option<std::time::SystemTime>, Arc<Implant>)>;
+    static CACHE: std::sync::OnceLock<std::sync::Mutex<Cache>> = std::sync::OnceLock::new();
     let path = resolve_implant(&p.model.implant)
         .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))?;
-    Ok(Arc::new(Implant::load(&path)?))
+    let stamp = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
+    let cache = CACHE.get_or_init(|| std::sync::Mutex::new(Vec::new()));
+    let hit = cache
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .iter()
+        .find(|(q, t, _)| *q == path && *t == stamp)
+        .map(|(_, _, i)| i.clone());
+    if let Some(i) = hit {
+        return Ok(i);
+    }
+    let implant = Arc::new(Implant::load(&path)?);
+    let mut c = cache.lock().unwrap_or_else(|e| e.into_inner());
+    c.retain(|(q, _, _)| *q != path);
+    c.push((path, stamp, implant.clone()));
+    Ok(implant)
 }
 
 /// The channels of `p` on `frame`; unknown names in `record` or in stop

@@ -529,12 +529,15 @@ impl StepState {
         b.extend_from_slice(b"TKRS1");
         let f = |b: &mut Vec<u8>, x: f64| b.extend_from_slice(&x.to_le_bytes());
         let n = |b: &mut Vec<u8>, x: usize| b.extend_from_slice(&(x as u64).to_le_bytes());
+        let floats = |b: &mut Vec<u8>, v: &[f64]| {
+            n(b, v.len());
+            for x in v {
+                f(b, *x);
+            }
+        };
         f(&mut b, self.t);
         for v in [&self.q, &self.u, &self.row] {
-            n(&mut b, v.len());
-            for x in v.iter() {
-                f(&mut b, *x);
-            }
+            floats(&mut b, v);
         }
         n(&mut b, self.act.len());
         for a in &self.act {
@@ -600,10 +603,7 @@ impl StepState {
             None => b.push(0),
             Some(p) => {
                 b.push(1);
-                n(&mut b, p.len());
-                for x in p {
-                    f(&mut b, *x);
-                }
+                floats(&mut b, p);
             }
         }
         b
@@ -626,15 +626,7 @@ impl StepState {
         let t = r.f().ok_or_else(bad)?;
         let mut vecs = Vec::new();
         for _ in 0..3 {
-            let len = r.n().ok_or_else(bad)?;
-            if len > bytes.len() {
-                return Err(bad());
-            }
-            let mut v = Vec::with_capacity(len);
-            for _ in 0..len {
-                v.push(r.f().ok_or_else(bad)?);
-            }
-            vecs.push(v);
+            vecs.push(r.floats().ok_or_else(bad)?);
         }
         let na = r.n().ok_or_else(bad)?;
         if na > bytes.len() {
@@ -694,17 +686,7 @@ impl StepState {
         };
         let prev = match r.u8().ok_or_else(bad)? {
             0 => None,
-            1 => {
-                let len = r.n().ok_or_else(bad)?;
-                if len > bytes.len() {
-                    return Err(bad());
-                }
-                let mut v = Vec::with_capacity(len);
-                for _ in 0..len {
-                    v.push(r.f().ok_or_else(bad)?);
-                }
-                Some(v)
-            }
+            1 => Some(r.floats().ok_or_else(bad)?),
             _ => return Err(bad()),
         };
         if r.i != bytes.len() {
@@ -756,6 +738,14 @@ impl<'a> Reader<'a> {
     pub(crate) fn n(&mut self) -> Option<usize> {
         self.take(8)
             .map(|s| u64::from_le_bytes(s.try_into().unwrap_or([0; 8])) as usize)
+    }
+    /// A length-prefixed list of f64 (a length beyond the image is corrupt).
+    pub(crate) fn floats(&mut self) -> Option<Vec<f64>> {
+        let len = self.n()?;
+        if len > self.b.len() {
+            return None;
+        }
+        (0..len).map(|_| self.f()).collect()
     }
 }
 

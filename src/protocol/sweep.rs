@@ -40,6 +40,16 @@ pub struct RunSummary {
     pub reused: bool,
 }
 
+impl RunSummary {
+    /// The value of script parameter `key` of the run, if it has one.
+    pub fn param(&self, key: &str) -> Option<&str> {
+        self.params
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
 /// How a sweep runs.
 #[derive(Clone, Copy, Debug)]
 pub struct SweepOptions {
@@ -405,15 +415,9 @@ pub fn varying_params(summaries: &[RunSummary]) -> Vec<String> {
             }
         }
     }
-    let value = |s: &RunSummary, k: &str| {
-        s.params
-            .iter()
-            .find(|(n, _)| n == k)
-            .map(|(_, v)| v.clone())
-    };
     names.retain(|k| {
-        let first = summaries.first().and_then(|s| value(s, k));
-        summaries.iter().any(|s| value(s, k) != first)
+        let first = summaries.first().and_then(|s| s.param(k));
+        summaries.iter().any(|s| s.param(k) != first)
     });
     names
 }
@@ -428,13 +432,7 @@ fn write_summary(sweep: &Sweep, dir: &Path, summaries: &[RunSummary]) -> Result<
     let row = |s: &RunSummary, precision: Option<usize>| -> Vec<String> {
         let mut r = vec![s.name.clone()];
         for k in &params {
-            r.push(
-                s.params
-                    .iter()
-                    .find(|(n, _)| n == k)
-                    .map(|(_, v)| v.clone())
-                    .unwrap_or_default(),
-            );
+            r.push(s.param(k).unwrap_or_default().to_string());
         }
         r.push(s.samples.to_string());
         r.extend(s.values.iter().map(|v| format_summary_value(*v, precision)));

@@ -80,11 +80,7 @@ pub fn run_script(
 }
 
 fn param<'a>(s: &'a RunSummary, key: &str) -> &'a str {
-    s.params
-        .iter()
-        .find(|(k, _)| k == key)
-        .map(|(_, v)| v.as_str())
-        .unwrap_or("")
+    s.param(key).unwrap_or("")
 }
 
 /// A study condition: everything but the flexion angle.
@@ -142,34 +138,17 @@ fn value_text(s: &RunSummary, col: usize) -> String {
     }
 }
 
-fn column(title: &str, summaries: &[RunSummary]) -> Result<usize> {
-    COLUMNS
-        .iter()
-        .position(|c| *c == title)
-        .ok_or_else(|| {
-            Error::parameter(
-                "pcl study",
-                "summary column",
-                title,
-                format!("one of {COLUMNS:?}"),
-            )
-        })
-        .and_then(|i| {
-            if summaries.iter().all(|s| s.values.len() == COLUMNS.len()) {
-                Ok(i)
-            } else {
-                Err(Error::parameter(
-                    "pcl study",
-                    "summary",
-                    "other columns",
-                    format!("the columns {COLUMNS:?} of lua/pcl_study.lua"),
-                ))
-            }
-        })
-}
-
 /// Write the study tables and plots into `out`; returns their paths.
 pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>> {
+    // The columns are read by position: [`COLUMNS`], as the script has them.
+    if summaries.iter().any(|s| s.values.len() != COLUMNS.len()) {
+        return Err(Error::parameter(
+            "pcl study",
+            "summary",
+            "other columns",
+            format!("the columns {COLUMNS:?} of lua/pcl_study.lua"),
+        ));
+    }
     let mut written = Vec::new();
     // Condition -> flexion (deg) -> run.
     let mut by_cond: BTreeMap<Condition, BTreeMap<i64, &RunSummary>> = BTreeMap::new();
@@ -202,11 +181,7 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
     let mut long = String::from(
         "implant,pcl,release,slope_deg,flexion_deg,anterior_laxity [mm],posterior_laxity [mm],neutral_point [mm],notes\n",
     );
-    let (ia, ip, inn) = (
-        column(COLUMNS[0], summaries)?,
-        column(COLUMNS[1], summaries)?,
-        column(COLUMNS[2], summaries)?,
-    );
+    let (ia, ip, inn) = (0, 1, 2);
     for (c, m) in &main {
         for (f, s) in m.iter() {
             let notes: Vec<&str> = s
@@ -260,11 +235,7 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
     written.push(write_text(out, "laxity.md", &md)?);
 
     // PCL force under the posterior drawer, normal and tight, intact, no slope.
-    let cols = [
-        column(COLUMNS[3], summaries)?,
-        column(COLUMNS[4], summaries)?,
-        column(COLUMNS[5], summaries)?,
-    ];
+    let cols = [3, 4, 5];
     let mut fmd = String::from("# PCL force under a 50 N posterior drawer [N]\n\nSum of the element tensions (total, AL bundle, PM bundle) where the AP force first reaches -50 N, intact PCL, no extra slope.\n");
     let mut fcsv = String::from("implant,pcl,flexion_deg,total [N],AL [N],PM [N]\n");
     let mut fheader = vec!["condition".to_string()];

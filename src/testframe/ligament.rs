@@ -94,42 +94,13 @@ impl LigamentSpec {
 
 /// The ligament data files in `models/ligaments` of the models folder.
 pub fn list_ligaments_in(models: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(models.join("ligaments"))
-        .map(|rd| {
-            rd.filter_map(|e| e.ok())
-                .filter_map(|e| {
-                    let p = e.path();
-                    (p.extension()? == "toml")
-                        .then(|| p.file_stem().map(|s| s.to_string_lossy().into_owned()))?
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    v.sort();
-    v
+    crate::model::implant::list_models_in(models, "ligaments")
 }
 
 /// Resolve a ligament name (`pcl`) against the models folder `models`
 /// (`models/ligaments/<name>.toml`); a path is taken as it is.
 pub fn resolve_ligament_in(models: &Path, name_or_path: &str) -> Result<PathBuf> {
-    let p = Path::new(name_or_path);
-    if p.extension().is_some() || p.components().count() > 1 {
-        return Ok(p.to_path_buf());
-    }
-    let candidate = models
-        .join("ligaments")
-        .join(format!("{name_or_path}.toml"));
-    if candidate.exists() {
-        return Ok(candidate);
-    }
-    let known = list_ligaments_in(models);
-    let names: Vec<&str> = known.iter().map(String::as_str).collect();
-    Err(unknown(
-        &format!("ligament (models folder {})", models.display()),
-        "ligament",
-        name_or_path,
-        &names,
-    ))
+    crate::model::implant::resolve_model_in(models, "ligaments", "ligament", name_or_path)
 }
 
 fn law_stiffness(law: &ForceLaw) -> f64 {
