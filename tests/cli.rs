@@ -12,7 +12,8 @@ fn tkr(args: &[&str]) -> std::process::Output {
 }
 
 fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("tkr-cli-{}-{name}", std::process::id()));
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("tkr-cli-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
 }

@@ -14,7 +14,8 @@ use tkr::lab::trc::{parse_analog_csv, read_mot, read_trc};
 use tkr::math::{Pt3, Vec3};
 
 fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tkr-lab-cli-{}-{name}", std::process::id()));
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("tkr-lab-cli-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d

@@ -17,7 +17,8 @@ fn root() -> PathBuf {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tkr-lua-{name}-{}", std::process::id()));
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("tkr-lua-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
 }

@@ -15,7 +15,10 @@ struct TempFile(PathBuf);
 
 impl TempFile {
     fn new(tag: &str) -> TempFile {
-        TempFile(std::env::temp_dir().join(format!("tkr_mesh_io_{}_{tag}", std::process::id())))
+        TempFile(
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+                .join(format!("tkr_mesh_io_{}_{tag}", std::process::id())),
+        )
     }
 }
 

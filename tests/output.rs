@@ -23,7 +23,7 @@ fn channels() -> ChannelSet {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    std::env::temp_dir()
+    std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
         .join(format!("tkr_output_{}", std::process::id()))
         .join(name)
 }

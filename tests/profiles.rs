@@ -210,7 +210,8 @@ fn table_interpolates_and_holds_outside() {
 }
 
 fn write_tmp(name: &str, text: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tkr_profiles_{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("tkr_profiles_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(name);
     std::fs::write(&path, text).unwrap();
@@ -279,7 +280,8 @@ fn bad_csv_tables_name_file_line_and_cause() {
     let e = csv_err("empty.csv", "time,force\n", "force");
     assert!(e.contains("at least 2"), "{e}");
 
-    let missing = std::env::temp_dir().join("tkr_profiles_no_such_file.csv");
+    let missing =
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("tkr_profiles_no_such_file.csv");
     let e = Profile::from_csv(&missing, "time", "force")
         .unwrap_err()
         .to_string();

@@ -12,7 +12,7 @@ struct Cli {
 
 #[test]
 fn squat_command_writes_csv_plots_and_summary() {
-    let out = std::env::temp_dir().join("tkr_rig_cli_test");
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("tkr_rig_cli_test");
     let _ = std::fs::remove_dir_all(&out);
     let cli = Cli::try_parse_from([
         "tkr-rig",

@@ -159,7 +159,7 @@ fn squat_runs_to_extension_and_writes_csv() {
         assert!(s.pose.tf_engaged > 0 && s.pose.pf_engaged > 0);
         assert!(s.pose.hip_height > 0.7 && s.pose.hip_height < 0.87);
     }
-    let dir = std::env::temp_dir().join("tkr_rig_squat_test");
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("tkr_rig_squat_test");
     std::fs::create_dir_all(&dir).unwrap();
     let path = write_squat_csv(&dir.join("squat.csv"), &r).unwrap();
     let text = std::fs::read_to_string(path).unwrap();

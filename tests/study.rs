@@ -31,7 +31,10 @@ fn study_is_bit_identical_on_one_and_two_threads() {
         case.spec.sample_interval = 0.25;
     }
     assert_eq!(c.len(), 2);
-    let dir = |n: &str| std::env::temp_dir().join(format!("tkr-study-{}-{n}", std::process::id()));
+    let dir = |n: &str| {
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+            .join(format!("tkr-study-{}-{n}", std::process::id()))
+    };
     let run_on = |threads: usize, d: &std::path::Path| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)

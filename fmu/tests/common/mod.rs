@@ -45,9 +45,10 @@ pub struct Packed {
     pub guid: String,
 }
 
-/// Pack and unpack into `<tmp>/tkr-<tag>-<pid>`.
+/// Pack and unpack into `target/tmp/tkr-<tag>` (cargo's scratch folder for
+/// tests: a rerun replaces it, nothing piles up in the system's temp).
 pub fn packed(tag: &str) -> Packed {
-    let base = std::env::temp_dir().join(format!("tkr-{tag}-{}", std::process::id()));
+    let base = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("tkr-{tag}"));
     let _ = std::fs::remove_dir_all(&base);
     let fmu = base.join("tkr.fmu");
     tkr::cosim::package::package(&cdylib(), &repo_root(), &fmu).expect("pack tkr.fmu");
