@@ -21,3 +21,5 @@ pub mod rig;
 pub mod solver;
 pub mod study;
 pub mod testframe;
+// Replays and the 3D viewer (issue 10).
+pub mod view;

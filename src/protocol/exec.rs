@@ -275,8 +275,24 @@ fn check_finite(
 pub fn run_on(
     p: &Protocol,
     frame: &TestFrame,
+    hook: Option<&mut dyn Hook>,
+    out: &mut dyn FnMut(&[f64]) -> Result<()>,
+) -> Result<Outcome> {
+    run_on_observed(p, frame, hook, out, None)
+}
+
+/// A callback that sees every recorded sample with its full channel row
+/// (every channel of [`channels_of`]`.all`, not only the recorded ones):
+/// the replay recorder (`crate::view::record`).
+pub type Observer<'a> = &'a mut dyn FnMut(&crate::testframe::Sample, &[f64]) -> Result<()>;
+
+/// [`run_on`], with `observe` called after `out` at each recorded sample.
+pub fn run_on_observed(
+    p: &Protocol,
+    frame: &TestFrame,
     mut hook: Option<&mut dyn Hook>,
     out: &mut dyn FnMut(&[f64]) -> Result<()>,
+    mut observe: Option<Observer>,
 ) -> Result<Outcome> {
     p.validate()?;
     let ch = channels_of(p, frame)?;
@@ -371,6 +387,9 @@ pub fn run_on(
             r.push(phase_no);
             let rec: Vec<f64> = ch.recorded.iter().map(|&i| r[i]).collect();
             out(&rec)?;
+            if let Some(obs) = observe.as_deref_mut() {
+                obs(s, &r)?;
+            }
             written += 1;
             last_t = s.t;
             if let (Some(h), Some(hid)) = (hook.as_deref_mut(), ph.hook) {
@@ -473,16 +492,51 @@ pub fn run_to_csv(
     hook: Option<&mut dyn Hook>,
     progress: &mut dyn FnMut(&[f64]),
 ) -> Result<(Result<Outcome>, Channels, PathBuf)> {
+    run_to_csv_with(p, implant, dir, hook, progress, false)
+}
+
+/// [`run_to_csv`]; with `record` the run also writes its replay (body
+/// poses and per-spring pressures at every sample,
+/// `<dir>/<name>.replay.toml` + `.replay.bin`, docs/viewer.md), kept for
+/// the samples done when the run fails part-way.
+pub fn run_to_csv_with(
+    p: &Protocol,
+    implant: Arc<Implant>,
+    dir: &Path,
+    hook: Option<&mut dyn Hook>,
+    progress: &mut dyn FnMut(&[f64]),
+    record: bool,
+) -> Result<(Result<Outcome>, Channels, PathBuf)> {
     let frame = build_frame(p, implant)?;
     let ch = channels_of(p, &frame)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut sink = CsvSink::create(&dir.join(format!("{}.csv", p.name)), &ch.recorded_set()?)?;
-    let r = run_on(p, &frame, hook, &mut |row| {
-        sink.write_row(row)?;
-        progress(row);
-        Ok(())
-    });
+    let mut recorder = if record {
+        Some(crate::view::record::FrameRecorder::for_protocol(
+            p, &frame, &ch, dir,
+        )?)
+    } else {
+        None
+    };
+    let mut observe = |s: &crate::testframe::Sample, r: &[f64]| match recorder.as_mut() {
+        Some(rec) => rec.record(s, r),
+        None => Ok(()),
+    };
+    let r = run_on_observed(
+        p,
+        &frame,
+        hook,
+        &mut |row| {
+            sink.write_row(row)?;
+            progress(row);
+            Ok(())
+        },
+        Some(&mut observe),
+    );
     let path = sink.finish()?;
+    if let Some(rec) = recorder {
+        rec.finish()?;
+    }
     Ok((r, ch, path))
 }
 
