@@ -61,6 +61,10 @@ pub enum RigCommand {
         /// Output folder.
         #[arg(long, default_value = "results/rig-squat")]
         out: PathBuf,
+        /// Also record body poses and contact pressures for `tkr view`
+        /// (`squat.replay.toml` + `.bin`, docs/viewer.md).
+        #[arg(long)]
+        record: bool,
     },
     /// Patellar height (MODEL_SPEC 4) of the rig in its set-up pose (full
     /// extension held, quadriceps at the set-up tension).
@@ -102,6 +106,7 @@ pub fn run(cmd: RigCommand) -> Result<()> {
             elevation_mm,
             height_mm,
             out,
+            record,
         } => {
             let button = ButtonDesign::parse(&button)?;
             let model = RigModel::load_with(&rig, button)?;
@@ -123,6 +128,10 @@ pub fn run(cmd: RigCommand) -> Result<()> {
             std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
             let csv = write_squat_csv(&out.join("squat.csv"), &result)?;
             write_plots(&out, &result)?;
+            if record {
+                let replay = crate::view::record::record_squat(&model, &rig, &opts, &result, &out)?;
+                println!("recorded {}", replay.display());
+            }
             let summary = summary_markdown(&result);
             let md = out.join("summary.md");
             std::fs::write(&md, &summary).map_err(|e| Error::io(&md, e))?;
