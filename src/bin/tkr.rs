@@ -82,6 +82,34 @@ enum Command {
         #[command(subcommand)]
         action: FmuAction,
     },
+    // ---- replay viewer (issue 10) ----
+    /// Replay a run recorded with --record (docs/viewer.md): one
+    /// self-contained HTML viewer (3D bodies, contact pressure, force
+    /// lines, time slider, the main plot), an animated glTF binary, a VTK
+    /// series for ParaView.
+    View {
+        /// The run folder (or its `<name>.replay.toml`).
+        run: PathBuf,
+        /// The HTML viewer (default: <run folder>/viewer.html when neither
+        /// --gltf nor --vtk is given).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also write an animated glTF binary (.glb).
+        #[arg(long)]
+        gltf: Option<PathBuf>,
+        /// Also write a VTK PolyData series (frame_NNNN.vtp, replay.pvd) into this folder.
+        #[arg(long)]
+        vtk: Option<PathBuf>,
+        /// The replay to show when the folder holds several.
+        #[arg(long)]
+        name: Option<String>,
+        /// Triangle budget per implant mesh (display decimation).
+        #[arg(long, default_value_t = 20_000)]
+        triangles: usize,
+        /// Most frames shown (evenly strided; the last one kept).
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+    },
 }
 
 #[derive(Subcommand)]
@@ -139,6 +167,10 @@ struct FrameArgs {
     /// Output sample interval, s.
     #[arg(long, default_value_t = 0.04)]
     dt: f64,
+    /// Also record body poses and contact pressures for `tkr view`
+    /// (`<name>.replay.toml` + `.bin`, docs/viewer.md).
+    #[arg(long)]
+    record: bool,
 }
 
 #[derive(Subcommand)]
@@ -192,6 +224,10 @@ struct ScriptArgs {
     out: Option<PathBuf>,
     #[command(flatten)]
     flags: SweepFlags,
+    /// Also record body poses and contact pressures for `tkr view`
+    /// (one protocol, not a sweep; docs/viewer.md).
+    #[arg(long)]
+    record: bool,
 }
 
 /// How a sweep runs, from the command line.
@@ -356,6 +392,31 @@ fn run(cli: Cli) -> Result<()> {
         Command::Implant {
             action: ImplantAction::Export { model, out },
         } => export(&model, &out),
+        Command::View {
+            run,
+            out,
+            gltf,
+            vtk,
+            name,
+            triangles,
+            frames,
+        } => {
+            let opts = tkr::view::ViewOptions {
+                run: name,
+                html: out,
+                glb: gltf,
+                vtk,
+                budget: tkr::view::scene::Budget {
+                    triangles_per_mesh: triangles,
+                    max_frames: frames,
+                    ..Default::default()
+                },
+            };
+            for p in tkr::view::view(&run, &opts)? {
+                println!("wrote {}", p.display());
+            }
+            Ok(())
+        }
     }
 }
 
@@ -505,7 +566,11 @@ fn run_script(args: Vec<String>) -> Result<()> {
     let started = std::time::Instant::now();
     let progress = Progress::new();
     let opts = a.flags.options();
-    let ran = tkr::lua::run_script(&a.script, &sets, &out, opts, &|p| progress.update(p));
+    let ran = if a.record {
+        tkr::view::record::run_script_recorded(&a.script, &sets, &out, &|p| progress.update(p))
+    } else {
+        tkr::lua::run_script(&a.script, &sets, &out, opts, &|p| progress.update(p))
+    };
     progress.finish();
     match ran? {
         tkr::lua::ScriptRun::Single {
@@ -810,14 +875,24 @@ fn run_test(test: RunTest) -> Result<()> {
         args.solver
     );
     let started = std::time::Instant::now();
-    let result = run_test(&frame, &spec, &method, &mut |row| {
+    let mut each_row = |row: &[f64]| {
         sink.write_row(row)?;
         rows += 1;
         if rows % (total / 10).max(1) == 0 {
             eprintln!("  {:>3}% (t = {:.2} s)", 100 * rows / total, row[0]);
         }
         Ok(())
-    });
+    };
+    let result = if args.record {
+        tkr::view::record::run_test_recorded(&frame, &spec, &method, &out, name, &mut each_row).map(
+            |(o, replay)| {
+                println!("recorded {}", replay.display());
+                (o, ())
+            },
+        )
+    } else {
+        run_test(&frame, &spec, &method, &mut each_row).map(|(o, _)| (o, ()))
+    };
     let csv_path = sink.finish()?;
     let (outcome, _) = result?;
     println!(
