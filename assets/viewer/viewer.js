@@ -206,7 +206,7 @@
       }
       ctx.fillStyle = "#ddd"; ctx.font = "11px sans-serif";
       ctx.fillText("0", 0, h - 2);
-      const top = (meta.pressureMax / 1e6).toFixed(1) + " MPa";
+      const top = "\u2265 " + (meta.pressureMax / 1e6).toFixed(1) + " MPa";
       ctx.fillText(top, w - 60 - ctx.measureText(top).width, h - 2);
       ctx.fillText("pressure", w - 55, 10);
       document.getElementById("forces").textContent = nl
@@ -278,7 +278,11 @@
       renderer.render(scene, camera);
       if (first) {
         first = false;
-        if (errors === 0) { status.dataset.state = "ready"; status.dataset.errors = "0"; console.log("tkr viewer ready"); }
+        if (errors === 0) {
+          status.dataset.state = "ready";
+          status.dataset.errors = "0";
+          console.log("tkr viewer ready: frame " + current + " of " + K + ", 0 errors");
+        }
       }
       requestAnimationFrame(loop);
     }

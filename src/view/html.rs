@@ -289,14 +289,15 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
         view[2]
     );
     let note = format!(
-        "{} of {} recorded frames shown; meshes decimated for display: {}. Pressure: nearest spring of the elastic foundation.",
+        "{} of {} recorded frames shown; meshes decimated for display: {}. Pressure: nearest spring of the elastic foundation; colours saturate above the 99.5th percentile, peak {:.1} MPa.",
         k_frames,
         r.frames.len(),
         if mesh_notes.is_empty() {
             "none needed".to_string()
         } else {
             mesh_notes.join(", ")
-        }
+        },
+        scene.pressure_peak / 1e6
     );
     let escape_html = |s: &str| {
         s.replace('&', "&amp;")

@@ -64,8 +64,11 @@ pub struct Scene {
     pub meshes: Vec<SceneMesh>,
     /// Indices of the kept frames into `replay.frames`.
     pub frames: Vec<usize>,
-    /// Largest spring pressure over the kept frames, Pa (colour bar top).
+    /// Top of the pressure colour scale, Pa: the 99.5th percentile of the
+    /// engaged springs' pressures over the kept frames (higher saturate).
     pub pressure_max: f64,
+    /// Largest spring pressure over the kept frames, Pa.
+    pub pressure_peak: f64,
     /// Largest line force over the kept frames, N.
     pub force_max: f64,
 }
@@ -340,22 +343,33 @@ impl Scene {
             });
         }
         let frames = pick_frames(&replay, &meshes, budget);
-        let mut pressure_max: f64 = 0.0;
+        let mut engaged: Vec<f64> = Vec::new();
         let mut force_max: f64 = 0.0;
         for &f in &frames {
             let fr = &replay.frames[f];
             for p in &fr.pressures {
-                pressure_max = p.iter().copied().fold(pressure_max, f64::max);
+                engaged.extend(p.iter().copied().filter(|x| *x > 0.0));
             }
             for l in &fr.lines {
                 force_max = force_max.max(l.2);
             }
         }
+        engaged.sort_by(f64::total_cmp);
+        let pressure_peak = engaged.last().copied().unwrap_or(0.0);
+        // The colour scale tops out at the 99.5th percentile: a few rim
+        // springs at the contact's edge would otherwise leave the whole
+        // patch in the bottom colour.
+        let pressure_max = if engaged.is_empty() {
+            0.0
+        } else {
+            engaged[((engaged.len() - 1) as f64 * 0.995).round() as usize]
+        };
         Ok(Scene {
             replay,
             meshes,
             frames,
             pressure_max,
+            pressure_peak,
             force_max,
         })
     }
