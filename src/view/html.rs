@@ -289,7 +289,7 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
         view[2]
     );
     let note = format!(
-        "{} of {} recorded frames shown; meshes decimated for display: {}. Pressure: nearest spring of the elastic foundation; colours saturate above the 99.5th percentile, peak {:.1} MPa.",
+        "{} of {} recorded frames shown; meshes decimated for display: {}. Pressure: nearest spring of the elastic foundation; colours saturate above the 95th percentile, peak {:.1} MPa.",
         k_frames,
         r.frames.len(),
         if mesh_notes.is_empty() {

@@ -64,7 +64,7 @@ pub struct Scene {
     pub meshes: Vec<SceneMesh>,
     /// Indices of the kept frames into `replay.frames`.
     pub frames: Vec<usize>,
-    /// Top of the pressure colour scale, Pa: the 99.5th percentile of the
+    /// Top of the pressure colour scale, Pa: the 95th percentile of the
     /// engaged springs' pressures over the kept frames (higher saturate).
     pub pressure_max: f64,
     /// Largest spring pressure over the kept frames, Pa.
@@ -356,13 +356,13 @@ impl Scene {
         }
         engaged.sort_by(f64::total_cmp);
         let pressure_peak = engaged.last().copied().unwrap_or(0.0);
-        // The colour scale tops out at the 99.5th percentile: a few rim
-        // springs at the contact's edge would otherwise leave the whole
-        // patch in the bottom colour.
+        // The colour scale tops out at the 95th percentile: the pressures
+        // have a long tail (a few springs at a contact's edge), which would
+        // otherwise leave most of each patch in the bottom colour.
         let pressure_max = if engaged.is_empty() {
             0.0
         } else {
-            engaged[((engaged.len() - 1) as f64 * 0.995).round() as usize]
+            engaged[((engaged.len() - 1) as f64 * 0.95).round() as usize]
         };
         Ok(Scene {
             replay,
