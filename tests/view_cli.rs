@@ -168,3 +168,43 @@ fn rig_squat_replay_matches_its_csv() {
         );
     }
 }
+
+#[test]
+fn ligament_lines_carry_the_runs_tensions() {
+    let d = scratch("pcl");
+    let ds = d.to_str().unwrap();
+    ok(&tkr(&[
+        "run",
+        "lua/pcl_laxity.lua",
+        "--record",
+        "--set",
+        "dt=0.25",
+        "--set",
+        "flexion_deg=90",
+        "--out",
+        ds,
+    ]));
+    let replay = Replay::read(&d.join("pcl_laxity.replay.toml")).unwrap();
+    let rec = tkr::output::Recording::read_csv(&d.join("pcl_laxity.csv")).unwrap();
+    let lines = &replay.header.lines;
+    assert!(lines.len() >= 5, "{lines:?}");
+    assert!(lines.iter().all(|l| l.kind == "ligament"));
+    let mut taut = 0;
+    for (i, l) in lines.iter().enumerate() {
+        let force = rec.column(&format!("pcl_{}_force", l.name)).unwrap();
+        assert_eq!(force.len(), replay.frames.len());
+        for (f, want) in replay.frames.iter().zip(&force) {
+            let (a, b, t) = f.lines[i];
+            assert!(
+                (t - want).abs() < 1e-4 * want.abs() + 1e-4,
+                "{}: {t} vs {want}",
+                l.name
+            );
+            // A ligament spans centimetres between femur and tibia.
+            let len = (a - b).norm();
+            assert!(len > 0.005 && len < 0.08, "{}: length {len}", l.name);
+            taut += (t > 0.0) as usize;
+        }
+    }
+    assert!(taut > 0, "no ligament element carried load");
+}
