@@ -92,6 +92,16 @@ fn short_settings(script: &str) -> Vec<(&'static str, &'static str)> {
             ("dt", "0.2"),
             ("threshold_n", "30"),
         ],
+        // Knee-rig scripts (issue 7): a few poses each.
+        "squat.lua" => vec![("start_deg", "20"), ("end_deg", "16"), ("step_deg", "2")],
+        "gait.lua" => vec![("start_deg", "12"), ("end_deg", "10"), ("step_deg", "2")],
+        "chair_rise.lua" => vec![("flexed_deg", "20")],
+        "patellar_height_study.lua" => vec![
+            ("buttons", "dome"),
+            ("conditions", "normal"),
+            ("start_deg", "20"),
+            ("step_deg", "5"),
+        ],
         other => panic!("lua/{other} has no short settings in tests/lua.rs"),
     }
 }
@@ -136,6 +146,25 @@ fn every_script_in_lua_runs() {
                     assert!(out.join(format!("{}.csv", s.name)).exists());
                 }
                 assert!(summary.exists() && out.join("summary.csv").exists());
+            }
+            ScriptRun::Rig { outcome, files, .. } => {
+                assert!(!outcome.result.samples.is_empty(), "{name}");
+                assert!(files.csv.exists() && files.summary.exists(), "{name}");
+            }
+            ScriptRun::RigStudy(rep) => {
+                assert!(!rep.runs.is_empty(), "{name}");
+                for r in &rep.runs {
+                    assert!(
+                        r.outcome.is_ok(),
+                        "{name}: {}: {:?}",
+                        r.protocol.name,
+                        r.outcome
+                    );
+                }
+                assert!(
+                    rep.summary_csv.exists() && rep.summary_md.exists(),
+                    "{name}"
+                );
             }
         }
     }

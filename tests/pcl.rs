@@ -349,7 +349,7 @@ return tkr.sweep { name = "resume", runs = runs, summary = {
         };
         match run_script(&script, &sets(s), &out, opts, &quiet).unwrap() {
             ScriptRun::Sweep { summaries, .. } => summaries,
-            ScriptRun::Single { .. } => panic!("a sweep"),
+            _ => panic!("a sweep"),
         }
     };
     let first = run(&[], true);

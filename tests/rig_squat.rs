@@ -150,7 +150,7 @@ fn squat_runs_to_extension_and_writes_csv() {
     let r = run_squat(&m, &SquatOptions::default()).unwrap();
     let first = &r.samples[0].pose;
     let last = &r.samples.last().unwrap().pose;
-    assert!((first.knee_flexion - 50f64.to_radians()).abs() < 1e-9);
+    assert!((first.knee_flexion - 63f64.to_radians()).abs() < 1e-9);
     assert!(last.knee_flexion < 5f64.to_radians(), "{}", r.end_reason);
     // Quadriceps tension falls towards extension (a lever that shortens).
     assert!(first.quadriceps_tension > 5.0 * last.quadriceps_tension.max(1.0));

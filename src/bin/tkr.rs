@@ -285,6 +285,21 @@ enum StudyKind {
         #[arg(long, default_value = "results/pcl")]
         out: PathBuf,
     },
+    /// The patellar-height study (MODEL_SPEC 4.1, lua/patellar_height_study.lua):
+    /// five conditions x dome and anatomic buttons on the knee rig, squats
+    /// from 63 deg; quadriceps tension, relative patellar kinematics,
+    /// contact forces; tables and plots (docs/studies/patellar_height.md).
+    PatellarHeight {
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Flexion step of the squats, degrees.
+        #[arg(long, default_value_t = 1.0)]
+        step: f64,
+        /// Output folder.
+        #[arg(long, default_value = "results/patellar_height")]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -381,6 +396,23 @@ fn run(cli: Cli) -> Result<()> {
         Command::Study {
             study: StudyKind::Pcl { quick, flags, out },
         } => pcl_study(quick, flags.options(), &out),
+        Command::Study {
+            study: StudyKind::PatellarHeight { threads, step, out },
+        } => {
+            let mut args = vec![
+                tkr::rig::study::patellar_height_script()
+                    .display()
+                    .to_string(),
+                "--set".into(),
+                format!("step_deg={step}"),
+                "--out".into(),
+                out.display().to_string(),
+            ];
+            if let Some(t) = threads {
+                args.extend(["--threads".into(), t.to_string()]);
+            }
+            run_script(args)
+        }
         Command::Implant {
             action: ImplantAction::List,
         } => {
@@ -621,6 +653,68 @@ fn run_script(args: Vec<String>) -> Result<()> {
         tkr::lua::ScriptRun::Sweep { summaries, summary } => {
             report_sweep(&summaries, &summary, started.elapsed())
         }
+        tkr::lua::ScriptRun::Rig {
+            protocol,
+            outcome,
+            files,
+        } => report_rig(&protocol, &outcome, &files, started.elapsed()),
+        tkr::lua::ScriptRun::RigStudy(r) => report_rig_study(&r, started.elapsed())?,
+    }
+    Ok(())
+}
+
+// ---- knee rig (issue 7) -----------------------------------------------
+fn report_rig(
+    p: &tkr::rig::RigProtocol,
+    o: &tkr::rig::RigOutcome,
+    f: &tkr::rig::RigFiles,
+    took: std::time::Duration,
+) {
+    let r = &o.result;
+    println!(
+        "{}: {} poses in {took:.2?}; peak quadriceps {:.1} N at {:.1} deg; patellar height {:.2} mm; {}",
+        p.name,
+        r.samples.len(),
+        r.peak_quadriceps_tension,
+        r.peak_flexion.to_degrees(),
+        r.setup_patellar_height * 1e3,
+        r.end_reason
+    );
+    let mut wrote = vec![f.csv.display().to_string()];
+    wrote.extend(f.plots.iter().map(|p| p.display().to_string()));
+    wrote.push(f.summary.display().to_string());
+    println!("wrote {}", wrote.join(", "));
+}
+
+fn report_rig_study(r: &tkr::rig::StudyReport, took: std::time::Duration) -> Result<()> {
+    let mut failed = 0;
+    for run in &r.runs {
+        match &run.outcome {
+            Ok(o) => println!(
+                "{}: peak quadriceps {:.1} N at {:.1} deg, patellar height {:.2} mm",
+                run.protocol.name,
+                o.result.peak_quadriceps_tension,
+                o.result.peak_flexion.to_degrees(),
+                o.result.setup_patellar_height * 1e3
+            ),
+            Err(e) => {
+                failed += 1;
+                println!("{}: FAILED: {e}", run.protocol.name)
+            }
+        }
+    }
+    println!(
+        "{} runs ({failed} failed) in {took:.2?}; wrote {}, {} and {} plots",
+        r.runs.len(),
+        r.summary_csv.display(),
+        r.summary_md.display(),
+        r.plots.len()
+    );
+    if failed > 0 {
+        return Err(tkr::error::Error::numerical(
+            "knee-rig study",
+            format!("{failed} of {} runs failed (see summary.md)", r.runs.len()),
+        ));
     }
     Ok(())
 }

@@ -34,6 +34,10 @@ pub(super) struct State {
 
 pub(super) type Shared = Rc<RefCell<State>>;
 
+// Knee-rig protocols and studies (`tkr.rig`, `tkr.rig_study`).
+mod rig;
+use rig::{LRig, LRigStudy};
+
 #[derive(Clone)]
 struct LProfile(Profile);
 impl UserData for LProfile {}
@@ -85,6 +89,10 @@ fn type_of(v: &Value) -> String {
                 "protocol".into()
             } else if u.is::<LSweep>() {
                 "sweep".into()
+            } else if u.is::<LRig>() {
+                "rig protocol".into()
+            } else if u.is::<LRigStudy>() {
+                "rig study".into()
             } else {
                 "userdata".into()
             }
@@ -628,8 +636,10 @@ pub(super) fn install(
         "load_protocol",
         lua.create_function(
             move |lua, (script, params, name): (String, Option<Table>, Option<String>)| {
-                let p = load_protocol(lua, &st, &script, params, name)?;
-                lua.create_userdata(LProtocol(p))
+                match load_protocol(lua, &st, &script, params, name)? {
+                    Loaded::Frame(p) => lua.create_userdata(LProtocol(p)),
+                    Loaded::Rig(p) => lua.create_userdata(LRig(p)),
+                }
             },
         )?,
     )?;
@@ -661,6 +671,7 @@ pub(super) fn install(
             lua.create_userdata(LSweep(s))
         })?,
     )?;
+    rig::install(lua, &tkr, &state)?;
     lua.globals().raw_set("tkr", tkr)?;
     Ok(state)
 }
@@ -681,7 +692,7 @@ fn load_protocol(
     script: &str,
     params: Option<Table>,
     name: Option<String>,
-) -> mlua::Result<Protocol> {
+) -> mlua::Result<Loaded> {
     let ctx = format!("tkr.load_protocol(\"{script}\")");
     let path = st.borrow().base_dir.join(script);
     let mut sets = Vec::new();
@@ -726,9 +737,25 @@ fn load_protocol(
         ));
     }
     LOAD_DEPTH.with(|d| d.set(depth + 1));
-    let loaded = super::Script::load(&path, &sets, super::Limits::default());
+    let loaded = super::Script::load_built(&path, &sets, super::Limits::default());
     LOAD_DEPTH.with(|d| d.set(depth));
-    let (_, plan) = loaded.map_err(|e| err(lua, format!("{ctx}: {e}")))?;
+    let (_, built) = loaded.map_err(|e| err(lua, format!("{ctx}: {e}")))?;
+    let plan = match built {
+        super::Built::Frame(plan) => plan,
+        super::Built::Rig(crate::rig::RigPlan::Single(p)) => {
+            let mut p = *p;
+            if let Some(n) = name {
+                p.name = n;
+            }
+            return Ok(Loaded::Rig(p));
+        }
+        super::Built::Rig(crate::rig::RigPlan::Study(_)) => {
+            return Err(err(
+                lua,
+                format!("{ctx}: the script returns a rig study; expected one tkr.rig{{...}}"),
+            ))
+        }
+    };
     let Plan::Single(mut p) = plan else {
         return Err(err(
             lua,
@@ -744,7 +771,13 @@ fn load_protocol(
     if let Some(n) = name {
         p.name = n;
     }
-    Ok(p)
+    Ok(Loaded::Frame(p))
+}
+
+/// What `tkr.load_protocol` loaded: a test-frame or a knee-rig protocol.
+enum Loaded {
+    Frame(Protocol),
+    Rig(crate::rig::RigProtocol),
 }
 
 const PROTOCOL_KEYS: [&str; 11] = [
@@ -1106,7 +1139,7 @@ fn sweep(lua: &Lua, t: &Table) -> mlua::Result<Sweep> {
 }
 
 /// What the script returned, as a plan.
-pub(super) fn finish(lua: &Lua, state: &Shared, v: Value) -> mlua::Result<Plan> {
+pub(super) fn finish(lua: &Lua, state: &Shared, v: Value) -> mlua::Result<super::Built> {
     let s = state.borrow();
     if !s.params_called && !s.sets.is_empty() {
         return Err(mlua::Error::RuntimeError(format!(
@@ -1115,14 +1148,22 @@ pub(super) fn finish(lua: &Lua, state: &Shared, v: Value) -> mlua::Result<Plan> 
         )));
     }
     match v {
-        Value::UserData(u) if u.is::<LProtocol>() => {
-            Ok(Plan::Single(u.borrow::<LProtocol>()?.0.clone()))
-        }
-        Value::UserData(u) if u.is::<LSweep>() => Ok(Plan::Sweep(u.borrow::<LSweep>()?.0.clone())),
+        Value::UserData(u) if u.is::<LProtocol>() => Ok(super::Built::Frame(Plan::Single(
+            u.borrow::<LProtocol>()?.0.clone(),
+        ))),
+        Value::UserData(u) if u.is::<LSweep>() => Ok(super::Built::Frame(Plan::Sweep(
+            u.borrow::<LSweep>()?.0.clone(),
+        ))),
+        Value::UserData(u) if u.is::<LRig>() => Ok(super::Built::Rig(crate::rig::RigPlan::Single(
+            Box::new(u.borrow::<LRig>()?.0.clone()),
+        ))),
+        Value::UserData(u) if u.is::<LRigStudy>() => Ok(super::Built::Rig(
+            crate::rig::RigPlan::Study(u.borrow::<LRigStudy>()?.0.clone()),
+        )),
         other => {
             let _ = lua;
             Err(mlua::Error::RuntimeError(format!(
-                "{}: the script must return tkr.protocol{{...}} or tkr.sweep{{...}}, got {}",
+                "{}: the script must return tkr.protocol{{...}}, tkr.sweep{{...}}, tkr.rig{{...}} or tkr.rig_study{{...}}, got {}",
                 s.name,
                 type_of(&other)
             )))

@@ -82,6 +82,37 @@ impl Script {
         sets: &[(String, String)],
         limits: Limits,
     ) -> Result<(Script, Plan)> {
+        let (script, built) = Script::built_from_source(source, path, sets, limits)?;
+        match built {
+            Built::Frame(plan) => Ok((script, plan)),
+            Built::Rig(_) => Err(Error::script(
+                &script.name,
+                format!(
+                    "{}: returns a knee-rig protocol (tkr.rig / tkr.rig_study): run it with `tkr run`; the FMU and sweep files take test-frame protocols",
+                    script.name
+                ),
+            )),
+        }
+    }
+
+    /// Run the script at `path` and return what it built: a test-frame plan
+    /// or a knee-rig plan.
+    pub fn load_built(
+        path: &Path,
+        sets: &[(String, String)],
+        limits: Limits,
+    ) -> Result<(Script, Built)> {
+        let source = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Script::built_from_source(&source, path, sets, limits)
+    }
+
+    /// [`Script::load_built`] from source text.
+    pub fn built_from_source(
+        source: &str,
+        path: &Path,
+        sets: &[(String, String)],
+        limits: Limits,
+    ) -> Result<(Script, Built)> {
         let name = path.display().to_string();
         let lua = sandbox(&name, limits).map_err(|e| Error::script(&name, e.to_string()))?;
         let budget = Arc::new(AtomicU64::new(0));
@@ -289,6 +320,17 @@ fn script_error(name: &str, e: &mlua::Error, limits: Limits) -> Error {
     }
 }
 
+/// What a script built: a test-frame plan (protocol or sweep) or a
+/// knee-rig plan (`tkr.rig` / `tkr.rig_study`).
+// Built once per script load and matched at once: boxing the plan would buy
+// nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+pub enum Built {
+    Frame(Plan),
+    Rig(crate::rig::RigPlan),
+}
+
 /// What [`run_script`] did.
 #[derive(Debug)]
 pub enum ScriptRun {
@@ -304,6 +346,14 @@ pub enum ScriptRun {
         summaries: Vec<crate::protocol::sweep::RunSummary>,
         summary: PathBuf,
     },
+    /// A knee-rig protocol: its outcome and files.
+    Rig {
+        protocol: Box<crate::rig::RigProtocol>,
+        outcome: Box<crate::rig::RigOutcome>,
+        files: crate::rig::RigFiles,
+    },
+    /// A knee-rig study: every run and the tables.
+    RigStudy(Box<crate::rig::StudyReport>),
 }
 
 /// Load the script at `path` with `sets`, run what it returns into `out`
@@ -318,7 +368,22 @@ pub fn run_script(
     opts: SweepOptions,
     progress: &(dyn Fn(SweepProgress) + Sync),
 ) -> Result<ScriptRun> {
-    let (mut script, plan) = Script::load(path, sets, Limits::default())?;
+    let (mut script, built) = Script::load_built(path, sets, Limits::default())?;
+    let plan = match built {
+        Built::Frame(plan) => plan,
+        Built::Rig(crate::rig::RigPlan::Single(p)) => {
+            let (outcome, files) = crate::rig::run_rig_to_dir(&p, out)?;
+            return Ok(ScriptRun::Rig {
+                protocol: p,
+                outcome: Box::new(outcome),
+                files,
+            });
+        }
+        Built::Rig(crate::rig::RigPlan::Study(s)) => {
+            let report = crate::rig::run_rig_study(&s, out, opts.threads.unwrap_or(0))?;
+            return Ok(ScriptRun::RigStudy(Box::new(report)));
+        }
+    };
     match plan {
         Plan::Single(p) => {
             let implant = crate::protocol::exec::load_implant(&p)?;

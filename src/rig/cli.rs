@@ -31,7 +31,7 @@ pub enum RigCommand {
         #[arg(long, default_value = "implant")]
         button: String,
         /// Start and end knee flexion, degrees.
-        #[arg(long, default_value_t = 50.0)]
+        #[arg(long, default_value_t = 63.0)]
         start: f64,
         #[arg(long, default_value_t = 0.0)]
         end: f64,

@@ -78,6 +78,11 @@ struct PatellaFile {
     /// out of the patellofemoral target; absent: the whole femoral mesh.
     #[serde(default)]
     condyle_trim_deg: Option<f64>,
+    /// Largest lateral shift of the button origin from the femoral
+    /// midplane (m) before the patella counts as out of its groove;
+    /// absent: no check.
+    #[serde(default)]
+    max_lateral_shift: Option<f64>,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -89,6 +94,10 @@ struct QuadricepsFile {
     stiffness_per_layer: f64,
     layers: u32,
     max_rate: f64,
+    /// Actuator force limit, N (absent: unlimited): a pose that needs more
+    /// is a quadriceps stall.
+    #[serde(default)]
+    max_force: Option<f64>,
     stroke: f64,
 }
 
@@ -229,6 +238,10 @@ pub struct RigModel {
     /// Actuator speed limit (m/s) and stroke (m).
     pub quad_max_rate: f64,
     pub quad_stroke: f64,
+    /// Actuator force limit, N (`None`: unlimited).
+    pub quad_max_force: Option<f64>,
+    /// Out-of-groove limit of the patellar lateral shift, m.
+    pub patella_max_shift: Option<f64>,
     /// Patellar tendon attachment on the patella (patella frame).
     pub tendon_on_patella: Pt3,
     /// Patellar tendon stiffness (N/m) and default slack length (m).
@@ -246,6 +259,9 @@ pub struct RigModel {
     /// Patellofemoral contact: the button's springs against the femoral
     /// target (trimmed, see [`RigModel::from_toml`]).
     pub pf_pair: ContactPair,
+    /// Tibiofemoral contact: the insert's springs against the femoral
+    /// component without its trochlea (see [`tf_pair`]).
+    pub tf_pair: ContactPair,
     /// Mass of every body of the tree, kg.
     pub total_mass: f64,
     /// Lowest articular points of the medial and lateral insert dishes
@@ -378,6 +394,12 @@ impl RigModel {
         require_positive(&qc, "stiffness_per_layer", q.stiffness_per_layer)?;
         require_positive(&qc, "max_rate", q.max_rate)?;
         require_positive(&qc, "stroke", q.stroke)?;
+        if let Some(x) = q.max_force {
+            require_positive(&qc, "max_force", x)?;
+        }
+        if let Some(x) = f.patella.max_lateral_shift {
+            require_positive(&ctx("patella"), "max_lateral_shift", x)?;
+        }
         if q.layers == 0 {
             return Err(Error::parameter(
                 &qc,
@@ -661,6 +683,7 @@ impl RigModel {
             )
         })?;
         let pf_pair = pf_pair(&implant, f.patella.condyle_trim_deg, &ctx("patella"))?;
+        let tf_pair = tf_pair(&implant)?;
         Ok(RigModel {
             name: f.name,
             description: f.description,
@@ -682,6 +705,8 @@ impl RigModel {
             quad_stiffness: q.stiffness_per_layer * q.layers as f64,
             quad_max_rate: q.max_rate,
             quad_stroke: q.stroke,
+            quad_max_force: q.max_force,
+            patella_max_shift: f.patella.max_lateral_shift,
             tendon_on_patella: Pt3::from(p_tendon),
             tendon_stiffness: t.stiffness_per_layer * t.layers as f64,
             tendon_length: t.length,
@@ -693,6 +718,7 @@ impl RigModel {
             total_mass,
             joint_line_points,
             pf_pair,
+            tf_pair,
         })
     }
 
@@ -780,6 +806,33 @@ fn pf_pair(implant: &Implant, trim_deg: Option<f64>, ctx: &str) -> Result<Contac
         })
         .collect();
     let target = mesh.subset(&keep, format!("{}/patellofemoral target", mesh.name()))?;
+    ContactPair::new(
+        pair.layer().clone(),
+        Arc::new(TargetMesh::new(target)?),
+        *pair.params(),
+    )
+}
+
+/// The tibiofemoral pair of the rig: the implant's insert springs against
+/// its femoral mesh without the trochlea region. Why: the insert
+/// articulates with the condyles (and the cam); the parametric trochlea
+/// overlaps the condyles' anterior distal arc (from `trochlea_start_deg`),
+/// and a trochlea started near the distal contact (the rig's implant,
+/// docs/rig.md) would put a second open patch over the condyles where the
+/// insert's anterior lip touches near extension: an insert spring whose
+/// closest point jumps between the patches sees its penetration jump, and
+/// no equilibrium exists there. An implant without a `trochlea` region
+/// keeps its whole femoral mesh.
+fn tf_pair(implant: &Implant) -> Result<ContactPair> {
+    let pair = &implant.tibiofemoral;
+    let mesh = &implant.femoral.mesh;
+    let regions = &implant.femoral.regions;
+    let labels = regions.face_region();
+    let troch = regions.index("trochlea");
+    let keep: Vec<usize> = (0..mesh.num_triangles())
+        .filter(|&t| Some(labels[t] as usize) != troch)
+        .collect();
+    let target = mesh.subset(&keep, format!("{}/tibiofemoral target", mesh.name()))?;
     ContactPair::new(
         pair.layer().clone(),
         Arc::new(TargetMesh::new(target)?),

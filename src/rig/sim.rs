@@ -260,7 +260,7 @@ impl<'m> RigSim<'m> {
         let g = model.mb.gravity.norm();
         let n = model.mb.n_coords();
         let rows = (0..n).filter(|&i| i != model.c.hip[0].index()).collect();
-        let tfp = &model.implant.tibiofemoral;
+        let tfp = &model.tf_pair;
         let pfp = &model.pf_pair;
         Ok(RigSim {
             model,
@@ -433,7 +433,7 @@ impl<'m> RigSim<'m> {
         let fem = self.data.body_pose[m.b.femur.index()];
         let ins = self.data.body_pose[m.b.insert.index()];
         let pat = self.data.body_pose[m.b.patella.index()];
-        m.implant.tibiofemoral.evaluate(
+        m.tf_pair.evaluate(
             &mut self.tf_state,
             &mut self.tf,
             &fem,
@@ -658,7 +658,7 @@ impl<'m> RigSim<'m> {
     fn penetration_ok(&self) -> bool {
         let m = self.model;
         let deepest = |r: &ContactResult| r.spring_penetration.iter().copied().fold(0.0, f64::max);
-        deepest(&self.tf) < 0.5 * m.implant.tibiofemoral.params().max_penetration
+        deepest(&self.tf) < 0.5 * m.tf_pair.params().max_penetration
             && deepest(&self.pf) < 0.5 * m.pf_pair.params().max_penetration
     }
 
@@ -987,11 +987,38 @@ impl<'m> RigSim<'m> {
         Ok(())
     }
 
+    /// The patella must sit in its groove: touching the femoral component
+    /// (a PF spring engaged) and, when the rig file sets
+    /// `[patella] max_lateral_shift`, its button origin no farther than
+    /// that from the femoral midplane. Needs positions and contact.
+    pub fn check_groove(&self) -> Result<()> {
+        let m = self.model;
+        let z = self.data.q[m.c.patella_translation[2].index()] + m.patella_reference.z;
+        let flex = self.data.q[m.c.knee[0].index()].to_degrees();
+        let out = self.pf.engaged == 0 || m.patella_max_shift.is_some_and(|s| z.abs() > s);
+        if out {
+            return Err(Error::numerical(
+                "knee rig",
+                format!(
+                    "patella out of its groove at {flex:.1} deg knee flexion: lateral shift {:.1} mm (limit {}), {} patellofemoral springs engaged; check [patella] reference and the quadriceps mount ({})",
+                    z * 1e3,
+                    m.patella_max_shift
+                        .map(|s| format!("{:.1} mm", s * 1e3))
+                        .unwrap_or_else(|| "none".into()),
+                    self.pf.engaged,
+                    m.source.display()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Measure the current (solved) state; evaluates the stages once.
     /// Errors when the quadriceps is routed through the femur.
     pub fn sample(&mut self) -> Result<RigSample> {
         let (_, _) = self.residual(None)?;
         self.check_quadriceps_route()?;
+        self.check_groove()?;
         let m = self.model;
         let q = |c: crate::multibody::CoordId| self.data.q[c.index()];
         let c = &m.c;

@@ -53,12 +53,17 @@ pub struct SquatOptions {
     pub min_tension: f64,
     /// Residual tolerance of each equilibrium, N and N m.
     pub tolerance: f64,
+    /// Actuator force limit, N (`None`: the rig file's `[quadriceps]
+    /// max_force`, unlimited when absent). A pose that needs more tension
+    /// is a quadriceps stall: the squat stops with an error naming the
+    /// angle and the force reached.
+    pub max_quadriceps_force: Option<f64>,
 }
 
 impl Default for SquatOptions {
     fn default() -> Self {
         SquatOptions {
-            start_flexion_deg: 50.0,
+            start_flexion_deg: 63.0,
             end_flexion_deg: 0.0,
             step_deg: 1.0,
             rate_deg_s: 7.5,
@@ -72,6 +77,7 @@ impl Default for SquatOptions {
             setup_tension: 50.0,
             min_tension: 2.0,
             tolerance: 1e-4,
+            max_quadriceps_force: None,
         }
     }
 }
@@ -98,6 +104,10 @@ pub struct SquatResult {
     /// measured in the set-up pose (m).
     pub setup: TendonSetup,
     pub setup_patellar_height: f64,
+    /// The set-up pose itself (full extension held by the fixture, the
+    /// quadriceps at the set-up tension): the reference of relative
+    /// patellar kinematics (MODEL_SPEC 4.1).
+    pub setup_pose: RigSample,
     /// Why the squat ended (end angle, or full extension under the load).
     pub end_reason: String,
     /// Largest actuator rate over the squat (m/s), and whether it exceeds
@@ -115,7 +125,8 @@ fn check(name: &str, v: f64, ok: bool, expected: &str) -> Result<f64> {
 }
 
 impl SquatOptions {
-    fn validate(&self) -> Result<()> {
+    /// Check every option (errors name the option and the expected range).
+    pub fn validate(&self) -> Result<()> {
         check(
             "start_flexion_deg",
             self.start_flexion_deg,
@@ -178,6 +189,9 @@ impl SquatOptions {
             self.min_tension >= 0.0,
             "a quadriceps tension >= 0 N",
         )?;
+        if let Some(f) = self.max_quadriceps_force {
+            check("max_quadriceps_force", f, f > 0.0, "a force limit > 0 N")?;
+        }
         check(
             "tolerance",
             self.tolerance,
@@ -390,11 +404,27 @@ pub fn calibrate_tubercle(
     ))
 }
 
-/// Run a squat on a compiled rig: from `start` towards `end` in steps,
-/// until the end angle or until the quadriceps tension that holds the knee
-/// falls below `min_tension` (full extension reached under the load).
-pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
-    opts.validate()?;
+/// A quadriceps stall: the pose needs more tension than the actuator can
+/// give (the force limit of the options or of the rig file).
+fn check_stall(model: &RigModel, opts: &SquatOptions, sim: &RigSim, deg: f64) -> Result<()> {
+    let Some(fmax) = opts.max_quadriceps_force.or(model.quad_max_force) else {
+        return Ok(());
+    };
+    let t = sim.quad_tension;
+    if t > fmax {
+        return Err(Error::numerical(
+            "knee rig",
+            format!(
+                "quadriceps stall at {deg:.2} deg: holding the knee needs {t:.1} N, the actuator stops at its force limit of {fmax:.1} N (force reached {fmax:.1} N); the knee cannot be extended from here"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The loads, the tendon set-up (calibrated to the patellar height when
+/// one is asked) and the set-up pose of a run.
+fn prepare(model: &RigModel, opts: &SquatOptions) -> Result<(RigLoads, TendonSetup, RigSample)> {
     let loads = opts.loads(model);
     let mut setup = TendonSetup {
         tendon_length: opts.tendon_length.unwrap_or(model.tendon_length),
@@ -404,9 +434,18 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
     if let Some(h) = opts.patellar_height {
         setup = calibrate_tubercle(model, &setup, &loads, h, opts.setup_tension, opts.tolerance)?;
     }
-    let setup_height =
-        measure_patellar_height(model, &setup, &loads, opts.setup_tension, opts.tolerance)?
-            .patellar_height;
+    let setup_pose =
+        measure_patellar_height(model, &setup, &loads, opts.setup_tension, opts.tolerance)?;
+    Ok((loads, setup, setup_pose))
+}
+
+/// Run a squat on a compiled rig: from `start` towards `end` in steps,
+/// until the end angle or until the quadriceps tension that holds the knee
+/// falls below `min_tension` (full extension reached under the load).
+pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
+    opts.validate()?;
+    let (loads, setup, setup_pose) = prepare(model, opts)?;
+    let setup_height = setup_pose.patellar_height;
     let mut sim = RigSim::new(model, &setup, &loads)?;
     let (a, b) = (opts.start_flexion_deg, opts.end_flexion_deg);
     reach(&mut sim, a, opts.tolerance)?;
@@ -440,6 +479,7 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
             break;
         }
         solved.map_err(|e| e.context(format!("squat at {deg:.2} deg")))?;
+        check_stall(model, opts, &sim, deg)?;
         prev = Some(q);
         let pose = sim.sample()?;
         let t = (deg - a).abs() / opts.rate_deg_s;
@@ -476,9 +516,121 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
         peak_flexion: peak_f,
         setup,
         setup_patellar_height: setup_height,
+        setup_pose,
         max_excursion_rate: max_rate,
         motor_limited: max_rate > model.quad_max_rate,
         end_reason,
+    })
+}
+
+/// Static poses (chair rise, MODEL_SPEC 5) at knee flexions `flexions`
+/// (rad), each reached by continuation from the initial-guess angles. The
+/// first pose is held by the quadriceps (its tension solved); with
+/// `match_tension`, every later pose is held by the fixture at its flexion
+/// with the quadriceps at the first pose's tension (matched quadriceps
+/// tension), otherwise by its own holding tension. A pose that cannot be
+/// reached is an error naming it (the continuation is bounded).
+pub fn run_poses(
+    model: &RigModel,
+    opts: &SquatOptions,
+    flexions: &[f64],
+    match_tension: bool,
+) -> Result<SquatResult> {
+    opts.validate()?;
+    let (loads, setup, setup_pose) = prepare(model, opts)?;
+    let tol = opts.tolerance;
+    let mut samples: Vec<SquatSample> = Vec::with_capacity(flexions.len());
+    let mut matched: Option<f64> = None;
+    for (i, &f) in flexions.iter().enumerate() {
+        let deg = f.to_degrees();
+        let what = |e: Error| {
+            e.context(format!(
+                "static pose {} of {} at {deg:.1} deg",
+                i + 1,
+                flexions.len()
+            ))
+        };
+        let mut sim = RigSim::new(model, &setup, &loads)?;
+        match matched {
+            Some(t) => hold(&mut sim, deg, t, tol).map_err(what)?,
+            None => {
+                // Near extension the holding tension vanishes (the load
+                // line passes the knee): hold such a pose with the fixture
+                // at the set-up tension instead.
+                if deg < 5.0 {
+                    hold(&mut sim, deg, opts.setup_tension, tol).map_err(what)?;
+                } else {
+                    reach(&mut sim, deg, tol).map_err(what)?;
+                }
+                check_stall(model, opts, &sim, deg).map_err(what)?;
+                if match_tension {
+                    matched = Some(sim.quad_tension);
+                }
+            }
+        }
+        samples.push(SquatSample {
+            t: 0.0,
+            pose: sim.sample()?,
+            excursion: 0.0,
+            excursion_rate: 0.0,
+        });
+    }
+    let (peak_t, peak_f) = samples
+        .iter()
+        .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
+        .fold(
+            (f64::NEG_INFINITY, 0.0),
+            |a, b| if b.0 > a.0 { b } else { a },
+        );
+    let end_reason = match matched {
+        Some(t) => format!(
+            "{} static poses, quadriceps matched at {t:.1} N (the first pose's holding tension)",
+            samples.len()
+        ),
+        None => format!(
+            "{} static poses, each at its holding tension",
+            samples.len()
+        ),
+    };
+    Ok(SquatResult {
+        samples,
+        peak_quadriceps_tension: peak_t,
+        peak_flexion: peak_f,
+        setup,
+        setup_patellar_height: setup_pose.patellar_height,
+        setup_pose,
+        end_reason,
+        max_excursion_rate: 0.0,
+        motor_limited: false,
+    })
+}
+
+/// Hold `sim` at `deg` with the fixture and the quadriceps at `tension`:
+/// the equilibrium at `deg` (at least 10 deg, where the quadriceps holds
+/// the knee), then flexion and tension walked together to the target (a
+/// continuous path of equilibria).
+fn hold(sim: &mut RigSim, deg: f64, tension: f64, tol: f64) -> Result<()> {
+    let f0 = deg.max(10.0);
+    reach(sim, f0, tol)?;
+    let t0 = sim.quad_tension;
+    let (a, b) = (f0.to_radians(), deg.to_radians());
+    // A pseudo-angle 0..10 "deg" carries the path parameter through the
+    // continuation (its step control and extrapolation).
+    let drive = move |x: f64| {
+        let s = (x.to_degrees() / 10.0).clamp(0.0, 1.0);
+        Drive::Fixture {
+            flexion: a + (b - a) * s,
+            tension: t0 + (tension - t0) * s,
+        }
+    };
+    let steps = ((tension - t0).abs() / 100.0)
+        .ceil()
+        .max((f0 - deg) / 0.5)
+        .max(1.0);
+    walk_steps(sim, 0.0, 10.0, 10.0 / steps, tol, &drive).map_err(|e| {
+        e.context(format!(
+            "holding the pose with the fixture, quadriceps {t0:.1} -> {tension:.1} N"
+        ))
     })
 }
 

@@ -1,0 +1,66 @@
+//! Knee-rig benchmarks (issue 7 item 5): a full quasi-static squat (63 to
+//! 0 deg at 7.5 deg/s, 1 deg steps, both contact pairs; the set-up pose
+//! included, the rig model loaded once outside the timing) on one core,
+//! target under 2 s; and the patellar-height study (10 runs,
+//! `lua/patellar_height_study.lua`) on every core, model loading included,
+//! target under 15 s. Prints wall times; `cargo bench --bench rig`
+//! (`-- --squat` for the squat only).
+
+use std::time::Instant;
+
+use tkr::rig::{default_rig_path, run_squat, ButtonDesign, RigModel, SquatOptions};
+
+fn main() {
+    let squat_only = std::env::args().any(|a| a == "--squat");
+    let t0 = Instant::now();
+    let model = RigModel::load_with(&default_rig_path(), ButtonDesign::Dome).expect("rig loads");
+    let load = t0.elapsed().as_secs_f64();
+    println!("rig model load (dome button): {load:.2} s");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        let r = pool
+            .install(|| run_squat(&model, &SquatOptions::default()))
+            .unwrap_or_else(|e| panic!("squat: {e}"));
+        let secs = t0.elapsed().as_secs_f64();
+        best = best.min(secs);
+        println!(
+            "squat 63 -> 0 deg on 1 thread: {} poses in {secs:.2} s (peak quadriceps {:.1} N at {:.1} deg; {})",
+            r.samples.len(),
+            r.peak_quadriceps_tension,
+            r.peak_flexion.to_degrees(),
+            r.end_reason
+        );
+    }
+    println!("squat: best of 3 {best:.2} s; target under 2 s");
+    if squat_only {
+        return;
+    }
+    let script = tkr::rig::study::patellar_height_script();
+    let out = std::env::temp_dir().join(format!("tkr-bench-rig-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let t0 = Instant::now();
+    let ran = tkr::lua::run_script(
+        &script,
+        &[],
+        &out,
+        tkr::protocol::sweep::SweepOptions::default(),
+        &|_| {},
+    )
+    .unwrap_or_else(|e| panic!("patellar-height study: {e}"));
+    let secs = t0.elapsed().as_secs_f64();
+    let tkr::lua::ScriptRun::RigStudy(rep) = ran else {
+        panic!("a rig study");
+    };
+    let failed = rep.runs.iter().filter(|r| r.outcome.is_err()).count();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "patellar-height study: {} runs ({failed} failed) on {cores} thread(s) in {secs:.1} s (model loads included); target under 15 s",
+        rep.runs.len()
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -1,0 +1,277 @@
+//! The knee-rig part of the `tkr` table: `tkr.rig{...}` builds a
+//! [`RigProtocol`] (squat or static poses on the Oxford-type rig) and
+//! `tkr.rig_study{...}` a [`RigStudy`] (many rig runs in parallel, patellar
+//! kinematics relative to a reference condition). Keys are checked like
+//! every other table (unknown keys get the closest valid one); values are
+//! SI (rad, m, kg, N), as everywhere in the Lua API. docs/protocol-api.md
+//! "Knee-rig protocols".
+
+use std::path::PathBuf;
+
+use mlua::{Lua, Table, UserData, Value};
+
+use super::{
+    boolean, check_keys, engine, err, here, num, num_list, string, table, type_of, Shared,
+};
+use crate::rig::model::ButtonDesign;
+use crate::rig::protocol::{Activity, RigProtocol};
+use crate::rig::study::RigStudy;
+
+#[derive(Clone)]
+pub(in crate::lua) struct LRig(pub RigProtocol);
+impl UserData for LRig {}
+#[derive(Clone)]
+pub(in crate::lua) struct LRigStudy(pub RigStudy);
+impl UserData for LRigStudy {}
+
+const RIG_KEYS: [&str; 22] = [
+    "name",
+    "model",
+    "activity",
+    "from",
+    "to",
+    "step",
+    "rate",
+    "poses",
+    "match_tension",
+    "body_mass",
+    "counterweight",
+    "hamstring_mass",
+    "tendon_length",
+    "joint_line_elevation",
+    "patellar_height",
+    "setup_tension",
+    "min_tension",
+    "tol",
+    "max_quadriceps_force",
+    "group",
+    "condition",
+    "record",
+];
+const RIG_MODEL_KEYS: [&str; 2] = ["rig", "button"];
+const STUDY_KEYS: [&str; 3] = ["name", "runs", "reference"];
+
+/// Install `tkr.rig` and `tkr.rig_study` into `tkr`.
+pub(super) fn install(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> {
+    let st = state.clone();
+    tkr.raw_set(
+        "rig",
+        lua.create_function(move |lua, t: Value| {
+            let Value::Table(t) = t else {
+                return Err(err(
+                    lua,
+                    format!("tkr.rig: expected a table, got {}", type_of(&t)),
+                ));
+            };
+            let p = rig(lua, &st, &t)?;
+            lua.create_userdata(LRig(p))
+        })?,
+    )?;
+    tkr.raw_set(
+        "rig_study",
+        lua.create_function(move |lua, t: Value| {
+            let Value::Table(t) = t else {
+                return Err(err(
+                    lua,
+                    format!("tkr.rig_study: expected a table, got {}", type_of(&t)),
+                ));
+            };
+            let s = study(lua, &t)?;
+            lua.create_userdata(LRigStudy(s))
+        })?,
+    )?;
+    Ok(())
+}
+
+/// A rig model: a name under `models/rigs/` or a `.toml` path relative to
+/// the script.
+fn rig_path(lua: &Lua, st: &Shared, name: &str) -> mlua::Result<PathBuf> {
+    if name.ends_with(".toml") {
+        let p = st.borrow().base_dir.join(name);
+        if !p.is_file() {
+            return Err(err(
+                lua,
+                format!("tkr.rig: model.rig: no rig file {}", p.display()),
+            ));
+        }
+        return Ok(p);
+    }
+    let models = crate::model::implant::models_dir();
+    let p = models.join("rigs").join(format!("{name}.toml"));
+    if p.is_file() {
+        return Ok(p);
+    }
+    let known = crate::model::implant::list_models_in(&models, "rigs");
+    let hint = crate::output::closest(name, known.iter().map(|s| s.as_str()))
+        .map(|c| format!(" (did you mean '{c}'?)"))
+        .unwrap_or_default();
+    Err(err(
+        lua,
+        format!(
+            "tkr.rig: model.rig: unknown rig '{name}'{hint}; built-in rigs: {}",
+            known.join(", ")
+        ),
+    ))
+}
+
+fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
+    let origin = here(lua);
+    let ctx = "tkr.rig";
+    check_keys(lua, t, &RIG_KEYS, ctx)?;
+    let name = string(lua, t, "name", ctx)?.unwrap_or_else(|| st.borrow().stem.clone());
+    let mut rig_name = "oxford_rig".to_string();
+    let mut button = ButtonDesign::Implant;
+    if let Some(m) = table(lua, t, "model", ctx)? {
+        let mctx = "tkr.rig: model";
+        check_keys(lua, &m, &RIG_MODEL_KEYS, mctx)?;
+        if let Some(r) = string(lua, &m, "rig", mctx)? {
+            rig_name = r;
+        }
+        if let Some(b) = string(lua, &m, "button", mctx)? {
+            button = ButtonDesign::parse(&b).map_err(|e| engine(lua, e))?;
+        }
+    }
+    let path = rig_path(lua, st, &rig_name)?;
+    let mut p = RigProtocol::squat(&name, path, button);
+    p.origin = origin;
+    let activity = string(lua, t, "activity", ctx)?.unwrap_or_else(|| "squat".into());
+    let squat_only = ["from", "to", "step", "rate"];
+    let poses_only = ["poses", "match_tension"];
+    let has = |k: &str| -> mlua::Result<bool> { Ok(!t.raw_get::<Value>(k)?.is_nil()) };
+    match activity.as_str() {
+        "squat" => {
+            for k in poses_only {
+                if has(k)? {
+                    return Err(err(
+                        lua,
+                        format!("{ctx}: `{k}` belongs to activity = \"poses\", not a squat"),
+                    ));
+                }
+            }
+            let Activity::Squat {
+                mut start,
+                mut end,
+                mut step,
+                mut rate,
+            } = p.activity
+            else {
+                unreachable!("RigProtocol::squat builds a squat")
+            };
+            start = num(lua, t, "from", ctx)?.unwrap_or(start);
+            end = num(lua, t, "to", ctx)?.unwrap_or(end);
+            step = num(lua, t, "step", ctx)?.unwrap_or(step);
+            rate = num(lua, t, "rate", ctx)?.unwrap_or(rate);
+            p.activity = Activity::Squat {
+                start,
+                end,
+                step,
+                rate,
+            };
+        }
+        "poses" => {
+            for k in squat_only {
+                if has(k)? {
+                    return Err(err(
+                        lua,
+                        format!("{ctx}: `{k}` belongs to activity = \"squat\", not static poses"),
+                    ));
+                }
+            }
+            let flexions = match table(lua, t, "poses", ctx)? {
+                Some(l) => num_list(lua, &l, "tkr.rig: poses")?,
+                None => {
+                    return Err(err(
+                        lua,
+                        format!(
+                        "{ctx}: activity = \"poses\" needs `poses`, a list of knee flexions (rad)"
+                    ),
+                    ))
+                }
+            };
+            p.activity = Activity::Poses {
+                flexions,
+                match_tension: boolean(lua, t, "match_tension", ctx)?.unwrap_or(true),
+            };
+        }
+        other => {
+            return Err(err(
+                lua,
+                format!("{ctx}: activity \"{other}\": expected \"squat\" or \"poses\""),
+            ))
+        }
+    }
+    if let Some(x) = num(lua, t, "body_mass", ctx)? {
+        p.body_mass = x;
+    }
+    if let Some(x) = num(lua, t, "counterweight", ctx)? {
+        p.counterweight = x;
+    }
+    p.hamstring_mass = num(lua, t, "hamstring_mass", ctx)?;
+    p.tendon_length = num(lua, t, "tendon_length", ctx)?;
+    if let Some(x) = num(lua, t, "joint_line_elevation", ctx)? {
+        p.joint_line_elevation = x;
+    }
+    p.patellar_height = num(lua, t, "patellar_height", ctx)?;
+    if let Some(x) = num(lua, t, "setup_tension", ctx)? {
+        p.setup_tension = x;
+    }
+    if let Some(x) = num(lua, t, "min_tension", ctx)? {
+        p.min_tension = x;
+    }
+    if let Some(x) = num(lua, t, "tol", ctx)? {
+        p.tolerance = x;
+    }
+    p.max_quadriceps_force = num(lua, t, "max_quadriceps_force", ctx)?;
+    if let Some(g) = string(lua, t, "group", ctx)? {
+        p.group = g;
+    }
+    if let Some(c) = string(lua, t, "condition", ctx)? {
+        p.condition = c;
+    }
+    if has("record")? {
+        return Err(err(
+            lua,
+            format!(
+                "{ctx}: `record`: a rig run records every rig channel (docs/rig.md); leave it out"
+            ),
+        ));
+    }
+    p.params = st.borrow().resolved.clone();
+    p.validate().map_err(|e| engine(lua, e))?;
+    Ok(p)
+}
+
+fn study(lua: &Lua, t: &Table) -> mlua::Result<RigStudy> {
+    let ctx = "tkr.rig_study";
+    check_keys(lua, t, &STUDY_KEYS, ctx)?;
+    let name = string(lua, t, "name", ctx)?.unwrap_or_else(|| "rig_study".into());
+    let reference = string(lua, t, "reference", ctx)?.unwrap_or_else(|| "normal".into());
+    let Some(list) = table(lua, t, "runs", ctx)? else {
+        return Err(err(
+            lua,
+            format!("{ctx}: `runs` is required (a list of tkr.rig{{...}})"),
+        ));
+    };
+    let mut runs = Vec::new();
+    for i in 1..=list.raw_len() {
+        match list.raw_get::<Value>(i)? {
+            Value::UserData(u) if u.is::<LRig>() => runs.push(u.borrow::<LRig>()?.0.clone()),
+            other => {
+                return Err(err(
+                    lua,
+                    format!(
+                        "{ctx}: runs[{i}] must be a tkr.rig{{...}}, got {}",
+                        type_of(&other)
+                    ),
+                ))
+            }
+        }
+    }
+    let s = RigStudy {
+        name,
+        runs,
+        reference,
+    };
+    s.validate().map_err(|e| engine(lua, e))?;
+    Ok(s)
+}

@@ -1,0 +1,227 @@
+//! Knee-rig protocols through the Lua layer (issue 7): `lua/squat.lua`,
+//! `lua/chair_rise.lua`, a two-run `tkr.rig_study` (patellar kinematics
+//! relative to the reference run, height checked), and bad rig tables.
+
+use std::path::{Path, PathBuf};
+
+use tkr::lua::{run_script, Built, Limits, Script, ScriptRun};
+use tkr::protocol::sweep::SweepOptions;
+use tkr::rig::RigPlan;
+
+fn lua(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("lua").join(name)
+}
+
+fn out(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn sets(items: &[(&str, &str)]) -> Vec<(String, String)> {
+    items
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
+}
+
+#[test]
+fn squat_script_writes_csv_with_units_plots_and_summary() {
+    let dir = out("tkr_rig_lua_squat");
+    let ran = run_script(
+        &lua("squat.lua"),
+        &sets(&[("start_deg", "30"), ("end_deg", "26"), ("step_deg", "2")]),
+        &dir,
+        SweepOptions::default(),
+        &|_| {},
+    )
+    .unwrap();
+    let ScriptRun::Rig {
+        protocol, outcome, ..
+    } = ran
+    else {
+        panic!("a rig run");
+    };
+    assert_eq!(protocol.name, "squat");
+    let r = &outcome.result;
+    assert_eq!(r.samples.len(), 3);
+    assert!((r.samples[0].pose.knee_flexion - 30f64.to_radians()).abs() < 1e-12);
+    // 2 deg at 7.5 deg/s between samples.
+    assert!((r.samples[1].t - 2.0 / 7.5).abs() < 1e-12);
+    let csv = std::fs::read_to_string(dir.join("squat.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    for col in [
+        "time [s]",
+        "knee_flexion [rad]",
+        "quadriceps_tension [N]",
+        "tf_force [N]",
+        "pf_force [N]",
+        "patella_lateral_shift [m]",
+    ] {
+        assert!(header.contains(col), "{col} in {header}");
+    }
+    assert_eq!(csv.lines().count(), 4);
+    for f in ["squat_forces.svg", "squat_patella.svg", "squat_summary.md"] {
+        assert!(dir.join(f).is_file(), "{f}");
+    }
+}
+
+#[test]
+fn chair_rise_holds_both_poses_at_the_matched_tension() {
+    let dir = out("tkr_rig_lua_chair");
+    let ran = run_script(
+        &lua("chair_rise.lua"),
+        &sets(&[("flexed_deg", "40")]),
+        &dir,
+        SweepOptions::default(),
+        &|_| {},
+    )
+    .unwrap();
+    let ScriptRun::Rig { outcome, .. } = ran else {
+        panic!("a rig run");
+    };
+    let s = &outcome.result.samples;
+    assert_eq!(s.len(), 2);
+    assert!((s[0].pose.knee_flexion - 40f64.to_radians()).abs() < 1e-12);
+    assert!(s[1].pose.knee_flexion.abs() < 1e-12);
+    let t = s[0].pose.quadriceps_tension;
+    assert!(t > 100.0, "holding tension {t}");
+    assert!((s[1].pose.quadriceps_tension - t).abs() < 1e-9 * t);
+    // At extension under the same tension the patella presses harder on
+    // the flange than the tendon line would alone: both contacts loaded.
+    assert!(s[1].pose.pf_force_magnitude() > 0.0 && s[1].pose.tf_force_magnitude() > 0.0);
+    let md = std::fs::read_to_string(dir.join("chair_rise_summary.md")).unwrap();
+    assert!(md.contains("matched"), "{md}");
+}
+
+const STUDY: &str = r#"
+local runs = {}
+for _, c in ipairs { { "normal", 31.1, 51.5, 0 }, { "baja_moderate", 24.9, 45.1, 0 } } do
+  runs[#runs + 1] = tkr.load_protocol("squat.lua", {
+    button = "dome", start_deg = 30, end_deg = 20, step_deg = 10,
+    height_mm = c[2], tendon_mm = c[3], elevation_mm = c[4],
+    condition = c[1], group = "dome",
+  }, c[1] .. "_dome")
+end
+return tkr.rig_study { name = "ph_test", runs = runs, reference = "normal" }
+"#;
+
+#[test]
+fn rig_study_reports_kinematics_relative_to_the_reference() {
+    let dir = out("tkr_rig_lua_study");
+    std::fs::create_dir_all(&dir).unwrap();
+    // The study script next to the library so that load_protocol finds
+    // squat.lua; written into the scratch folder with a copy of squat.lua.
+    std::fs::copy(lua("squat.lua"), dir.join("squat.lua")).unwrap();
+    let script = dir.join("ph_test.lua");
+    std::fs::write(&script, STUDY).unwrap();
+    let res = dir.join("results");
+    let ran = run_script(
+        &script,
+        &[],
+        &res,
+        SweepOptions {
+            threads: Some(2),
+            ..Default::default()
+        },
+        &|_| {},
+    )
+    .unwrap();
+    let ScriptRun::RigStudy(rep) = ran else {
+        panic!("a rig study");
+    };
+    assert_eq!(rep.runs.len(), 2);
+    for r in &rep.runs {
+        let o = r.outcome.as_ref().unwrap();
+        let h = r.protocol.patellar_height.unwrap();
+        assert!((o.result.setup_patellar_height - h).abs() < 1e-5);
+        // The reference is the normal run's set-up pose (full extension).
+        let rf = r.reference.unwrap();
+        let normal = rep.runs[0].outcome.as_ref().unwrap();
+        assert_eq!(rf.position, normal.result.setup_pose.patella_position);
+    }
+    // A lower patella (baja): at the same flexion the button sits lower
+    // relative to the normal patella (SI), a check of the relative columns.
+    let csv = std::fs::read_to_string(res.join("baja_moderate_dome.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| h.starts_with(name)).unwrap();
+    assert!(header.contains(&"patella_lateral_shift_rel [m]"));
+    let si = col("patella_si_rel");
+    let first: Vec<f64> = csv
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
+    let normal_csv = std::fs::read_to_string(res.join("normal_dome.csv")).unwrap();
+    let nfirst: Vec<f64> = normal_csv
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
+    assert!(
+        first[si] < nfirst[si] - 0.003,
+        "baja {} vs normal {}",
+        first[si],
+        nfirst[si]
+    );
+    let md = std::fs::read_to_string(&rep.summary_md).unwrap();
+    assert!(
+        md.contains("peak quadriceps [N]") && md.contains("baja_moderate"),
+        "{md}"
+    );
+    assert!(rep.plots.iter().any(|p| p.ends_with("quadriceps_dome.svg")));
+}
+
+fn build(src: &str) -> Result<Built, String> {
+    let path = lua("inline_test.lua");
+    Script::built_from_source(src, &path, &[], Limits::default())
+        .map(|(_, b)| b)
+        .map_err(|e| e.to_string())
+}
+
+#[test]
+fn bad_rig_tables_are_errors() {
+    let e = build("return tkr.rig { activty = 'squat' }").err().unwrap();
+    assert!(e.contains("did you mean 'activity'"), "{e}");
+    let e = build("return tkr.rig { body_mass = -9.1 }").err().unwrap();
+    assert!(e.contains("body_mass") && e.contains(">= 0"), "{e}");
+    let e = build("return tkr.rig { model = { rig = 'oxford_rg' } }")
+        .err()
+        .unwrap();
+    assert!(e.contains("did you mean 'oxford_rig'"), "{e}");
+    let e = build("return tkr.rig { model = { button = 'flat' } }")
+        .err()
+        .unwrap();
+    assert!(e.contains("button") && e.contains("dome"), "{e}");
+    let e = build("return tkr.rig { activity = 'poses' }")
+        .err()
+        .unwrap();
+    assert!(e.contains("needs `poses`"), "{e}");
+    let e = build("return tkr.rig { activity = 'poses', poses = {0}, from = 1 }")
+        .err()
+        .unwrap();
+    assert!(e.contains("`from` belongs"), "{e}");
+    let e = build("return tkr.rig_study { runs = { tkr.rig { condition = 'baja' } } }")
+        .err()
+        .unwrap();
+    assert!(e.contains("reference"), "{e}");
+    // A rig script is not a test-frame protocol (FMU, sweep files).
+    let e = Script::from_source(
+        "return tkr.rig {}",
+        &lua("inline_test.lua"),
+        &[],
+        Limits::default(),
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("knee-rig protocol"), "{e}");
+    assert!(matches!(
+        build("return tkr.rig {}"),
+        Ok(Built::Rig(RigPlan::Single(_)))
+    ));
+}
