@@ -11,6 +11,7 @@ pub mod lab;
 pub mod ligament;
 pub mod lua;
 pub mod math;
+pub mod micromotion;
 pub mod model;
 pub mod multibody;
 pub mod output;

@@ -124,7 +124,13 @@ impl SensorSetup {
 
     /// Readings of the exact model for a motion (m).
     pub fn readings(&self, dof: &ThreeDof) -> [f64; 3] {
-        let t = dof.pose();
+        self.readings_of_pose(&dof.pose())
+    }
+
+    /// Readings of the exact model for any rigid motion of the component
+    /// (m): what the sensors show of a six-DOF motion, of which they resolve
+    /// only three.
+    pub fn readings_of_pose(&self, t: &Pose) -> [f64; 3] {
         std::array::from_fn(|k| {
             let (c, a) = (self.contacts[k], self.axes[k]);
             let n = t.rotation * a;
