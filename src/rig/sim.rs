@@ -123,6 +123,10 @@ pub struct RigSample {
     pub ankle_force: [f64; 3],
     /// Patellar height (MODEL_SPEC 4), m.
     pub patellar_height: f64,
+    /// Articular load on the femoral component (TF + PF contact on the
+    /// femur), femoral frame, moment about the femoral origin: what the
+    /// bone-implant interface carries (`crate::micromotion`). N, N m.
+    pub femoral_load: Wrench,
     /// All coordinates (model order).
     pub q: Vec<f64>,
 }
@@ -1063,6 +1067,7 @@ impl<'m> RigSim<'m> {
             pf_engaged: self.pf.engaged,
             ankle_force: v3(self.ankle_force),
             patellar_height: self.patellar_height(),
+            femoral_load: self.femoral_load(),
             q: self.data.q.iter().copied().collect(),
         })
     }
@@ -1073,6 +1078,16 @@ impl<'m> RigSim<'m> {
     pub fn contact_wrenches(&self) -> (Wrench, Wrench) {
         let f = self.frozen();
         (f.tf_base, f.pf_base)
+    }
+
+    /// Sum of the contact wrenches on the femur (target of both pairs) of
+    /// the last evaluation, in the femoral frame about its origin.
+    pub fn femoral_load(&self) -> Wrench {
+        let inv = self.pose(self.model.b.femur).rotation.inverse();
+        Wrench {
+            force: inv * (self.tf.force_on_target + self.pf.force_on_target),
+            moment: inv * (self.tf.moment_on_target + self.pf.moment_on_target),
+        }
     }
 
     /// Current drive.
