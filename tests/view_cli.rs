@@ -208,3 +208,38 @@ fn ligament_lines_carry_the_runs_tensions() {
     }
     assert!(taut > 0, "no ligament element carried load");
 }
+
+#[test]
+fn lua_rig_protocol_records() {
+    let d = scratch("lua_squat");
+    let ds = d.to_str().unwrap();
+    ok(&tkr(&[
+        "run",
+        "lua/squat.lua",
+        "--record",
+        "--set",
+        "start_deg=50",
+        "--set",
+        "end_deg=45",
+        "--out",
+        ds,
+    ]));
+    let replay = Replay::read(&d.join("squat.replay.toml")).unwrap();
+    assert_eq!(replay.header.kind, "rig");
+    assert_eq!(replay.header.source.button.as_deref(), Some("dome"));
+    let rec = tkr::output::Recording::read_csv(&d.join("squat.csv")).unwrap();
+    assert_eq!(rec.column("time").unwrap().len(), replay.frames.len());
+    ok(&tkr(&["view", ds]));
+    assert!(d.join("viewer.html").is_file());
+    // A study of many runs is refused with the way out.
+    let o = tkr(&[
+        "run",
+        "lua/patellar_height_study.lua",
+        "--record",
+        "--out",
+        scratch("study").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--record") && e.contains("one protocol"), "{e}");
+}

@@ -228,7 +228,7 @@ fn format_round_trip() {
     let bytes = std::fs::metadata(d.join("toy.replay.bin")).unwrap().len() as usize;
     // 9 anchor floats, then 5 frames of 1 + 14 + 3 + 7 + 2 floats.
     assert_eq!(bytes, 4 * (9 + 5 * 27));
-    assert_eq!(bytes, r.header.data_bytes());
+    assert_eq!(Some(bytes), r.header.data_bytes());
     for (k, f) in r.frames.iter().enumerate() {
         let e = toy_frame(k);
         assert!(close(f.t, e.t, 1e-7));
@@ -244,6 +244,25 @@ fn format_round_trip() {
         assert!(close(f.channels[1], e.channels[1], 1e-7));
     }
     assert_eq!(r.springs[0].len(), 3);
+
+    // A zeroed orientation (frame 2, body b) is reported with where it is.
+    let bin = d.join("toy.replay.bin");
+    let mut raw = std::fs::read(&bin).unwrap();
+    let at = 4 * (9 + 2 * 27 + 1 + 7 + 3);
+    raw[at..at + 16].fill(0);
+    std::fs::write(&bin, &raw).unwrap();
+    let e = Replay::read(&path).unwrap_err().to_string();
+    assert!(
+        e.contains("frame 2, body 'b'") && e.contains("unit quaternion"),
+        "{e}"
+    );
+    // Counts that overflow are refused, not multiplied.
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("frames = 5", &format!("frames = {}", usize::MAX / 2));
+    std::fs::write(&path, text).unwrap();
+    let e = Replay::read(&path).unwrap_err().to_string();
+    assert!(e.contains("counts too large"), "{e}");
 }
 
 #[test]

@@ -206,11 +206,11 @@
       }
       ctx.fillStyle = "#ddd"; ctx.font = "11px sans-serif";
       ctx.fillText("0", 0, h - 2);
-      const top = "\u2265 " + (meta.pressureMax / 1e6).toFixed(1) + " MPa";
-      ctx.fillText(top, w - 60 - ctx.measureText(top).width, h - 2);
+      ctx.fillText("top", w - 60 - ctx.measureText("top").width, h - 2);
       ctx.fillText("pressure", w - 55, 10);
-      document.getElementById("forces").textContent = nl
-        ? "lines: force 0 to " + meta.forceMax.toFixed(0) + " N, same colours" : "";
+      const tops = meta.scales.map((s) => s.name + " \u2265 " + (s.max / 1e6).toFixed(1) + " MPa");
+      document.getElementById("forces").textContent = "top of the scale: " + tops.join(", ") +
+        (nl ? "; lines: force 0 to " + meta.forceMax.toFixed(0) + " N" : "");
     }
 
     // Main plot.

@@ -169,9 +169,20 @@ impl Header {
         3 * self.contacts.iter().map(|c| c.springs).sum::<usize>()
     }
 
-    /// The data file's length in bytes.
-    pub fn data_bytes(&self) -> usize {
-        4 * (self.static_len() + self.frames * self.frame_len())
+    /// The data file's length in bytes (None: the header's counts
+    /// overflow, i.e. they are nonsense).
+    pub fn data_bytes(&self) -> Option<usize> {
+        let springs = self
+            .contacts
+            .iter()
+            .try_fold(0usize, |a, c| a.checked_add(c.springs))?;
+        let frame = springs
+            .checked_add(1 + self.channels.len())?
+            .checked_add(7usize.checked_mul(self.bodies.len() + self.lines.len())?)?;
+        3usize
+            .checked_mul(springs)?
+            .checked_add(self.frames.checked_mul(frame)?)?
+            .checked_mul(4)
     }
 
     fn check(&self, file: &str) -> Result<()> {
@@ -314,7 +325,13 @@ impl Replay {
             .unwrap_or(Path::new("."))
             .join(&header.data);
         let bytes = std::fs::read(&data_path).map_err(|e| Error::io(&data_path, e))?;
-        let want = header.data_bytes();
+        let want = header.data_bytes().ok_or_else(|| {
+            Error::format(
+                &file,
+                "keys `frames`, `springs`",
+                "counts too large for any data file; record the run again",
+            )
+        })?;
         if bytes.len() != want {
             let got_frames =
                 (bytes.len() / 4).saturating_sub(header.static_len()) / header.frame_len().max(1);
@@ -359,9 +376,22 @@ impl Replay {
             let t = f[at];
             at += 1;
             let mut poses = Vec::new();
-            for _ in &header.bodies {
+            for b in &header.bodies {
                 let p = &f[at..at + 7];
                 let q = nalgebra::Quaternion::new(p[6], p[3], p[4], p[5]);
+                // f32 storage keeps unit quaternions within 1e-6 of norm 1.
+                if (q.norm() - 1.0).abs() > 1e-3 {
+                    return Err(Error::format(
+                        data_path.display().to_string(),
+                        format!(
+                            "byte {}, frame {}, body '{}'",
+                            4 * (at + 3),
+                            frames.len(),
+                            b.name
+                        ),
+                        format!("orientation is not a unit quaternion (norm {})", q.norm()),
+                    ));
+                }
                 poses.push(Pose::from_parts(
                     nalgebra::Translation3::new(p[0], p[1], p[2]),
                     nalgebra::UnitQuaternion::from_quaternion(q),

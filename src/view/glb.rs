@@ -137,11 +137,10 @@ pub fn scene_glb(scene: &Scene) -> Result<Vec<u8>> {
             .collect();
         let idx: Vec<u32> = m.mesh.triangles.iter().flatten().copied().collect();
         let pressure = scene.vertex_pressure(m, peak);
+        let top = m.contact.map(|c| scene.pressure_max[c]).unwrap_or(0.0);
         let colours: Vec<f32> = (0..m.mesh.positions.len())
             .flat_map(|v| match pressure.get(v) {
-                Some(&p) if p > 0.0 && scene.pressure_max > 0.0 => {
-                    colormap(p / scene.pressure_max).to_vec()
-                }
+                Some(&p) if p > 0.0 && top > 0.0 => colormap(p / top).to_vec(),
                 _ => m.colour.to_vec(),
             })
             .collect();
@@ -246,7 +245,19 @@ pub fn scene_glb(scene: &Scene) -> Result<Vec<u8>> {
                             "peak_time_s",
                             Json::num(scene.replay.frames[scene.frames[peak]].t),
                         ),
-                        ("pressure_max_pa", Json::num(scene.pressure_max)),
+                        (
+                            "pressure_scale_top_pa",
+                            Json::Obj(
+                                scene
+                                    .replay
+                                    .header
+                                    .contacts
+                                    .iter()
+                                    .zip(&scene.pressure_max)
+                                    .map(|(c, p)| (c.name.clone(), Json::num(*p)))
+                                    .collect(),
+                            ),
+                        ),
                     ]),
                 ),
             ]),

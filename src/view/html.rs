@@ -169,14 +169,14 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
     for m in &scene.meshes {
         let positions = pl.f32s(m.mesh.positions.iter().flatten().copied());
         let indices = pl.u32s(m.mesh.triangles.iter().flatten().copied());
-        let pressure = if m.contact.is_some() {
+        let pressure = if let Some(ci) = m.contact {
             let mut q = Vec::with_capacity(k_frames * m.mesh.positions.len());
             for k in 0..k_frames {
                 q.extend(
                     scene
                         .vertex_pressure(m, k)
                         .iter()
-                        .map(|&p| quantise(p, scene.pressure_max)),
+                        .map(|&p| quantise(p, scene.pressure_max[ci])),
                 );
             }
             pl.u8s(&q)
@@ -268,20 +268,38 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
         .iter()
         .map(|c| format!("[{},{},{}]", c[0], c[1], c[2]))
         .collect();
+    let scales: Vec<String> = h
+        .contacts
+        .iter()
+        .zip(&scene.pressure_max)
+        .map(|(c, p)| {
+            format!(
+                "{{\"name\":{},\"max\":{}}}",
+                json_str(&c.name),
+                json_num(*p)
+            )
+        })
+        .collect();
+    let peaks: Vec<String> = h
+        .contacts
+        .iter()
+        .zip(&scene.pressure_peak)
+        .map(|(c, p)| format!("{} {:.1} MPa", c.name, p / 1e6))
+        .collect();
     let view = if h.kind == "rig" {
         [1.0, 0.35, 0.8]
     } else {
         [1.0, 0.7, 0.9]
     };
     let meta = format!(
-        "{{\"title\":{},\"kind\":{},\"frames\":{k_frames},\"framesRecorded\":{},\"times\":{times},\"poses\":{poses},\"bodies\":[{}],\"meshes\":[{}],\"lines\":[{}],\"lineData\":{line_data},\"pressureMax\":{},\"forceMax\":{},\"plot\":{plot},\"colormap\":[{}],\"background\":\"#20242c\",\"view\":[{},{},{}],\"playRate\":1}}",
+        "{{\"title\":{},\"kind\":{},\"frames\":{k_frames},\"framesRecorded\":{},\"times\":{times},\"poses\":{poses},\"bodies\":[{}],\"meshes\":[{}],\"lines\":[{}],\"lineData\":{line_data},\"scales\":[{}],\"forceMax\":{},\"plot\":{plot},\"colormap\":[{}],\"background\":\"#20242c\",\"view\":[{},{},{}],\"playRate\":1}}",
         json_str(&h.title),
         json_str(&h.kind),
         r.frames.len(),
         bodies.join(","),
         meshes.join(","),
         lines.join(","),
-        json_num(scene.pressure_max),
+        scales.join(","),
         json_num(scene.force_max),
         cmap.join(","),
         view[0],
@@ -289,7 +307,7 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
         view[2]
     );
     let note = format!(
-        "{} of {} recorded frames shown; meshes decimated for display: {}. Pressure: nearest spring of the elastic foundation; colours saturate above the 95th percentile, peak {:.1} MPa.",
+        "{} of {} recorded frames shown; meshes decimated for display: {}. Pressure: nearest spring of the elastic foundation; colours saturate above each contact's 95th percentile; peaks: {}.",
         k_frames,
         r.frames.len(),
         if mesh_notes.is_empty() {
@@ -297,7 +315,7 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
         } else {
             mesh_notes.join(", ")
         },
-        scene.pressure_peak / 1e6
+        peaks.join(", ")
     );
     let escape_html = |s: &str| {
         s.replace('&', "&amp;")

@@ -287,6 +287,18 @@ pub fn record_squat(
     result: &SquatResult,
     dir: &Path,
 ) -> Result<PathBuf> {
+    record_squat_named(model, rig_file, opts, result, dir, "squat")
+}
+
+/// [`record_squat`] into `<dir>/<name>.replay.*` (a rig protocol's name).
+pub fn record_squat_named(
+    model: &RigModel,
+    rig_file: &Path,
+    opts: &SquatOptions,
+    result: &SquatResult,
+    dir: &Path,
+    name: &str,
+) -> Result<PathBuf> {
     let mb = &model.mb;
     let b = &model.b;
     let hip = model.hip_on_femur;
@@ -417,12 +429,7 @@ pub fn record_squat(
             })
             .collect(),
     };
-    let mut w = ReplayWriter::create(
-        dir,
-        "squat",
-        header,
-        &[&tf.layer().points, &pf.layer().points],
-    )?;
+    let mut w = ReplayWriter::create(dir, name, header, &[&tf.layer().points, &pf.layer().points])?;
     let mut d = MultibodyData::new(mb);
     let g = mb.gravity.norm();
     let tubercle = Pt3::new(
@@ -519,9 +526,10 @@ pub fn run_test_recorded(
     ))
 }
 
-/// [`crate::lua::run_script`] for one protocol, recording its replay
-/// beside its CSV (`<out>/<name>.replay.*`). A script that returns a sweep
-/// is an error: record one of its runs instead.
+/// [`crate::lua::run_script`] for one protocol (test frame or knee rig),
+/// recording its replay beside its CSV (`<out>/<name>.replay.*`). A script
+/// that returns a sweep or a rig study is an error: record one of its runs
+/// instead.
 pub fn run_script_recorded(
     path: &Path,
     sets: &[(String, String)],
@@ -530,7 +538,32 @@ pub fn run_script_recorded(
 ) -> Result<crate::lua::ScriptRun> {
     use crate::protocol::exec::Hook;
     use crate::protocol::spec::Plan;
-    let (mut script, plan) = crate::lua::Script::load(path, sets, crate::lua::Limits::default())?;
+    let (mut script, built) =
+        crate::lua::Script::load_built(path, sets, crate::lua::Limits::default())?;
+    let plan = match built {
+        crate::lua::Built::Frame(plan) => plan,
+        crate::lua::Built::Rig(crate::rig::RigPlan::Single(p)) => {
+            // As `run_rig_to_dir`, keeping the model for the replay.
+            let model = crate::rig::load_model(&p)?;
+            let o = crate::rig::run_rig(&model, &p)?;
+            let files = crate::rig::protocol::write_run(out, &p, &o.result, None)?;
+            record_squat_named(&model, &p.rig, &p.options(), &o.result, out, &p.name)?;
+            return Ok(crate::lua::ScriptRun::Rig {
+                protocol: p,
+                outcome: Box::new(o),
+                files,
+            });
+        }
+        crate::lua::Built::Rig(_) => {
+            return Err(Error::parameter(
+                path.display().to_string(),
+                "--record",
+                "a knee-rig study of many runs",
+                "a script that returns one protocol: record one run of the study by running \
+                 its protocol with that run's settings",
+            ))
+        }
+    };
     let p = match plan {
         Plan::Single(p) => p,
         other => {

@@ -64,11 +64,13 @@ pub struct Scene {
     pub meshes: Vec<SceneMesh>,
     /// Indices of the kept frames into `replay.frames`.
     pub frames: Vec<usize>,
-    /// Top of the pressure colour scale, Pa: the 95th percentile of the
-    /// engaged springs' pressures over the kept frames (higher saturate).
-    pub pressure_max: f64,
-    /// Largest spring pressure over the kept frames, Pa.
-    pub pressure_peak: f64,
+    /// Per contact layer, the top of its pressure colour scale, Pa: the
+    /// 95th percentile of its engaged springs' pressures over the kept
+    /// frames (higher saturate).
+    pub pressure_max: Vec<f64>,
+    /// Per contact layer, its largest spring pressure over the kept
+    /// frames, Pa.
+    pub pressure_peak: Vec<f64>,
     /// Largest line force over the kept frames, N.
     pub force_max: f64,
 }
@@ -343,27 +345,33 @@ impl Scene {
             });
         }
         let frames = pick_frames(&replay, &meshes, budget);
-        let mut engaged: Vec<f64> = Vec::new();
+        let mut engaged: Vec<Vec<f64>> = vec![Vec::new(); h.contacts.len()];
         let mut force_max: f64 = 0.0;
         for &f in &frames {
             let fr = &replay.frames[f];
-            for p in &fr.pressures {
-                engaged.extend(p.iter().copied().filter(|x| *x > 0.0));
+            for (e, p) in engaged.iter_mut().zip(&fr.pressures) {
+                e.extend(p.iter().copied().filter(|x| *x > 0.0));
             }
             for l in &fr.lines {
                 force_max = force_max.max(l.2);
             }
         }
-        engaged.sort_by(f64::total_cmp);
-        let pressure_peak = engaged.last().copied().unwrap_or(0.0);
-        // The colour scale tops out at the 95th percentile: the pressures
-        // have a long tail (a few springs at a contact's edge), which would
-        // otherwise leave most of each patch in the bottom colour.
-        let pressure_max = if engaged.is_empty() {
-            0.0
-        } else {
-            engaged[((engaged.len() - 1) as f64 * 0.95).round() as usize]
-        };
+        let mut pressure_max = Vec::new();
+        let mut pressure_peak = Vec::new();
+        for mut e in engaged {
+            e.sort_by(f64::total_cmp);
+            pressure_peak.push(e.last().copied().unwrap_or(0.0));
+            // Each contact's colour scale tops out at its 95th percentile:
+            // the pressures have a long tail (a few springs at a contact's
+            // edge; the two contacts of a rig run at different levels),
+            // which would otherwise leave most of a patch in the bottom
+            // colour.
+            pressure_max.push(if e.is_empty() {
+                0.0
+            } else {
+                e[((e.len() - 1) as f64 * 0.95).round() as usize]
+            });
+        }
         Ok(Scene {
             replay,
             meshes,
