@@ -9,7 +9,8 @@
 --   rig           rig model name or path                 (oxford_rig)
 --   button        dome, anatomic or implant              (dome)
 --   start_deg     start flexion, degrees                 (25)
---   end_deg       end flexion, degrees                   (0)
+--   end_deg       end flexion, degrees (at exactly 0 deg under 63 kg the
+--                 patella leaves the flange: no equilibrium; docs/rig.md) (1)
 --   step_deg      flexion step, degrees                  (1)
 --   rate_deg_s    extension rate, deg/s                  (7.5)
 --   body_kg       weights above the hip, kg              (63)
@@ -19,7 +20,7 @@ local p = tkr.params {
   rig = "oxford_rig",
   button = "dome",
   start_deg = 25,
-  end_deg = 0,
+  end_deg = 1,
   step_deg = 1,
   rate_deg_s = 7.5,
   body_kg = 63,

@@ -14,6 +14,10 @@
 --   body_kg     weights above the hip, kg                    (9.1)
 --   buttons     comma list of buttons                        ("dome,anatomic")
 --   conditions  comma list of conditions, or "all"           ("all")
+--   rig         rig model name or path                       ("oxford_rig")
+--   tol_n       equilibrium tolerance, N: 0.01 N is 2e-5 of the ~500 N
+--               joint loads; at the patellar transitions Newton stalls
+--               between 1e-3 and 1e-2 N (docs/studies/patellar_height.md) (0.01)
 
 local p = tkr.params {
   step_deg = 1,
@@ -21,6 +25,8 @@ local p = tkr.params {
   body_kg = 9.1,
   buttons = "dome,anatomic",
   conditions = "all",
+  rig = "oxford_rig",
+  tol_n = 0.01,
 }
 
 local function list(s)
@@ -51,6 +57,8 @@ for _, button in ipairs(list(p.buttons)) do
     if p.conditions == "all" or wanted[c[1]] then
       local name = c[1] .. "_" .. button
       runs[#runs + 1] = tkr.load_protocol("squat.lua", {
+        rig = p.rig,
+        tol_n = p.tol_n,
         button = button,
         start_deg = p.start_deg,
         step_deg = p.step_deg,

@@ -20,6 +20,7 @@
 --   tendon_mm     patellar tendon length, mm (0: the rig file's) (0)
 --   elevation_mm  joint-line elevation, mm               (0)
 --   height_mm     patellar height to set, mm (0: no calibration) (0)
+--   tol_n         equilibrium residual tolerance, N      (1e-4)
 --   condition, group  labels used by studies             ("", button)
 
 local p = tkr.params {
@@ -35,6 +36,7 @@ local p = tkr.params {
   tendon_mm = 0,
   elevation_mm = 0,
   height_mm = 0,
+  tol_n = 1e-4,
   condition = "",
   group = "",
 }
@@ -53,6 +55,7 @@ return tkr.rig {
   tendon_length = (p.tendon_mm > 0) and tkr.mm(p.tendon_mm) or nil,
   joint_line_elevation = tkr.mm(p.elevation_mm),
   patellar_height = (p.height_mm > 0) and tkr.mm(p.height_mm) or nil,
+  tol = p.tol_n,
   condition = p.condition,
   group = (p.group ~= "") and p.group or p.button,
 }

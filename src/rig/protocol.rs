@@ -380,6 +380,9 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
             ),
         ]);
     }
+    if let Some(n) = &r.start_note {
+        rows.push(vec!["start".to_string(), n.clone()]);
+    }
     rows.push(vec!["end".to_string(), r.end_reason.clone()]);
     let mut s = format!(
         "# Knee rig: {}\n\n{}",

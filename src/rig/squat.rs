@@ -58,6 +58,10 @@ pub struct SquatOptions {
     /// is a quadriceps stall: the squat stops with an error naming the
     /// angle and the force reached.
     pub max_quadriceps_force: Option<f64>,
+    /// When the start pose cannot be reached, start from the highest angle
+    /// the continuation solves (on the step grid) and say so
+    /// (`SquatResult::start_note`); otherwise that is an error.
+    pub lower_start: bool,
 }
 
 impl Default for SquatOptions {
@@ -78,6 +82,7 @@ impl Default for SquatOptions {
             min_tension: 2.0,
             tolerance: 1e-4,
             max_quadriceps_force: None,
+            lower_start: true,
         }
     }
 }
@@ -110,6 +115,8 @@ pub struct SquatResult {
     pub setup_pose: RigSample,
     /// Why the squat ended (end angle, or full extension under the load).
     pub end_reason: String,
+    /// Set when the squat started below the requested angle: why.
+    pub start_note: Option<String>,
     /// Largest actuator rate over the squat (m/s), and whether it exceeds
     /// the rig's motor limit (the physical rig could not follow the rate).
     pub max_excursion_rate: f64,
@@ -255,6 +262,19 @@ fn walk_steps(
     tol: f64,
     drive: &dyn Fn(f64) -> Drive,
 ) -> Result<()> {
+    walk_steps_reached(sim, from, to, step, tol, drive).map_err(|(_, e)| e)
+}
+
+/// [`walk_steps`], giving on failure the last angle solved (deg; `sim`
+/// holds its equilibrium) with the error.
+fn walk_steps_reached(
+    sim: &mut RigSim,
+    from: f64,
+    to: f64,
+    step: f64,
+    tol: f64,
+    drive: &dyn Fn(f64) -> Drive,
+) -> std::result::Result<(), (f64, Error)> {
     let dir = if to >= from { 1.0 } else { -1.0 };
     let mut at = from;
     let mut h = step;
@@ -284,7 +304,7 @@ fn walk_steps(
                 sim.quad_tension = t;
                 sim.ankle_force = l;
                 if h <= step / 16.0 {
-                    return Err(e.context(format!("reaching the pose at {d:.2} deg")));
+                    return Err((at, e.context(format!("reaching the pose at {d:.2} deg"))));
                 }
                 h *= 0.5;
                 prev = None;
@@ -300,13 +320,55 @@ fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
     let mut first = None;
     for g in GUESS_DEG {
         let f0 = g.to_radians();
-        sim.set_guess(f0)?;
+        if let Err(e) = sim.set_guess(f0) {
+            first.get_or_insert(e.context(format!("initial guess at {g} deg")));
+            continue;
+        }
         match sim.solve(Drive::Flexion(f0), tol) {
             Ok(_) => return walk(sim, g, deg, tol, &Drive::Flexion),
             Err(e) => {
                 first.get_or_insert(e.context(format!("first pose at {g} deg")));
             }
         }
+    }
+    Err(first.expect("at least one guess angle"))
+}
+
+/// [`reach`], but when the continuation stalls on the way, stay at the
+/// highest angle it solved (rounded down to a whole `step`, re-solved) and
+/// return that angle with the reason; `Ok((deg, None))` when `deg` itself
+/// is reached.
+fn reach_highest(sim: &mut RigSim, deg: f64, step: f64, tol: f64) -> Result<(f64, Option<String>)> {
+    let mut first = None;
+    for g in GUESS_DEG {
+        let f0 = g.to_radians();
+        if let Err(e) = sim.set_guess(f0) {
+            first.get_or_insert(e.context(format!("initial guess at {g} deg")));
+            continue;
+        }
+        if let Err(e) = sim.solve(Drive::Flexion(f0), tol) {
+            first.get_or_insert(e.context(format!("first pose at {g} deg")));
+            continue;
+        }
+        return match walk_steps_reached(sim, g, deg, REACH_STEP_DEG, tol, &Drive::Flexion) {
+            Ok(()) => Ok((deg, None)),
+            Err((at, e)) => {
+                // A whole number of squat steps below the requested start
+                // keeps the samples on the requested grid; two more steps
+                // keep the start clear of the stall (the poses just below
+                // it are ill-conditioned too).
+                let k = ((deg - at) / step).ceil() + 2.0;
+                let start = deg - k * step;
+                if (start - g) * (deg - g) <= 0.0 {
+                    return Err(e);
+                }
+                // Walking back down from the stall is ill-conditioned too: a
+                // fresh continuation to the start (which the walk up passed).
+                let msg = e.to_string();
+                reach(sim, start, tol).map_err(|w| w.context(format!("after stalling: {msg}")))?;
+                Ok((start, Some(msg)))
+            }
+        };
     }
     Err(first.expect("at least one guess angle"))
 }
@@ -360,7 +422,27 @@ pub fn calibrate_tubercle(
     };
     let mut s = *setup;
     let mut sim = RigSim::new(model, &s, loads).map_err(|e| fail(&s, e))?;
-    set_up_pose(&mut sim, tension, tol).map_err(|e| fail(&s, e))?;
+    if let Err(e) = set_up_pose(&mut sim, tension, tol) {
+        // The initial guess is made for the file's tendon and tubercle: far
+        // from them (a short tendon, a raised joint line) it may not find
+        // the groove. Start instead from the tubercle shift predicted by
+        // the file's own set-up (the height follows the tubercle 1:1, and
+        // the tendon length 1:1): h = h_file + shift + (l - l_file) - e.
+        let file = TendonSetup {
+            tendon_length: model.tendon_length,
+            joint_line_elevation: 0.0,
+            tubercle_shift: 0.0,
+        };
+        let mut fsim = RigSim::new(model, &file, loads).map_err(|e2| fail(&s, e2))?;
+        if set_up_pose(&mut fsim, tension, tol).is_err() {
+            return Err(fail(&s, e));
+        }
+        s.tubercle_shift =
+            target - fsim.patellar_height() - (s.tendon_length - model.tendon_length)
+                + s.joint_line_elevation;
+        sim = RigSim::new(model, &s, loads).map_err(|e| fail(&s, e))?;
+        set_up_pose(&mut sim, tension, tol).map_err(|e| fail(&s, e))?;
+    }
     let fixture = Drive::Fixture {
         flexion: 0.0,
         tension,
@@ -448,11 +530,23 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
     let setup_height = setup_pose.patellar_height;
     let mut sim = RigSim::new(model, &setup, &loads)?;
     let (a, b) = (opts.start_flexion_deg, opts.end_flexion_deg);
-    reach(&mut sim, a, opts.tolerance)?;
+    let (a, start_note) = if opts.lower_start && a > b {
+        let (got, note) = reach_highest(&mut sim, a, opts.step_deg, opts.tolerance)?;
+        (
+            got,
+            note.map(|n| {
+                format!("started at {got:.1} deg: the {a:.1} deg pose was not reached ({n})")
+            }),
+        )
+    } else {
+        reach(&mut sim, a, opts.tolerance)?;
+        (a, None)
+    };
     let n = ((a - b).abs() / opts.step_deg).ceil().max(1.0) as usize;
     let mut samples: Vec<SquatSample> = Vec::with_capacity(n + 1);
     let mut prev: Option<DVector<f64>> = None;
     let mut end_reason = format!("end angle {b} deg reached");
+    let mut route_note: Option<String> = None;
     for k in 0..=n {
         let deg = a + (b - a) * k as f64 / n as f64;
         let f = deg.to_radians();
@@ -464,7 +558,23 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
             let pred = &q + (&q - p);
             sim.data.q.copy_from(&pred);
         }
-        let solved = sim.solve(Drive::Flexion(f), opts.tolerance);
+        let mut solved = sim.solve(Drive::Flexion(f), opts.tolerance).map(|_| ());
+        if solved.is_err() && k > 0 {
+            // Adaptive continuation from the last pose (half steps down
+            // to 1/32 of a step) before giving up on this one.
+            sim.data.q.copy_from(&q);
+            sim.quad_tension = t_save;
+            sim.ankle_force = lam_save;
+            let last = a + (b - a) * (k - 1) as f64 / n as f64;
+            solved = walk_steps(
+                &mut sim,
+                last,
+                deg,
+                0.5 * opts.step_deg,
+                opts.tolerance,
+                &Drive::Flexion,
+            );
+        }
         let below = solved.is_ok() && sim.quad_tension < opts.min_tension;
         if below || (solved.is_err() && t_save < 10.0 * opts.min_tension.max(1.0) && k > 0) {
             // The knee no longer needs the quadriceps: it is held in
@@ -481,8 +591,30 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
         solved.map_err(|e| e.context(format!("squat at {deg:.2} deg")))?;
         check_stall(model, opts, &sim, deg)?;
         prev = Some(q);
-        let pose = sim.sample()?;
-        let t = (deg - a).abs() / opts.rate_deg_s;
+        let pose = match sim.sample() {
+            Ok(p) => p,
+            // No tendon wrapping: at high flexion with a low patella the
+            // straight quadriceps line can pass through the femoral
+            // component. With `lower_start` the squat then starts at the
+            // first (highest) pose whose line clears it.
+            Err(e)
+                if samples.is_empty()
+                    && opts.lower_start
+                    && k < n
+                    && e.to_string().contains("quadriceps route") =>
+            {
+                route_note = Some(format!(
+                    "started at {:.1} deg: above it the straight quadriceps line passes through the femoral component (no wrapping; {e})",
+                    a + (b - a) * (k + 1) as f64 / n as f64
+                ));
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        let first_deg = samples
+            .first()
+            .map_or(deg, |s0| s0.pose.knee_flexion.to_degrees());
+        let t = (deg - first_deg).abs() / opts.rate_deg_s;
         let (excursion, rate) = match samples.first() {
             None => (0.0, 0.0),
             Some(s0) => {
@@ -520,6 +652,7 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
         max_excursion_rate: max_rate,
         motor_limited: max_rate > model.quad_max_rate,
         end_reason,
+        start_note: route_note.or(start_note),
     })
 }
 
@@ -600,6 +733,7 @@ pub fn run_poses(
         setup_patellar_height: setup_pose.patellar_height,
         setup_pose,
         end_reason,
+        start_note: None,
         max_excursion_rate: 0.0,
         motor_limited: false,
     })

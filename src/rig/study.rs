@@ -308,7 +308,10 @@ fn write_tables(out: &Path, study: &RigStudy, runs: &[StudyRun]) -> Result<(Path
                 row.push(fmt(c.1(r)));
             }
             row.push(match &r.outcome {
-                Ok(o) => o.result.end_reason.clone(),
+                Ok(o) => match &o.result.start_note {
+                    Some(n) => format!("{n}; {}", o.result.end_reason),
+                    None => o.result.end_reason.clone(),
+                },
                 Err(e) => format!("FAILED: {e}"),
             });
             row
