@@ -321,6 +321,11 @@ fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
     for g in GUESS_DEG {
         let f0 = g.to_radians();
         if let Err(e) = sim.set_guess(f0) {
+            // A bad parameter (the quadriceps routed through the femoral
+            // component) is no guess failure: report it as it is.
+            if matches!(e, Error::Parameter { .. }) {
+                return Err(e);
+            }
             first.get_or_insert(e.context(format!("initial guess at {g} deg")));
             continue;
         }
@@ -343,6 +348,11 @@ fn reach_highest(sim: &mut RigSim, deg: f64, step: f64, tol: f64) -> Result<(f64
     for g in GUESS_DEG {
         let f0 = g.to_radians();
         if let Err(e) = sim.set_guess(f0) {
+            // A bad parameter (the quadriceps routed through the femoral
+            // component) is no guess failure: report it as it is.
+            if matches!(e, Error::Parameter { .. }) {
+                return Err(e);
+            }
             first.get_or_insert(e.context(format!("initial guess at {g} deg")));
             continue;
         }
