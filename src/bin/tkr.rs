@@ -285,6 +285,24 @@ enum StudyKind {
         #[arg(long, default_value = "results/pcl")]
         out: PathBuf,
     },
+    /// Cementless femoral micromotion (MODEL_SPEC 5): squat, gait-like
+    /// loading and chair rise on the knee rig, both CR fixation designs
+    /// (5 and 7 deg anterior cut); per cut plane, actual and three-sensor
+    /// micromotion against 150 um (docs/micromotion.md).
+    Micromotion {
+        /// Squat and gait flexion step, degrees.
+        #[arg(long, default_value_t = 1.0)]
+        step: f64,
+        /// Bone instead of the design files' foam: foam or osteoporotic.
+        #[arg(long)]
+        bone: Option<String>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Output folder.
+        #[arg(long, default_value = "results/micromotion")]
+        out: PathBuf,
+    },
     /// The patellar-height study (MODEL_SPEC 4.1, lua/patellar_height_study.lua):
     /// five conditions x dome and anatomic buttons on the knee rig, squats
     /// from 63 deg; quadriceps tension, relative patellar kinematics,
@@ -396,6 +414,15 @@ fn run(cli: Cli) -> Result<()> {
         Command::Study {
             study: StudyKind::Pcl { quick, flags, out },
         } => pcl_study(quick, flags.options(), &out),
+        Command::Study {
+            study:
+                StudyKind::Micromotion {
+                    step,
+                    bone,
+                    threads,
+                    out,
+                },
+        } => micromotion_study(step, bone.as_deref(), threads.unwrap_or(0), &out),
         Command::Study {
             study: StudyKind::PatellarHeight { threads, step, out },
         } => {
@@ -1023,4 +1050,46 @@ fn method_named(solver: &str) -> Result<tkr::testframe::run::Method> {
             options: tkr::solver::SolverOptions::with_tolerances(1e-4, 1e-7),
         }
     })
+}
+
+fn micromotion_study(
+    step: f64,
+    bone: Option<&str>,
+    threads: usize,
+    out: &std::path::Path,
+) -> Result<()> {
+    use tkr::micromotion::study::{run_study, MicromotionStudy};
+    use tkr::micromotion::BonePreset;
+    let mut study = MicromotionStudy::spec(step)?;
+    study.bone = match bone {
+        None => None,
+        Some("foam") => Some(BonePreset::Foam),
+        Some("osteoporotic") => Some(BonePreset::Osteoporotic),
+        Some(other) => {
+            return Err(tkr::error::Error::parameter(
+                "tkr study micromotion",
+                "--bone",
+                other,
+                "foam or osteoporotic",
+            ))
+        }
+    };
+    eprintln!(
+        "micromotion: {} activities x {} designs ...",
+        study.activities.len(),
+        study.designs.len()
+    );
+    let r = run_study(&study, out, threads)?;
+    for (a, e) in &r.failures {
+        eprintln!("activity {a} did not run: {e}");
+    }
+    println!("wrote {}", r.table_md.display());
+    println!("wrote {}", r.table_csv.display());
+    if r.rows.is_empty() {
+        return Err(tkr::error::Error::numerical(
+            "tkr study micromotion",
+            "no activity ran",
+        ));
+    }
+    Ok(())
 }

@@ -1,0 +1,45 @@
+//! The micromotion study end to end on the knee rig (coarse steps): every
+//! design x activity x plane in the table, the component load of each rig
+//! sample against the contact forces the rig reports (Newton's third law
+//! through a second code path), and micromotion in the physical range.
+
+use tkr::micromotion::study::{run_study, MicromotionStudy};
+
+#[test]
+fn study_table_and_component_loads() {
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("tkr-micromotion-study");
+    let _ = std::fs::remove_dir_all(&out);
+    let study = MicromotionStudy::spec(8.0).unwrap();
+    assert_eq!(study.activities.len(), 3);
+    let r = run_study(&study, &out, 0).unwrap();
+    assert!(r.failures.is_empty(), "{:?}", r.failures);
+    assert_eq!(r.rows.len(), 2 * 3 * 8);
+    for row in &r.rows {
+        assert!(
+            row.micromotion > 1e-6 && row.micromotion < 1e-3,
+            "{row:?}: micromotion outside 1-1000 um"
+        );
+        assert!(row.sensed.is_finite());
+    }
+    // The component load's force equals, in magnitude, the sum of the TF
+    // and PF contact forces on the insert and the patella (world), pose by
+    // pose; and the loads file holds the same frames.
+    let chair = &study.activities[2];
+    let model = tkr::rig::protocol::load_model(chair).unwrap();
+    let o = tkr::rig::protocol::run_rig(&model, chair).unwrap();
+    let loads = tkr::micromotion::report::read_loads(&out.join("chair_rise_loads.csv")).unwrap();
+    assert_eq!(loads.len(), o.result.samples.len());
+    for (k, (l, s)) in loads.iter().zip(&o.result.samples).enumerate() {
+        let (t, p) = (s.pose.tf_force, s.pose.pf_force);
+        let sum = nalgebra::Vector3::new(t[0] + p[0], t[1] + p[1], t[2] + p[2]).norm();
+        let f = s.pose.femoral_load.force.norm();
+        assert!(
+            (f - sum).abs() < 1e-9 * sum.max(1.0),
+            "pose {k}: component load {f} N, contact forces {sum} N"
+        );
+        assert!((l.wrench.force.norm() - f).abs() < 1e-9 * f.max(1.0));
+        assert!(f > 100.0, "pose {k}: {f} N");
+    }
+    let md = std::fs::read_to_string(&r.table_md).unwrap();
+    assert!(md.contains("cr_7deg / chair_rise"), "{md}");
+}
