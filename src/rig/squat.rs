@@ -598,6 +598,18 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
             );
             break;
         }
+        // Within 3 deg of full extension a pose that cannot be solved is the
+        // end of the squat too: the patella leaves the flange (no PF spring
+        // engaged) as the holding tension vanishes. Keep the last pose.
+        if solved.is_err() && k > 0 && deg.abs() < 3.0 && samples.last().is_some() {
+            sim.data.q.copy_from(&q);
+            sim.quad_tension = t_save;
+            sim.ankle_force = lam_save;
+            end_reason = format!(
+                "no equilibrium at {deg:.2} deg (the patella leaves the flange near full extension): the squat ends at the last solved pose"
+            );
+            break;
+        }
         solved.map_err(|e| e.context(format!("squat at {deg:.2} deg")))?;
         check_stall(model, opts, &sim, deg)?;
         prev = Some(q);
