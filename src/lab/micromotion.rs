@@ -271,33 +271,48 @@ pub fn micromotion(
                 .map_err(|e| e.context(format!("frame {f}")))
         })
         .collect::<Result<_>>()?;
-    let base = dof[baseline_frame].pose();
-    let mut per_frame = Vec::with_capacity(dof.len());
-    let mut trial_max = vec![(0.0, baseline_frame); planes.len()];
-    for (f, d) in dof.iter().enumerate() {
-        let t = d.pose();
-        let row: Vec<f64> = planes
-            .iter()
-            .map(|pl| {
-                pl.points
-                    .iter()
-                    .map(|p| (t * p - base * p).norm())
-                    .fold(0.0, f64::max)
-            })
-            .collect();
-        for (k, v) in row.iter().enumerate() {
-            if *v > trial_max[k].0 {
-                trial_max[k] = (*v, f);
-            }
-        }
-        per_frame.push(row);
-    }
+    let poses: Vec<Pose> = dof.iter().map(ThreeDof::pose).collect();
+    let (per_frame, trial_max) = plane_maxima(planes, &poses, baseline_frame);
     Ok(Micromotion {
         baseline_frame,
         dof,
         per_frame,
         trial_max,
     })
+}
+
+/// Per frame and plane, the largest displacement of the plane's points from
+/// the pose of frame `baseline` (`per_frame[f][plane]`, m), and the largest
+/// over frames per plane with its frame.
+pub fn plane_maxima(
+    planes: &[CutPlane],
+    poses: &[Pose],
+    baseline: usize,
+) -> (Vec<Vec<f64>>, Vec<(f64, usize)>) {
+    let base = poses[baseline];
+    let mut trial_max = vec![(0.0, baseline); planes.len()];
+    let per_frame = poses
+        .iter()
+        .enumerate()
+        .map(|(f, t)| {
+            let row: Vec<f64> = planes
+                .iter()
+                .map(|pl| {
+                    pl.points
+                        .iter()
+                        .map(|p| (t * p - base * p).norm())
+                        .fold(0.0, f64::max)
+                })
+                .collect();
+            for (k, v) in row.iter().enumerate() {
+                if *v > trial_max[k].0 {
+                    trial_max[k] = (*v, f);
+                }
+            }
+            row
+        })
+        .collect();
+    (per_frame, trial_max)
 }
 
 /// Bone-ingrowth threshold of interest: fibrous tissue above it (MODEL_SPEC 5), m.

@@ -7,7 +7,7 @@
 use nalgebra::Vector6;
 
 use crate::error::{Error, Result};
-use crate::lab::micromotion::{micromotion, CutPlane, FIBROUS_THRESHOLD};
+use crate::lab::micromotion::{micromotion, plane_maxima, CutPlane, FIBROUS_THRESHOLD};
 use crate::math::{Pose, Wrench};
 use crate::micromotion::design::FixationDesign;
 use crate::micromotion::interface::Interface;
@@ -102,29 +102,7 @@ pub fn analyse(
     let sensed = micromotion(&design.sensors, &planes, &readings, &quad)
         .map_err(|e| e.context(ctx.clone()))?;
     let baseline = sensed.baseline_frame;
-    let base = poses[baseline];
-    let mut actual_max = vec![(0.0, baseline); planes.len()];
-    let actual: Vec<Vec<f64>> = poses
-        .iter()
-        .enumerate()
-        .map(|(f, t)| {
-            let row: Vec<f64> = planes
-                .iter()
-                .map(|pl| {
-                    pl.points
-                        .iter()
-                        .map(|p| (t * p - base * p).norm())
-                        .fold(0.0, f64::max)
-                })
-                .collect();
-            for (k, v) in row.iter().enumerate() {
-                if *v > actual_max[k].0 {
-                    actual_max[k] = (*v, f);
-                }
-            }
-            row
-        })
-        .collect();
+    let (actual, actual_max) = plane_maxima(&planes, &poses, baseline);
     let stress = motion
         .iter()
         .map(|x| interface.peak_normal_stress(x))
