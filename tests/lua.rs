@@ -102,6 +102,11 @@ fn short_settings(script: &str) -> Vec<(&'static str, &'static str)> {
             ("start_deg", "20"),
             ("step_deg", "5"),
         ],
+        "micromotion.lua" => vec![
+            ("designs", "cr_5deg"),
+            ("step_deg", "10"),
+            ("chair_deg", "20"),
+        ],
         other => panic!("lua/{other} has no short settings in tests/lua.rs"),
     }
 }
@@ -165,6 +170,11 @@ fn every_script_in_lua_runs() {
                     rep.summary_csv.exists() && rep.summary_md.exists(),
                     "{name}"
                 );
+            }
+            ScriptRun::Micromotion(rep) => {
+                assert!(rep.failures.is_empty(), "{name}: {:?}", rep.failures);
+                assert_eq!(rep.rows.len(), 3 * 8, "{name}");
+                assert!(rep.table_csv.exists() && rep.table_md.exists(), "{name}");
             }
         }
     }

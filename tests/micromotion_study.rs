@@ -43,3 +43,20 @@ fn study_table_and_component_loads() {
     let md = std::fs::read_to_string(&r.table_md).unwrap();
     assert!(md.contains("cr_7deg / chair_rise"), "{md}");
 }
+
+#[test]
+fn bad_study_scripts_are_named() {
+    let set = |k: &str, v: &str| vec![(k.to_string(), v.to_string())];
+    let e = MicromotionStudy::from_script(&set("designs", "cr_9deg"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cr_9deg") && e.contains("cr_5deg"), "{e}");
+    let e = MicromotionStudy::from_script(&set("bone", "cork"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("micromotion.lua") && e.contains("cork"), "{e}");
+    let e = MicromotionStudy::from_script(&set("chair_deg", "200"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("chair_rise") && e.contains("poses"), "{e}");
+}

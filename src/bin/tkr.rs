@@ -422,7 +422,7 @@ fn run(cli: Cli) -> Result<()> {
                     threads,
                     out,
                 },
-        } => micromotion_study(step, bone.as_deref(), threads.unwrap_or(0), &out),
+        } => micromotion_study(step, bone.as_deref(), threads, &out),
         Command::Study {
             study: StudyKind::PatellarHeight { threads, step, out },
         } => {
@@ -686,6 +686,7 @@ fn run_script(args: Vec<String>) -> Result<()> {
             files,
         } => report_rig(&protocol, &outcome, &files, started.elapsed()),
         tkr::lua::ScriptRun::RigStudy(r) => report_rig_study(&r, started.elapsed())?,
+        tkr::lua::ScriptRun::Micromotion(r) => report_micromotion(&r)?,
     }
     Ok(())
 }
@@ -1055,39 +1056,41 @@ fn method_named(solver: &str) -> Result<tkr::testframe::run::Method> {
 fn micromotion_study(
     step: f64,
     bone: Option<&str>,
-    threads: usize,
+    threads: Option<usize>,
     out: &std::path::Path,
 ) -> Result<()> {
-    use tkr::micromotion::study::{run_study, MicromotionStudy};
-    use tkr::micromotion::BonePreset;
-    let mut study = MicromotionStudy::spec(step)?;
-    study.bone = match bone {
-        None => None,
-        Some("foam") => Some(BonePreset::Foam),
-        Some("osteoporotic") => Some(BonePreset::Osteoporotic),
-        Some(other) => {
-            return Err(tkr::error::Error::parameter(
-                "tkr study micromotion",
-                "--bone",
-                other,
-                "foam or osteoporotic",
-            ))
-        }
-    };
-    eprintln!(
-        "micromotion: {} activities x {} designs ...",
-        study.activities.len(),
-        study.designs.len()
-    );
-    let r = run_study(&study, out, threads)?;
+    let mut args = vec![
+        tkr::micromotion::study::micromotion_script()
+            .display()
+            .to_string(),
+        "--set".into(),
+        format!("step_deg={step}"),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    if let Some(b) = bone {
+        args.extend(["--set".into(), format!("bone={b}")]);
+    }
+    if let Some(t) = threads {
+        args.extend(["--threads".into(), t.to_string()]);
+    }
+    run_script(args)
+}
+
+fn report_micromotion(r: &tkr::micromotion::study::StudyReport) -> Result<()> {
     for (a, e) in &r.failures {
         eprintln!("activity {a} did not run: {e}");
     }
+    let over = r.rows.iter().filter(|x| x.exceeds).count();
+    println!(
+        "micromotion: {} design x activity x plane rows, {over} above 150 um",
+        r.rows.len()
+    );
     println!("wrote {}", r.table_md.display());
     println!("wrote {}", r.table_csv.display());
     if r.rows.is_empty() {
         return Err(tkr::error::Error::numerical(
-            "tkr study micromotion",
+            "micromotion study",
             "no activity ran",
         ));
     }

@@ -35,7 +35,9 @@ pub(super) struct State {
 pub(super) type Shared = Rc<RefCell<State>>;
 
 // Knee-rig protocols and studies (`tkr.rig`, `tkr.rig_study`).
+mod micromotion;
 mod rig;
+use micromotion::LMicromotion;
 use rig::{LRig, LRigStudy};
 
 #[derive(Clone)]
@@ -93,6 +95,8 @@ fn type_of(v: &Value) -> String {
                 "rig protocol".into()
             } else if u.is::<LRigStudy>() {
                 "rig study".into()
+            } else if u.is::<LMicromotion>() {
+                "micromotion study".into()
             } else {
                 "userdata".into()
             }
@@ -672,6 +676,7 @@ pub(super) fn install(
         })?,
     )?;
     rig::install(lua, &tkr, &state)?;
+    micromotion::install(lua, &tkr)?;
     lua.globals().raw_set("tkr", tkr)?;
     Ok(state)
 }
@@ -749,7 +754,7 @@ fn load_protocol(
             }
             return Ok(Loaded::Rig(p));
         }
-        super::Built::Rig(crate::rig::RigPlan::Study(_)) => {
+        super::Built::Rig(_) => {
             return Err(err(
                 lua,
                 format!("{ctx}: the script returns a rig study; expected one tkr.rig{{...}}"),
@@ -1159,6 +1164,9 @@ pub(super) fn finish(lua: &Lua, state: &Shared, v: Value) -> mlua::Result<super:
         ))),
         Value::UserData(u) if u.is::<LRigStudy>() => Ok(super::Built::Rig(
             crate::rig::RigPlan::Study(u.borrow::<LRigStudy>()?.0.clone()),
+        )),
+        Value::UserData(u) if u.is::<LMicromotion>() => Ok(super::Built::Rig(
+            crate::rig::RigPlan::Micromotion(Box::new(u.borrow::<LMicromotion>()?.0.clone())),
         )),
         other => {
             let _ = lua;

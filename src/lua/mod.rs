@@ -354,6 +354,8 @@ pub enum ScriptRun {
     },
     /// A knee-rig study: every run and the tables.
     RigStudy(Box<crate::rig::StudyReport>),
+    /// A micromotion study: the table of every design, activity and plane.
+    Micromotion(Box<crate::micromotion::study::StudyReport>),
 }
 
 /// Load the script at `path` with `sets`, run what it returns into `out`
@@ -382,6 +384,10 @@ pub fn run_script(
         Built::Rig(crate::rig::RigPlan::Study(s)) => {
             let report = crate::rig::run_rig_study(&s, out, opts.threads.unwrap_or(0))?;
             return Ok(ScriptRun::RigStudy(Box::new(report)));
+        }
+        Built::Rig(crate::rig::RigPlan::Micromotion(s)) => {
+            let report = crate::micromotion::study::run_study(&s, out, opts.threads.unwrap_or(0))?;
+            return Ok(ScriptRun::Micromotion(Box::new(report)));
         }
     };
     match plan {

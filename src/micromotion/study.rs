@@ -1,6 +1,6 @@
-//! The micromotion study (MODEL_SPEC 5): the rig's squat, gait-like loading
-//! and chair rise with 9 kg hamstrings and the patellar height at 35 mm,
-//! each run once (the coupling is one way, so the loads do not depend on
+//! The micromotion study (MODEL_SPEC 5, lua/micromotion.lua): the rig's
+//! squat, gait-like loading and chair rise with 9 kg hamstrings, each run
+//! once (the coupling is one way, so the loads do not depend on
 //! the fixation), then every fixation design analysed on every activity.
 //! Tables: `micromotion.csv` / `micromotion.md`, one row per design,
 //! activity and plane; the per-frame CSVs under `<design>/`.
@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::lab::micromotion::FIBROUS_THRESHOLD;
 use crate::lua::{Built, Limits, Script};
-use crate::micromotion::design::{Bone, BonePreset, FixationDesign};
+use crate::micromotion::design::{resolve_design, Bone, BonePreset, FixationDesign};
 use crate::micromotion::interface::Interface;
 use crate::micromotion::report::{summary_table, write_loads, write_trial_csv};
 use crate::micromotion::trial::{analyse, FrameLoad, Trial};
@@ -20,97 +20,80 @@ use crate::output::markdown_table;
 use crate::rig::protocol::{load_model, run_rig, write_run, RigProtocol};
 use crate::rig::RigPlan;
 
-/// Patellar height of the micromotion set-up, m (MODEL_SPEC 5).
-pub const PATELLAR_HEIGHT: f64 = 0.035;
-/// Hamstring weight, kg (MODEL_SPEC 4, micromotion study).
-pub const HAMSTRING_MASS: f64 = 9.0;
-
-/// A micromotion study: fixation designs and rig activities.
-#[derive(Clone, Debug)]
+/// A micromotion study: fixation designs and rig activities
+/// (`tkr.micromotion_study{...}`, lua/micromotion.lua).
+#[derive(Clone, Debug, PartialEq)]
 pub struct MicromotionStudy {
+    pub name: String,
     pub designs: Vec<String>,
     /// Bone preset instead of each design file's bone.
     pub bone: Option<BonePreset>,
     pub activities: Vec<RigProtocol>,
 }
 
-fn lua_dir() -> PathBuf {
+/// The study script of MODEL_SPEC 5.
+pub fn micromotion_script() -> PathBuf {
     crate::model::implant::models_dir()
         .parent()
-        .map(|p| p.join("lua"))
-        .unwrap_or_else(|| PathBuf::from("lua"))
-}
-
-/// A rig protocol from one of the `lua/` scripts with `--set` overrides.
-pub fn rig_protocol(script: &str, sets: &[(&str, String)]) -> Result<RigProtocol> {
-    let path = lua_dir().join(script);
-    let sets: Vec<(String, String)> = sets
-        .iter()
-        .map(|(k, v)| (k.to_string(), v.clone()))
-        .collect();
-    let (_, built) = Script::load_built(&path, &sets, Limits::default())?;
-    match built {
-        Built::Rig(RigPlan::Single(p)) => Ok(*p),
-        _ => Err(Error::script(
-            path.display().to_string(),
-            "expected a single knee-rig protocol (tkr.rig)",
-        )),
-    }
+        .map(|p| p.join("lua/micromotion.lua"))
+        .unwrap_or_else(|| PathBuf::from("lua/micromotion.lua"))
 }
 
 impl MicromotionStudy {
-    /// MODEL_SPEC 5 as far as the rig model reaches (docs/micromotion.md):
-    /// squat under 16 kg from 60 deg to 4 deg (lua/squat.lua), gait-like
-    /// loading under 63 kg from 25 deg to 4 deg (lua/gait.lua), both at
-    /// 7.5 deg/s in `step_deg` steps, and chair rise as static poses at
-    /// [`CHAIR_FLEXION_DEG`] and full extension with matched quadriceps
-    /// tension (lua/chair_rise.lua); 9 kg hamstrings; patellar height 35 mm
-    /// for the squat and the chair rise (under 63 kg the rig's set-up pose
-    /// cannot reach 35 mm: the gait keeps the rig's own height); both CR
-    /// designs.
-    pub fn spec(step_deg: f64) -> Result<MicromotionStudy> {
-        let step = format!("{step_deg}");
-        let ham = format!("{HAMSTRING_MASS}");
-        let mut squat = rig_protocol(
-            "squat.lua",
-            &[
-                ("body_kg", "16".into()),
-                ("start_deg", "60".into()),
-                ("end_deg", "4".into()),
-                ("step_deg", step.clone()),
-                ("hamstrings_kg", ham.clone()),
-            ],
-        )?;
-        let gait = rig_protocol(
-            "gait.lua",
-            &[
-                ("step_deg", step),
-                ("end_deg", "4".into()),
-                ("hamstrings_kg", ham.clone()),
-            ],
-        )?;
-        let mut chair = rig_protocol(
-            "chair_rise.lua",
-            &[
-                ("flexed_deg", format!("{CHAIR_FLEXION_DEG}")),
-                ("hamstrings_kg", ham),
-            ],
-        )?;
-        for p in [&mut squat, &mut chair] {
-            p.patellar_height = Some(PATELLAR_HEIGHT);
+    /// The study of lua/micromotion.lua with `--set` overrides: squat,
+    /// gait-like loading and chair rise as far as the rig model reaches
+    /// (the script and docs/micromotion.md say what departs from MODEL_SPEC
+    /// 5 and why), both CR designs.
+    pub fn from_script(sets: &[(String, String)]) -> Result<MicromotionStudy> {
+        let path = micromotion_script();
+        let (_, built) = Script::load_built(&path, sets, Limits::default())?;
+        match built {
+            Built::Rig(RigPlan::Micromotion(s)) => Ok(*s),
+            _ => Err(Error::script(
+                path.display().to_string(),
+                "expected tkr.micromotion_study{...}",
+            )),
         }
-        Ok(MicromotionStudy {
-            designs: vec!["cr_5deg".into(), "cr_7deg".into()],
-            bone: None,
-            activities: vec![squat, gait, chair],
-        })
+    }
+
+    /// [`MicromotionStudy::from_script`] with the flexion step of the squat
+    /// and the gait (deg).
+    pub fn spec(step_deg: f64) -> Result<MicromotionStudy> {
+        MicromotionStudy::from_script(&[("step_deg".into(), format!("{step_deg}"))])
+    }
+
+    /// Check the study (names the offending key).
+    pub fn validate(&self) -> Result<()> {
+        let ctx = format!("micromotion study '{}'", self.name);
+        if self.designs.is_empty() || self.activities.is_empty() {
+            return Err(Error::parameter(
+                &ctx,
+                "designs/runs",
+                format!(
+                    "{} designs, {} runs",
+                    self.designs.len(),
+                    self.activities.len()
+                ),
+                "at least one fixation design and one rig run",
+            ));
+        }
+        for (i, r) in self.activities.iter().enumerate() {
+            r.validate()?;
+            if self.activities[..i].iter().any(|o| o.name == r.name) {
+                return Err(Error::parameter(
+                    &ctx,
+                    "runs",
+                    format!("two runs named '{}'", r.name),
+                    "unique run names (they name the files)",
+                ));
+            }
+        }
+        for d in &self.designs {
+            resolve_design(d).map_err(|e| e.context(ctx.clone()))?;
+        }
+        Ok(())
     }
 }
-
-/// Flexed pose of the chair rise, deg: MODEL_SPEC 5 says about 95 deg; the
-/// quasi-static rig model solves to about 60 deg with 9 kg hamstrings
-/// (docs/rig.md), so the study's chair rise is 60 deg and full extension.
-pub const CHAIR_FLEXION_DEG: f64 = 60.0;
 
 /// One row of the study table.
 #[derive(Clone, Debug, PartialEq)]
@@ -184,7 +167,8 @@ pub fn run_study(study: &MicromotionStudy, out: &Path, threads: usize) -> Result
     });
     let mut rows = Vec::new();
     let mut failures = Vec::new();
-    let mut md = String::from("# Femoral micromotion (MODEL_SPEC 5)\n\n");
+    study.validate()?;
+    let mut md = format!("# Femoral micromotion (MODEL_SPEC 5): {}\n\n", study.name);
     md.push_str(&format!(
         "Trial maximum per cut plane from the baseline at peak quadriceps force; \
          actual (six-DOF motion) and sensed (three-sensor reconstruction); \

@@ -30,4 +30,7 @@ pub use study::{run_rig_study, RigStudy, StudyReport, StudyRun};
 pub enum RigPlan {
     Single(Box<RigProtocol>),
     Study(RigStudy),
+    /// Rig activities with fixation designs analysed on each
+    /// (`tkr.micromotion_study`, crate::micromotion::study).
+    Micromotion(Box<crate::micromotion::study::MicromotionStudy>),
 }

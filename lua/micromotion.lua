@@ -1,0 +1,66 @@
+-- micromotion.lua: cementless femoral micromotion (MODEL_SPEC 5) on the
+-- Oxford-type knee rig: squat, gait-like loading and chair rise with 9 kg
+-- hamstrings, each run once, then both CR fixation designs (5 and 7 deg
+-- anterior cut) analysed on every activity: per cut plane the trial maximum
+-- of the micromotion from the baseline at peak quadriceps force, actual and
+-- as three displacement sensors report it, against 150 um. Tables:
+-- micromotion.csv / micromotion.md. `tkr study micromotion`,
+-- docs/micromotion.md (what is run and why it departs from MODEL_SPEC 5
+-- where the quasi-static rig model cannot follow).
+--
+-- Parameters (tkr run lua/micromotion.lua --set key=value ...):
+--   step_deg       squat and gait flexion step, degrees     (1)
+--   designs        comma list of fixation designs           ("cr_5deg,cr_7deg")
+--   bone           "design" (each file's), foam or osteoporotic ("design")
+--   hamstrings_kg  hamstring weight, kg                      (9)
+--   height_mm      patellar height of squat and chair rise   (35)
+--   chair_deg      flexed pose of the chair rise, degrees    (60)
+
+local p = tkr.params {
+  step_deg = 1,
+  designs = "cr_5deg,cr_7deg",
+  bone = "design",
+  hamstrings_kg = 9,
+  height_mm = 35,
+  chair_deg = 60,
+}
+
+local designs = {}
+for d in string.gmatch(p.designs, "[^,%s]+") do
+  designs[#designs + 1] = d
+end
+
+-- Squat: about 16 kg from about 60 deg (to 4 deg: below it the rig finds
+-- no equilibrium under 16 kg and the hamstrings).
+local squat = tkr.load_protocol("squat.lua", {
+  body_kg = 16,
+  start_deg = 60,
+  end_deg = 4,
+  step_deg = p.step_deg,
+  hamstrings_kg = p.hamstrings_kg,
+  height_mm = p.height_mm,
+}, "squat")
+
+-- Gait-like: about 63 kg from about 25 deg. Under 63 kg the rig's set-up
+-- pose cannot reach a 35 mm patellar height: the rig's own height is kept.
+local gait = tkr.load_protocol("gait.lua", {
+  step_deg = p.step_deg,
+  end_deg = 4,
+  hamstrings_kg = p.hamstrings_kg,
+}, "gait")
+
+-- Chair rise: static poses, flexed and at full extension, with matched
+-- quadriceps tension (MODEL_SPEC 5 says about 95 deg; the quasi-static rig
+-- solves to about 60 deg with the hamstrings).
+local chair = tkr.load_protocol("chair_rise.lua", {
+  flexed_deg = p.chair_deg,
+  hamstrings_kg = p.hamstrings_kg,
+}, "chair_rise")
+
+return tkr.micromotion_study {
+  name = "micromotion",
+  designs = designs,
+  bone = (p.bone ~= "design") and p.bone or nil,
+  runs = { squat, gait, chair },
+  patellar_height = { squat = tkr.mm(p.height_mm), chair_rise = tkr.mm(p.height_mm) },
+}
