@@ -7,7 +7,7 @@
 
 use mlua::{Lua, Table, UserData, Value};
 
-use super::rig::LRig;
+use super::rig::rig_runs;
 use super::{check_keys, engine, err, num_value, string, table, type_of};
 use crate::micromotion::study::MicromotionStudy;
 use crate::micromotion::BonePreset;
@@ -73,22 +73,7 @@ fn study(lua: &Lua, t: &Table) -> mlua::Result<MicromotionStudy> {
             }
         }
     }
-    let mut runs = Vec::new();
-    let rl = list("runs")?;
-    for i in 1..=rl.raw_len() {
-        match rl.raw_get::<Value>(i)? {
-            Value::UserData(u) if u.is::<LRig>() => runs.push(u.borrow::<LRig>()?.0.clone()),
-            other => {
-                return Err(err(
-                    lua,
-                    format!(
-                        "{ctx}: runs[{i}] must be a tkr.rig{{...}}, got {}",
-                        type_of(&other)
-                    ),
-                ))
-            }
-        }
-    }
+    let mut runs = rig_runs(lua, &list("runs")?, ctx)?;
     if let Some(h) = table(lua, t, "patellar_height", ctx)? {
         for pair in h.pairs::<String, Value>() {
             let (run, v) = pair?;

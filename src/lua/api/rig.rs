@@ -252,6 +252,18 @@ fn study(lua: &Lua, t: &Table) -> mlua::Result<RigStudy> {
             format!("{ctx}: `runs` is required (a list of tkr.rig{{...}})"),
         ));
     };
+    let runs = rig_runs(lua, &list, ctx)?;
+    let s = RigStudy {
+        name,
+        runs,
+        reference,
+    };
+    s.validate().map_err(|e| engine(lua, e))?;
+    Ok(s)
+}
+
+/// The `runs` list of a study table: every entry a `tkr.rig{...}`.
+pub(super) fn rig_runs(lua: &Lua, list: &Table, ctx: &str) -> mlua::Result<Vec<RigProtocol>> {
     let mut runs = Vec::new();
     for i in 1..=list.raw_len() {
         match list.raw_get::<Value>(i)? {
@@ -267,11 +279,5 @@ fn study(lua: &Lua, t: &Table) -> mlua::Result<RigStudy> {
             }
         }
     }
-    let s = RigStudy {
-        name,
-        runs,
-        reference,
-    };
-    s.validate().map_err(|e| engine(lua, e))?;
-    Ok(s)
+    Ok(runs)
 }
