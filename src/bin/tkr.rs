@@ -425,21 +425,13 @@ fn run(cli: Cli) -> Result<()> {
         } => micromotion_study(step, bone.as_deref(), threads, &out),
         Command::Study {
             study: StudyKind::PatellarHeight { threads, step, out },
-        } => {
-            let mut args = vec![
-                tkr::rig::study::patellar_height_script()
-                    .display()
-                    .to_string(),
-                "--set".into(),
-                format!("step_deg={step}"),
-                "--out".into(),
-                out.display().to_string(),
-            ];
-            if let Some(t) = threads {
-                args.extend(["--threads".into(), t.to_string()]);
-            }
-            run_script(args)
-        }
+        } => study_script(
+            &tkr::rig::study::patellar_height_script(),
+            step,
+            &[],
+            threads,
+            &out,
+        ),
         Command::Implant {
             action: ImplantAction::List,
         } => {
@@ -1059,17 +1051,34 @@ fn micromotion_study(
     threads: Option<usize>,
     out: &std::path::Path,
 ) -> Result<()> {
+    let sets: Vec<String> = bone.map(|b| format!("bone={b}")).into_iter().collect();
+    study_script(
+        &tkr::micromotion::study::micromotion_script(),
+        step,
+        &sets,
+        threads,
+        out,
+    )
+}
+
+/// A study that is a Lua script: `tkr run SCRIPT --set step_deg=STEP
+/// [--set ...] [--threads N] --out OUT`.
+fn study_script(
+    script: &std::path::Path,
+    step: f64,
+    sets: &[String],
+    threads: Option<usize>,
+    out: &std::path::Path,
+) -> Result<()> {
     let mut args = vec![
-        tkr::micromotion::study::micromotion_script()
-            .display()
-            .to_string(),
+        script.display().to_string(),
         "--set".into(),
         format!("step_deg={step}"),
         "--out".into(),
         out.display().to_string(),
     ];
-    if let Some(b) = bone {
-        args.extend(["--set".into(), format!("bone={b}")]);
+    for s in sets {
+        args.extend(["--set".into(), s.clone()]);
     }
     if let Some(t) = threads {
         args.extend(["--threads".into(), t.to_string()]);
