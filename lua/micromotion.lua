@@ -1,6 +1,7 @@
 -- micromotion.lua: cementless femoral micromotion (MODEL_SPEC 5) on the
--- Oxford-type knee rig: squat, gait-like loading and chair rise with 9 kg
--- hamstrings, each run once, then both CR fixation designs (5 and 7 deg
+-- Oxford-type knee rig with the CR implant and the retained PCL rope
+-- (models/rigs/oxford_rig_cr.toml: 996 N per unit strain, 270 N at 30 deg):
+-- squat, gait-like loading and chair rise with 9 kg hamstrings, each run once, then both CR fixation designs (5 and 7 deg
 -- anterior cut) analysed on every activity: per cut plane the trial maximum
 -- of the micromotion from the baseline at peak quadriceps force, actual and
 -- as three displacement sensors report it, against 150 um. Tables:
@@ -10,6 +11,7 @@
 --
 -- Parameters (tkr run lua/micromotion.lua --set key=value ...):
 --   step_deg       squat and gait flexion step, degrees     (1)
+--   rig            rig model name or path                    ("oxford_rig_cr")
 --   designs        comma list of fixation designs           ("cr_5deg,cr_7deg")
 --   bone           "design" (each file's), foam or osteoporotic ("design")
 --   hamstrings_kg  hamstring weight, kg                      (9)
@@ -18,6 +20,7 @@
 
 local p = tkr.params {
   step_deg = 1,
+  rig = "oxford_rig_cr",
   designs = "cr_5deg,cr_7deg",
   bone = "design",
   hamstrings_kg = 9,
@@ -33,6 +36,7 @@ end
 -- Squat: about 16 kg from about 60 deg (to 4 deg: below it the rig finds
 -- no equilibrium under 16 kg and the hamstrings).
 local squat = tkr.load_protocol("squat.lua", {
+  rig = p.rig,
   body_kg = 16,
   start_deg = 60,
   end_deg = 4,
@@ -44,6 +48,7 @@ local squat = tkr.load_protocol("squat.lua", {
 -- Gait-like: about 63 kg from about 25 deg. Under 63 kg the rig's set-up
 -- pose cannot reach a 35 mm patellar height: the rig's own height is kept.
 local gait = tkr.load_protocol("gait.lua", {
+  rig = p.rig,
   step_deg = p.step_deg,
   end_deg = 4,
   hamstrings_kg = p.hamstrings_kg,
@@ -53,6 +58,7 @@ local gait = tkr.load_protocol("gait.lua", {
 -- quadriceps tension (MODEL_SPEC 5 says about 95 deg; the quasi-static rig
 -- solves to about 60 deg with the hamstrings).
 local chair = tkr.load_protocol("chair_rise.lua", {
+  rig = p.rig,
   flexed_deg = p.chair_deg,
   hamstrings_kg = p.hamstrings_kg,
 }, "chair_rise")

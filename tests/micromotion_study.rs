@@ -1,7 +1,8 @@
 //! The micromotion study end to end on the knee rig (coarse steps): every
 //! design x activity x plane in the table, the component load of each rig
 //! sample against the contact forces the rig reports (Newton's third law
-//! through a second code path), and micromotion in the physical range.
+//! through a second code path), and micromotion in the physical range; the
+//! loads of the CR designs come from the CR rig with its PCL rope.
 
 use tkr::micromotion::study::{run_study, MicromotionStudy};
 
@@ -26,7 +27,22 @@ fn study_table_and_component_loads() {
     // pose; and the loads file holds the same frames.
     let chair = &study.activities[2];
     let model = tkr::rig::protocol::load_model(chair).unwrap();
+    for a in &study.activities {
+        assert!(
+            a.rig.ends_with("oxford_rig_cr.toml"),
+            "{}: {}",
+            a.name,
+            a.rig.display()
+        );
+    }
+    assert!(model.pcl.is_some(), "the CR rig carries the PCL rope");
     let o = tkr::rig::protocol::run_rig(&model, chair).unwrap();
+    let flexed = &o.result.samples[0].pose;
+    assert!(
+        flexed.pcl_tension > 50.0,
+        "rope in the flexed chair-rise pose: {} N",
+        flexed.pcl_tension
+    );
     let loads = tkr::micromotion::report::read_loads(&out.join("chair_rise_loads.csv")).unwrap();
     assert_eq!(loads.len(), o.result.samples.len());
     for (k, (l, s)) in loads.iter().zip(&o.result.samples).enumerate() {
@@ -42,6 +58,14 @@ fn study_table_and_component_loads() {
     }
     let md = std::fs::read_to_string(&r.table_md).unwrap();
     assert!(md.contains("cr_7deg / chair_rise"), "{md}");
+    for a in ["squat", "gait", "chair_rise"] {
+        assert!(
+            md.lines().any(|l| l.starts_with(&format!("| {a} "))
+                && l.contains("| oxford_rig_cr ")
+                && l.contains("| cr_condylar_rig ")),
+            "{md}"
+        );
+    }
 }
 
 #[test]

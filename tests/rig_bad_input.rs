@@ -22,6 +22,7 @@ fn setup(m: &RigModel) -> TendonSetup {
         tendon_length: m.tendon_length,
         joint_line_elevation: 0.0,
         tubercle_shift: 0.0,
+        pcl_slack: None,
     }
 }
 

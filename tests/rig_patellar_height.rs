@@ -70,6 +70,7 @@ fn five_conditions_reach_their_patellar_height() {
             tendon_length: tendon,
             joint_line_elevation: elevation,
             tubercle_shift: 0.0,
+            pcl_slack: None,
         };
         let s = calibrate_tubercle(&m, &setup, &loads, height, 50.0, 1e-6)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -111,6 +112,7 @@ fn unreachable_height_is_reported() {
         tendon_length: 0.0395,
         joint_line_elevation: 0.0,
         tubercle_shift: 0.0,
+        pcl_slack: None,
     };
     let e = calibrate_tubercle(&m, &setup, &loads, 0.060, 50.0, 1e-6)
         .expect_err("unreachable")

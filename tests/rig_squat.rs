@@ -17,6 +17,7 @@ fn normal_setup(m: &RigModel) -> TendonSetup {
         tendon_length: m.tendon_length,
         joint_line_elevation: 0.0,
         tubercle_shift: 0.0,
+        pcl_slack: None,
     }
 }
 

@@ -7,7 +7,9 @@
 //!    body specs): patella and tibia (six components each: nothing else
 //!    acts on them), femur (moments about the hip centre, which its ball
 //!    joint cannot carry except about the locked vertical axis), pelvis
-//!    (vertical: its slider carries no vertical force).
+//!    (vertical: its slider carries no vertical force). Both rigs: the PS
+//!    rig and the CR rig with its retained PCL rope (tension recomputed
+//!    here from the rope's attachment points and slack length).
 //! 2. The quadriceps tension that holds the pose against a planar
 //!    (sagittal) moment balance computed independently: ankle force from
 //!    the weights and their moments about the hip, the patellar tendon from
@@ -37,6 +39,7 @@ fn setup(m: &RigModel) -> TendonSetup {
         tendon_length: m.tendon_length,
         joint_line_elevation: 0.0,
         tubercle_shift: 0.0,
+        pcl_slack: None,
     }
 }
 
@@ -45,8 +48,20 @@ struct Solved {
     data: MultibodyData,
 }
 
+fn cr_model() -> RigModel {
+    RigModel::load(&default_rig_path().with_file_name("oxford_rig_cr.toml")).expect("CR rig loads")
+}
+
+/// The set-up of a run: the rope (CR rig) tensioned as a run does it.
+fn run_setup(m: &RigModel, loads: &RigLoads) -> TendonSetup {
+    let mut s = setup(m);
+    s.pcl_slack = tension_pcl(m, &s, loads, 1e-7).unwrap();
+    assert_eq!(s.pcl_slack.is_some(), m.pcl.is_some());
+    s
+}
+
 fn solve(m: &RigModel, loads: &RigLoads, deg: f64) -> Solved {
-    let s = solve_pose(m, &setup(m), loads, deg, 1e-7).unwrap();
+    let s = solve_pose(m, &run_setup(m, loads), loads, deg, 1e-7).unwrap();
     let mut data = MultibodyData::new(&m.mb);
     data.q.copy_from(&DVector::from_vec(s.q.clone()));
     fwd_position(&m.mb, &mut data);
@@ -107,9 +122,14 @@ struct Loads {
     ham: Vec<(Pt3, Vector3<f64>)>,
     pulley: Pt3,
     ham_t: f64,
+    /// PCL rope (CR rig): femoral exit, tibial attachment (world) and its
+    /// force on the tibia; zero force without a rope.
+    rope_f: Pt3,
+    rope_t: Pt3,
+    fr: Vector3<f64>,
 }
 
-fn loads_of(m: &RigModel, x: &Solved, ham_mass: f64) -> Loads {
+fn loads_of(m: &RigModel, x: &Solved, ham_mass: f64, pcl_slack: Option<f64>) -> Loads {
     let pose = |b: tkr::multibody::BodyId| x.data.body_pose[b.index()];
     let (fem, tib, pat, pel) = (
         pose(m.b.femur),
@@ -138,7 +158,20 @@ fn loads_of(m: &RigModel, x: &Solved, ham_mass: f64) -> Loads {
             (p, ham_t * (pulley - p).normalize())
         })
         .collect();
+    // PCL rope from its own law: 996 N per unit strain of the free span.
+    let (rope_f, rope_t, fr) = match (&m.pcl, pcl_slack) {
+        (Some(r), Some(l0)) => {
+            let (a, b) = (fem * r.on_femur, tib * r.on_tibia);
+            let l = (a - b).norm();
+            let t = (r.stiffness * (l - l0) / l0).max(0.0);
+            (a, b, t * (a - b) / l)
+        }
+        _ => (Pt3::origin(), Pt3::origin(), Vector3::zeros()),
+    };
     Loads {
+        rope_f,
+        rope_t,
+        fr,
         fem,
         tib,
         pat,
@@ -171,19 +204,43 @@ fn origin(p: &Pose) -> Pt3 {
 
 #[test]
 fn every_body_is_in_static_equilibrium() {
-    let m = model();
+    check_equilibrium(&model(), 40.0, 9.1);
+}
+
+/// The CR rig with the PCL rope taut: squat load and 9 kg hamstrings at
+/// 40 deg, and the micromotion study's 16 kg at 50 deg.
+#[test]
+fn every_body_of_the_cr_rig_is_in_static_equilibrium_with_the_rope() {
+    let m = cr_model();
+    for (deg, body) in [(40.0, 9.1), (50.0, 16.0)] {
+        let t = check_equilibrium(&m, deg, body);
+        assert!(t > 50.0, "rope at {deg} deg: {t} N (taut expected)");
+    }
+}
+
+/// Checks every body at `deg` with 9 kg hamstrings; returns the rope
+/// tension (N, 0 without a rope).
+fn check_equilibrium(m: &RigModel, deg: f64, body_mass: f64) -> f64 {
     let ham_mass = 9.0;
     let rl = RigLoads {
-        body_mass: 9.1,
+        body_mass,
         hamstring_mass: ham_mass,
     };
-    let x = solve(&m, &rl, 40.0);
-    let l = loads_of(&m, &x, ham_mass);
+    let slack = run_setup(m, &rl).pcl_slack;
+    let x = solve(m, &rl, deg);
+    let l = loads_of(m, &x, ham_mass, slack);
+    // The solver's rope tension against the one recomputed from the pose.
+    assert!(
+        (x.s.pcl_tension - l.fr.norm()).abs() < 1e-9 * l.fr.norm().max(1.0),
+        "rope: solver {} N, recomputed {} N",
+        x.s.pcl_tension,
+        l.fr.norm()
+    );
     let t = x.s.quadriceps_tension;
     assert!(t > 100.0, "quadriceps {t}");
     // Patella: contact, both tendons, weight. Moments about its origin.
     let o = origin(&l.pat);
-    let (wc, ww) = weight(&m, m.b.patella, &l.pat);
+    let (wc, ww) = weight(m, m.b.patella, &l.pat);
     let f = l.pf.force_on_base + l.fq - l.ft + ww;
     let mo = l.pf.moment_on_base
         + (l.att_q - o).cross(&l.fq)
@@ -197,10 +254,11 @@ fn every_body_is_in_static_equilibrium() {
     let ankle = l.tib * m.ankle_on_tibia;
     let fa = Vector3::from(x.s.ankle_force);
     let ins = x.data.body_pose[m.b.insert.index()];
-    let (wt, gt) = weight(&m, m.b.tibia, &l.tib);
-    let (wi, gi) = weight(&m, m.b.insert, &ins);
-    let mut f = l.tf.force_on_base + l.ft + fa + gt + gi;
-    let mut mo = l.tf.moment_on_base
+    let (wt, gt) = weight(m, m.b.tibia, &l.tib);
+    let (wi, gi) = weight(m, m.b.insert, &ins);
+    let mut f = l.tf.force_on_base + l.ft + fa + gt + gi + l.fr;
+    let mut mo = (l.rope_t - o).cross(&l.fr)
+        + l.tf.moment_on_base
         + (origin(&ins) - o).cross(&l.tf.force_on_base)
         + (l.tub - o).cross(&l.ft)
         + (ankle - o).cross(&fa)
@@ -218,9 +276,10 @@ fn every_body_is_in_static_equilibrium() {
     // ball carries no moment but about the locked vertical axis.
     let hip = l.fem * m.hip_on_femur;
     let o = origin(&l.fem);
-    let (wf, gf) = weight(&m, m.b.femur, &l.fem);
-    let f_fem = l.tf.force_on_target + l.pf.force_on_target - l.fq + gf;
-    let mo = l.tf.moment_on_target
+    let (wf, gf) = weight(m, m.b.femur, &l.fem);
+    let f_fem = l.tf.force_on_target + l.pf.force_on_target - l.fq + gf - l.fr;
+    let mo = (l.rope_f - hip).cross(&-l.fr)
+        + l.tf.moment_on_target
         + (o - hip).cross(&l.tf.force_on_target)
         + l.pf.moment_on_target
         + (o - hip).cross(&l.pf.force_on_target)
@@ -244,18 +303,19 @@ fn every_body_is_in_static_equilibrium() {
     }
     assert!(fy.abs() < 1e-4 * scale, "pelvis vertical {fy}");
     let _ = (l.pel, l.pulley);
+    l.fr.norm()
 }
 
 #[test]
 fn quadriceps_tension_matches_a_planar_moment_balance() {
-    let m = model();
+    let m = &model();
     let rl = RigLoads {
         body_mass: 9.1,
         hamstring_mass: 0.0,
     };
     for deg in [20.0, 40.0] {
-        let x = solve(&m, &rl, deg);
-        let l = loads_of(&m, &x, 0.0);
+        let x = solve(m, &rl, deg);
+        let l = loads_of(m, &x, 0.0, None);
         let mz = |p: &Pt3, about: &Pt3, f: &Vector3<f64>| {
             let r = p - about;
             r.x * f.y - r.y * f.x
@@ -269,7 +329,7 @@ fn quadriceps_tension_matches_a_planar_moment_balance() {
         let mut mg = 0.0;
         for b in [m.b.femur, m.b.tibia, m.b.insert, m.b.patella] {
             let p = x.data.body_pose[b.index()];
-            let (c, w) = weight(&m, b, &p);
+            let (c, w) = weight(m, b, &p);
             mg += mz(&c, &hip, &w);
         }
         // mz(ankle, hip, (fx, fy)) = (ankle-hip).x fy - (ankle-hip).y fx
@@ -282,7 +342,7 @@ fn quadriceps_tension_matches_a_planar_moment_balance() {
         let cop = centre_of_pressure(&m.implant.tibiofemoral, &l.tf, &ins);
         let mut m_known = mz(&ankle, &cop, &fa);
         for (b, p) in [(m.b.tibia, l.tib), (m.b.insert, ins)] {
-            let (c, w) = weight(&m, b, &p);
+            let (c, w) = weight(m, b, &p);
             m_known += mz(&c, &cop, &w);
         }
         let u_t = (l.att_t - l.tub).normalize();

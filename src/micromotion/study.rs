@@ -18,6 +18,8 @@ use crate::micromotion::report::{summary_table, write_loads, write_trial_csv};
 use crate::micromotion::trial::{analyse, FrameLoad, Trial};
 use crate::output::markdown_table;
 use crate::rig::protocol::{load_model, run_rig, write_run, RigProtocol};
+use crate::rig::squat::SquatResult;
+use crate::rig::RigModel;
 use crate::rig::RigPlan;
 
 /// A micromotion study: fixation designs and rig activities
@@ -152,19 +154,21 @@ pub fn run_study(study: &MicromotionStudy, out: &Path, threads: usize) -> Result
         .build()
         .map_err(|e| Error::numerical("micromotion study", e.to_string()))?;
     // Activities in parallel; each loads its rig (the meshes are cached by
-    // the implant loader).
-    let solved: Vec<std::result::Result<Vec<FrameLoad>, String>> = pool.install(|| {
-        study
-            .activities
-            .par_iter()
-            .map(|p| {
-                let model = load_model(p).map_err(|e| e.to_string())?;
-                let o = run_rig(&model, p).map_err(|e| e.to_string())?;
-                write_run(&out.join("runs"), p, &o.result, None).map_err(|e| e.to_string())?;
-                Ok(frame_loads(&o.result))
-            })
-            .collect()
-    });
+    // the implant loader). With each activity's loads: which rig and
+    // implant carried them and, on a CR rig, its PCL rope.
+    let solved: Vec<std::result::Result<(Vec<FrameLoad>, Vec<String>), String>> =
+        pool.install(|| {
+            study
+                .activities
+                .par_iter()
+                .map(|p| {
+                    let model = load_model(p).map_err(|e| e.to_string())?;
+                    let o = run_rig(&model, p).map_err(|e| e.to_string())?;
+                    write_run(&out.join("runs"), p, &o.result, None).map_err(|e| e.to_string())?;
+                    Ok((frame_loads(&o.result), rig_row(p, &model, &o.result)))
+                })
+                .collect()
+        });
     let mut rows = Vec::new();
     let mut failures = Vec::new();
     study.validate()?;
@@ -175,17 +179,32 @@ pub fn run_study(study: &MicromotionStudy, out: &Path, threads: usize) -> Result
          threshold {:.0} um. docs/micromotion.md.\n\n",
         FIBROUS_THRESHOLD * 1e6
     ));
+    let mut rig_rows = Vec::new();
     for (p, s) in study.activities.iter().zip(&solved) {
         match s {
             Err(e) => failures.push((p.name.clone(), e.clone())),
-            Ok(frames) => {
+            Ok((frames, row)) => {
                 write_loads(&out.join(format!("{}_loads.csv", p.name)), frames)?;
+                rig_rows.push(row.clone());
             }
         }
     }
+    md.push_str("## Rig runs (the loads)\n\n");
+    md.push_str(&markdown_table(
+        &[
+            "activity",
+            "rig",
+            "implant",
+            "PCL rope slack [mm]",
+            "PCL rope tension [N]",
+        ]
+        .map(String::from),
+        &rig_rows,
+    ));
+    md.push('\n');
     for (d, i) in &designs {
         for (p, s) in study.activities.iter().zip(&solved) {
-            let Ok(frames) = s else { continue };
+            let Ok((frames, _)) = s else { continue };
             let t: Trial = analyse(d, i, frames).map_err(|e| e.context(p.name.clone()))?;
             write_trial_csv(
                 &out.join(&d.name)
@@ -235,6 +254,27 @@ pub fn run_study(study: &MicromotionStudy, out: &Path, threads: usize) -> Result
         table_csv,
         table_md,
     })
+}
+
+/// One row of the rig-runs table: activity, rig, implant, rope slack and
+/// tension range over the frames.
+fn rig_row(p: &RigProtocol, model: &RigModel, r: &SquatResult) -> Vec<String> {
+    let implant = model
+        .implant
+        .source
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let (slack, tension) = match r.setup.pcl_slack {
+        Some(l0) if model.pcl.is_some() => {
+            let t = r.samples.iter().map(|s| s.pose.pcl_tension);
+            let lo = t.clone().fold(f64::INFINITY, f64::min);
+            let hi = t.fold(0.0, f64::max);
+            (format!("{:.2}", l0 * 1e3), format!("{lo:.1} to {hi:.1}"))
+        }
+        _ => ("no rope".to_string(), "-".to_string()),
+    };
+    vec![p.name.clone(), model.name.clone(), implant, slack, tension]
 }
 
 fn write_rows(path: &Path, rows: &[StudyRow]) -> Result<()> {

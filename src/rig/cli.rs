@@ -14,7 +14,7 @@ use crate::plot::{line_plot_svg, Series};
 use crate::rig::model::{ButtonDesign, RigModel};
 use crate::rig::sim::{RigLoads, TendonSetup};
 use crate::rig::squat::{
-    measure_patellar_height, run_squat, write_squat_csv, SquatOptions, SquatResult,
+    measure_patellar_height, run_squat, tension_pcl, write_squat_csv, SquatOptions, SquatResult,
 };
 
 /// Knee-rig commands.
@@ -148,15 +148,17 @@ pub fn run(cmd: RigCommand) -> Result<()> {
             body_mass,
         } => {
             let model = RigModel::load_with(&rig, ButtonDesign::parse(&button)?)?;
-            let setup = TendonSetup {
+            let mut setup = TendonSetup {
                 tendon_length: tendon_mm.map(|t| t * 1e-3).unwrap_or(model.tendon_length),
                 joint_line_elevation: elevation_mm * 1e-3,
                 tubercle_shift: 0.0,
+                pcl_slack: None,
             };
             let loads = RigLoads {
                 body_mass,
                 hamstring_mass: 0.0,
             };
+            setup.pcl_slack = tension_pcl(&model, &setup, &loads, 1e-6)?;
             let s = measure_patellar_height(&model, &setup, &loads, tension, 1e-6)?;
             println!(
                 "patellar height {:.2} mm (tendon {:.1} mm, joint-line elevation {:.1} mm, quadriceps {tension} N)",

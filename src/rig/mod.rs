@@ -13,7 +13,7 @@ pub mod sim;
 pub mod squat;
 pub mod study;
 
-pub use model::{default_rig_path, ButtonDesign, RigBodies, RigCoords, RigModel};
+pub use model::{default_rig_path, ButtonDesign, PclRope, RigBodies, RigCoords, RigModel};
 pub use protocol::{
     load_model, run_rig, run_rig_to_dir, Activity, PatellaReference, RigFiles, RigOutcome,
     RigProtocol,
@@ -21,7 +21,8 @@ pub use protocol::{
 pub use sim::{Drive, RigLoads, RigSample, RigSim, TendonSetup};
 pub use squat::{
     calibrate_tubercle, measure_patellar_height, run_poses, run_squat, run_squat_default,
-    solve_pose, squat_channels, squat_row, write_squat_csv, SquatOptions, SquatResult, SquatSample,
+    solve_pose, squat_channels, squat_row, tension_pcl, write_squat_csv, SquatOptions, SquatResult,
+    SquatSample,
 };
 pub use study::{run_rig_study, RigStudy, StudyReport, StudyRun};
 

@@ -120,6 +120,19 @@ struct HamstringsFile {
     mass: f64,
 }
 
+/// The retained PCL of a CR rig (MODEL_SPEC 5): a rope between a femoral
+/// and a tibial attachment, tension-only and linear in strain.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PclFile {
+    femoral_attachment: [f64; 3],
+    tibial_attachment: [f64; 3],
+    stiffness: f64,
+    diameter: f64,
+    pretension: f64,
+    pretension_flexion_deg: f64,
+}
+
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RigFile {
@@ -136,6 +149,44 @@ struct RigFile {
     quadriceps: QuadricepsFile,
     patellar_tendon: TendonFile,
     hamstrings: HamstringsFile,
+    /// Retained PCL rope (CR rigs); absent: no rope (PS rigs).
+    #[serde(default)]
+    pcl: Option<PclFile>,
+}
+
+/// The retained PCL rope of a CR rig (MODEL_SPEC 5, docs/rig.md "CR rig"):
+/// a straight rope from its exit on the femur to its tibial attachment,
+/// tension `T = k max(0, (l - l0) / l0)` with `k` per unit strain and `l0`
+/// the slack length of the run, set so that the rope carries `pretension`
+/// at `pretension_flexion` in the rig (`rig::squat`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PclRope {
+    /// Where the rope leaves the femur (femoral frame), m: the exit of the
+    /// oblique hole along the anatomical line of action.
+    pub on_femur: Pt3,
+    /// Tibial attachment (tibia frame), m.
+    pub on_tibia: Pt3,
+    /// Stiffness per unit strain, N.
+    pub stiffness: f64,
+    /// Rope diameter, m (documentation; the rope is a line).
+    pub diameter: f64,
+    /// Tension the rope is set to (N) at knee flexion `pretension_flexion`
+    /// (rad).
+    pub pretension: f64,
+    pub pretension_flexion: f64,
+}
+
+impl PclRope {
+    /// Tension (N) at length `l` (m) for slack length `slack` (m).
+    pub fn tension(&self, l: f64, slack: f64) -> f64 {
+        self.stiffness * ((l - slack) / slack).max(0.0)
+    }
+
+    /// Slack length (m) at which the rope carries `pretension` at length
+    /// `l` (m).
+    pub fn slack_for(&self, l: f64) -> f64 {
+        l / (1.0 + self.pretension / self.stiffness)
+    }
 }
 
 /// Which patellar button the rig carries.
@@ -264,6 +315,8 @@ pub struct RigModel {
     pub tf_pair: ContactPair,
     /// Mass of every body of the tree, kg.
     pub total_mass: f64,
+    /// Retained PCL rope (CR rigs), `None` on a PS rig.
+    pub pcl: Option<PclRope>,
     /// Lowest articular points of the medial and lateral insert dishes
     /// along the tibial axis (tibia frame), m: the joint line (MODEL_SPEC 4,
     /// docs/rig.md "Patellar height").
@@ -445,6 +498,11 @@ impl RigModel {
             f.patella.patellar_tendon_attachment,
         )?;
         let femur_com = finite3(&ctx("femur"), "com", f.femur.com)?;
+        let pcl = f
+            .pcl
+            .as_ref()
+            .map(|r| pcl_rope(r, &ctx("pcl")))
+            .transpose()?;
         let tibia_com = finite3(&ctx("tibia"), "com", f.tibia.com)?;
 
         // ---- implant with the chosen button -------------------------------
@@ -717,6 +775,7 @@ impl RigModel {
             hamstring_mass: h.mass,
             total_mass,
             joint_line_points,
+            pcl,
             pf_pair,
             tf_pair,
         })
@@ -731,6 +790,48 @@ impl RigModel {
             .expect("checked at load: the rig's implant has a button")
             .mesh
     }
+}
+
+/// The `[pcl]` table, checked.
+fn pcl_rope(r: &PclFile, ctx: &str) -> Result<PclRope> {
+    let on_femur = finite3(ctx, "femoral_attachment", r.femoral_attachment)?;
+    let on_tibia = finite3(ctx, "tibial_attachment", r.tibial_attachment)?;
+    require_positive(ctx, "stiffness", r.stiffness)?;
+    require_positive(ctx, "diameter", r.diameter)?;
+    require_positive(ctx, "pretension", r.pretension)?;
+    let f = r.pretension_flexion_deg;
+    if !(f.is_finite() && (0.0..=120.0).contains(&f)) {
+        return Err(Error::parameter(
+            ctx,
+            "pretension_flexion_deg",
+            f,
+            "a knee flexion in [0, 120] deg",
+        ));
+    }
+    if on_tibia.y >= 0.0 {
+        return Err(Error::parameter(
+            ctx,
+            "tibial_attachment",
+            format!("{:?}", r.tibial_attachment),
+            "a tibial attachment below the joint line (tibia frame y < 0)",
+        ));
+    }
+    if on_femur.y <= 0.0 {
+        return Err(Error::parameter(
+            ctx,
+            "femoral_attachment",
+            format!("{:?}", r.femoral_attachment),
+            "a femoral attachment above the joint line (femoral frame y > 0)",
+        ));
+    }
+    Ok(PclRope {
+        on_femur: Pt3::from(on_femur),
+        on_tibia: Pt3::from(on_tibia),
+        stiffness: r.stiffness,
+        diameter: r.diameter,
+        pretension: r.pretension,
+        pretension_flexion: f.to_radians(),
+    })
 }
 
 /// The lowest vertex along the tibial axis (+Y of the tibia frame) of the

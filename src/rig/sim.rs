@@ -1,5 +1,5 @@
 //! One rig simulation: the loads (body weight, tendons, hamstring cables,
-//! contact, gravity), the ankle loop closure and the quasi-static
+//! the PCL rope of a CR rig, contact, gravity), the ankle loop closure and the quasi-static
 //! equilibrium solve, and the measurements of a solved pose (Grood-Suntay
 //! knee angles, patellar kinematics, contact forces, patellar height).
 //!
@@ -62,7 +62,8 @@ pub enum Drive {
     Fixture { flexion: f64, tension: f64 },
 }
 
-/// Patellar-tendon and tubercle set-up of one run (MODEL_SPEC 4.1).
+/// Patellar-tendon, tubercle and PCL-rope set-up of one run (MODEL_SPEC
+/// 4.1, 5).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TendonSetup {
     /// Slack length of the patellar tendon webbing, m.
@@ -73,6 +74,10 @@ pub struct TendonSetup {
     /// Extra SI shift of the tubercle (tibia frame, m; + proximal), e.g. from
     /// a patellar-height calibration.
     pub tubercle_shift: f64,
+    /// Slack length of the PCL rope (m) on a rig with one (CR); `None`:
+    /// the rope pulls with its constant pretension (the tensioning pose,
+    /// `rig::squat::tension_pcl`). Ignored on a rig without a rope.
+    pub pcl_slack: Option<f64>,
 }
 
 /// Loads of one run.
@@ -106,6 +111,10 @@ pub struct RigSample {
     pub quadriceps_unstretched: f64,
     pub patellar_tendon_tension: f64,
     pub patellar_tendon_length: f64,
+    /// PCL rope tension (N) and length between its attachments (m); both 0
+    /// on a rig without a rope.
+    pub pcl_tension: f64,
+    pub pcl_length: f64,
     /// Patellar button origin in the femoral frame (AP, SI, ML), m.
     pub patella_position: [f64; 3],
     /// Patellar Cardan angles relative to the femur: flexion (about femoral
@@ -159,6 +168,13 @@ pub struct RigSim<'m> {
     pub hamstring_tension: f64,
     /// Quadriceps tension of the last evaluation, N.
     pub quad_tension: f64,
+    /// PCL rope slack length (m; `None`: constant pretension) and its
+    /// tension at the last evaluation (N).
+    pub pcl_slack: Option<f64>,
+    pub pcl_tension: f64,
+    /// Fraction of the rope's tension applied (1; less while the rope is
+    /// brought in gradually at an initial guess, `rig::squat`).
+    pub pcl_scale: f64,
     /// Ankle force (ground on tibia, world), N.
     pub ankle_force: Vec3,
     drive: Drive,
@@ -260,6 +276,16 @@ impl<'m> RigSim<'m> {
                 "a finite shift (m)",
             ));
         }
+        if let Some(l0) = setup.pcl_slack {
+            if !(l0.is_finite() && l0 > 0.0) {
+                return Err(Error::parameter(
+                    ctx,
+                    "pcl_slack",
+                    l0,
+                    "a PCL rope slack length > 0 (m)",
+                ));
+            }
+        }
         let (tubercle, tendon) = tendon_for(model, setup)?;
         let g = model.mb.gravity.norm();
         let n = model.mb.n_coords();
@@ -278,6 +304,9 @@ impl<'m> RigSim<'m> {
             body_weight: loads.body_mass * g,
             hamstring_tension: 0.5 * loads.hamstring_mass * g,
             quad_tension: 0.0,
+            pcl_slack: setup.pcl_slack,
+            pcl_tension: 0.0,
+            pcl_scale: 1.0,
             ankle_force: Vec3::zeros(),
             drive: Drive::Force(0.0),
             tau: DVector::zeros(n),
@@ -294,6 +323,7 @@ impl<'m> RigSim<'m> {
         let (tubercle, tendon) = tendon_for(self.model, setup)?;
         self.tubercle = tubercle;
         self.tendon = tendon;
+        self.pcl_slack = setup.pcl_slack;
         Ok(())
     }
 
@@ -497,6 +527,26 @@ impl<'m> RigSim<'m> {
         )
     }
 
+    /// PCL rope at the current positions: world femoral exit, world tibial
+    /// attachment and tension (N); `None` without a rope. Needs positions.
+    pub fn pcl_state(&self) -> Option<(Pt3, Pt3, f64)> {
+        let m = self.model;
+        let rope = m.pcl.as_ref()?;
+        let pf = self.world(m.b.femur, &rope.on_femur);
+        let pt = self.world(m.b.tibia, &rope.on_tibia);
+        let t = match self.pcl_slack {
+            Some(l0) => rope.tension((pf - pt).norm(), l0),
+            None => rope.pretension,
+        };
+        Some((pf, pt, t * self.pcl_scale))
+    }
+
+    /// PCL rope length between its attachments (m; 0 without a rope).
+    /// Needs positions.
+    pub fn pcl_length(&self) -> f64 {
+        self.pcl_state().map_or(0.0, |(a, b, _)| (a - b).norm())
+    }
+
     /// Quadriceps path length at the current positions, m.
     pub fn quad_length(&self) -> f64 {
         let (a, b) = self.quad_points();
@@ -579,6 +629,14 @@ impl<'m> RigSim<'m> {
                 self.add_force(bt, &p, ft * u);
                 self.add_force(m.b.pelvis, &pulley, -ft * u - ft * Vec3::y());
             }
+        }
+        // PCL rope (CR rigs): pulls its tibial attachment towards its femoral
+        // exit, tension from its strain (or the pretension while it is set).
+        if let Some((pf, pt, t)) = self.pcl_state() {
+            let u = (pf - pt) / (pf - pt).norm();
+            self.pcl_tension = t;
+            self.add_force(bt, &pt, t * u);
+            self.add_force(bf, &pf, -t * u);
         }
         // Ankle multiplier.
         let pa = self.world(bt, &m.ankle_on_tibia);
@@ -1057,6 +1115,8 @@ impl<'m> RigSim<'m> {
             quadriceps_unstretched: ql - self.quad_tension / m.quad_stiffness,
             patellar_tendon_tension: st.tension,
             patellar_tendon_length: st.length,
+            pcl_tension: self.pcl_state().map_or(0.0, |(_, _, t)| t),
+            pcl_length: self.pcl_length(),
             patella_position: v3(pp),
             patella_flexion: q(c.patella_rotation[0]),
             patella_spin: q(c.patella_rotation[1]),

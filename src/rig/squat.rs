@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::DVector;
 
 use crate::error::{Error, Result};
+use crate::multibody::fwd_position;
 use crate::output::{ChannelSet, CsvSink};
 use crate::rig::model::{default_rig_path, ButtonDesign, RigModel};
 use crate::rig::sim::{Drive, RigLoads, RigSample, RigSim, TendonSetup};
@@ -314,6 +315,35 @@ fn walk_steps_reached(
     Ok(())
 }
 
+/// Fractions of the PCL rope's tension brought in, one solve each, after
+/// the initial guess has been solved without the rope: the guess knows
+/// nothing of the rope, and its full pull (270 N or more) from there can
+/// throw Newton far off.
+const ROPE_RAMP: [f64; 4] = [0.25, 0.5, 0.75, 1.0];
+
+/// Solve the initial guess at `deg` (flexion prescribed); on a rig with a
+/// PCL rope, first without the rope, then with its tension brought in
+/// by [`ROPE_RAMP`].
+fn solve_guess(sim: &mut RigSim, deg: f64, tol: f64) -> Result<usize> {
+    let f0 = deg.to_radians();
+    if sim.model.pcl.is_none() {
+        return sim.solve(Drive::Flexion(f0), tol);
+    }
+    sim.pcl_scale = 0.0;
+    let r = (|| {
+        let mut it = sim.solve(Drive::Flexion(f0), tol)?;
+        for s in ROPE_RAMP {
+            sim.pcl_scale = s;
+            it += sim
+                .solve(Drive::Flexion(f0), tol)
+                .map_err(|e| e.context(format!("PCL rope at {:.0} % of its tension", s * 1e2)))?;
+        }
+        Ok(it)
+    })();
+    sim.pcl_scale = 1.0;
+    r
+}
+
 /// Bring `sim` to the equilibrium at `deg` (quadriceps solved) by
 /// continuation from the first of [`GUESS_DEG`] whose guess solves.
 fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
@@ -329,7 +359,7 @@ fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
             first.get_or_insert(e.context(format!("initial guess at {g} deg")));
             continue;
         }
-        match sim.solve(Drive::Flexion(f0), tol) {
+        match solve_guess(sim, g, tol) {
             Ok(_) => return walk(sim, g, deg, tol, &Drive::Flexion),
             Err(e) => {
                 first.get_or_insert(e.context(format!("first pose at {g} deg")));
@@ -356,7 +386,7 @@ fn reach_highest(sim: &mut RigSim, deg: f64, step: f64, tol: f64) -> Result<(f64
             first.get_or_insert(e.context(format!("initial guess at {g} deg")));
             continue;
         }
-        if let Err(e) = sim.solve(Drive::Flexion(f0), tol) {
+        if let Err(e) = solve_guess(sim, g, tol) {
             first.get_or_insert(e.context(format!("first pose at {g} deg")));
             continue;
         }
@@ -442,6 +472,7 @@ pub fn calibrate_tubercle(
             tendon_length: model.tendon_length,
             joint_line_elevation: 0.0,
             tubercle_shift: 0.0,
+            pcl_slack: s.pcl_slack,
         };
         let mut fsim = RigSim::new(model, &file, loads).map_err(|e2| fail(&s, e2))?;
         if set_up_pose(&mut fsim, tension, tol).is_err() {
@@ -496,6 +527,40 @@ pub fn calibrate_tubercle(
     ))
 }
 
+/// The slack length (m) of the rig's PCL rope for a run: the rig solved at
+/// the rope's tensioning flexion (30 deg, MODEL_SPEC 5) with the rope pulling
+/// at its pretension (270 N) and the quadriceps holding the pose, and the
+/// slack length set so that the elastic rope carries the pretension at the
+/// length it has there: `l0 = l / (1 + T / k)`. The same pose is then an
+/// equilibrium of the run with the elastic rope, so the rope carries the
+/// pretension whenever the run passes the tensioning flexion. `None` on a
+/// rig without a rope.
+pub fn tension_pcl(
+    model: &RigModel,
+    setup: &TendonSetup,
+    loads: &RigLoads,
+    tol: f64,
+) -> Result<Option<f64>> {
+    let Some(rope) = model.pcl else {
+        return Ok(None);
+    };
+    let s = TendonSetup {
+        pcl_slack: None,
+        ..*setup
+    };
+    let deg = rope.pretension_flexion.to_degrees();
+    let mut sim = RigSim::new(model, &s, loads)?;
+    reach(&mut sim, deg, tol).map_err(|e| {
+        e.context(format!(
+            "tensioning the PCL rope to {:.0} N at {deg:.0} deg ({})",
+            rope.pretension,
+            model.source.display()
+        ))
+    })?;
+    fwd_position(&model.mb, &mut sim.data);
+    Ok(Some(rope.slack_for(sim.pcl_length())))
+}
+
 /// A quadriceps stall: the pose needs more tension than the actuator can
 /// give (the force limit of the options or of the rig file).
 fn check_stall(model: &RigModel, opts: &SquatOptions, sim: &RigSim, deg: f64) -> Result<()> {
@@ -522,9 +587,27 @@ fn prepare(model: &RigModel, opts: &SquatOptions) -> Result<(RigLoads, TendonSet
         tendon_length: opts.tendon_length.unwrap_or(model.tendon_length),
         joint_line_elevation: opts.joint_line_elevation,
         tubercle_shift: 0.0,
+        pcl_slack: None,
     };
+    let tol = opts.tolerance;
+    setup.pcl_slack = tension_pcl(model, &setup, &loads, tol)?;
     if let Some(h) = opts.patellar_height {
-        setup = calibrate_tubercle(model, &setup, &loads, h, opts.setup_tension, opts.tolerance)?;
+        setup = calibrate_tubercle(model, &setup, &loads, h, opts.setup_tension, tol)?;
+        // The rope was tensioned with the uncalibrated tubercle: tension it
+        // again with the calibrated one and calibrate again until the slack
+        // length settles (the two interact weakly: the tubercle moves the
+        // 30 deg pose by the patellar tendon's line; 1 um).
+        if let Some(mut slack) = setup.pcl_slack {
+            for _ in 0..4 {
+                let again = tension_pcl(model, &setup, &loads, tol)?.unwrap_or(slack);
+                if (again - slack).abs() < 1e-6 {
+                    break;
+                }
+                slack = again;
+                setup.pcl_slack = Some(slack);
+                setup = calibrate_tubercle(model, &setup, &loads, h, opts.setup_tension, tol)?;
+            }
+        }
     }
     let setup_pose =
         measure_patellar_height(model, &setup, &loads, opts.setup_tension, opts.tolerance)?;
@@ -842,6 +925,16 @@ pub fn squat_channels() -> ChannelSet {
         ("patellar_tendon_tension", "N", "patellar tendon tension"),
         ("patellar_tendon_length", "m", "patellar tendon length"),
         (
+            "pcl_tension",
+            "N",
+            "PCL rope tension (CR rig; 0 without a rope)",
+        ),
+        (
+            "pcl_length",
+            "m",
+            "PCL rope length between its attachments (CR rig; 0 without a rope)",
+        ),
+        (
             "patella_ap",
             "m",
             "patellar button origin, femoral X (anterior)",
@@ -916,6 +1009,8 @@ pub fn squat_row(s: &SquatSample) -> Vec<f64> {
         s.excursion_rate,
         p.patellar_tendon_tension,
         p.patellar_tendon_length,
+        p.pcl_tension,
+        p.pcl_length,
         p.patella_position[0],
         p.patella_position[1],
         p.patella_position[2],
