@@ -34,9 +34,12 @@ for d in string.gmatch(p.designs, "[^,%s]+") do
 end
 
 -- Squat: about 16 kg from about 60 deg (to 4 deg: below it the rig finds
--- no equilibrium under 16 kg and the hamstrings).
+-- no equilibrium under 16 kg and the hamstrings). Tolerance 0.01 N (1e-5 of
+-- the ~1000 N joint loads): near 4 deg, with one PF spring engaged, Newton
+-- stalls at a few 1e-3 N on the CR rig.
 local squat = tkr.load_protocol("squat.lua", {
   rig = p.rig,
+  tol_n = 0.01,
   body_kg = 16,
   start_deg = 60,
   end_deg = 4,

@@ -366,6 +366,12 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
             format!("{:.2} mm", r.setup.tubercle_shift * 1e3),
         ],
     ];
+    if let Some(l0) = r.setup.pcl_slack {
+        rows.push(vec![
+            "PCL rope slack length".to_string(),
+            format!("{:.2} mm", l0 * 1e3),
+        ]);
+    }
     if let Activity::Squat { .. } = p.activity {
         rows.push(vec![
             "largest actuator rate".to_string(),
