@@ -4,6 +4,11 @@
 //! quasi-static <= 0.1 s, explicit reported), and the cost of the quasi-static
 //! run as the spring count grows (1x, 2x, 4x the default density).
 //!
+//! Each method gets a freshly loaded model, timed as "set-up" (implant and
+//! frame construction); the contact target builds its per-triangle search
+//! certificates on first use, so part of what used to be set-up is now paid
+//! inside the run, and "total" is what a user of `tkr run ap-drawer` waits.
+//!
 //! `cargo bench --bench frame` (prints a table; it does not assert).
 
 use std::time::Instant;
@@ -40,12 +45,16 @@ fn main() {
     let wanted = |name: &str| filter.is_empty() || filter.iter().any(|f| name.contains(f.as_str()));
     let path = resolve_implant("ps_medium").unwrap();
     let text = std::fs::read_to_string(&path).unwrap();
-    let frame = TestFrame::new(Implant::load(&path).unwrap(), FrameOptions::default()).unwrap();
-    let springs = frame.implant.tibiofemoral.layer().len();
+    let load = |text: &str| {
+        let t0 = Instant::now();
+        let imp = Implant::from_toml(text, &path).unwrap();
+        let frame = TestFrame::new(imp, FrameOptions::default()).unwrap();
+        (frame, t0.elapsed().as_secs_f64())
+    };
     let opts = SolverOptions::with_tolerances(1e-4, 1e-7);
-    println!("AP drawer, ps_medium ({springs} springs), 300 N, +-5 mm, 3 cycles at 0.125 Hz");
-    println!("| method | wall s | samples | target | work |");
-    println!("|---|---|---|---|---|");
+    println!("AP drawer, ps_medium, 300 N, +-5 mm, 3 cycles at 0.125 Hz");
+    println!("| method | run s | set-up s | total s | samples | target (run) | work |");
+    println!("|---|---|---|---|---|---|---|");
     let methods = [
         (Method::QuasiStatic { tol: 1e-6 }, Some(0.1)),
         (
@@ -64,26 +73,33 @@ fn main() {
         ),
     ];
     let mut qs_time = 0.0;
+    let mut springs = 0;
     for (m, target) in &methods {
         if !wanted(&m.name()) {
             continue;
         }
+        let (frame, setup) = load(&text);
         let (secs, n, work) = time_run(&frame, m);
         if matches!(m, Method::QuasiStatic { .. }) {
             qs_time = secs;
+            springs = frame.implant.tibiofemoral.layer().len();
         }
         let t = match target {
             Some(t) => format!("<= {t} s: {}", if secs <= *t { "PASS" } else { "FAIL" }),
             None => "reference".into(),
         };
-        println!("| {} | {secs:.3} | {n} | {t} | {work} |", m.name());
+        println!(
+            "| {} | {secs:.3} | {setup:.3} | {:.3} | {n} | {t} | {work} |",
+            m.name(),
+            secs + setup
+        );
     }
     if !wanted("density") {
         return;
     }
     println!();
     println!("Quasi-static cost against spring count:");
-    println!("| density | springs | wall s | ratio to 1x |");
+    println!("| density | springs | run s | ratio to 1x |");
     println!("|---|---|---|---|");
     println!("| 1x | {springs} | {qs_time:.3} | 1.00 |");
     for factor in [2.0, 4.0] {
@@ -96,8 +112,7 @@ fn main() {
                 "target_area = 1.1e-6",
                 &format!("target_area = {:e}", 1.1e-6 / factor),
             );
-        let imp = Implant::from_toml(&scaled, &path).unwrap();
-        let f = TestFrame::new(imp, FrameOptions::default()).unwrap();
+        let (f, _) = load(&scaled);
         let n = f.implant.tibiofemoral.layer().len();
         let (secs, _, _) = time_run(&f, &Method::QuasiStatic { tol: 1e-6 });
         println!("| {factor}x | {n} | {secs:.3} | {:.2} |", secs / qs_time);

@@ -206,3 +206,57 @@ fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
         "warm {warm}, skipped {skipped}, cold {cold_n}"
     );
 }
+
+/// Point queries off the femoral surface of the default PS implant, 0-3 mm
+/// on either side (box walls, condyles, cam and rim), from seeds near the
+/// answer or anywhere: the warm query (ring walk, then the sorted near list
+/// or the BVH) must return the cold query's canonical feature, distance and
+/// gradient bit for bit. Covers the near-list scan and its early stop.
+#[test]
+fn warm_point_query_equals_cold_query_off_the_surface() {
+    let path = tkr::model::implant::resolve_implant("ps_medium").unwrap();
+    let implant = tkr::model::implant::Implant::load(&path).unwrap();
+    let target = implant.tibiofemoral.target();
+    let mesh = target.mesh();
+    let n = mesh.num_triangles();
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut near_ring, mut far) = (0, 0);
+    for _ in 0..6000 {
+        let t = ((next() * n as f64) as usize).min(n - 1);
+        let [a, b, c] = mesh.triangle(t);
+        let centre = (a.coords + b.coords + c.coords) / 3.0;
+        let normal = (b - a).cross(&(c - a)).normalize();
+        let jitter = tkr::math::Vec3::new(next() - 0.5, next() - 0.5, next() - 0.5) * 0.001;
+        let h = (next() - 0.5) * 0.006;
+        let q = Pt3::from(centre + normal * h + jitter);
+        let cold = target.closest_cold(&q);
+        let seed = if next() < 0.7 {
+            t as u32
+        } else {
+            ((next() * n as f64) as u32).min(n as u32 - 1)
+        };
+        let (warm, _) = target.closest_warm(&q, seed);
+        assert_eq!(warm.feature, cold.feature, "q = {q:?}, seed {seed}");
+        assert_eq!(
+            warm.distance.to_bits(),
+            cold.distance.to_bits(),
+            "q = {q:?}"
+        );
+        assert_eq!(warm.gradient, cold.gradient, "q = {q:?}");
+        if cold.distance.abs() < 0.001 {
+            near_ring += 1;
+        } else {
+            far += 1;
+        }
+    }
+    assert!(
+        near_ring > 1000 && far > 1000,
+        "{near_ring} near, {far} far"
+    );
+}

@@ -17,10 +17,15 @@
 //!   force does not jump there, [`TargetMesh::rim_limited`] limits the
 //!   penetration of a point behind the surface to the distance of its closest
 //!   point from the rim (the rim as a wall normal to the surface).
+//!
+//! `sep[t]` and the near lists are computed on first use and kept (a pure
+//! function of t, so the order of use cannot change an answer): a run
+//! touches a few thousand of the femoral component's 42k triangles, and
+//! building them all up front cost several times the AP drawer itself.
 
 use std::collections::HashMap;
-
-use rayon::prelude::*;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::OnceLock;
 
 use parry3d_f64::math::Vector as PVec;
 use parry3d_f64::query::PointQuery;
@@ -75,18 +80,29 @@ pub struct TargetMesh {
     /// included), compressed rows.
     ring_start: Vec<u32>,
     ring: Vec<u32>,
-    sep: Vec<f64>,
-    /// Largest `sep`: beyond it from its seed a point goes to the BVH.
-    sep_max: f64,
+    /// f64 bits of `sep[t]`, or `NOT_YET` before its first use.
+    sep: Vec<AtomicU64>,
+    /// The query radius of `sep` (three median triangle radii): every
+    /// `sep[t]` is below it, so beyond it from its seed a point goes
+    /// straight to the near list or the BVH.
+    sep_reach: f64,
+    /// Triangles by the cells (two median radii) their bounding boxes touch.
+    sep_grid: CellGrid,
     /// Per triangle t, every triangle s whose bounding spheres come closer
-    /// than `near_reach` to t's (compressed rows): a superset of the
-    /// triangles within `near_reach` of t. A point at distance a from t has
-    /// its closest triangle within 2a of t, so for 2a < near_reach that
-    /// triangle is in t's list: an exact answer without the BVH for the
-    /// points the ring cannot certify (springs 0.2-2 mm from the femur).
-    near_start: Vec<u32>,
-    near: Vec<u32>,
+    /// than `near_reach` to t's: a superset of the triangles within
+    /// `near_reach` of t. A point at distance a from t has its closest
+    /// triangle within 2a of t, so for 2a < near_reach that triangle is in
+    /// t's list: an exact answer without the BVH for the points the ring
+    /// cannot certify (springs 0.2-2 mm from the femur). Each list is sorted
+    /// by its key, the distance from t's centre to s's bounding sphere
+    /// rounded down to f32, so a scan can stop at the first entry that
+    /// cannot beat the best distance found so far.
+    near: Vec<OnceLock<NearList>>,
     near_reach: f64,
+    /// Triangles by the cell (`near_reach`) of their centres.
+    near_grid: CellGrid,
+    /// Largest triangle radius, m.
+    tri_radius_max: f64,
     rim: Vec<f64>,
     /// Boundary edges as a polyline with its own BVH (None for a closed mesh).
     rim_line: Option<Polyline>,
@@ -177,8 +193,14 @@ impl TargetMesh {
             .iter()
             .map(|p| p.coords.norm())
             .fold(0.0, f64::max);
-        let sep = separation_bounds(&tris, &ring_start, &ring);
-        let (near_reach, near_start, near) = near_lists(&tris);
+        let mut radii: Vec<f64> = tris.iter().map(|t| t.radius).collect();
+        radii.sort_by(f64::total_cmp);
+        let median = radii[radii.len() / 2];
+        let tri_radius_max = radii[radii.len() - 1];
+        let sep_grid = CellGrid::by_bounding_box(&tris, 2.0 * median);
+        let near_reach = 8.0 * median;
+        let near_grid = CellGrid::by_centre(&tris, near_reach);
+        let n_tris = tris.len();
         let rim_line = rim_polyline(&mesh);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
         let mut rim_edge = std::collections::HashSet::new();
@@ -229,11 +251,13 @@ impl TargetMesh {
             tris,
             ring_start,
             ring,
-            sep_max: sep.iter().copied().fold(0.0, f64::max),
-            sep,
-            near_start,
-            near,
+            sep: (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect(),
+            sep_reach: 3.0 * median,
+            sep_grid,
+            near: (0..n_tris).map(|_| OnceLock::new()).collect(),
             near_reach,
+            near_grid,
+            tri_radius_max,
             rim,
             rim_line,
             rim_vertex,
@@ -250,7 +274,68 @@ impl TargetMesh {
 
     /// Separation certificate of triangle `t` (see the module header), m.
     pub fn separation(&self, t: u32) -> f64 {
-        self.sep[t as usize]
+        let bits = self.sep[t as usize].load(Ordering::Relaxed);
+        if bits != NOT_YET {
+            return f64::from_bits(bits);
+        }
+        let v = self.compute_separation(t as usize);
+        self.sep[t as usize].store(v.to_bits(), Ordering::Relaxed);
+        v
+    }
+
+    /// `sep[t]` = min over triangles s outside ring(t) of the exact distance
+    /// between the two triangles, capped at `sep_reach`: any triangle not in
+    /// the cells near t is farther than that from it.
+    fn compute_separation(&self, t: usize) -> f64 {
+        let tri = &self.tris[t];
+        let own = &self.ring[self.ring_start[t] as usize..self.ring_start[t + 1] as usize];
+        let reach = self.sep_reach;
+        let half = Vec3::repeat(tri.radius + reach);
+        let mut cand: Vec<u64> = Vec::new();
+        self.sep_grid
+            .for_each_near(&(tri.centre - half), &(tri.centre + half), |s| {
+                if own.binary_search(&s).is_err() {
+                    let o = &self.tris[s as usize];
+                    let lb = (tri.centre - o.centre).norm() - tri.radius - o.radius;
+                    if lb < reach {
+                        cand.push(sort_key(key_below(lb), s));
+                    }
+                }
+            });
+        // Nearest first, so the bound prunes the rest; duplicates (a
+        // triangle in several cells) are then adjacent.
+        cand.sort_unstable();
+        cand.dedup();
+        let mut best = reach;
+        for &c in &cand {
+            let (lb, s) = from_sort_key(c);
+            if f64::from(lb) >= best {
+                break;
+            }
+            best = best.min(tri_tri_distance(tri, &self.tris[s as usize]));
+        }
+        // Shrink slightly so rounding in the distances cannot overstate it.
+        (best * (1.0 - 1e-9)).max(0.0)
+    }
+
+    /// The near list of triangle `t` (see the field), built on first use.
+    fn near_list(&self, t: u32) -> &[(f32, u32)] {
+        self.near[t as usize].get_or_init(|| {
+            let tri = &self.tris[t as usize];
+            let reach = self.near_reach;
+            let half = Vec3::repeat(tri.radius + reach + self.tri_radius_max);
+            let mut v = Vec::new();
+            self.near_grid
+                .for_each_near(&(tri.centre - half), &(tri.centre + half), |s| {
+                    let o = &self.tris[s as usize];
+                    let gap = (tri.centre - o.centre).norm() - o.radius;
+                    if gap - tri.radius < reach {
+                        v.push(sort_key(key_below(gap), s));
+                    }
+                });
+            v.sort_unstable();
+            v.into_iter().map(from_sort_key).collect()
+        })
     }
 
     pub fn max_radius(&self) -> f64 {
@@ -345,9 +430,7 @@ impl TargetMesh {
         if 2.0 * a * (1.0 + 1e-9) + 1e-15 >= self.near_reach {
             return (self.closest_within(q, a * (1.0 + 1e-9) + 1e-15), false);
         }
-        let list = &self.near
-            [self.near_start[t as usize] as usize..self.near_start[t as usize + 1] as usize];
-        let best = self.best_among(t, list, q);
+        let best = self.best_among_sorted(t, self.near_list(t), q);
         // The same canonical choice among ties as the BVH path.
         let (best, _) = self.best_in_ring(best.0, q);
         (self.finish(best, q), true)
@@ -371,7 +454,7 @@ impl TargetMesh {
         // ring (that needs 2a < sep); go straight to the bounded query, whose
         // bound the seed's distance already gives.
         let a0 = sq_dist(&self.tris[t as usize], &q.coords).sqrt();
-        if a0 > self.sep_max {
+        if a0 > self.sep_reach {
             return self.closest_near(q, t, a0);
         }
         let mut a = f64::MAX;
@@ -380,7 +463,7 @@ impl TargetMesh {
             a = d2.sqrt();
             if best == t {
                 // Margin for rounding in the bound itself.
-                if 2.0 * a * (1.0 + 1e-9) + 1e-15 < self.sep[t as usize] {
+                if 2.0 * a * (1.0 + 1e-9) + 1e-15 < self.separation(t) {
                     return (self.finish(t, q), true);
                 }
                 break;
@@ -412,6 +495,37 @@ impl TargetMesh {
             }
             let tri = &self.tris[s as usize];
             // Bounding-sphere prune, squared: |q - c| > r + b.
+            let reach = tri.radius + b;
+            if (q.coords - tri.centre).norm_squared() > reach * reach {
+                continue;
+            }
+            let d2 = sq_dist(tri, &q.coords);
+            if d2 < best.1 || (d2 == best.1 && s < best.0) {
+                best = (s, d2);
+                b = d2.sqrt();
+            }
+        }
+        best
+    }
+
+    /// [`Self::best_among`] over a near list sorted by key: a triangle s is at
+    /// least `key_s - |q - centre_t|` from q, so the scan stops at the first
+    /// key past the best distance plus that offset (same answer, ties
+    /// included, since the stop is strict).
+    #[inline]
+    fn best_among_sorted(&self, t: u32, list: &[(f32, u32)], q: &Pt3) -> (u32, f64) {
+        let tt = &self.tris[t as usize];
+        let e = (q.coords - tt.centre).norm();
+        let mut best = (t, sq_dist(tt, &q.coords));
+        let mut b = best.1.sqrt();
+        for &(k, s) in list {
+            if f64::from(k) - e > b * (1.0 + 1e-9) + 1e-15 {
+                break;
+            }
+            if s == t {
+                continue;
+            }
+            let tri = &self.tris[s as usize];
             let reach = tri.radius + b;
             if (q.coords - tri.centre).norm_squared() > reach * reach {
                 continue;
@@ -571,130 +685,119 @@ fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {
     )
 }
 
-/// `sep[t]` = min over triangles s outside ring(t) of the exact distance
-/// between the two triangles, capped at a query radius `reach` (three
-/// median triangle radii): triangles are hashed into every grid cell their
-/// bounding box touches, so any triangle not found near t is farther than
-/// `reach` from it.
-/// The near lists of [`TargetMesh`]: reach 8 median triangle radii.
-fn near_lists(tris: &[Tri]) -> (f64, Vec<u32>, Vec<u32>) {
-    let mut radii: Vec<f64> = tris.iter().map(|t| t.radius).collect();
-    radii.sort_by(f64::total_cmp);
-    let median = radii[radii.len() / 2];
-    let r_max = radii[radii.len() - 1];
-    let reach = 8.0 * median;
-    let cell = reach;
-    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
-    for (i, t) in tris.iter().enumerate() {
-        grid.entry(cell_of(&t.centre, cell))
-            .or_default()
-            .push(i as u32);
+/// One near list: `(key, s)` by ascending key.
+type NearList = Box<[(f32, u32)]>;
+
+/// `sep[t]` before its first use (no f64 has these bits: a NaN payload).
+const NOT_YET: u64 = u64::MAX;
+
+/// `x` as an f32 no larger than `x`, so a key is a lower bound.
+fn key_below(x: f64) -> f32 {
+    let k = x as f32;
+    if f64::from(k) <= x {
+        k
+    } else if k > 0.0 {
+        f32::from_bits(k.to_bits() - 1)
+    } else if k == 0.0 {
+        -f32::from_bits(1)
+    } else {
+        f32::from_bits(k.to_bits() + 1)
     }
-    let lists: Vec<Vec<u32>> = (0..tris.len())
-        .into_par_iter()
-        .map(|t| {
-            let tri = &tris[t];
-            let half = Vec3::repeat(tri.radius + reach + r_max);
-            let (a, b) = (
-                cell_of(&(tri.centre - half), cell),
-                cell_of(&(tri.centre + half), cell),
-            );
-            let mut v = Vec::new();
+}
+
+/// `(key, s)` as one integer that sorts by key (IEEE total order), then s.
+fn sort_key(key: f32, s: u32) -> u64 {
+    let b = key.to_bits();
+    let ordered = if b >> 31 == 1 { !b } else { b | 0x8000_0000 };
+    (u64::from(ordered) << 32) | u64::from(s)
+}
+
+fn from_sort_key(k: u64) -> (f32, u32) {
+    let ordered = (k >> 32) as u32;
+    let b = if ordered >> 31 == 1 {
+        ordered & 0x7fff_ffff
+    } else {
+        !ordered
+    };
+    (f32::from_bits(b), k as u32)
+}
+
+/// Multiplicative hash of a cell index (the grids are hashed at every lazy
+/// certificate; SipHash's flood resistance buys nothing here).
+#[derive(Default)]
+struct CellHasher(u64);
+
+impl std::hash::Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_i64(&mut self, i: i64) {
+        self.write_u64(i as u64);
+    }
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+}
+
+type Cells = HashMap<(i64, i64, i64), Vec<u32>, std::hash::BuildHasherDefault<CellHasher>>;
+
+/// Triangles hashed into cubic cells.
+struct CellGrid {
+    cell: f64,
+    cells: Cells,
+}
+
+impl CellGrid {
+    /// Each triangle in every cell its bounding box touches.
+    fn by_bounding_box(tris: &[Tri], cell: f64) -> CellGrid {
+        let mut cells = Cells::default();
+        for (i, t) in tris.iter().enumerate() {
+            let c = corners(t);
+            let lo = c[0].inf(&c[1]).inf(&c[2]);
+            let hi = c[0].sup(&c[1]).sup(&c[2]);
+            let (a, b) = (cell_of(&lo, cell), cell_of(&hi, cell));
             for x in a.0..=b.0 {
                 for y in a.1..=b.1 {
                     for z in a.2..=b.2 {
-                        if let Some(list) = grid.get(&(x, y, z)) {
-                            for &s in list {
-                                let o = &tris[s as usize];
-                                if (tri.centre - o.centre).norm() - tri.radius - o.radius < reach {
-                                    v.push(s);
-                                }
-                            }
-                        }
+                        cells.entry((x, y, z)).or_default().push(i as u32);
                     }
                 }
             }
-            v.sort_unstable();
-            v
-        })
-        .collect();
-    let mut start = Vec::with_capacity(tris.len() + 1);
-    let mut flat = Vec::with_capacity(lists.iter().map(Vec::len).sum());
-    start.push(0u32);
-    for l in lists {
-        flat.extend_from_slice(&l);
-        start.push(flat.len() as u32);
+        }
+        CellGrid { cell, cells }
     }
-    (reach, start, flat)
-}
 
-fn separation_bounds(tris: &[Tri], ring_start: &[u32], ring: &[u32]) -> Vec<f64> {
-    let mut radii: Vec<f64> = tris.iter().map(|t| t.radius).collect();
-    radii.sort_by(f64::total_cmp);
-    let median = radii[radii.len() / 2];
-    let reach = 3.0 * median;
-    let cell = 2.0 * median;
-    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
-    for (i, t) in tris.iter().enumerate() {
-        let c = corners(t);
-        let lo = c[0].inf(&c[1]).inf(&c[2]);
-        let hi = c[0].sup(&c[1]).sup(&c[2]);
-        let (a, b) = (cell_of(&lo, cell), cell_of(&hi, cell));
+    /// Each triangle in the cell of its centre.
+    fn by_centre(tris: &[Tri], cell: f64) -> CellGrid {
+        let mut cells = Cells::default();
+        for (i, t) in tris.iter().enumerate() {
+            cells
+                .entry(cell_of(&t.centre, cell))
+                .or_default()
+                .push(i as u32);
+        }
+        CellGrid { cell, cells }
+    }
+
+    /// Every entry of the cells that the box [lo, hi] touches (an entry may
+    /// come more than once).
+    fn for_each_near(&self, lo: &Vec3, hi: &Vec3, mut f: impl FnMut(u32)) {
+        let (a, b) = (cell_of(lo, self.cell), cell_of(hi, self.cell));
         for x in a.0..=b.0 {
             for y in a.1..=b.1 {
                 for z in a.2..=b.2 {
-                    grid.entry((x, y, z)).or_default().push(i as u32);
+                    if let Some(list) = self.cells.get(&(x, y, z)) {
+                        list.iter().for_each(|&s| f(s));
+                    }
                 }
             }
         }
     }
-    (0..tris.len())
-        .into_par_iter()
-        .map_init(
-            || (vec![u32::MAX; tris.len()], Vec::<(f64, u32)>::new()),
-            |(stamp, cand), t| {
-                let tri = &tris[t];
-                let own = &ring[ring_start[t] as usize..ring_start[t + 1] as usize];
-                let half = Vec3::repeat(tri.radius + reach);
-                let (a, b) = (
-                    cell_of(&(tri.centre - half), cell),
-                    cell_of(&(tri.centre + half), cell),
-                );
-                cand.clear();
-                for x in a.0..=b.0 {
-                    for y in a.1..=b.1 {
-                        for z in a.2..=b.2 {
-                            if let Some(list) = grid.get(&(x, y, z)) {
-                                for &s in list {
-                                    if stamp[s as usize] == t as u32
-                                        || own.binary_search(&s).is_ok()
-                                    {
-                                        continue;
-                                    }
-                                    stamp[s as usize] = t as u32;
-                                    let o = &tris[s as usize];
-                                    cand.push((
-                                        (tri.centre - o.centre).norm() - tri.radius - o.radius,
-                                        s,
-                                    ));
-                                }
-                            }
-                        }
-                    }
-                }
-                cand.sort_by(|a, b| a.0.total_cmp(&b.0));
-                let mut best = reach;
-                for &(lb, s) in cand.iter() {
-                    if lb >= best {
-                        break;
-                    }
-                    best = best.min(tri_tri_distance(tri, &tris[s as usize]));
-                }
-                // Shrink slightly so rounding in the distances cannot overstate it.
-                (best * (1.0 - 1e-9)).max(0.0)
-            },
-        )
-        .collect()
 }
 
 fn corners(t: &Tri) -> [Vec3; 3] {
