@@ -106,7 +106,7 @@ fn rig_squat_replay_matches_its_csv() {
     let d = scratch("squat");
     let ds = d.to_str().unwrap();
     ok(&tkr(&[
-        "rig", "squat", "--record", "--start", "50", "--end", "40", "--out", ds,
+        "rig", "squat", "--record", "--start", "50", "--end", "0", "--step", "5", "--out", ds,
     ]));
     ok(&tkr(&["view", ds]));
     assert!(d.join("viewer.html").is_file());

@@ -360,7 +360,11 @@ pub fn record_squat_named(
             mesh,
         })
         .collect();
-    let tf = &model.implant.tibiofemoral;
+    // The rig's own pairs: its tibiofemoral target leaves out the trochlea
+    // (`RigModel::tf_pair`); the implant's full pair would show insert
+    // springs pressed into the trochlea near extension that the squat never
+    // saw.
+    let tf = &model.tf_pair;
     let pf = &model.pf_pair;
     let mut tf_layer = Layer::new(tf, b.insert, b.femur);
     let mut pf_layer = Layer::new(pf, b.patella, b.femur);
