@@ -156,19 +156,18 @@ pub fn run_study(study: &MicromotionStudy, out: &Path, threads: usize) -> Result
     // Activities in parallel; each loads its rig (the meshes are cached by
     // the implant loader). With each activity's loads: which rig and
     // implant carried them and, on a CR rig, its PCL rope.
-    let solved: Vec<std::result::Result<(Vec<FrameLoad>, Vec<String>), String>> =
-        pool.install(|| {
-            study
-                .activities
-                .par_iter()
-                .map(|p| {
-                    let model = load_model(p).map_err(|e| e.to_string())?;
-                    let o = run_rig(&model, p).map_err(|e| e.to_string())?;
-                    write_run(&out.join("runs"), p, &o.result, None).map_err(|e| e.to_string())?;
-                    Ok((frame_loads(&o.result), rig_row(p, &model, &o.result)))
-                })
-                .collect()
-        });
+    let solved: Vec<ActivityLoads> = pool.install(|| {
+        study
+            .activities
+            .par_iter()
+            .map(|p| {
+                let model = load_model(p).map_err(|e| e.to_string())?;
+                let o = run_rig(&model, p).map_err(|e| e.to_string())?;
+                write_run(&out.join("runs"), p, &o.result, None).map_err(|e| e.to_string())?;
+                Ok((frame_loads(&o.result), rig_row(p, &model, &o.result)))
+            })
+            .collect()
+    });
     let mut rows = Vec::new();
     let mut failures = Vec::new();
     study.validate()?;
@@ -304,3 +303,6 @@ fn write_rows(path: &Path, rows: &[StudyRow]) -> Result<()> {
     }
     w.flush().map_err(|e| Error::io(path, e))
 }
+
+/// One activity's component loads and its rig-table row, or why it failed.
+type ActivityLoads = std::result::Result<(Vec<FrameLoad>, Vec<String>), String>;
