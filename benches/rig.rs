@@ -3,15 +3,44 @@
 //! included, the rig model loaded once outside the timing) on one core,
 //! target under 2 s; and the patellar-height study (10 runs,
 //! `lua/patellar_height_study.lua`) on every core, model loading included,
-//! target under 15 s. Prints wall times; `cargo bench --bench rig`
-//! (`-- --squat` for the squat only).
+//! target under 15 s. Prints wall times (and, for the study, the process
+//! CPU time, the ratio to the target and the time before the set-up reuse
+//! of docs/benchmarks.md "Knee rig"); `cargo bench --bench rig` (`--
+//! --squat` for the squat only, `-- --study` for the study only).
 
 use std::time::Instant;
 
 use tkr::rig::{default_rig_path, run_squat, ButtonDesign, RigModel, SquatOptions};
 
+/// Issue 7 target for the patellar-height study, s.
+const STUDY_TARGET_S: f64 = 15.0;
+/// The study before the set-up reuse, the start from the set-up path and
+/// the stall rule (docs/benchmarks.md, 2026-12-15, commit 4888e19, test
+/// profile, 2 threads): wall s.
+const STUDY_BEFORE_S: f64 = 56.6;
+
+/// CPU time of this process so far (user + system, s; Linux /proc), if
+/// readable.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 fn main() {
     let squat_only = std::env::args().any(|a| a == "--squat");
+    let study_only = std::env::args().any(|a| a == "--study");
+    if !study_only {
+        squat();
+    }
+    if !squat_only {
+        study();
+    }
+}
+
+fn squat() {
     let t0 = Instant::now();
     let model = RigModel::load_with(&default_rig_path(), ButtonDesign::Dome).expect("rig loads");
     let load = t0.elapsed().as_secs_f64();
@@ -37,13 +66,14 @@ fn main() {
         );
     }
     println!("squat: best of 3 {best:.2} s; target under 2 s");
-    if squat_only {
-        return;
-    }
+}
+
+fn study() {
     let script = tkr::rig::study::patellar_height_script();
     let out = std::env::temp_dir().join(format!("tkr-bench-rig-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let t0 = Instant::now();
+    let c0 = cpu_seconds();
     let ran = tkr::lua::run_script(
         &script,
         &[],
@@ -53,14 +83,19 @@ fn main() {
     )
     .unwrap_or_else(|e| panic!("patellar-height study: {e}"));
     let secs = t0.elapsed().as_secs_f64();
+    let cpu = c0.zip(cpu_seconds()).map(|(a, b)| b - a);
     let tkr::lua::ScriptRun::RigStudy(rep) = ran else {
         panic!("a rig study");
     };
     let failed = rep.runs.iter().filter(|r| r.outcome.is_err()).count();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
-        "patellar-height study: {} runs ({failed} failed) on {cores} thread(s) in {secs:.1} s (model loads included); target under 15 s",
-        rep.runs.len()
+        "patellar-height study: {} runs ({failed} failed) on {cores} thread(s) in {secs:.1} s wall (model loads included){}; target under {STUDY_TARGET_S} s: {:.2} x the target ({}); before: {STUDY_BEFORE_S} s wall, now {:.1} x faster",
+        rep.runs.len(),
+        cpu.map(|c| format!(", {c:.1} s CPU")).unwrap_or_default(),
+        secs / STUDY_TARGET_S,
+        if secs < STUDY_TARGET_S { "met" } else { "not met" },
+        STUDY_BEFORE_S / secs
     );
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -18,7 +18,7 @@ pub use protocol::{
     load_model, run_rig, run_rig_to_dir, Activity, PatellaReference, RigFiles, RigOutcome,
     RigProtocol,
 };
-pub use sim::{Drive, RigLoads, RigSample, RigSim, TendonSetup};
+pub use sim::{Drive, RigLoads, RigSample, RigSim, RigState, TendonSetup};
 pub use squat::{
     calibrate_tubercle, measure_patellar_height, run_poses, run_squat, run_squat_default,
     solve_pose, squat_channels, squat_row, tension_pcl, write_squat_csv, SquatOptions, SquatResult,

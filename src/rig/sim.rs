@@ -44,6 +44,13 @@ const PT_PRESTRETCH: f64 = 3e-4;
 /// Newton iterations of [`RigSim::solve`] before it gives up.
 const MAX_ITER: usize = 300;
 
+/// Newton iterations without halving the merit after which
+/// [`RigSim::solve`] gives up (a stalled solve; measured on the
+/// patellar-height study: solves that converge halve it at least every
+/// 72 iterations but two near full extension, while most failing ones never
+/// halve it in 300; docs/benchmarks.md "Knee rig").
+const STALL_ITER: usize = 100;
+
 /// How the knee is driven in a quasi-static solve.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Drive {
@@ -147,6 +154,15 @@ impl RigSample {
     pub fn pf_force_magnitude(&self) -> f64 {
         Vec3::from(self.pf_force).norm()
     }
+}
+
+/// A solver state of a [`RigSim`]: coordinates, quadriceps tension (N) and
+/// ankle force (world, N).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RigState {
+    pub q: DVector<f64>,
+    pub quad_tension: f64,
+    pub ankle_force: Vec3,
 }
 
 /// A rig simulation; create with [`RigSim::new`], place it with
@@ -799,7 +815,13 @@ impl<'m> RigSim<'m> {
         // set the analytic stiffness of one side can point the wrong way.
         let mut full_fd = false;
         let mut mu: f64 = 0.0;
+        // Merit at the last halving and its iteration (stall detection).
+        let mut best = Self::merit(&r, &c);
+        let mut best_it = 0;
         for it in 0..MAX_ITER {
+            if it - best_it >= STALL_ITER {
+                break;
+            }
             if r.amax() <= tol && c.amax() <= 1e-9 {
                 return Ok(it);
             }
@@ -957,12 +979,17 @@ impl<'m> RigSim<'m> {
             };
             r = r1;
             c = c1;
+            let now = Self::merit(&r, &c);
+            if now < 0.5 * best {
+                best = now;
+                best_it = it + 1;
+            }
         }
         let flex = self.data.q[m.c.knee[0].index()].to_degrees();
         Err(Error::numerical(
             "knee rig",
             format!(
-                "no equilibrium (Newton stalled or {MAX_ITER} iterations) at {flex:.2} deg knee flexion (residual {:.3e}, closure {:.3e} m, TF springs {}, PF springs {}): the patella may be out of its groove or the knee dislocated",
+                "no equilibrium (Newton stalled: no halving of the residual in {STALL_ITER} iterations, or {MAX_ITER} iterations) at {flex:.2} deg knee flexion (residual {:.3e}, closure {:.3e} m, TF springs {}, PF springs {}): the patella may be out of its groove or the knee dislocated",
                 r.amax(),
                 c.amax(),
                 self.tf.engaged,
@@ -1153,5 +1180,23 @@ impl<'m> RigSim<'m> {
     /// Current drive.
     pub fn drive(&self) -> Drive {
         self.drive
+    }
+
+    /// The solver state (coordinates, quadriceps tension, ankle force), to
+    /// come back to with [`RigSim::restore`].
+    pub fn snapshot(&self) -> RigState {
+        RigState {
+            q: self.data.q.clone(),
+            quad_tension: self.quad_tension,
+            ankle_force: self.ankle_force,
+        }
+    }
+
+    /// Back to a state of [`RigSim::snapshot`] (of this simulation or of
+    /// one with the same model and set-up).
+    pub fn restore(&mut self, s: &RigState) {
+        self.data.q.copy_from(&s.q);
+        self.quad_tension = s.quad_tension;
+        self.ankle_force = s.ankle_force;
     }
 }

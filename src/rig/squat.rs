@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::multibody::fwd_position;
 use crate::output::{ChannelSet, CsvSink};
 use crate::rig::model::{default_rig_path, ButtonDesign, RigModel};
-use crate::rig::sim::{Drive, RigLoads, RigSample, RigSim, TendonSetup};
+use crate::rig::sim::{Drive, RigLoads, RigSample, RigSim, RigState, TendonSetup};
 
 /// Options of a squat. Angles in degrees (as a protocol states them),
 /// everything else SI.
@@ -263,11 +263,12 @@ fn walk_steps(
     tol: f64,
     drive: &dyn Fn(f64) -> Drive,
 ) -> Result<()> {
-    walk_steps_reached(sim, from, to, step, tol, drive).map_err(|(_, e)| e)
+    walk_steps_reached(sim, from, to, step, tol, drive, None).map_err(|(_, e)| e)
 }
 
 /// [`walk_steps`], giving on failure the last angle solved (deg; `sim`
-/// holds its equilibrium) with the error.
+/// holds its equilibrium) with the error; with `keep`, every solved state
+/// with its angle (deg).
 fn walk_steps_reached(
     sim: &mut RigSim,
     from: f64,
@@ -275,6 +276,7 @@ fn walk_steps_reached(
     step: f64,
     tol: f64,
     drive: &dyn Fn(f64) -> Drive,
+    mut keep: Option<&mut Vec<(f64, RigState)>>,
 ) -> std::result::Result<(), (f64, Error)> {
     let dir = if to >= from { 1.0 } else { -1.0 };
     let mut at = from;
@@ -299,6 +301,9 @@ fn walk_steps_reached(
                 prev = Some((at, q));
                 at = d;
                 h = (h * 2.0).min(step);
+                if let Some(k) = keep.as_deref_mut() {
+                    k.push((at, sim.snapshot()));
+                }
             }
             Err(e) => {
                 sim.data.q.copy_from(&q);
@@ -373,7 +378,26 @@ fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
 /// highest angle it solved (rounded down to a whole `step`, re-solved) and
 /// return that angle with the reason; `Ok((deg, None))` when `deg` itself
 /// is reached.
-fn reach_highest(sim: &mut RigSim, deg: f64, step: f64, tol: f64) -> Result<(f64, Option<String>)> {
+///
+/// With `from` (the run's 10 deg equilibrium from its set-up path), the
+/// continuation starts there instead of at an initial guess when it solves
+/// (the guesses are the fallback). `passed` receives the equilibria the
+/// continuation solved on its way ([`climb`]).
+fn reach_highest(
+    sim: &mut RigSim,
+    deg: f64,
+    step: f64,
+    tol: f64,
+    from: Option<&RigState>,
+    passed: &mut Vec<(f64, RigState)>,
+) -> Result<(f64, Option<String>)> {
+    let f10 = 10f64.to_radians();
+    if let Some(st) = from {
+        sim.restore(st);
+        if sim.solve(Drive::Flexion(f10), tol).is_ok() {
+            return climb(sim, 10.0, deg, step, tol, passed);
+        }
+    }
     let mut first = None;
     for g in GUESS_DEG {
         let f0 = g.to_radians();
@@ -390,27 +414,62 @@ fn reach_highest(sim: &mut RigSim, deg: f64, step: f64, tol: f64) -> Result<(f64
             first.get_or_insert(e.context(format!("first pose at {g} deg")));
             continue;
         }
-        return match walk_steps_reached(sim, g, deg, REACH_STEP_DEG, tol, &Drive::Flexion) {
-            Ok(()) => Ok((deg, None)),
-            Err((at, e)) => {
-                // A whole number of squat steps below the requested start
-                // keeps the samples on the requested grid; two more steps
-                // keep the start clear of the stall (the poses just below
-                // it are ill-conditioned too).
-                let k = ((deg - at) / step).ceil() + 2.0;
-                let start = deg - k * step;
-                if (start - g) * (deg - g) <= 0.0 {
-                    return Err(e);
-                }
-                // Walking back down from the stall is ill-conditioned too: a
-                // fresh continuation to the start (which the walk up passed).
-                let msg = e.to_string();
-                reach(sim, start, tol).map_err(|w| w.context(format!("after stalling: {msg}")))?;
-                Ok((start, Some(msg)))
-            }
-        };
+        return climb(sim, g, deg, step, tol, passed);
     }
     Err(first.expect("at least one guess angle"))
+}
+
+/// From the equilibrium `sim` holds at `g` deg, continue to `deg`; when
+/// that stalls, stay at the highest angle solved (rounded down to a whole
+/// `step`, two more steps below the stall) and say why ([`reach_highest`]).
+/// `passed` receives every equilibrium the continuation solved, with its
+/// angle (deg).
+fn climb(
+    sim: &mut RigSim,
+    g: f64,
+    deg: f64,
+    step: f64,
+    tol: f64,
+    passed: &mut Vec<(f64, RigState)>,
+) -> Result<(f64, Option<String>)> {
+    let walked = walk_steps_reached(
+        sim,
+        g,
+        deg,
+        REACH_STEP_DEG,
+        tol,
+        &Drive::Flexion,
+        Some(passed),
+    );
+    match walked {
+        Ok(()) => Ok((deg, None)),
+        Err((at, e)) => {
+            // A whole number of squat steps below the requested start keeps
+            // the samples on the requested grid; two more steps keep the
+            // start clear of the stall (the poses just below it are
+            // ill-conditioned too).
+            let k = ((deg - at) / step).ceil() + 2.0;
+            let start = deg - k * step;
+            if (start - g) * (deg - g) <= 0.0 {
+                return Err(e);
+            }
+            // Walking back down from the stall is ill-conditioned too: back
+            // to the last equilibrium the walk up solved at or before the
+            // start and on to it (or, should that fail, a fresh
+            // continuation).
+            let msg = e.to_string();
+            passed.retain(|(a, _)| (*a - start) * (deg - g) <= 1e-9);
+            let resolved = passed.last().cloned().is_some_and(|(a, st)| {
+                sim.restore(&st);
+                walk(sim, a, start, tol, &Drive::Flexion).is_ok()
+            });
+            if !resolved {
+                passed.clear();
+                reach(sim, start, tol).map_err(|w| w.context(format!("after stalling: {msg}")))?;
+            }
+            Ok((start, Some(msg)))
+        }
+    }
 }
 
 /// Patellar height (m) in the set-up pose: full extension (0 deg) held by
@@ -422,22 +481,52 @@ pub fn measure_patellar_height(
     tension: f64,
     tol: f64,
 ) -> Result<RigSample> {
+    measure(model, setup, loads, tension, tol).map(|(p, _)| p)
+}
+
+/// [`measure_patellar_height`] with the 10 deg state of its set-up path.
+fn measure(
+    model: &RigModel,
+    setup: &TendonSetup,
+    loads: &RigLoads,
+    tension: f64,
+    tol: f64,
+) -> Result<(RigSample, RigState)> {
     let mut sim = RigSim::new(model, setup, loads)?;
-    set_up_pose(&mut sim, tension, tol)?;
-    sim.sample()
+    let at10 = set_up_pose(&mut sim, tension, tol, None)?;
+    Ok((sim.sample()?, at10))
 }
 
 /// Bring `sim` to the set-up pose: the squat's equilibrium at 10 deg, then
 /// held by the fixture while flexion and tension are walked together to
 /// full extension and `tension` (a continuous path of equilibria).
-fn set_up_pose(sim: &mut RigSim, tension: f64, tol: f64) -> Result<()> {
-    reach(sim, 10.0, tol)?;
+///
+/// With `from`, the 10 deg equilibrium starts from that state (the 10 deg
+/// state of another set-up path of the run, e.g. with the tubercle a
+/// little elsewhere) instead of the initial guess, when it solves from
+/// there. Returns the 10 deg state.
+fn set_up_pose(
+    sim: &mut RigSim,
+    tension: f64,
+    tol: f64,
+    from: Option<&RigState>,
+) -> Result<RigState> {
+    let f10 = 10f64.to_radians();
+    let known = from.is_some_and(|st| {
+        sim.restore(st);
+        sim.solve(Drive::Flexion(f10), tol).is_ok()
+    });
+    if !known {
+        reach(sim, 10.0, tol)?;
+    }
+    let at10 = sim.snapshot();
     let t10 = sim.quad_tension;
     let fix = |f: f64| Drive::Fixture {
         flexion: f,
         tension: tension + (t10 - tension) * (f / f64::to_radians(10.0)).clamp(0.0, 1.0),
     };
-    walk_steps(sim, 10.0, 0.0, 0.5, tol, &fix).map_err(|e| e.context("set-up pose"))
+    walk_steps(sim, 10.0, 0.0, 0.5, tol, &fix).map_err(|e| e.context("set-up pose"))?;
+    Ok(at10)
 }
 
 /// The tubercle SI shift that gives patellar height `target` (m) in the
@@ -452,6 +541,22 @@ pub fn calibrate_tubercle(
     tension: f64,
     tol: f64,
 ) -> Result<TendonSetup> {
+    calibrate(model, setup, loads, target, tension, tol, None).map(|(s, _, _)| s)
+}
+
+/// [`calibrate_tubercle`], with the set-up pose of the calibrated tubercle
+/// as its last secant step solved it (the patellar height measured there)
+/// and the 10 deg state of the last set-up path; set-up paths start from
+/// `from` (and then from each other's 10 deg state) when it solves.
+fn calibrate(
+    model: &RigModel,
+    setup: &TendonSetup,
+    loads: &RigLoads,
+    target: f64,
+    tension: f64,
+    tol: f64,
+    from: Option<&RigState>,
+) -> Result<(TendonSetup, RigSample, RigState)> {
     let fail = |s: &TendonSetup, e: Error| {
         e.context(format!(
             "patellar height {:.1} mm cannot be reached with a {:.1} mm tendon (tubercle shifted {:.1} mm)",
@@ -462,7 +567,12 @@ pub fn calibrate_tubercle(
     };
     let mut s = *setup;
     let mut sim = RigSim::new(model, &s, loads).map_err(|e| fail(&s, e))?;
-    if let Err(e) = set_up_pose(&mut sim, tension, tol) {
+    let first = set_up_pose(&mut sim, tension, tol, from);
+    let mut at10 = match &first {
+        Ok(st) => st.clone(),
+        Err(_) => from.cloned().unwrap_or_else(|| sim.snapshot()),
+    };
+    if let Err(e) = first {
         // The initial guess is made for the file's tendon and tubercle: far
         // from them (a short tendon, a raised joint line) it may not find
         // the groove. Start instead from the tubercle shift predicted by
@@ -475,14 +585,15 @@ pub fn calibrate_tubercle(
             pcl_slack: s.pcl_slack,
         };
         let mut fsim = RigSim::new(model, &file, loads).map_err(|e2| fail(&s, e2))?;
-        if set_up_pose(&mut fsim, tension, tol).is_err() {
-            return Err(fail(&s, e));
+        match set_up_pose(&mut fsim, tension, tol, from) {
+            Ok(st) => at10 = st,
+            Err(_) => return Err(fail(&s, e)),
         }
         s.tubercle_shift =
             target - fsim.patellar_height() - (s.tendon_length - model.tendon_length)
                 + s.joint_line_elevation;
         sim = RigSim::new(model, &s, loads).map_err(|e| fail(&s, e))?;
-        set_up_pose(&mut sim, tension, tol).map_err(|e| fail(&s, e))?;
+        at10 = set_up_pose(&mut sim, tension, tol, Some(&at10)).map_err(|e| fail(&s, e))?;
     }
     let fixture = Drive::Fixture {
         flexion: 0.0,
@@ -491,7 +602,7 @@ pub fn calibrate_tubercle(
     let mut x0 = s.tubercle_shift;
     let mut h0 = sim.patellar_height();
     if (h0 - target).abs() < 1e-6 {
-        return Ok(s);
+        return Ok((s, sim.sample()?, at10));
     }
     let mut x1 = x0 + (target - h0);
     for _ in 0..12 {
@@ -500,11 +611,11 @@ pub fn calibrate_tubercle(
         if sim.solve(fixture, tol).is_err() {
             // Too far from the last pose: the whole set-up path again.
             sim = RigSim::new(model, &s, loads).map_err(|e| fail(&s, e))?;
-            set_up_pose(&mut sim, tension, tol).map_err(|e| fail(&s, e))?;
+            at10 = set_up_pose(&mut sim, tension, tol, Some(&at10)).map_err(|e| fail(&s, e))?;
         }
         let h1 = sim.patellar_height();
         if (h1 - target).abs() < 1e-6 {
-            return Ok(s);
+            return Ok((s, sim.sample()?, at10));
         }
         let slope = (h1 - h0) / (x1 - x0);
         if !(slope.is_finite() && slope > 0.1) {
@@ -581,7 +692,12 @@ fn check_stall(model: &RigModel, opts: &SquatOptions, sim: &RigSim, deg: f64) ->
 
 /// The loads, the tendon set-up (calibrated to the patellar height when
 /// one is asked) and the set-up pose of a run.
-fn prepare(model: &RigModel, opts: &SquatOptions) -> Result<(RigLoads, TendonSetup, RigSample)> {
+/// Also the 10 deg equilibrium of the set-up path (a start for the run's
+/// own continuation).
+fn prepare(
+    model: &RigModel,
+    opts: &SquatOptions,
+) -> Result<(RigLoads, TendonSetup, RigSample, RigState)> {
     let loads = opts.loads(model);
     let mut setup = TendonSetup {
         tendon_length: opts.tendon_length.unwrap_or(model.tendon_length),
@@ -591,8 +707,11 @@ fn prepare(model: &RigModel, opts: &SquatOptions) -> Result<(RigLoads, TendonSet
     };
     let tol = opts.tolerance;
     setup.pcl_slack = tension_pcl(model, &setup, &loads, tol)?;
+    let mut calibrated = None;
     if let Some(h) = opts.patellar_height {
-        setup = calibrate_tubercle(model, &setup, &loads, h, opts.setup_tension, tol)?;
+        let (s, pose, at10) = calibrate(model, &setup, &loads, h, opts.setup_tension, tol, None)?;
+        setup = s;
+        calibrated = Some((pose, at10));
         // The rope was tensioned with the uncalibrated tubercle: tension it
         // again with the calibrated one and calibrate again until the slack
         // length settles (the two interact weakly: the tubercle moves the
@@ -605,13 +724,21 @@ fn prepare(model: &RigModel, opts: &SquatOptions) -> Result<(RigLoads, TendonSet
                 }
                 slack = again;
                 setup.pcl_slack = Some(slack);
-                setup = calibrate_tubercle(model, &setup, &loads, h, opts.setup_tension, tol)?;
+                let from = calibrated.as_ref().map(|(_, st)| st);
+                let (s, pose, at10) =
+                    calibrate(model, &setup, &loads, h, opts.setup_tension, tol, from)?;
+                setup = s;
+                calibrated = Some((pose, at10));
             }
         }
     }
-    let setup_pose =
-        measure_patellar_height(model, &setup, &loads, opts.setup_tension, opts.tolerance)?;
-    Ok((loads, setup, setup_pose))
+    // The calibration ends in the set-up pose of its tubercle: that is the
+    // measurement (a second set-up path would solve the same equilibrium).
+    let (setup_pose, at10) = match calibrated {
+        Some(p) => p,
+        None => measure(model, &setup, &loads, opts.setup_tension, tol)?,
+    };
+    Ok((loads, setup, setup_pose, at10))
 }
 
 /// Run a squat on a compiled rig: from `start` towards `end` in steps,
@@ -619,12 +746,22 @@ fn prepare(model: &RigModel, opts: &SquatOptions) -> Result<(RigLoads, TendonSet
 /// falls below `min_tension` (full extension reached under the load).
 pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
     opts.validate()?;
-    let (loads, setup, setup_pose) = prepare(model, opts)?;
+    let (loads, setup, setup_pose, at10) = prepare(model, opts)?;
     let setup_height = setup_pose.patellar_height;
     let mut sim = RigSim::new(model, &setup, &loads)?;
     let (a, b) = (opts.start_flexion_deg, opts.end_flexion_deg);
+    // The equilibria the continuation to the start solved on its way: the
+    // squat's poses at those angles start from them (docs/rig.md).
+    let mut passed: Vec<(f64, RigState)> = Vec::new();
     let (a, start_note) = if opts.lower_start && a > b {
-        let (got, note) = reach_highest(&mut sim, a, opts.step_deg, opts.tolerance)?;
+        let (got, note) = reach_highest(
+            &mut sim,
+            a,
+            opts.step_deg,
+            opts.tolerance,
+            Some(&at10),
+            &mut passed,
+        )?;
         (
             got,
             note.map(|n| {
@@ -646,7 +783,11 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
         let q = sim.data.q.clone();
         let t_save = sim.quad_tension;
         let lam_save = sim.ankle_force;
-        if let Some(p) = &prev {
+        if let Some((_, st)) = passed.iter().find(|(x, _)| (x - deg).abs() < 1e-9) {
+            // The continuation to the start solved this pose: start there
+            // (it is an equilibrium to the tolerance: no iteration).
+            sim.restore(st);
+        } else if let Some(p) = &prev {
             // Linear extrapolation of the last two solutions.
             let pred = &q + (&q - p);
             sim.data.q.copy_from(&pred);
@@ -775,7 +916,7 @@ pub fn run_poses(
     match_tension: bool,
 ) -> Result<SquatResult> {
     opts.validate()?;
-    let (loads, setup, setup_pose) = prepare(model, opts)?;
+    let (loads, setup, setup_pose, _) = prepare(model, opts)?;
     let tol = opts.tolerance;
     let mut samples: Vec<SquatSample> = Vec::with_capacity(flexions.len());
     let mut matched: Option<f64> = None;
