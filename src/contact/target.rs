@@ -490,20 +490,7 @@ impl TargetMesh {
         let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
         let mut b = best.1.sqrt();
         for &s in list {
-            if s == t {
-                continue;
-            }
-            let tri = &self.tris[s as usize];
-            // Bounding-sphere prune, squared: |q - c| > r + b.
-            let reach = tri.radius + b;
-            if (q.coords - tri.centre).norm_squared() > reach * reach {
-                continue;
-            }
-            let d2 = sq_dist(tri, &q.coords);
-            if d2 < best.1 || (d2 == best.1 && s < best.0) {
-                best = (s, d2);
-                b = d2.sqrt();
-            }
+            self.improve(&mut best, &mut b, s, q);
         }
         best
     }
@@ -522,21 +509,29 @@ impl TargetMesh {
             if f64::from(k) - e > b * (1.0 + 1e-9) + 1e-15 {
                 break;
             }
-            if s == t {
-                continue;
-            }
-            let tri = &self.tris[s as usize];
-            let reach = tri.radius + b;
-            if (q.coords - tri.centre).norm_squared() > reach * reach {
-                continue;
-            }
-            let d2 = sq_dist(tri, &q.coords);
-            if d2 < best.1 || (d2 == best.1 && s < best.0) {
-                best = (s, d2);
-                b = d2.sqrt();
-            }
+            self.improve(&mut best, &mut b, s, q);
         }
         best
+    }
+
+    /// Replace `best` (triangle, squared distance; `b` its distance) by
+    /// triangle `s` if `s` is closer to `q`, or as close with a lower index.
+    #[inline]
+    fn improve(&self, best: &mut (u32, f64), b: &mut f64, s: u32, q: &Pt3) {
+        if s == best.0 {
+            return;
+        }
+        let tri = &self.tris[s as usize];
+        // Bounding-sphere prune, squared: |q - c| > r + b.
+        let reach = tri.radius + *b;
+        if (q.coords - tri.centre).norm_squared() > reach * reach {
+            return;
+        }
+        let d2 = sq_dist(tri, &q.coords);
+        if d2 < best.1 || (d2 == best.1 && s < best.0) {
+            *best = (s, d2);
+            *b = d2.sqrt();
+        }
     }
 
     /// Canonical closest point on triangle `t`: classify the feature, then
