@@ -1,6 +1,7 @@
 //! Knee-rig protocols through the Lua layer (issue 7): `lua/squat.lua`,
 //! `lua/chair_rise.lua`, a two-run `tkr.rig_study` (patellar kinematics
-//! relative to the reference run, height checked), and bad rig tables.
+//! relative to the reference run, height checked, the same bytes on one
+//! and two threads), and bad rig tables.
 
 use std::path::{Path, PathBuf};
 
@@ -174,6 +175,26 @@ fn rig_study_reports_kinematics_relative_to_the_reference() {
         "{md}"
     );
     assert!(rep.plots.iter().any(|p| p.ends_with("quadriceps_dome.svg")));
+    // Determinism: the same study on one thread writes the same bytes.
+    let res1 = dir.join("results_1");
+    run_script(
+        &script,
+        &[],
+        &res1,
+        SweepOptions {
+            threads: Some(1),
+            ..Default::default()
+        },
+        &|_| {},
+    )
+    .unwrap();
+    for f in ["summary.csv", "normal_dome.csv", "baja_moderate_dome.csv"] {
+        assert_eq!(
+            std::fs::read(res.join(f)).unwrap(),
+            std::fs::read(res1.join(f)).unwrap(),
+            "{f} differs between 2 threads and 1"
+        );
+    }
 }
 
 fn build(src: &str) -> Result<Built, String> {
