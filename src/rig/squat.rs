@@ -793,12 +793,7 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
             sim.data.q.copy_from(&pred);
         }
         let mut solved = sim.solve(Drive::Flexion(f), opts.tolerance).map(|_| ());
-        // Near extension, where the last pose's holding tension is below
-        // 10 x `min_tension`, a failed pose ends the squat (below): no
-        // sub-steps there (measured on the patellar-height study: they
-        // failed in every run, five failing solves each).
-        let ending = t_save < 10.0 * opts.min_tension.max(1.0);
-        if solved.is_err() && k > 0 && !ending {
+        if solved.is_err() && k > 0 {
             // Adaptive continuation from the last pose (half steps down
             // to 1/32 of a step) before giving up on this one.
             sim.data.q.copy_from(&q);
