@@ -246,3 +246,38 @@ fn bad_rig_tables_are_errors() {
         Ok(Built::Rig(RigPlan::Single(_)))
     ));
 }
+
+/// Issue 7: the pseudo-baja-severe run with the anatomic button failed
+/// (every initial guess of its squat missed for that set-up); its squat now
+/// starts from the run's own set-up path and runs from where the straight
+/// quadriceps line clears the component (51 deg) to extension.
+#[test]
+fn issue_7_pseudo_baja_severe_anatomic_runs() {
+    let dir = out("tkr_rig_lua_pseudo_baja_severe_anatomic");
+    let ran = run_script(
+        &lua("patellar_height_study.lua"),
+        &sets(&[
+            ("buttons", "anatomic"),
+            ("conditions", "normal,pseudo_baja_severe"),
+        ]),
+        &dir,
+        SweepOptions::default(),
+        &|_| {},
+    )
+    .unwrap();
+    let ScriptRun::RigStudy(rep) = ran else {
+        panic!("a rig study");
+    };
+    let r = rep
+        .runs
+        .iter()
+        .find(|r| r.protocol.name == "pseudo_baja_severe_anatomic")
+        .unwrap();
+    let o = r.outcome.as_ref().unwrap_or_else(|e| panic!("{e}"));
+    let s = &o.result.samples;
+    let first = s[0].pose.knee_flexion.to_degrees();
+    let last = s.last().unwrap().pose.knee_flexion.to_degrees();
+    assert!((first - 51.0).abs() < 1e-9, "starts at {first} deg");
+    assert!(last < 2.0 + 1e-9, "ends at {last} deg");
+    assert!((o.result.setup_patellar_height - 0.0204).abs() < 1e-5);
+}
