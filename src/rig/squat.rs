@@ -352,10 +352,16 @@ fn solve_guess(sim: &mut RigSim, deg: f64, tol: f64) -> Result<usize> {
 /// Bring `sim` to the equilibrium at `deg` (quadriceps solved) by
 /// continuation from the first of [`GUESS_DEG`] whose guess solves.
 fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
+    let g = solve_first_guess(sim, tol)?;
+    walk(sim, g, deg, tol, &Drive::Flexion)
+}
+
+/// Solve the first of [`GUESS_DEG`] whose initial guess solves, leaving
+/// `sim` there; returns its angle (deg), or the first guess's failure.
+fn solve_first_guess(sim: &mut RigSim, tol: f64) -> Result<f64> {
     let mut first = None;
     for g in GUESS_DEG {
-        let f0 = g.to_radians();
-        if let Err(e) = sim.set_guess(f0) {
+        if let Err(e) = sim.set_guess(g.to_radians()) {
             // A bad parameter (the quadriceps routed through the femoral
             // component) is no guess failure: report it as it is.
             if matches!(e, Error::Parameter { .. }) {
@@ -365,7 +371,7 @@ fn reach(sim: &mut RigSim, deg: f64, tol: f64) -> Result<()> {
             continue;
         }
         match solve_guess(sim, g, tol) {
-            Ok(_) => return walk(sim, g, deg, tol, &Drive::Flexion),
+            Ok(_) => return Ok(g),
             Err(e) => {
                 first.get_or_insert(e.context(format!("first pose at {g} deg")));
             }
@@ -398,25 +404,8 @@ fn reach_highest(
             return climb(sim, 10.0, deg, step, tol, passed);
         }
     }
-    let mut first = None;
-    for g in GUESS_DEG {
-        let f0 = g.to_radians();
-        if let Err(e) = sim.set_guess(f0) {
-            // A bad parameter (the quadriceps routed through the femoral
-            // component) is no guess failure: report it as it is.
-            if matches!(e, Error::Parameter { .. }) {
-                return Err(e);
-            }
-            first.get_or_insert(e.context(format!("initial guess at {g} deg")));
-            continue;
-        }
-        if let Err(e) = solve_guess(sim, g, tol) {
-            first.get_or_insert(e.context(format!("first pose at {g} deg")));
-            continue;
-        }
-        return climb(sim, g, deg, step, tol, passed);
-    }
-    Err(first.expect("at least one guess angle"))
+    let g = solve_first_guess(sim, tol)?;
+    climb(sim, g, deg, step, tol, passed)
 }
 
 /// From the equilibrium `sim` holds at `g` deg, continue to `deg`; when
