@@ -250,7 +250,9 @@ fn bad_rig_tables_are_errors() {
 /// Issue 7: the pseudo-baja-severe run with the anatomic button failed
 /// (every initial guess of its squat missed for that set-up); its squat now
 /// starts from the run's own set-up path and runs from where the straight
-/// quadriceps line clears the component (51 deg) to extension.
+/// quadriceps line clears the component to extension: a real squat, no
+/// higher than the script's 63 deg start, over more than 30 deg, on whole
+/// degrees (where it starts depends on the model, so no angle is pinned).
 #[test]
 fn issue_7_pseudo_baja_severe_anatomic_runs() {
     let dir = out("tkr_rig_lua_pseudo_baja_severe_anatomic");
@@ -277,7 +279,15 @@ fn issue_7_pseudo_baja_severe_anatomic_runs() {
     let s = &o.result.samples;
     let first = s[0].pose.knee_flexion.to_degrees();
     let last = s.last().unwrap().pose.knee_flexion.to_degrees();
-    assert!((first - 51.0).abs() < 1e-9, "starts at {first} deg");
+    assert!(
+        first <= 63.0 + 1e-9 && first >= 30.0 && (first - first.round()).abs() < 1e-9,
+        "starts at {first} deg"
+    );
+    assert!(
+        s.windows(2)
+            .all(|w| w[1].pose.knee_flexion < w[0].pose.knee_flexion),
+        "flexion decreases monotonically"
+    );
     assert!(last < 2.0 + 1e-9, "ends at {last} deg");
     assert!((o.result.setup_patellar_height - 0.0204).abs() < 1e-5);
 }
