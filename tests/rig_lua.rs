@@ -280,7 +280,7 @@ fn issue_7_pseudo_baja_severe_anatomic_runs() {
     let first = s[0].pose.knee_flexion.to_degrees();
     let last = s.last().unwrap().pose.knee_flexion.to_degrees();
     assert!(
-        first <= 63.0 + 1e-9 && first >= 30.0 && (first - first.round()).abs() < 1e-9,
+        (30.0..=63.0 + 1e-9).contains(&first) && (first - first.round()).abs() < 1e-9,
         "starts at {first} deg"
     );
     assert!(
