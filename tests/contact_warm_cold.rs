@@ -260,3 +260,61 @@ fn warm_point_query_equals_cold_query_off_the_surface() {
         "{near_ring} near, {far} far"
     );
 }
+
+/// A slow drawer in miniature: the wavy sheet slides +-2 mm over the plate
+/// for three cycles, so every spring sweeps the same path six times. The
+/// clearance lattice (nodes in the target frame, docs/contact.md) must
+/// certify springs on the later passes, and the result must equal the cold
+/// search at every step: a node bound that forgot the spring's offset from
+/// its node, or a stale node, would report a spring in contact as clear.
+#[test]
+fn lattice_certificates_on_a_repeated_path_equal_the_cold_search() {
+    let pair = wavy_pair();
+    let mut warm = pair.new_state();
+    let mut out_w = pair.new_result();
+    let mut out_c = pair.new_result();
+    let per_cycle = 120;
+    let mut exact = [0usize; 3];
+    let mut certified = [0usize; 3];
+    for k in 0..3 * per_cycle {
+        let phase = std::f64::consts::TAU * k as f64 / per_cycle as f64;
+        let pose = Pose::new(
+            nalgebra::Vector3::new(2e-3 * phase.sin(), 0.0011 + 2e-5 * phase.cos(), 0.0),
+            nalgebra::Vector3::new(0.0, 0.0, 2e-3 * phase.sin()),
+        );
+        pair.evaluate(
+            &mut warm,
+            &mut out_w,
+            &pose,
+            &Velocity::ZERO,
+            &Pose::identity(),
+            &Velocity::ZERO,
+            SearchMode::Warm,
+        )
+        .unwrap();
+        let mut cold = pair.new_state();
+        pair.evaluate(
+            &mut cold,
+            &mut out_c,
+            &pose,
+            &Velocity::ZERO,
+            &Pose::identity(),
+            &Velocity::ZERO,
+            SearchMode::Cold,
+        )
+        .unwrap();
+        assert!(
+            out_w.engaged > 20,
+            "step {k}: {} springs engaged",
+            out_w.engaged
+        );
+        same(&out_w, &out_c).unwrap_or_else(|e| panic!("step {k}: {e}"));
+        let c = k / per_cycle;
+        exact[c] += out_w.stats.warm + out_w.stats.cold + out_w.stats.nodes;
+        certified[c] += out_w.stats.lattice;
+    }
+    eprintln!("exact queries per cycle {exact:?}, lattice-certified {certified:?}");
+    assert!(certified[1] > 0 && certified[2] > 0, "{certified:?}");
+    // The later cycles revisit the first cycle's nodes.
+    assert!(exact[2] < exact[0], "{exact:?}");
+}

@@ -15,12 +15,12 @@ use std::sync::Arc;
 
 use serde::Deserialize;
 
-use crate::contact::search::{SearchMode, SearchState, SearchStats, NO_SEED};
+use crate::contact::search::{Lattice, SearchMode, SearchState, SearchStats, NO_SEED};
 use crate::contact::summary::RegionSummary;
 use crate::contact::target::TargetMesh;
 use crate::error::{require_non_negative, require_positive, Error, Result};
 use crate::geometry::springs::SpringLayer;
-use crate::math::{Mat6, Pose, Vec3, Velocity};
+use crate::math::{Mat6, Pose, Pt3, Vec3, Velocity};
 
 /// Articular surface parameters of a contact pair.
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
@@ -209,6 +209,7 @@ impl ContactPair {
         let v_eps2 = self.params.friction_velocity * self.params.friction_velocity;
 
         let layer = &self.layer;
+        let nodes_before = state.lattice.len();
         for i in 0..layer.len() {
             if mode == SearchMode::Warm && state.may_skip(i, &rel, r_max) {
                 stats.skipped += 1;
@@ -217,6 +218,14 @@ impl ContactPair {
             let p = layer.points[i];
             let q = to_target * p;
             let seed = state.seed[i];
+            if mode == SearchMode::Warm && state.clearance[i] > 0.0 {
+                let c = self.lattice_clearance(state, &q, seed, max_pen, r_max);
+                if c > 0.0 {
+                    state.record(i, &rel, c);
+                    stats.lattice += 1;
+                    continue;
+                }
+            }
             let closest = if mode == SearchMode::Warm && seed != NO_SEED {
                 let (c, warm) = self.target.closest_warm(&q, seed);
                 if warm {
@@ -298,6 +307,7 @@ impl ContactPair {
         out.stiffness = rot6 * k_acc * rot6.transpose();
         out.damping = rot6 * c_acc * rot6.transpose();
         out.engaged = engaged;
+        stats.nodes = state.lattice.len() - nodes_before;
         out.stats = stats;
         state.stats = stats;
         if !(out
@@ -312,6 +322,47 @@ impl ContactPair {
             ));
         }
         Ok(())
+    }
+}
+
+impl ContactPair {
+    /// A lower bound on the distance of `q` (target frame) to the contact
+    /// set from the nearest node of the state's clearance lattice, the node
+    /// evaluated exactly on first use (warm from `seed`). Scaled like
+    /// [`TargetMesh::clearance`] for points beyond `r_max`.
+    fn lattice_clearance(
+        &self,
+        state: &mut SearchState,
+        q: &Pt3,
+        seed: u32,
+        max_pen: f64,
+        r_max: f64,
+    ) -> f64 {
+        let (key, node) = Lattice::node_of(q);
+        let c_node = match state.lattice.get(&key) {
+            Some(c) => c,
+            None => {
+                let closest = if seed != NO_SEED {
+                    self.target.closest_warm(&node, seed).0
+                } else {
+                    self.target.closest_cold(&node)
+                };
+                let d = closest.distance;
+                let c = if d > 0.0 {
+                    self.target.clearance(&node, d, closest.triangle, max_pen)
+                } else {
+                    -d - max_pen
+                };
+                state.lattice.insert(key, c);
+                c
+            }
+        };
+        let mut c = c_node - (q - node).norm();
+        let r = q.coords.norm();
+        if r > r_max {
+            c *= r_max / r;
+        }
+        c
     }
 }
 

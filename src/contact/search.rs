@@ -14,7 +14,10 @@
 //!   since a jump happens at the current distance, a spring farther than
 //!   `max_penetration` may also be skipped for `d - max_penetration`.
 
-use crate::math::Pose;
+use std::collections::HashMap;
+
+use crate::contact::target::CellHasher;
+use crate::math::{Pose, Pt3};
 
 /// Warm path (seeds + skip) or cold path (BVH query for every spring).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -32,6 +35,60 @@ pub struct SearchStats {
     pub warm: usize,
     /// Springs answered by a BVH query.
     pub cold: usize,
+    /// Springs skipped by a lattice node's clearance (no query at the spring).
+    pub lattice: usize,
+    /// Lattice nodes evaluated (one exact query each).
+    pub nodes: usize,
+}
+
+/// Spacing of the clearance lattice, m. A node certifies points within
+/// `h sqrt(3) / 2` of it; the springs that matter sit 0.1-1 mm from the
+/// target, so the spacing is a fraction of that.
+pub(crate) const LATTICE_SPACING: f64 = 1e-4;
+
+/// Clearances cached at the nodes of a cubic lattice in the target frame.
+///
+/// A node's value is a lower bound on its distance to the contact set (the
+/// points of signed distance in (-max_penetration, 0)), computed exactly the
+/// first time a spring near it needs one. Distance to a set is 1-Lipschitz,
+/// so for a spring point q nearest to node n, `C(n) - |q - n|` is a lower
+/// bound on q's distance too: a positive value proves the spring is out of
+/// contact without a query at q. Why: in a slow drawer the springs sweep the
+/// same paths cycle after cycle, each pass re-evaluating those whose
+/// clearance the slide has used up; their points come back to the same
+/// nodes. Values are pure functions of the node and the mesh, so the cache
+/// changes which springs are queried, never a result.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Lattice {
+    nodes: HashMap<(i64, i64, i64), f64, std::hash::BuildHasherDefault<CellHasher>>,
+}
+
+impl Lattice {
+    /// The node nearest to `q` and its position.
+    #[inline]
+    pub(crate) fn node_of(q: &Pt3) -> ((i64, i64, i64), Pt3) {
+        let h = LATTICE_SPACING;
+        let k = (
+            (q.x / h).round() as i64,
+            (q.y / h).round() as i64,
+            (q.z / h).round() as i64,
+        );
+        (k, Pt3::new(k.0 as f64 * h, k.1 as f64 * h, k.2 as f64 * h))
+    }
+
+    #[inline]
+    pub(crate) fn get(&self, k: &(i64, i64, i64)) -> Option<f64> {
+        self.nodes.get(k).copied()
+    }
+
+    #[inline]
+    pub(crate) fn insert(&mut self, k: (i64, i64, i64), c: f64) {
+        self.nodes.insert(k, c);
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.nodes.len()
+    }
 }
 
 /// Per-spring warm-start data; create one per run with [`SearchState::new`].
@@ -47,6 +104,7 @@ pub struct SearchState {
     pub(crate) clearance: Vec<f64>,
     /// Accumulated motion bound since the state was created, m.
     pub(crate) acc: f64,
+    pub(crate) lattice: Lattice,
     last_rel: Option<Pose>,
     pub stats: SearchStats,
 }
@@ -72,6 +130,7 @@ impl SearchState {
             anchor: vec![Pose::identity(); num_springs],
             clearance: vec![0.0; num_springs],
             acc: 0.0,
+            lattice: Lattice::default(),
             last_rel: None,
             stats: SearchStats::default(),
         }

@@ -720,7 +720,7 @@ fn from_sort_key(k: u64) -> (f32, u32) {
 /// Multiplicative hash of a cell index (the grids are hashed at every lazy
 /// certificate; SipHash's flood resistance buys nothing here).
 #[derive(Default)]
-struct CellHasher(u64);
+pub(crate) struct CellHasher(u64);
 
 impl std::hash::Hasher for CellHasher {
     fn finish(&self) -> u64 {

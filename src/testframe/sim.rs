@@ -80,6 +80,10 @@ pub struct ContactWork {
     pub warm: u64,
     pub cold: u64,
     pub skipped: u64,
+    /// Springs certified out of contact by the clearance lattice.
+    pub lattice: u64,
+    /// Lattice nodes evaluated.
+    pub nodes: u64,
 }
 
 impl<'f> FrameSim<'f> {
@@ -186,6 +190,8 @@ impl<'f> FrameSim<'f> {
         self.contact_work.warm += st.warm as u64;
         self.contact_work.cold += st.cold as u64;
         self.contact_work.skipped += st.skipped as u64;
+        self.contact_work.lattice += st.lattice as u64;
+        self.contact_work.nodes += st.nodes as u64;
         self.tau.fill(0.0);
         let w = (self.axial)(t);
         if !w.is_finite() {
