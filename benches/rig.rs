@@ -5,11 +5,14 @@
 //! `lua/patellar_height_study.lua`) on every core, model loading included,
 //! target under 15 s. Prints wall times (and, for the study, the process
 //! CPU time, the ratio to the target and the time before the set-up reuse
-//! of docs/benchmarks.md "Knee rig"); `cargo bench --bench rig` (`--
+//! of docs/benchmarks.md "Knee rig") and the deterministic work of each
+//! (`rig::sim::work`: solves, Newton iterations, contact evaluations: the
+//! figures to compare on a shared machine); `cargo bench --bench rig` (`--
 //! --squat` for the squat only, `-- --study` for the study only).
 
 use std::time::Instant;
 
+use tkr::rig::sim::work::{self, SolveWork};
 use tkr::rig::{default_rig_path, run_squat, ButtonDesign, RigModel, SquatOptions};
 
 /// Issue 7 target for the patellar-height study, s.
@@ -18,6 +21,20 @@ const STUDY_TARGET_S: f64 = 15.0;
 /// the stall rule (docs/benchmarks.md, 2026-12-15, commit 4888e19, test
 /// profile, 2 threads): wall s.
 const STUDY_BEFORE_S: f64 = 56.6;
+
+/// One line of solver work.
+fn work_line(w: &SolveWork) -> String {
+    format!(
+        "{} solves ({} failed), {} Newton iterations ({} in failed solves, {} with a full central-difference matrix), {} + {} contact evaluations (TF + PF)",
+        w.solves,
+        w.failed_solves,
+        w.iterations,
+        w.failed_iterations,
+        w.full_fd_iterations,
+        w.tf_evals,
+        w.pf_evals
+    )
+}
 
 /// CPU time of this process so far (user + system, s; Linux /proc), if
 /// readable.
@@ -50,7 +67,8 @@ fn squat() {
         .build()
         .expect("pool");
     let mut best = f64::INFINITY;
-    for _ in 0..3 {
+    for i in 0..3 {
+        let w0 = work::now();
         let t0 = Instant::now();
         let r = pool
             .install(|| run_squat(&model, &SquatOptions::default()))
@@ -64,6 +82,9 @@ fn squat() {
             r.peak_flexion.to_degrees(),
             r.end_reason
         );
+        if i == 0 {
+            println!("squat work: {}", work_line(&work::now().since(&w0)));
+        }
     }
     println!("squat: best of 3 {best:.2} s; target under 2 s");
 }
@@ -74,6 +95,7 @@ fn study() {
     let _ = std::fs::remove_dir_all(&out);
     let t0 = Instant::now();
     let c0 = cpu_seconds();
+    let w0 = work::now();
     let ran = tkr::lua::run_script(
         &script,
         &[],
@@ -83,6 +105,7 @@ fn study() {
     )
     .unwrap_or_else(|e| panic!("patellar-height study: {e}"));
     let secs = t0.elapsed().as_secs_f64();
+    let w = work::now().since(&w0);
     let cpu = c0.zip(cpu_seconds()).map(|(a, b)| b - a);
     let tkr::lua::ScriptRun::RigStudy(rep) = ran else {
         panic!("a rig study");
@@ -97,5 +120,6 @@ fn study() {
         if secs < STUDY_TARGET_S { "met" } else { "not met" },
         STUDY_BEFORE_S / secs
     );
+    println!("study work: {}", work_line(&w));
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -51,6 +51,71 @@ const MAX_ITER: usize = 300;
 /// halve it in 300; docs/benchmarks.md "Knee rig").
 const STALL_ITER: usize = 100;
 
+/// Work counters of the rig's quasi-static solves, process-wide (relaxed
+/// atomics: diagnostics for benches, never read by the engine; totals do
+/// not depend on the thread count, as every run is deterministic).
+pub mod work {
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    /// A snapshot of the counters (differences of two give the work in
+    /// between).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+    pub struct SolveWork {
+        /// Calls of `RigSim::solve` and how many of them failed.
+        pub solves: u64,
+        pub failed_solves: u64,
+        /// Newton iterations (matrix builds) of all solves, of the failed
+        /// ones, and those whose matrix was a full central difference.
+        pub iterations: u64,
+        pub failed_iterations: u64,
+        pub full_fd_iterations: u64,
+        /// Contact-pair evaluations (tibiofemoral and patellofemoral).
+        pub tf_evals: u64,
+        pub pf_evals: u64,
+    }
+
+    impl SolveWork {
+        /// `self - earlier`, counter by counter.
+        pub fn since(&self, earlier: &SolveWork) -> SolveWork {
+            SolveWork {
+                solves: self.solves - earlier.solves,
+                failed_solves: self.failed_solves - earlier.failed_solves,
+                iterations: self.iterations - earlier.iterations,
+                failed_iterations: self.failed_iterations - earlier.failed_iterations,
+                full_fd_iterations: self.full_fd_iterations - earlier.full_fd_iterations,
+                tf_evals: self.tf_evals - earlier.tf_evals,
+                pf_evals: self.pf_evals - earlier.pf_evals,
+            }
+        }
+    }
+
+    pub(super) static SOLVES: AtomicU64 = AtomicU64::new(0);
+    pub(super) static FAILED_SOLVES: AtomicU64 = AtomicU64::new(0);
+    pub(super) static ITERATIONS: AtomicU64 = AtomicU64::new(0);
+    pub(super) static FAILED_ITERATIONS: AtomicU64 = AtomicU64::new(0);
+    pub(super) static FULL_FD_ITERATIONS: AtomicU64 = AtomicU64::new(0);
+    pub(super) static TF_EVALS: AtomicU64 = AtomicU64::new(0);
+    pub(super) static PF_EVALS: AtomicU64 = AtomicU64::new(0);
+
+    pub(super) fn add(c: &AtomicU64, n: u64) {
+        c.fetch_add(n, Ordering::Relaxed);
+    }
+
+    /// The counters now.
+    pub fn now() -> SolveWork {
+        let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        SolveWork {
+            solves: g(&SOLVES),
+            failed_solves: g(&FAILED_SOLVES),
+            iterations: g(&ITERATIONS),
+            failed_iterations: g(&FAILED_ITERATIONS),
+            full_fd_iterations: g(&FULL_FD_ITERATIONS),
+            tf_evals: g(&TF_EVALS),
+            pf_evals: g(&PF_EVALS),
+        }
+    }
+}
+
 /// How the knee is driven in a quasi-static solve.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Drive {
@@ -262,6 +327,24 @@ struct Frozen {
     tf_base: Wrench,
     pf_target: Wrench,
     pf_base: Wrench,
+}
+
+/// Contact wrenches of a residual evaluation.
+#[derive(Clone, Copy)]
+enum Contacts {
+    /// Both frozen.
+    Frozen(Frozen),
+    /// Both evaluated at the current positions.
+    Fresh,
+    /// Tibiofemoral evaluated, patellofemoral frozen: for a change of
+    /// coordinates that moves neither the femur nor the patella (the
+    /// tibiofemoral translations and the knee angles), where a fresh
+    /// patellofemoral evaluation would give back the frozen wrenches bit
+    /// for bit.
+    Tf(Frozen),
+    /// Patellofemoral evaluated, tibiofemoral frozen: for the patellar
+    /// coordinates, which move neither the femur nor the tibia.
+    Pf(Frozen),
 }
 
 impl<'m> RigSim<'m> {
@@ -478,11 +561,18 @@ impl<'m> RigSim<'m> {
     /// Contact evaluation at the current `data.q` (positions stage run
     /// here), bodies at rest.
     fn eval_contacts(&mut self) -> Result<()> {
+        fwd_position(&self.model.mb, &mut self.data);
+        self.eval_tf()?;
+        self.eval_pf()
+    }
+
+    /// Tibiofemoral contact evaluation at the current positions (stage
+    /// run by the caller).
+    fn eval_tf(&mut self) -> Result<()> {
         let m = self.model;
-        fwd_position(&m.mb, &mut self.data);
+        work::add(&work::TF_EVALS, 1);
         let fem = self.data.body_pose[m.b.femur.index()];
         let ins = self.data.body_pose[m.b.insert.index()];
-        let pat = self.data.body_pose[m.b.patella.index()];
         m.tf_pair.evaluate(
             &mut self.tf_state,
             &mut self.tf,
@@ -491,7 +581,16 @@ impl<'m> RigSim<'m> {
             &ins,
             &Velocity::ZERO,
             SearchMode::Warm,
-        )?;
+        )
+    }
+
+    /// Patellofemoral contact evaluation at the current positions (stage
+    /// run by the caller).
+    fn eval_pf(&mut self) -> Result<()> {
+        let m = self.model;
+        work::add(&work::PF_EVALS, 1);
+        let fem = self.data.body_pose[m.b.femur.index()];
+        let pat = self.data.body_pose[m.b.patella.index()];
         m.pf_pair.evaluate(
             &mut self.pf_state,
             &mut self.pf,
@@ -500,8 +599,7 @@ impl<'m> RigSim<'m> {
             &pat,
             &Velocity::ZERO,
             SearchMode::Warm,
-        )?;
-        Ok(())
+        )
     }
 
     fn frozen(&self) -> Frozen {
@@ -593,15 +691,41 @@ impl<'m> RigSim<'m> {
     /// closure. Quadriceps tension from the drive (or `t_quad` when the
     /// flexion is prescribed).
     fn residual(&mut self, frozen: Option<Frozen>) -> Result<(DVector<f64>, Vec3)> {
+        match frozen {
+            Some(w) => self.residual_with(Contacts::Frozen(w)),
+            None => self.residual_with(Contacts::Fresh),
+        }
+    }
+
+    /// [`RigSim::residual`] with the contact wrenches of `contacts`.
+    fn residual_with(&mut self, contacts: Contacts) -> Result<(DVector<f64>, Vec3)> {
         let m = self.model;
-        let w = match frozen {
-            Some(w) => {
+        let w = match contacts {
+            Contacts::Frozen(w) => {
                 fwd_position(&m.mb, &mut self.data);
                 w
             }
-            None => {
+            Contacts::Fresh => {
                 self.eval_contacts()?;
                 self.frozen()
+            }
+            Contacts::Tf(w) => {
+                fwd_position(&m.mb, &mut self.data);
+                self.eval_tf()?;
+                Frozen {
+                    pf_target: w.pf_target,
+                    pf_base: w.pf_base,
+                    ..self.frozen()
+                }
+            }
+            Contacts::Pf(w) => {
+                fwd_position(&m.mb, &mut self.data);
+                self.eval_pf()?;
+                Frozen {
+                    tf_target: w.tf_target,
+                    tf_base: w.tf_base,
+                    ..self.frozen()
+                }
             }
         };
         fwd_velocity(&m.mb, &mut self.data);
@@ -748,6 +872,20 @@ impl<'m> RigSim<'m> {
     /// residual of `tol` (N, N m) and a closure error below 1e-9 m. Returns
     /// the Newton iterations used.
     pub fn solve(&mut self, drive: Drive, tol: f64) -> Result<usize> {
+        let mut iters = 0;
+        let res = self.solve_counted(drive, tol, &mut iters);
+        work::add(&work::SOLVES, 1);
+        work::add(&work::ITERATIONS, iters as u64);
+        if res.is_err() {
+            work::add(&work::FAILED_SOLVES, 1);
+            work::add(&work::FAILED_ITERATIONS, iters as u64);
+        }
+        res
+    }
+
+    /// [`RigSim::solve`], counting its Newton iterations (matrix builds) in
+    /// `iters`.
+    fn solve_counted(&mut self, drive: Drive, tol: f64, iters: &mut usize) -> Result<usize> {
         let m = self.model;
         match drive {
             Drive::Flexion(f) if !f.is_finite() => {
@@ -804,6 +942,23 @@ impl<'m> RigSim<'m> {
             self.close_loop()?;
         }
         let free = self.free();
+        // Which contact pairs a change of each free coordinate moves (the
+        // femur is the target of both; the tibiofemoral and patellar
+        // coordinates sit below it, in separate branches).
+        let moved: Vec<fn(Frozen) -> Contacts> = free
+            .iter()
+            .map(|&j| {
+                let c = &m.c;
+                let is = |ids: &[crate::multibody::CoordId]| ids.iter().any(|x| x.index() == j);
+                if is(&c.tf_translation) || is(&c.knee) {
+                    Contacts::Tf as fn(Frozen) -> Contacts
+                } else if is(&c.patella_translation) || is(&c.patella_rotation) {
+                    Contacts::Pf
+                } else {
+                    |_| Contacts::Fresh
+                }
+            })
+            .collect();
         let has_t = matches!(drive, Drive::Flexion(_));
         let nf = free.len();
         let nu = nf + usize::from(has_t) + 3;
@@ -826,6 +981,10 @@ impl<'m> RigSim<'m> {
                 return Ok(it);
             }
             // Newton matrix.
+            *iters += 1;
+            if full_fd {
+                work::add(&work::FULL_FD_ITERATIONS, 1);
+            }
             let mut a = DMatrix::zeros(nr, nu);
             let frozen = self.frozen();
             let kc = {
@@ -833,6 +992,7 @@ impl<'m> RigSim<'m> {
                 let k2 = self.contact_matrix(m.b.patella, true);
                 k1 + k2
             };
+            let saved = full_fd.then(|| (self.tf.clone(), self.pf.clone()));
             for (col, &j) in free.iter().enumerate() {
                 let h = if m
                     .mb
@@ -843,11 +1003,15 @@ impl<'m> RigSim<'m> {
                     1e-8
                 };
                 let q0 = self.data.q[j];
+                let fz = if full_fd {
+                    moved[col](frozen)
+                } else {
+                    Contacts::Frozen(frozen)
+                };
                 self.data.q[j] = q0 + h;
-                let fz = if full_fd { None } else { Some(frozen) };
-                let (rp, cp) = self.residual(fz)?;
+                let (rp, cp) = self.residual_with(fz)?;
                 self.data.q[j] = q0 - h;
-                let (rm, cm) = self.residual(fz)?;
+                let (rm, cm) = self.residual_with(fz)?;
                 self.data.q[j] = q0;
                 for (row, &i) in self.rows.iter().enumerate() {
                     let kij = if full_fd { 0.0 } else { kc[(i, j)] };
@@ -857,9 +1021,12 @@ impl<'m> RigSim<'m> {
                     a[(self.rows.len() + k, col)] = (cp[k] - cm[k]) / (2.0 * h);
                 }
             }
-            if full_fd {
-                // Restore the contact evaluation of the current point.
-                self.residual(None)?;
+            if let Some((tf, pf)) = saved {
+                // Back to the contact evaluation of the current point (a
+                // fresh one would give the same bits).
+                self.tf = tf;
+                self.pf = pf;
+                fwd_position(&m.mb, &mut self.data);
             }
             // Columns linear in their unknown: unit increments, exact.
             let (r0, _) = self.residual(Some(frozen))?;

@@ -263,12 +263,18 @@ fn walk_steps(
     tol: f64,
     drive: &dyn Fn(f64) -> Drive,
 ) -> Result<()> {
-    walk_steps_reached(sim, from, to, step, tol, drive, None).map_err(|(_, e)| e)
+    walk_steps_reached(sim, from, to, step, tol, drive, None, false)
+        .map(|_| ())
+        .map_err(|(_, e)| e)
 }
 
 /// [`walk_steps`], giving on failure the last angle solved (deg; `sim`
 /// holds its equilibrium) with the error; with `keep`, every solved state
-/// with its angle (deg).
+/// with its angle (deg). With `route_stop`, the walk also stops at the
+/// first solved angle where the quadriceps line passes through the femoral
+/// component ([`RigSim::check_quadriceps_route`]). Returns the angle
+/// reached (deg).
+#[allow(clippy::too_many_arguments)]
 fn walk_steps_reached(
     sim: &mut RigSim,
     from: f64,
@@ -277,7 +283,8 @@ fn walk_steps_reached(
     tol: f64,
     drive: &dyn Fn(f64) -> Drive,
     mut keep: Option<&mut Vec<(f64, RigState)>>,
-) -> std::result::Result<(), (f64, Error)> {
+    route_stop: bool,
+) -> std::result::Result<f64, (f64, Error)> {
     let dir = if to >= from { 1.0 } else { -1.0 };
     let mut at = from;
     let mut h = step;
@@ -304,6 +311,9 @@ fn walk_steps_reached(
                 if let Some(k) = keep.as_deref_mut() {
                     k.push((at, sim.snapshot()));
                 }
+                if route_stop && sim.check_quadriceps_route().is_err() {
+                    return Ok(at);
+                }
             }
             Err(e) => {
                 sim.data.q.copy_from(&q);
@@ -317,7 +327,7 @@ fn walk_steps_reached(
             }
         }
     }
-    Ok(())
+    Ok(at)
 }
 
 /// Fractions of the PCL rope's tension brought in, one solve each, after
@@ -421,6 +431,12 @@ fn climb(
     tol: f64,
     passed: &mut Vec<(f64, RigState)>,
 ) -> Result<(f64, Option<String>)> {
+    // Where the straight quadriceps line passes through the femoral
+    // component the squat cannot start (`run_squat` starts at the first
+    // pose below whose line clears it; the line only sinks deeper into the
+    // component with flexion): the walk up stops at the first pose where it
+    // does, instead of climbing on to the start or to a stall above, and
+    // the squat starts at the whole number of steps at or below it.
     let walked = walk_steps_reached(
         sim,
         g,
@@ -429,9 +445,38 @@ fn climb(
         tol,
         &Drive::Flexion,
         Some(passed),
+        deg > g,
     );
+    // Back to the last equilibrium the walk up solved at or before `start`
+    // and on to it (or, should that fail, a fresh continuation): walking
+    // back down from a stall is ill-conditioned.
+    let mut go_to = |sim: &mut RigSim, start: f64, why: &str| -> Result<()> {
+        passed.retain(|(a, _)| (*a - start) * (deg - g) <= 1e-9);
+        let resolved = passed.last().cloned().is_some_and(|(a, st)| {
+            sim.restore(&st);
+            walk(sim, a, start, tol, &Drive::Flexion).is_ok()
+        });
+        if !resolved {
+            passed.clear();
+            reach(sim, start, tol).map_err(|w| w.context(why.to_string()))?;
+        }
+        Ok(())
+    };
     match walked {
-        Ok(()) => Ok((deg, None)),
+        Ok(at) if (at - deg).abs() < 1e-9 => Ok((deg, None)),
+        Ok(at) => {
+            // Stopped by the quadriceps route at `at`: start on the grid,
+            // at or below it, from that equilibrium (no stall there).
+            let start = deg - ((deg - at) / step - 1e-9).ceil() * step;
+            if walk(sim, at, start, tol, &Drive::Flexion).is_err() {
+                go_to(
+                    sim,
+                    start,
+                    "after the quadriceps line met the femoral component",
+                )?;
+            }
+            Ok((start, None))
+        }
         Err((at, e)) => {
             // A whole number of squat steps below the requested start keeps
             // the samples on the requested grid; two more steps keep the
@@ -442,20 +487,8 @@ fn climb(
             if (start - g) * (deg - g) <= 0.0 {
                 return Err(e);
             }
-            // Walking back down from the stall is ill-conditioned too: back
-            // to the last equilibrium the walk up solved at or before the
-            // start and on to it (or, should that fail, a fresh
-            // continuation).
             let msg = e.to_string();
-            passed.retain(|(a, _)| (*a - start) * (deg - g) <= 1e-9);
-            let resolved = passed.last().cloned().is_some_and(|(a, st)| {
-                sim.restore(&st);
-                walk(sim, a, start, tol, &Drive::Flexion).is_ok()
-            });
-            if !resolved {
-                passed.clear();
-                reach(sim, start, tol).map_err(|w| w.context(format!("after stalling: {msg}")))?;
-            }
+            go_to(sim, start, &format!("after stalling: {msg}"))?;
             Ok((start, Some(msg)))
         }
     }
@@ -782,7 +815,15 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
             sim.data.q.copy_from(&pred);
         }
         let mut solved = sim.solve(Drive::Flexion(f), opts.tolerance).map(|_| ());
-        if solved.is_err() && k > 0 {
+        // A failed pose at full extension (within half a step of 0 deg)
+        // after a pose held with less than 10 x `min_tension` ends the
+        // squat (below): no sub-steps there (measured on the
+        // patellar-height study: they failed in every run, five failing
+        // solves each; where they succeed, the tension there is below
+        // `min_tension` and the squat ends the same way). Sub-steps before
+        // that pose still run (the default squat reaches 1 deg by them).
+        let ending = deg.abs() < 0.5 * opts.step_deg && t_save < 10.0 * opts.min_tension.max(1.0);
+        if solved.is_err() && k > 0 && !ending {
             // Adaptive continuation from the last pose (half steps down
             // to 1/32 of a step) before giving up on this one.
             sim.data.q.copy_from(&q);
