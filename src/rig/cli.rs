@@ -10,7 +10,6 @@ use clap::Subcommand;
 
 use crate::error::{Error, Result};
 use crate::output::markdown_table;
-use crate::plot::{line_plot_svg, Series};
 use crate::rig::model::{ButtonDesign, RigModel};
 use crate::rig::sim::{RigLoads, TendonSetup};
 use crate::rig::squat::{
@@ -216,78 +215,8 @@ pub fn summary_markdown(r: &SquatResult) -> String {
 }
 
 fn write_plots(out: &Path, r: &SquatResult) -> Result<()> {
-    let flex: Vec<f64> = r
-        .samples
-        .iter()
-        .map(|s| s.pose.knee_flexion.to_degrees())
-        .collect();
-    let col = |f: &dyn Fn(&crate::rig::SquatSample) -> f64| -> Vec<f64> {
-        r.samples.iter().map(f).collect()
-    };
-    let quad = col(&|s| s.pose.quadriceps_tension);
-    let pt = col(&|s| s.pose.patellar_tendon_tension);
-    let tf = col(&|s| s.pose.tf_force_magnitude());
-    let pf = col(&|s| s.pose.pf_force_magnitude());
-    let forces = line_plot_svg(
-        "Knee-rig squat: forces",
-        "knee flexion [deg]",
-        "force [N]",
-        &[
-            Series {
-                name: "quadriceps",
-                x: &flex,
-                y: &quad,
-            },
-            Series {
-                name: "patellar tendon",
-                x: &flex,
-                y: &pt,
-            },
-            Series {
-                name: "tibiofemoral contact",
-                x: &flex,
-                y: &tf,
-            },
-            Series {
-                name: "patellofemoral contact",
-                x: &flex,
-                y: &pf,
-            },
-        ],
-    )?;
-    let shift = col(&|s| s.pose.patella_position[2] * 1e3);
-    let ap = col(&|s| s.pose.patella_position[0] * 1e3);
-    let pflex = col(&|s| s.pose.patella_flexion.to_degrees());
-    let tilt = col(&|s| s.pose.patella_tilt.to_degrees());
-    let patella = line_plot_svg(
-        "Knee-rig squat: patellar kinematics (femoral frame)",
-        "knee flexion [deg]",
-        "[mm] / [deg]",
-        &[
-            Series {
-                name: "lateral shift [mm]",
-                x: &flex,
-                y: &shift,
-            },
-            Series {
-                name: "AP position [mm]",
-                x: &flex,
-                y: &ap,
-            },
-            Series {
-                name: "patellar flexion [deg]",
-                x: &flex,
-                y: &pflex,
-            },
-            Series {
-                name: "patellar tilt [deg]",
-                x: &flex,
-                y: &tilt,
-            },
-        ],
-    )?;
-    for (name, svg) in [("forces.svg", forces), ("patella.svg", patella)] {
-        let p = out.join(name);
+    for (name, svg) in crate::rig::protocol::squat_plots("Knee-rig squat", r, None)? {
+        let p = out.join(format!("{name}.svg"));
         std::fs::write(&p, svg).map_err(|e| Error::io(&p, e))?;
     }
     Ok(())

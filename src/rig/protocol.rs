@@ -430,6 +430,23 @@ fn write_plots(
     r: &SquatResult,
     reference: Option<&PatellaReference>,
 ) -> Result<Vec<PathBuf>> {
+    let mut paths = Vec::new();
+    for (n, svg) in squat_plots(name, r, reference)? {
+        let p = out.join(format!("{name}_{n}.svg"));
+        std::fs::write(&p, svg).map_err(|e| Error::io(&p, e))?;
+        paths.push(p);
+    }
+    Ok(paths)
+}
+
+/// The two plots of a rig run as SVG text, named `forces` and `patella`:
+/// forces against knee flexion, and patellar kinematics (relative to
+/// `reference` when given, else in the femoral frame).
+pub(crate) fn squat_plots(
+    name: &str,
+    r: &SquatResult,
+    reference: Option<&PatellaReference>,
+) -> Result<[(&'static str, String); 2]> {
     let flex: Vec<f64> = r
         .samples
         .iter()
@@ -510,11 +527,5 @@ fn write_plots(
             },
         ],
     )?;
-    let mut paths = Vec::new();
-    for (n, svg) in [("forces", forces), ("patella", patella)] {
-        let p = out.join(format!("{name}_{n}.svg"));
-        std::fs::write(&p, svg).map_err(|e| Error::io(&p, e))?;
-        paths.push(p);
-    }
-    Ok(paths)
+    Ok([("forces", forces), ("patella", patella)])
 }
