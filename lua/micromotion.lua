@@ -58,9 +58,8 @@ local gait = tkr.load_protocol("gait.lua", {
 }, "gait")
 
 -- Chair rise: static poses, flexed and at full extension, with matched
--- quadriceps tension (MODEL_SPEC 5 says about 95 deg; on the CR rig the
--- 95 deg pose solves, 3.4 kN with the hamstrings, but full extension at that
--- matched tension does not: docs/rig.md "Results"; 60 deg does).
+-- quadriceps tension (MODEL_SPEC 5 says about 95 deg; the quasi-static rig
+-- solves to about 60 deg with the hamstrings).
 local chair = tkr.load_protocol("chair_rise.lua", {
   rig = p.rig,
   flexed_deg = p.chair_deg,
