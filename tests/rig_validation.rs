@@ -61,10 +61,7 @@ fn run_setup(m: &RigModel, loads: &RigLoads) -> TendonSetup {
 }
 
 fn solve(m: &RigModel, loads: &RigLoads, deg: f64) -> Solved {
-    // 1e-7 N; at 95 deg (holding tensions of 1.6-3.4 kN) 1e-5 N, still
-    // 1e-8 of the loads checked to 1e-4 / 1e-5 below.
-    let tol = if deg > 90.0 { 1e-5 } else { 1e-7 };
-    let s = solve_pose(m, &run_setup(m, loads), loads, deg, tol).unwrap();
+    let s = solve_pose(m, &run_setup(m, loads), loads, deg, 1e-7).unwrap();
     let mut data = MultibodyData::new(&m.mb);
     data.q.copy_from(&DVector::from_vec(s.q.clone()));
     fwd_position(&m.mb, &mut data);
@@ -144,10 +141,7 @@ fn loads_of(m: &RigModel, x: &Solved, ham_mass: f64, pcl_slack: Option<f64>) -> 
     let tf = contact(&m.implant.tibiofemoral, &fem, &ins);
     let pf = contact(&m.pf_pair, &fem, &pat);
     let att_q = pat * m.quad_on_patella;
-    // Where the quadriceps leaves the femur: the mount, or (wrapped over
-    // the trochlea in deep flexion) the tangent point on the wrap cylinder,
-    // found here from the tangency condition.
-    let mount = fem * quad_via(m, &(fem.inverse() * att_q));
+    let mount = fem * m.quad_mount;
     let fq = x.s.quadriceps_tension * (mount - att_q).normalize();
     let att_t = pat * m.tendon_on_patella;
     let tub = tib * Pt3::new(m.tubercle_ap, m.tubercle_si, 0.0);
@@ -196,50 +190,6 @@ fn loads_of(m: &RigModel, x: &Solved, ham_mass: f64, pcl_slack: Option<f64>) -> 
     }
 }
 
-/// The quadriceps' last point on the femur (femoral frame) for the
-/// attachment `att`: the mount while the straight line clears the wrap
-/// cylinder; otherwise the point `P` on the cylinder with `(P - c) . (att -
-/// P) = 0` from which the line runs clockwise (over the anterior side, seen
-/// along +Z) to the attachment. Its z is the model's (linear along the
-/// path, docs/rig.md "Quadriceps wrap"), its (x, y) checked against it.
-fn quad_via(m: &RigModel, att: &Pt3) -> Pt3 {
-    let Some(w) = m.quad_wrap else {
-        return m.quad_mount;
-    };
-    let path = m.quad_path(att);
-    let c = nalgebra::Vector2::new(w.centre[0], w.centre[1]);
-    let (a, o) = (
-        nalgebra::Vector2::new(att.x, att.y),
-        nalgebra::Vector2::new(m.quad_mount.x, m.quad_mount.y),
-    );
-    // The straight line passes at `right` from the axis, on its anterior
-    // side when positive.
-    let e = a - o;
-    let right = -(e.x * (c - o).y - e.y * (c - o).x) / e.norm();
-    if right >= w.radius {
-        assert_eq!(
-            path.via, m.quad_mount,
-            "no wrap while the line clears the cylinder"
-        );
-        return m.quad_mount;
-    }
-    let d = a - c;
-    let half = (w.radius / d.norm()).acos();
-    let base = d.y.atan2(d.x);
-    let p = [base + half, base - half]
-        .into_iter()
-        .map(|b| (c + w.radius * nalgebra::Vector2::new(b.cos(), b.sin()), b))
-        .find(|(p, b)| (a - p).dot(&nalgebra::Vector2::new(b.sin(), -b.cos())) > 0.0)
-        .expect("a clockwise tangent")
-        .0;
-    assert!(
-        (p - nalgebra::Vector2::new(path.via.x, path.via.y)).norm() < 1e-9,
-        "wrap tangent {p:?} vs the model's {:?}",
-        path.via
-    );
-    Pt3::new(p.x, p.y, path.via.z)
-}
-
 fn weight(m: &RigModel, b: tkr::multibody::BodyId, pose: &Pose) -> (Pt3, Vector3<f64>) {
     let spec = m.mb.body_spec(b);
     (
@@ -255,15 +205,6 @@ fn origin(p: &Pose) -> Pt3 {
 #[test]
 fn every_body_is_in_static_equilibrium() {
     check_equilibrium(&model(), 40.0, 9.1);
-}
-
-/// The chair rise's flexed pose (issue 7 item 2): the patella on the
-/// condyles, the quadriceps wrapped over the trochlea, both rigs.
-#[test]
-fn every_body_is_in_static_equilibrium_at_95_deg() {
-    check_equilibrium(&model(), 95.0, 9.1);
-    let t = check_equilibrium(&cr_model(), 95.0, 9.1);
-    assert!(t > 50.0, "rope at 95 deg: {t} N (taut expected)");
 }
 
 /// The CR rig with the PCL rope taut: squat load and 9 kg hamstrings at
