@@ -3,10 +3,8 @@
 -- holding tension solved quasi-statically), then at full extension held by
 -- the fixture with the quadriceps at that same tension ("matched quadriceps
 -- tension"). A pose the rig model cannot reach is reported as an error
--- naming the pose, the angle reached and the residual (docs/rig.md: both
--- rigs reach 95 deg since the continuous patellofemoral target and the
--- quadriceps wrap; on the CR rig the extended pose at the matched tension
--- is not reached).
+-- naming the pose, the angle reached and the residual (docs/rig.md: the
+-- quasi-static rig solves up to about 75 deg on the default model).
 -- Output: CSV (one row per pose, every column with its unit), plots,
 -- summary with a table of the poses.
 --
@@ -17,7 +15,6 @@
 --   body_kg       weights above the hip, kg              (9.1)
 --   hamstrings_kg hamstring weight, kg (-1: the rig file's) (-1)
 --   matched       hold the extended pose at the flexed pose's tension (true)
---   tol_n         equilibrium residual tolerance, N      (1e-4)
 
 local p = tkr.params {
   rig = "oxford_rig",
@@ -26,7 +23,6 @@ local p = tkr.params {
   body_kg = 9.1,
   hamstrings_kg = -1,
   matched = true,
-  tol_n = 1e-4,
 }
 
 return tkr.rig {
@@ -37,5 +33,4 @@ return tkr.rig {
   match_tension = p.matched,
   body_mass = p.body_kg,
   hamstring_mass = (p.hamstrings_kg >= 0) and p.hamstrings_kg or nil,
-  tol = p.tol_n,
 }

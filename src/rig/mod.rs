@@ -13,9 +13,7 @@ pub mod sim;
 pub mod squat;
 pub mod study;
 
-pub use model::{
-    default_rig_path, ButtonDesign, PclRope, QuadPath, QuadWrap, RigBodies, RigCoords, RigModel,
-};
+pub use model::{default_rig_path, ButtonDesign, PclRope, RigBodies, RigCoords, RigModel};
 pub use protocol::{
     load_model, run_rig, run_rig_to_dir, Activity, PatellaReference, RigFiles, RigOutcome,
     RigProtocol,

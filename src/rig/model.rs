@@ -83,26 +83,6 @@ struct PatellaFile {
     /// absent: no check.
     #[serde(default)]
     max_lateral_shift: Option<f64>,
-    /// The patellofemoral target as the outer envelope of the femoral
-    /// surface seen from an axis inside it (docs/rig.md "The
-    /// patellofemoral target"); absent: the (trimmed) femoral mesh.
-    #[serde(default)]
-    pf_envelope: Option<PfEnvelopeFile>,
-}
-
-/// `[patella.pf_envelope]`: the parameters of
-/// [`crate::geometry::envelope::ray_envelope`].
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PfEnvelopeFile {
-    /// Axis point (x, y) in the femoral frame, m.
-    axis: [f64; 2],
-    from_deg: f64,
-    to_deg: f64,
-    element_size: f64,
-    edge_radius: f64,
-    floor_depth: f64,
-    ramp_deg: f64,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -119,40 +99,6 @@ struct QuadricepsFile {
     #[serde(default)]
     max_force: Option<f64>,
     stroke: f64,
-    /// The cylinder the quadriceps wraps over in deep flexion (absent: a
-    /// straight line).
-    #[serde(default)]
-    wrap: Option<QuadWrap>,
-}
-
-/// `[quadriceps.wrap]`: a cylinder about the femoral ML axis (+Z) over
-/// which the quadriceps line wraps when the straight line from the mount
-/// to the patella would pass inside it (docs/rig.md "Quadriceps wrap"):
-/// frictionless, the tension the same along the line.
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct QuadWrap {
-    /// Axis point (x, y) in the femoral frame, m.
-    pub centre: [f64; 2],
-    /// Radius, m.
-    pub radius: f64,
-}
-
-/// The quadriceps path in the femoral frame: where it leaves the femur
-/// towards the patella and its length.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct QuadPath {
-    /// The last point on the femur (the mount, or where the line leaves
-    /// the wrap cylinder): the force on the patella points from the
-    /// attachment to it, the femur takes the opposite force there.
-    pub via: Pt3,
-    /// Where the line from the mount meets the cylinder (the mount when it
-    /// does not wrap).
-    pub first: Pt3,
-    /// Path length mount to attachment, m.
-    pub length: f64,
-    /// Wrapped angle on the cylinder, rad (0: straight).
-    pub wrap_angle: f64,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -337,8 +283,6 @@ pub struct RigModel {
     pub patella_reference: Pt3,
     /// Quadriceps mount (femoral frame) and its attachment on the patella.
     pub quad_mount: Pt3,
-    /// The cylinder the quadriceps wraps over (femoral frame), if any.
-    pub quad_wrap: Option<QuadWrap>,
     pub quad_on_patella: Pt3,
     /// Linear stiffness of the quadriceps webbing line, N/m.
     pub quad_stiffness: f64,
@@ -503,26 +447,6 @@ impl RigModel {
         require_positive(&qc, "stiffness_per_layer", q.stiffness_per_layer)?;
         require_positive(&qc, "max_rate", q.max_rate)?;
         require_positive(&qc, "stroke", q.stroke)?;
-        if let Some(w) = &q.wrap {
-            if !(w.centre[0].is_finite() && w.centre[1].is_finite()) {
-                return Err(Error::parameter(
-                    ctx("quadriceps.wrap"),
-                    "centre",
-                    format!("{:?}", w.centre),
-                    "finite (x, y) in the femoral frame, m",
-                ));
-            }
-            require_positive(&ctx("quadriceps.wrap"), "radius", w.radius)?;
-            let d = (q.mount_ap - w.centre[0]).hypot(q.mount_height - w.centre[1]);
-            if d <= w.radius {
-                return Err(Error::parameter(
-                    ctx("quadriceps.wrap"),
-                    "radius",
-                    w.radius,
-                    format!("a cylinder that leaves the quadriceps mount outside it ({d} m from its axis)"),
-                ));
-            }
-        }
         if let Some(x) = q.max_force {
             require_positive(&qc, "max_force", x)?;
         }
@@ -816,20 +740,7 @@ impl RigModel {
                 "an insert with upward-facing articular surfaces on both sides of the midline (z < 0 and z > 0)",
             )
         })?;
-        let pf_pair = match &f.patella.pf_envelope {
-            None => pf_pair(&implant, f.patella.condyle_trim_deg, &ctx("patella"))?,
-            Some(e) => {
-                if let Some(trim) = f.patella.condyle_trim_deg {
-                    return Err(Error::parameter(
-                        ctx("patella"),
-                        "condyle_trim_deg",
-                        trim,
-                        "absent with [patella.pf_envelope] (the envelope is the whole PF target)",
-                    ));
-                }
-                pf_envelope_pair(&implant, e, &ctx("patella.pf_envelope"))?
-            }
-        };
+        let pf_pair = pf_pair(&implant, f.patella.condyle_trim_deg, &ctx("patella"))?;
         let tf_pair = tf_pair(&implant)?;
         Ok(RigModel {
             name: f.name,
@@ -848,7 +759,6 @@ impl RigModel {
             insert_mount: mount,
             patella_reference: Pt3::from(p_ref),
             quad_mount,
-            quad_wrap: q.wrap,
             quad_on_patella: Pt3::from(p_quad),
             quad_stiffness: q.stiffness_per_layer * q.layers as f64,
             quad_max_rate: q.max_rate,
@@ -869,78 +779,6 @@ impl RigModel {
             pf_pair,
             tf_pair,
         })
-    }
-
-    /// The quadriceps path from the mount to the patellar attachment `att`
-    /// (femoral frame): straight, or wrapped over [`QuadWrap`] when the
-    /// straight line passes inside the cylinder or behind its axis. In the
-    /// sagittal (x, y) projection the taut line is the tangent from the
-    /// mount, the arc and the tangent to the attachment, on the cylinder's
-    /// anterior side (the line runs in front of the femur); z varies linearly along the projected length (a helix
-    /// on the cylinder), so the 3D length is `hypot(L_xy, dz)`.
-    pub fn quad_path(&self, att: &Pt3) -> QuadPath {
-        let m = self.quad_mount;
-        let straight = QuadPath {
-            via: m,
-            first: m,
-            length: (m - att).norm(),
-            wrap_angle: 0.0,
-        };
-        let Some(w) = self.quad_wrap else {
-            return straight;
-        };
-        let c = nalgebra::Vector2::new(w.centre[0], w.centre[1]);
-        let (pm, pa) = (
-            nalgebra::Vector2::new(m.x, m.y),
-            nalgebra::Vector2::new(att.x, att.y),
-        );
-        let r = w.radius;
-        let cross = |a: nalgebra::Vector2<f64>, b: nalgebra::Vector2<f64>| a.x * b.y - a.y * b.x;
-        let e = pa - pm;
-        let t = (c - pm).dot(&e) / e.norm_squared();
-        // The line runs anterior of the femur: the axis lies on its right
-        // (mount towards the patella, seen along +Z) and it wraps when the
-        // axis comes closer than the radius or passes to the left, over
-        // the interior of the segment.
-        let side = -1.0;
-        let right = -cross(e, c - pm) / e.norm();
-        if !(0.0..=1.0).contains(&t) || right >= r || (pa - c).norm() <= r {
-            return straight;
-        }
-        // Tangent point from p with the axis on side `sgn` of p -> T.
-        let tangent = |p: nalgebra::Vector2<f64>, sgn: f64| {
-            let d = p - c;
-            let dl = d.norm();
-            let a = (r / dl).acos();
-            let u = d / dl;
-            let rot = |ang: f64| {
-                nalgebra::Vector2::new(
-                    u.x * ang.cos() - u.y * ang.sin(),
-                    u.x * ang.sin() + u.y * ang.cos(),
-                )
-            };
-            let (t1, t2) = (c + r * rot(a), c + r * rot(-a));
-            if cross(t1 - p, c - p).signum() == sgn {
-                t1
-            } else {
-                t2
-            }
-        };
-        let tm = tangent(pm, side);
-        let ta = tangent(pa, -side);
-        let (a, b) = (tm - c, ta - c);
-        let phi = cross(a, b).atan2(a.dot(&b));
-        // Clockwise from the mount's tangent point to the patella's.
-        let arc = (-phi).rem_euclid(std::f64::consts::TAU);
-        let (l1, l3) = ((tm - pm).norm(), (pa - ta).norm());
-        let lxy = l1 + r * arc + l3;
-        let dz = att.z - m.z;
-        QuadPath {
-            via: Pt3::new(ta.x, ta.y, m.z + dz * (lxy - l3) / lxy),
-            first: Pt3::new(tm.x, tm.y, m.z + dz * l1 / lxy),
-            length: lxy.hypot(dz),
-            wrap_angle: arc,
-        }
     }
 
     /// The button mesh (patella frame).
@@ -1069,44 +907,6 @@ fn pf_pair(implant: &Implant, trim_deg: Option<f64>, ctx: &str) -> Result<Contac
         })
         .collect();
     let target = mesh.subset(&keep, format!("{}/patellofemoral target", mesh.name()))?;
-    ContactPair::new(
-        pair.layer().clone(),
-        Arc::new(TargetMesh::new(target)?),
-        *pair.params(),
-    )
-}
-
-/// The patellofemoral pair of the rig with the envelope target: the
-/// button's springs against the outer envelope of the femoral mesh without
-/// its `cam` region (the patella never articulates with the cam), seen from
-/// the file's axis (`geometry::envelope`, docs/rig.md "The patellofemoral
-/// target"). Why: trochlea and condyles are separate open patches; where
-/// the patella leaves the distal end of the groove for the condyles, a
-/// trimmed target meets rim to rim and the rim-limited force cannot carry
-/// the patella across (the chair rise stalled at 69 deg). The envelope is
-/// one sheet over groove, condyles and the notch between them.
-fn pf_envelope_pair(implant: &Implant, e: &PfEnvelopeFile, ctx: &str) -> Result<ContactPair> {
-    let pair = implant
-        .patellofemoral
-        .as_ref()
-        .expect("checked by the caller: the implant has a button");
-    let mesh = &implant.femoral.mesh;
-    let regions = &implant.femoral.regions;
-    let cam = regions.index("cam");
-    let labels = regions.face_region();
-    let faces: Vec<usize> = (0..mesh.num_triangles())
-        .filter(|&t| Some(labels[t] as usize) != cam)
-        .collect();
-    let params = crate::geometry::envelope::EnvelopeParams {
-        axis: e.axis,
-        from_deg: e.from_deg,
-        to_deg: e.to_deg,
-        element_size: e.element_size,
-        edge_radius: e.edge_radius,
-        floor_depth: e.floor_depth,
-        ramp_deg: e.ramp_deg,
-    };
-    let target = crate::geometry::envelope::ray_envelope(mesh, &faces, &params, ctx)?;
     ContactPair::new(
         pair.layer().clone(),
         Arc::new(TargetMesh::new(target)?),

@@ -632,19 +632,13 @@ impl<'m> RigSim<'m> {
         &self.data.body_pose[body.index()]
     }
 
-    /// Quadriceps path: the world point where it leaves the femur towards
-    /// the patella (the mount, or the wrap cylinder's tangent point,
-    /// `RigModel::quad_path`), world patellar attachment.
+    /// Quadriceps path: world mount point, world patellar attachment.
     pub fn quad_points(&self) -> (Pt3, Pt3) {
-        let (path, att) = self.quad_path();
-        (self.world(self.model.b.femur, &path.via), att)
-    }
-
-    /// The quadriceps path (femoral frame) and the world attachment.
-    pub fn quad_path(&self) -> (crate::rig::model::QuadPath, Pt3) {
         let m = self.model;
-        let att = self.world(m.b.patella, &m.quad_on_patella);
-        (m.quad_path(&(self.pose(m.b.femur).inverse() * att)), att)
+        (
+            self.world(m.b.femur, &m.quad_mount),
+            self.world(m.b.patella, &m.quad_on_patella),
+        )
     }
 
     /// PCL rope at the current positions: world femoral exit, world tibial
@@ -669,7 +663,8 @@ impl<'m> RigSim<'m> {
 
     /// Quadriceps path length at the current positions, m.
     pub fn quad_length(&self) -> f64 {
-        self.quad_path().0.length
+        let (a, b) = self.quad_points();
+        (a - b).norm()
     }
 
     /// Ankle closure `p_ankle - ankle` (world), m. Needs positions.
@@ -753,8 +748,8 @@ impl<'m> RigSim<'m> {
         // Quadriceps: tension along mount <- patella.
         let (mount, att) = self.quad_points();
         let d = mount - att;
-        let u = d / d.norm();
-        let l = self.quad_length();
+        let l = d.norm();
+        let u = d / l;
         let t = match self.drive {
             Drive::Flexion(_) | Drive::Force(_) | Drive::Fixture { .. } => self.quad_tension,
             Drive::Excursion(lu) => m.quad_stiffness * (l - lu).max(0.0),
@@ -1223,13 +1218,11 @@ impl<'m> RigSim<'m> {
     pub fn check_quadriceps_route(&self) -> Result<()> {
         let m = self.model;
         let fem = self.pose(m.b.femur);
-        let (path, att) = self.quad_path();
-        let b = fem.inverse() * att;
+        let (mount, att) = self.quad_points();
+        let (a, b) = (fem.inverse() * mount, fem.inverse() * att);
         let target = m.implant.tibiofemoral.target();
-        // The straight parts: mount to the cylinder, cylinder to patella.
-        let pts = (0..=40).map(|k| m.quad_mount + (path.first - m.quad_mount) * (k as f64 / 40.0));
-        let pts = pts.chain((0..=40).map(|k| path.via + (b - path.via) * (k as f64 / 40.0)));
-        for p in pts {
+        for k in 0..=40 {
+            let p = a + (b - a) * (k as f64 / 40.0);
             let d = target.closest_cold(&p).distance;
             if d < 0.0 && d > -0.02 {
                 return Err(Error::parameter(
