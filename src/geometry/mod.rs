@@ -6,7 +6,6 @@
 //! for a right knee (so the frame is right-handed). Units are metres.
 
 pub mod closest;
-pub mod envelope;
 pub mod implant;
 pub mod mesh;
 pub mod obj;
