@@ -5,7 +5,9 @@
 use std::sync::Arc;
 
 use proptest::prelude::*;
-use tkr::contact::{ContactPair, ContactParams, ContactResult, SearchMode, TargetMesh};
+use tkr::contact::{
+    ContactPair, ContactParams, ContactResult, SearchMode, SearchState, TargetMesh,
+};
 use tkr::geometry::shapes::{plate, sphere_cap};
 use tkr::geometry::springs::{RegionLayerSpec, SpringLayer};
 use tkr::geometry::{Component, Mesh, RegionMap};
@@ -153,6 +155,32 @@ proptest! {
     }
 }
 
+/// Evaluate `pair` at rest with the target at `pose`: warm with `state` into
+/// `out_w`, cold with a fresh state into `out_c`.
+fn at_rest_warm_and_cold(
+    pair: &ContactPair,
+    state: &mut SearchState,
+    out_w: &mut ContactResult,
+    out_c: &mut ContactResult,
+    pose: &Pose,
+) {
+    for (st, out, mode) in [
+        (state, out_w, SearchMode::Warm),
+        (&mut pair.new_state(), out_c, SearchMode::Cold),
+    ] {
+        pair.evaluate(
+            st,
+            out,
+            pose,
+            &Velocity::ZERO,
+            &Pose::identity(),
+            &Velocity::ZERO,
+            mode,
+        )
+        .unwrap();
+    }
+}
+
 #[test]
 fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
     let pair = sphere_pair();
@@ -163,27 +191,7 @@ fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
     for k in 0..200 {
         let x = 2e-4 * (k as f64 * 0.01).sin();
         let pose = Pose::translation(x, 0.03 - 3e-4, 0.0);
-        pair.evaluate(
-            &mut st,
-            &mut out,
-            &pose,
-            &Velocity::ZERO,
-            &Pose::identity(),
-            &Velocity::ZERO,
-            SearchMode::Warm,
-        )
-        .unwrap();
-        let mut cold = pair.new_state();
-        pair.evaluate(
-            &mut cold,
-            &mut out_c,
-            &pose,
-            &Velocity::ZERO,
-            &Pose::identity(),
-            &Velocity::ZERO,
-            SearchMode::Cold,
-        )
-        .unwrap();
+        at_rest_warm_and_cold(&pair, &mut st, &mut out, &mut out_c, &pose);
         assert!(out.engaged > 10);
         assert_eq!(out.force_on_target, out_c.force_on_target);
         if k > 0 {
@@ -282,27 +290,7 @@ fn lattice_certificates_on_a_repeated_path_equal_the_cold_search() {
             nalgebra::Vector3::new(2e-3 * phase.sin(), 0.0011 + 2e-5 * phase.cos(), 0.0),
             nalgebra::Vector3::new(0.0, 0.0, 2e-3 * phase.sin()),
         );
-        pair.evaluate(
-            &mut warm,
-            &mut out_w,
-            &pose,
-            &Velocity::ZERO,
-            &Pose::identity(),
-            &Velocity::ZERO,
-            SearchMode::Warm,
-        )
-        .unwrap();
-        let mut cold = pair.new_state();
-        pair.evaluate(
-            &mut cold,
-            &mut out_c,
-            &pose,
-            &Velocity::ZERO,
-            &Pose::identity(),
-            &Velocity::ZERO,
-            SearchMode::Cold,
-        )
-        .unwrap();
+        at_rest_warm_and_cold(&pair, &mut warm, &mut out_w, &mut out_c, &pose);
         assert!(
             out_w.engaged > 20,
             "step {k}: {} springs engaged",
