@@ -47,8 +47,12 @@ fn squat_script_writes_csv_with_units_plots_and_summary() {
     let r = &outcome.result;
     assert_eq!(r.samples.len(), 3);
     assert!((r.samples[0].pose.knee_flexion - 30f64.to_radians()).abs() < 1e-12);
-    // 2 deg at 7.5 deg/s between samples.
-    assert!((r.samples[1].t - 2.0 / 7.5).abs() < 1e-12);
+    // 2 deg at 7.5 deg/s between samples, unless the 5 mm/s motor needs
+    // longer for the step's excursion.
+    let de =
+        (r.samples[1].pose.quadriceps_unstretched - r.samples[0].pose.quadriceps_unstretched).abs();
+    let want = (2.0 / 7.5f64).max(de / 5e-3);
+    assert!((r.samples[1].t - want).abs() < 1e-9, "{} s", r.samples[1].t);
     let csv = std::fs::read_to_string(dir.join("squat.csv")).unwrap();
     let header = csv.lines().next().unwrap();
     for col in [

@@ -160,6 +160,31 @@ fn squat_runs_to_extension_and_writes_csv() {
         assert!(s.pose.tf_engaged > 0 && s.pose.pf_engaged > 0);
         assert!(s.pose.hip_height > 0.7 && s.pose.hip_height < 0.87);
     }
+    // The timeline of a rate-limited motor: each step lasts the longer of
+    // the commanded 7.5 deg/s and the 5 mm/s the actuator can pull, computed
+    // here from the poses' actuator positions (l - T/k of the quadriceps).
+    let rate = SquatOptions::default().rate_deg_s;
+    let mut slowed = 0;
+    for w in r.samples.windows(2) {
+        let dt = w[1].t - w[0].t;
+        let dflex = (w[1].pose.knee_flexion - w[0].pose.knee_flexion)
+            .abs()
+            .to_degrees();
+        let de = (w[1].pose.quadriceps_unstretched - w[0].pose.quadriceps_unstretched).abs();
+        let want = (dflex / rate).max(de / m.quad_max_rate);
+        assert!(
+            (dt - want).abs() < 1e-9 * want,
+            "dt {dt} s, expected {want} s"
+        );
+        assert!(de / dt <= m.quad_max_rate * (1.0 + 1e-9));
+        if de / m.quad_max_rate > dflex / rate {
+            slowed += 1;
+        }
+    }
+    // A quadriceps moment arm of about 45 mm needs ~5.9 mm/s at 7.5 deg/s:
+    // the 5 mm/s motor must slow the deep part of the squat.
+    assert!(slowed > 0 && r.motor_limited, "slowed {slowed} steps");
+    assert!(r.max_excursion_rate <= m.quad_max_rate * (1.0 + 1e-9));
     let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("tkr_rig_squat_test");
     std::fs::create_dir_all(&dir).unwrap();
     let path = write_squat_csv(&dir.join("squat.csv"), &r).unwrap();

@@ -200,7 +200,7 @@ pub fn summary_markdown(r: &SquatResult) -> String {
                 "{:.2} mm/s{}",
                 r.max_excursion_rate * 1e3,
                 if r.motor_limited {
-                    " (above the motor limit)"
+                    " (motor-limited: the squat slowed below the commanded rate)"
                 } else {
                     ""
                 }

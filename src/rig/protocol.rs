@@ -379,7 +379,7 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
                 "{:.2} mm/s{}",
                 r.max_excursion_rate * 1e3,
                 if r.motor_limited {
-                    " (above the 5 mm/s motor limit)"
+                    " (motor-limited: the squat slowed below the commanded rate)"
                 } else {
                     ""
                 }

@@ -118,8 +118,9 @@ pub struct SquatResult {
     pub end_reason: String,
     /// Set when the squat started below the requested angle: why.
     pub start_note: Option<String>,
-    /// Largest actuator rate over the squat (m/s), and whether it exceeds
-    /// the rig's motor limit (the physical rig could not follow the rate).
+    /// Largest actuator rate over the squat (m/s, at most the rig's motor
+    /// limit), and whether the limit slowed the squat below the commanded
+    /// flexion rate somewhere.
     pub max_excursion_rate: f64,
     pub motor_limited: bool,
 }
@@ -796,6 +797,7 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
     };
     let n = ((a - b).abs() / opts.step_deg).ceil().max(1.0) as usize;
     let mut samples: Vec<SquatSample> = Vec::with_capacity(n + 1);
+    let mut motor_limited = false;
     let mut prev: Option<DVector<f64>> = None;
     let mut end_reason = format!("end angle {b} deg reached");
     let mut route_note: Option<String> = None;
@@ -887,18 +889,23 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
             }
             Err(e) => return Err(e),
         };
-        let first_deg = samples
-            .first()
-            .map_or(deg, |s0| s0.pose.knee_flexion.to_degrees());
-        let t = (deg - first_deg).abs() / opts.rate_deg_s;
-        let (excursion, rate) = match samples.first() {
-            None => (0.0, 0.0),
-            Some(s0) => {
+        // The motor pulls at most `quad_max_rate`: a step whose excursion
+        // the commanded flexion rate would take faster than that takes as
+        // long as the motor needs (the rig slows; the poses are the same).
+        let (t, excursion, rate) = match (samples.first(), samples.last()) {
+            (Some(s0), Some(last)) => {
                 let e = s0.pose.quadriceps_unstretched - pose.quadriceps_unstretched;
-                let last = samples.last().expect("non-empty");
-                let dt = t - last.t;
-                (e, (e - last.excursion) / dt)
+                let de = e - last.excursion;
+                let dflex = (pose.knee_flexion - last.pose.knee_flexion).abs();
+                let dt_flex = dflex.to_degrees() / opts.rate_deg_s;
+                let dt_motor = de.abs() / model.quad_max_rate;
+                if dt_motor > dt_flex {
+                    motor_limited = true;
+                }
+                let dt = dt_flex.max(dt_motor);
+                (last.t + dt, e, de / dt)
             }
+            _ => (0.0, 0.0, 0.0),
         };
         samples.push(SquatSample {
             t,
@@ -926,7 +933,7 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
         setup_patellar_height: setup_height,
         setup_pose,
         max_excursion_rate: max_rate,
-        motor_limited: max_rate > model.quad_max_rate,
+        motor_limited,
         end_reason,
         start_note: route_note.or(start_note),
     })
