@@ -1061,7 +1061,11 @@ pub fn run_squat_default(opts: &SquatOptions) -> Result<SquatResult> {
 pub fn squat_channels() -> ChannelSet {
     let mut c = ChannelSet::new();
     let list: &[(&str, &str, &str)] = &[
-        ("time", "s", "squat time at the extension rate"),
+        (
+            "time",
+            "s",
+            "squat time: the extension rate, slowed where the motor limit binds",
+        ),
         (
             "knee_flexion",
             "rad",
