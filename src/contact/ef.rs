@@ -17,7 +17,7 @@ use serde::Deserialize;
 
 use crate::contact::search::{Lattice, SearchMode, SearchState, SearchStats, NO_SEED};
 use crate::contact::summary::RegionSummary;
-use crate::contact::target::TargetMesh;
+use crate::contact::target::{Closest, TargetMesh};
 use crate::error::{require_non_negative, require_positive, Error, Result};
 use crate::geometry::springs::SpringLayer;
 use crate::math::{Mat6, Pose, Pt3, Vec3, Velocity};
@@ -240,12 +240,7 @@ impl ContactPair {
             };
             state.seed[i] = closest.triangle;
             let d = closest.distance;
-            let clearance = if d > 0.0 {
-                self.target.clearance(&q, d, closest.triangle, max_pen)
-            } else {
-                -d - max_pen
-            };
-            state.record(i, &rel, clearance);
+            state.record(i, &rel, self.clearance_of(&q, &closest, max_pen));
             if d >= 0.0 || d <= -max_pen {
                 continue;
             }
@@ -326,6 +321,18 @@ impl ContactPair {
 }
 
 impl ContactPair {
+    /// Clearance of a point whose exact closest point is `closest`: the
+    /// target's bound when outside, the depth beyond `max_pen` when behind.
+    #[inline]
+    fn clearance_of(&self, q: &Pt3, closest: &Closest, max_pen: f64) -> f64 {
+        let d = closest.distance;
+        if d > 0.0 {
+            self.target.clearance(q, d, closest.triangle, max_pen)
+        } else {
+            -d - max_pen
+        }
+    }
+
     /// A lower bound on the distance of `q` (target frame) to the contact
     /// set from the nearest node of the state's clearance lattice, the node
     /// evaluated exactly on first use (warm from `seed`). Scaled like
@@ -347,12 +354,7 @@ impl ContactPair {
                 } else {
                     self.target.closest_cold(&node)
                 };
-                let d = closest.distance;
-                let c = if d > 0.0 {
-                    self.target.clearance(&node, d, closest.triangle, max_pen)
-                } else {
-                    -d - max_pen
-                };
+                let c = self.clearance_of(&node, &closest, max_pen);
                 state.lattice.insert(key, c);
                 c
             }
