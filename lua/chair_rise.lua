@@ -3,8 +3,8 @@
 -- holding tension solved quasi-statically), then at full extension held by
 -- the fixture with the quadriceps at that same tension ("matched quadriceps
 -- tension"). A pose the rig model cannot reach is reported as an error
--- naming the pose, the angle reached and the residual (docs/rig.md: the
--- quasi-static rig solves up to about 75 deg on the default model).
+-- naming the pose, the angle reached and the residual. On the default
+-- model both poses hold (docs/rig.md "Deep flexion: the groove's end").
 -- Output: CSV (one row per pose, every column with its unit), plots,
 -- summary with a table of the poses.
 --

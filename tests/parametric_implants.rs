@@ -756,3 +756,97 @@ fn serde_defaults_are_the_ps_medium_design() {
         format!("{:?}", FemoralParams::default())
     );
 }
+
+/// The rig implants' rounded notch edges and groove end (docs/rig.md "Deep
+/// flexion"): the fillets keep the notch as wide as the sharp edges did
+/// (so the PS spine keeps its clearance), meet the surfaces they round
+/// vertex to vertex with the same normal (tangent), end on the notch wall
+/// (normal along the ML axis), and the groove's end turns into a wall
+/// facing posteriorly.
+#[test]
+fn rounded_notch_edges_keep_the_notch_and_are_tangent() {
+    for file in ["ps_medium_rig.toml", "cr_condylar_rig.toml"] {
+        let imp = load(file);
+        let p = &imp.femoral;
+        assert!(
+            p.notch_edge_radius > 0.0 && p.groove_end_radius > 0.0,
+            "{file}"
+        );
+        let c = p.generate(file).unwrap();
+        let m = &c.mesh;
+        let half_notch = 0.5 * (p.condyle_spacing - p.condyle_width);
+        // Notch width: no condylar vertex inside the sharp edges' planes,
+        // and some on them (the fillets' last row).
+        let mut on_wall = 0;
+        for name in ["medial", "lateral"] {
+            for v in region_vertices(&c, name) {
+                assert!(
+                    v.z.abs() >= half_notch - 1e-12,
+                    "{file}: {name} vertex at z = {}",
+                    v.z
+                );
+                if (v.z.abs() - half_notch).abs() < 1e-12 {
+                    on_wall += 1;
+                }
+            }
+        }
+        assert!(
+            on_wall > 100,
+            "{file}: {on_wall} vertices on the notch walls"
+        );
+        // Vertex normals (area-weighted face normals) per vertex index.
+        let mut vn = vec![Vec3::zeros(); m.vertices().len()];
+        for (f, t) in m.triangles().iter().enumerate() {
+            for &v in t {
+                vn[v as usize] += m.face_normals()[f] * m.face_areas()[f];
+            }
+        }
+        // Coincident vertices of different patches: the seams.
+        let key = |p: &Pt3| {
+            (
+                (p.x * 1e9).round() as i64,
+                (p.y * 1e9).round() as i64,
+                (p.z * 1e9).round() as i64,
+            )
+        };
+        let mut seen: std::collections::HashMap<_, usize> = Default::default();
+        let (mut seams, mut worst) = (0, 0.0f64);
+        for (i, v) in m.vertices().iter().enumerate() {
+            if let Some(&j) = seen.get(&key(v)) {
+                // Only seams between rounded and rounded-off surfaces:
+                // skip open rims (zero normals cannot occur) and the
+                // trochlea-condyle overlap (not coincident).
+                let a = vn[i]
+                    .normalize()
+                    .dot(&vn[j].normalize())
+                    .clamp(-1.0, 1.0)
+                    .acos();
+                worst = worst.max(a);
+                seams += 1;
+            } else {
+                seen.insert(key(v), i);
+            }
+        }
+        // Seams: condyle-fillet on both condyles along the whole profile
+        // and groove-groove end across the strip.
+        assert!(seams > 250, "{file}: {seams} seam vertices");
+        // One-sided vertex normals on a 3 mm fillet meshed at 0.6 mm lean
+        // by up to half a facet (about 6 deg); a kink would be tens of deg.
+        assert!(
+            worst.to_degrees() < 12.0,
+            "{file}: seam kink {:.1} deg",
+            worst.to_degrees()
+        );
+        // The groove end turns into a wall facing posteriorly.
+        let t0 = p.trochlea_start_deg.to_radians();
+        let wall = Vec3::new(-t0.cos(), t0.sin(), 0.0);
+        let best = region_faces(&c, "trochlea")
+            .iter()
+            .map(|&f| m.face_normals()[f].dot(&wall))
+            .fold(f64::MIN, f64::max);
+        assert!(
+            best > 0.99,
+            "{file}: groove end faces {best:.3} of posterior"
+        );
+    }
+}

@@ -250,8 +250,12 @@ fn bad_input_is_reported() {
         "{e}"
     );
     // Quadriceps routed through the femoral component: a low mount behind
-    // the anterior flange.
-    let bad = text
+    // the anterior flange, the straight line (no wrap: over the wrap
+    // profile the line would run round the flange's top).
+    let wrap = text.find("[quadriceps.wrap]").unwrap();
+    let next = wrap + text[wrap..].find("[patellar_tendon]").unwrap();
+    let straight = format!("{}{}", &text[..wrap], &text[next..]);
+    let bad = straight
         .replacen("mount_ap = 0.060", "mount_ap = -0.03", 1)
         .replacen("mount_height = 0.30", "mount_height = 0.07", 1);
     assert_ne!(bad, text);
@@ -260,6 +264,17 @@ fn bad_input_is_reported() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("quadriceps route"), "{e}");
+    // A wrap profile so thick that the mount lies inside it.
+    let bad = text.replacen("half_thickness = 0.0015", "half_thickness = 0.5", 1);
+    assert_ne!(bad, text);
+    let e = RigModel::from_toml(&bad, &default_rig_path(), ButtonDesign::Implant)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("quadriceps.wrap") && e.contains("half_thickness") && e.contains("mount"),
+        "{e}"
+    );
     // Unknown field.
     let bad = text.replacen("[pelvis]", "[pelvis]\nheight = 1.0", 1);
     let e = RigModel::from_toml(&bad, &default_rig_path(), ButtonDesign::Implant)

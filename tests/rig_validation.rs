@@ -138,10 +138,14 @@ fn loads_of(m: &RigModel, x: &Solved, ham_mass: f64, pcl_slack: Option<f64>) -> 
         pose(m.b.pelvis),
     );
     let ins = pose(m.b.insert);
-    let tf = contact(&m.implant.tibiofemoral, &fem, &ins);
+    // The rig's tibiofemoral pair (the femoral mesh without its trochlea,
+    // as the solver uses it).
+    let tf = contact(&m.tf_pair, &fem, &ins);
     let pf = contact(&m.pf_pair, &fem, &pat);
     let att_q = pat * m.quad_on_patella;
-    let mount = fem * m.quad_mount;
+    // Where the quadriceps leaves the femur: the mount, or (wrapped over
+    // the trochlea in deep flexion) the tangent point on the wrap profile.
+    let mount = fem * quad_via(m, &(fem.inverse() * att_q));
     let fq = x.s.quadriceps_tension * (mount - att_q).normalize();
     let att_t = pat * m.tendon_on_patella;
     let tub = tib * Pt3::new(m.tubercle_ap, m.tubercle_si, 0.0);
@@ -190,6 +194,40 @@ fn loads_of(m: &RigModel, x: &Solved, ham_mass: f64, pcl_slack: Option<f64>) -> 
     }
 }
 
+/// The quadriceps' last point on the femur (femoral frame) for the
+/// attachment `att`, checked here rather than trusted: a straight line
+/// must stay outside the wrap profile; a wrapped one must leave the mount
+/// and reach the attachment along lines tangent to the convex profile
+/// (every profile vertex on the femur's side of both), and be no shorter
+/// than the straight line.
+fn quad_via(m: &RigModel, att: &Pt3) -> Pt3 {
+    let path = m.quad_path(att);
+    let Some(w) = &m.quad_wrap else {
+        return path.via;
+    };
+    let v2 = |p: &Pt3| nalgebra::Vector2::new(p.x, p.y);
+    let cross = |a: nalgebra::Vector2<f64>, b: nalgebra::Vector2<f64>| a.x * b.y - a.y * b.x;
+    let (a, b) = (v2(&m.quad_mount), v2(att));
+    if path.wrap_angle == 0.0 {
+        assert_eq!(path.via, m.quad_mount);
+        for k in 0..=400 {
+            let p = a + (b - a) * (k as f64 / 400.0);
+            assert!(
+                !w.contains(p),
+                "straight quadriceps through the wrap profile at {p:?}"
+            );
+        }
+        return path.via;
+    }
+    let (first, via) = (v2(&path.first), v2(&path.via));
+    for q in w.vertices() {
+        assert!(cross(first - a, q - a) <= 1e-12, "mount line not tangent");
+        assert!(cross(b - via, q - via) <= 1e-12, "patella line not tangent");
+    }
+    assert!(path.length >= (att - m.quad_mount).norm());
+    path.via
+}
+
 fn weight(m: &RigModel, b: tkr::multibody::BodyId, pose: &Pose) -> (Pt3, Vector3<f64>) {
     let spec = m.mb.body_spec(b);
     (
@@ -204,7 +242,17 @@ fn origin(p: &Pose) -> Pt3 {
 
 #[test]
 fn every_body_is_in_static_equilibrium() {
-    check_equilibrium(&model(), 40.0, 9.1);
+    check_equilibrium(&model(), 40.0, 9.1, 9.0);
+}
+
+/// The chair rise's flexed pose (issue 7 item 2; the chair-rise load, no
+/// hamstring weight): the quadriceps wrapped over the trochlea, the patella
+/// over the groove's rounded end; both rigs.
+#[test]
+fn every_body_is_in_static_equilibrium_at_95_deg() {
+    check_equilibrium(&model(), 95.0, 9.1, 0.0);
+    let t = check_equilibrium(&cr_model(), 95.0, 9.1, 0.0);
+    assert!(t > 50.0, "rope at 95 deg: {t} N (taut expected)");
 }
 
 /// The CR rig with the PCL rope taut: squat load and 9 kg hamstrings at
@@ -213,15 +261,14 @@ fn every_body_is_in_static_equilibrium() {
 fn every_body_of_the_cr_rig_is_in_static_equilibrium_with_the_rope() {
     let m = cr_model();
     for (deg, body) in [(40.0, 9.1), (50.0, 16.0)] {
-        let t = check_equilibrium(&m, deg, body);
+        let t = check_equilibrium(&m, deg, body, 9.0);
         assert!(t > 50.0, "rope at {deg} deg: {t} N (taut expected)");
     }
 }
 
-/// Checks every body at `deg` with 9 kg hamstrings; returns the rope
-/// tension (N, 0 without a rope).
-fn check_equilibrium(m: &RigModel, deg: f64, body_mass: f64) -> f64 {
-    let ham_mass = 9.0;
+/// Checks every body at `deg` with `ham_mass` kg hamstrings; returns the
+/// rope tension (N, 0 without a rope).
+fn check_equilibrium(m: &RigModel, deg: f64, body_mass: f64, ham_mass: f64) -> f64 {
     let rl = RigLoads {
         body_mass,
         hamstring_mass: ham_mass,
@@ -339,7 +386,7 @@ fn quadriceps_tension_matches_a_planar_moment_balance() {
         // Tibia about the TF centre of pressure: ankle, weights, patellar
         // tendon along its line (unknown magnitude).
         let ins = x.data.body_pose[m.b.insert.index()];
-        let cop = centre_of_pressure(&m.implant.tibiofemoral, &l.tf, &ins);
+        let cop = centre_of_pressure(&m.tf_pair, &l.tf, &ins);
         let mut m_known = mz(&ankle, &cop, &fa);
         for (b, p) in [(m.b.tibia, l.tib), (m.b.insert, ins)] {
             let (c, w) = weight(m, b, &p);

@@ -12,6 +12,7 @@ pub mod protocol;
 pub mod sim;
 pub mod squat;
 pub mod study;
+pub mod wrap;
 
 pub use model::{default_rig_path, ButtonDesign, PclRope, RigBodies, RigCoords, RigModel};
 pub use protocol::{

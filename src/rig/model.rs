@@ -32,6 +32,7 @@ use crate::multibody::{
     BodyId, BodySpec, CoordId, CoordSpec, JointKind, JointSpec, MultibodyBuilder, MultibodyModel,
     GROUND,
 };
+use crate::rig::wrap::{QuadPath, WrapProfile};
 
 /// Webbing and cable stiffness: 17.8 kg/mm per layer (MODEL_SPEC 4), N/m.
 pub const WEBBING_STIFFNESS_PER_LAYER: f64 = 17.8 * 9.81 / 1e-3;
@@ -99,6 +100,26 @@ struct QuadricepsFile {
     #[serde(default)]
     max_force: Option<f64>,
     stroke: f64,
+    /// The femoral surface the quadriceps wraps over in deep flexion
+    /// (absent: a straight line from the mount to the patella).
+    #[serde(default)]
+    wrap: Option<WrapFile>,
+}
+
+/// `[quadriceps.wrap]`: the wrap profile is the section of a femoral
+/// region by the plane `z` (femoral frame), pushed out by the tendon's
+/// half thickness (docs/rig.md "Quadriceps wrap").
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WrapFile {
+    #[serde(default = "trochlea")]
+    region: String,
+    z: f64,
+    half_thickness: f64,
+}
+
+fn trochlea() -> String {
+    "trochlea".into()
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -284,6 +305,8 @@ pub struct RigModel {
     /// Quadriceps mount (femoral frame) and its attachment on the patella.
     pub quad_mount: Pt3,
     pub quad_on_patella: Pt3,
+    /// The femoral profile the quadriceps wraps over, if any.
+    pub quad_wrap: Option<WrapProfile>,
     /// Linear stiffness of the quadriceps webbing line, N/m.
     pub quad_stiffness: f64,
     /// Actuator speed limit (m/s) and stroke (m).
@@ -742,6 +765,15 @@ impl RigModel {
         })?;
         let pf_pair = pf_pair(&implant, f.patella.condyle_trim_deg, &ctx("patella"))?;
         let tf_pair = tf_pair(&implant)?;
+        let quad_wrap = match &q.wrap {
+            None => None,
+            Some(w) => Some(wrap_profile(
+                &implant,
+                w,
+                &quad_mount,
+                &ctx("quadriceps.wrap"),
+            )?),
+        };
         Ok(RigModel {
             name: f.name,
             description: f.description,
@@ -760,6 +792,7 @@ impl RigModel {
             patella_reference: Pt3::from(p_ref),
             quad_mount,
             quad_on_patella: Pt3::from(p_quad),
+            quad_wrap,
             quad_stiffness: q.stiffness_per_layer * q.layers as f64,
             quad_max_rate: q.max_rate,
             quad_stroke: q.stroke,
@@ -779,6 +812,20 @@ impl RigModel {
             pf_pair,
             tf_pair,
         })
+    }
+
+    /// The quadriceps path from the mount to the patellar attachment `att`
+    /// (both femoral frame): straight, or wrapped over the profile.
+    pub fn quad_path(&self, att: &Pt3) -> QuadPath {
+        match &self.quad_wrap {
+            Some(w) => w.path(&self.quad_mount, att),
+            None => QuadPath {
+                first: self.quad_mount,
+                via: self.quad_mount,
+                length: (att - self.quad_mount).norm(),
+                wrap_angle: 0.0,
+            },
+        }
     }
 
     /// The button mesh (patella frame).
@@ -912,6 +959,43 @@ fn pf_pair(implant: &Implant, trim_deg: Option<f64>, ctx: &str) -> Result<Contac
         Arc::new(TargetMesh::new(target)?),
         *pair.params(),
     )
+}
+
+/// The quadriceps wrap profile: the section of the femoral region `w.region`
+/// by the plane `w.z`, offset by the half thickness; the mount must lie
+/// outside it.
+fn wrap_profile(implant: &Implant, w: &WrapFile, mount: &Pt3, ctx: &str) -> Result<WrapProfile> {
+    let regions = &implant.femoral.regions;
+    let Some(r) = regions.index(&w.region) else {
+        return Err(Error::parameter(
+            ctx,
+            "region",
+            &w.region,
+            "a region of the femoral component (e.g. trochlea)",
+        ));
+    };
+    if !w.z.is_finite() {
+        return Err(Error::parameter(
+            ctx,
+            "z",
+            w.z,
+            "a finite ML position in the femoral frame (m)",
+        ));
+    }
+    let labels = regions.face_region();
+    let faces: Vec<usize> = (0..implant.femoral.mesh.num_triangles())
+        .filter(|&t| labels[t] as usize == r)
+        .collect();
+    let p = WrapProfile::from_mesh(&implant.femoral.mesh, &faces, w.z, w.half_thickness, ctx)?;
+    if p.contains(nalgebra::Vector2::new(mount.x, mount.y)) {
+        return Err(Error::parameter(
+            ctx,
+            "half_thickness",
+            w.half_thickness,
+            "a wrap profile that leaves the quadriceps mount outside it",
+        ));
+    }
+    Ok(p)
 }
 
 /// The tibiofemoral pair of the rig: the implant's insert springs against

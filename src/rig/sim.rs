@@ -632,13 +632,19 @@ impl<'m> RigSim<'m> {
         &self.data.body_pose[body.index()]
     }
 
-    /// Quadriceps path: world mount point, world patellar attachment.
+    /// Quadriceps path: the world point where it leaves the femur towards
+    /// the patella (the mount, or where it leaves the wrap profile,
+    /// [`RigModel::quad_path`]), world patellar attachment.
     pub fn quad_points(&self) -> (Pt3, Pt3) {
+        let (path, att) = self.quad_path();
+        (self.world(self.model.b.femur, &path.via), att)
+    }
+
+    /// The quadriceps path (femoral frame) and the world attachment.
+    pub fn quad_path(&self) -> (crate::rig::wrap::QuadPath, Pt3) {
         let m = self.model;
-        (
-            self.world(m.b.femur, &m.quad_mount),
-            self.world(m.b.patella, &m.quad_on_patella),
-        )
+        let att = self.world(m.b.patella, &m.quad_on_patella);
+        (m.quad_path(&(self.pose(m.b.femur).inverse() * att)), att)
     }
 
     /// PCL rope at the current positions: world femoral exit, world tibial
@@ -663,8 +669,7 @@ impl<'m> RigSim<'m> {
 
     /// Quadriceps path length at the current positions, m.
     pub fn quad_length(&self) -> f64 {
-        let (a, b) = self.quad_points();
-        (a - b).norm()
+        self.quad_path().0.length
     }
 
     /// Ankle closure `p_ankle - ankle` (world), m. Needs positions.
@@ -746,10 +751,11 @@ impl<'m> RigSim<'m> {
         self.add_force(bp, &st.point_a, st.force_a);
         self.add_force(bt, &st.point_b, -st.force_a);
         // Quadriceps: tension along mount <- patella.
-        let (mount, att) = self.quad_points();
+        let (path, att) = self.quad_path();
+        let mount = self.world(bf, &path.via);
         let d = mount - att;
-        let l = d.norm();
-        let u = d / l;
+        let u = d / d.norm();
+        let l = path.length;
         let t = match self.drive {
             Drive::Flexion(_) | Drive::Force(_) | Drive::Fixture { .. } => self.quad_tension,
             Drive::Excursion(lu) => m.quad_stiffness * (l - lu).max(0.0),
@@ -1218,11 +1224,12 @@ impl<'m> RigSim<'m> {
     pub fn check_quadriceps_route(&self) -> Result<()> {
         let m = self.model;
         let fem = self.pose(m.b.femur);
-        let (mount, att) = self.quad_points();
-        let (a, b) = (fem.inverse() * mount, fem.inverse() * att);
+        let (path, att) = self.quad_path();
+        let b = fem.inverse() * att;
         let target = m.implant.tibiofemoral.target();
-        for k in 0..=40 {
-            let p = a + (b - a) * (k as f64 / 40.0);
+        // The straight parts: mount to the profile, profile to patella.
+        let line = |p: Pt3, q: Pt3| (0..=40).map(move |k| p + (q - p) * (k as f64 / 40.0));
+        for p in line(m.quad_mount, path.first).chain(line(path.via, b)) {
             let d = target.closest_cold(&p).distance;
             if d < 0.0 && d > -0.02 {
                 return Err(Error::parameter(

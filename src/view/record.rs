@@ -456,10 +456,14 @@ pub fn record_squat_named(
         let poses = poses_at(mb, &mut d, &s.pose.q, &bodies);
         let pressures = vec![tf_layer.pressures(&d)?, pf_layer.pressures(&d)?];
         let at = |body: BodyId, p: &Pt3| d.body_pose[body.index()] * p;
+        // The quadriceps' free span: from where it leaves the femur (the
+        // mount, or the wrap profile in deep flexion) to the patella.
+        let fem = d.body_pose[b.femur.index()];
+        let att = at(b.patella, &model.quad_on_patella);
         let mut lines = vec![
             (
-                at(b.femur, &model.quad_mount),
-                at(b.patella, &model.quad_on_patella),
+                fem * model.quad_path(&(fem.inverse() * att)).via,
+                att,
                 s.pose.quadriceps_tension,
             ),
             (

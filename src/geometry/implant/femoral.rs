@@ -23,7 +23,7 @@ use super::build::{
     arc_normal, check_source, require_element_size, require_range, spaced, Profile, Segment,
     SurfaceBuilder, P2,
 };
-use crate::error::{require_positive, Error, Result};
+use crate::error::{require_non_negative, require_positive, Error, Result};
 use crate::geometry::Component;
 use crate::math::{Pt3, Vec3};
 
@@ -82,6 +82,16 @@ pub struct FemoralParams {
     /// Inclination of the medial trochlear facet, deg. Default 16 (lower
     /// medial facet: the lateral facet ends higher).
     pub medial_facet_deg: f64,
+    /// Radius of the rounded inner (notch-side) edges of the condyles, m:
+    /// each condyle's coronal arc ends in a fillet that turns down to the
+    /// notch wall at the sharp edge's ML position (the notch keeps its
+    /// width). Default 0 (sharp edges, no fillet).
+    pub notch_edge_radius: f64,
+    /// Sagittal radius of the rounded distal end of the trochlear groove,
+    /// m: between the condyles' notch edges the groove runs over a fillet
+    /// into the notch's anterior wall. Default 0 (the groove ends in an
+    /// open edge).
+    pub groove_end_radius: f64,
     /// Target edge length of the mesh, m. Default 0.0006.
     pub element_size: f64,
     /// Cam of a posterior-stabilised design; `None` for cruciate-retaining.
@@ -134,6 +144,8 @@ impl Default for FemoralParams {
             groove_radius: 0.015,
             lateral_facet_deg: 20.0,
             medial_facet_deg: 16.0,
+            notch_edge_radius: 0.0,
+            groove_end_radius: 0.0,
             element_size: 0.0006,
             cam: None,
         }
@@ -258,6 +270,19 @@ impl FemoralParams {
             require_positive(context, name, v)?;
         }
         require_element_size(context, self.element_size)?;
+        require_non_negative(context, "notch_edge_radius", self.notch_edge_radius)?;
+        require_non_negative(context, "groove_end_radius", self.groove_end_radius)?;
+        if self.notch_edge_radius > 0.0 {
+            let room = (0.5 * self.condyle_width).min(self.coronal_radius);
+            if self.notch_edge_radius >= room {
+                return Err(Error::parameter(
+                    context,
+                    "notch_edge_radius",
+                    self.notch_edge_radius,
+                    format!("less than half the condyle width and the coronal radius ({room} m)"),
+                ));
+            }
+        }
         if self.posterior_radius >= self.distal_radius {
             return Err(Error::parameter(
                 context,
@@ -415,10 +440,31 @@ impl FemoralParams {
         let phis: Vec<f64> = (0..=nphi)
             .map(|j| -phi_max + 2.0 * phi_max * j as f64 / nphi as f64)
             .collect();
+        // With rounded notch edges the coronal arc stops short of its inner
+        // edge, at phi_f, where a fillet of radius rn tangent to it reaches
+        // the notch wall (vertical) at the sharp edge's z: the notch keeps
+        // its width and the fillet takes material off the condyle.
+        let rn = self.notch_edge_radius;
+        let phi_f = (((0.5 * self.condyle_width - rn) / (rc - rn)).asin()).min(phi_max);
         for (label, zc) in [
             (0u16, -0.5 * self.condyle_spacing),
             (1u16, 0.5 * self.condyle_spacing),
         ] {
+            let phis = if rn > 0.0 {
+                // The inner side is +phi on the medial condyle, -phi on the
+                // lateral one.
+                let (lo, hi) = if zc < 0.0 {
+                    (-phi_max, phi_f)
+                } else {
+                    (-phi_f, phi_max)
+                };
+                spaced(&[lo * rc, 0.0, hi * rc], h)
+                    .into_iter()
+                    .map(|x| x / rc)
+                    .collect()
+            } else {
+                phis.clone()
+            };
             b.grid(
                 &ss,
                 &phis,
@@ -431,6 +477,35 @@ impl FemoralParams {
                 label,
                 -Vec3::y(),
             );
+        }
+        // Rounded notch edges: from each condyle's inner edge (phi_e) the
+        // section continues on a circle of radius rn tangent to the coronal
+        // arc, its normal turning on to the notch wall (psi = +-90 deg).
+        if rn > 0.0 {
+            let turn = std::f64::consts::FRAC_PI_2 - phi_f;
+            let npsi = ((turn * rn / h).ceil() as usize).max(2);
+            for (label, zc, sgn) in [
+                (0u16, -0.5 * self.condyle_spacing, 1.0),
+                (1u16, 0.5 * self.condyle_spacing, -1.0),
+            ] {
+                let phi_e = sgn * phi_f;
+                let psis: Vec<f64> = (0..=npsi)
+                    .map(|j| sgn * (phi_f + turn * j as f64 / npsi as f64))
+                    .collect();
+                b.grid(
+                    &ss,
+                    &psis,
+                    false,
+                    |s, psi| {
+                        let (c, n) = prof.eval(s);
+                        let k = -rc * (1.0 - phi_e.cos()) + rn * (psi.cos() - phi_e.cos());
+                        let z = zc + rc * phi_e.sin() + rn * (psi.sin() - phi_e.sin());
+                        Pt3::new(c.x + k * n.x, c.y + k * n.y, z)
+                    },
+                    label,
+                    Vec3::z() * sgn,
+                );
+            }
         }
 
         // Trochlea: envelope offset inward by the groove recess g(z).
@@ -466,6 +541,37 @@ impl FemoralParams {
             2,
             Vec3::x(),
         );
+        // Rounded groove end: between the notch walls the groove's section
+        // at its distal start runs on over a sagittal circle of radius rg
+        // tangent to the distal arc, its normal turning 90 deg distally (the
+        // notch's anterior wall faces posteriorly).
+        let rg_end = self.groove_end_radius;
+        if rg_end > 0.0 {
+            let t0 = self.trochlea_start_deg.to_radians();
+            let wall = 0.5 * (self.condyle_spacing - self.condyle_width);
+            let zs_end = spaced(&[zg - wall, zg, zg + wall], h);
+            let npsi = ((std::f64::consts::FRAC_PI_2 * rg_end / h).ceil() as usize).max(2);
+            let alphas: Vec<f64> = (0..=npsi)
+                .map(|j| t0 + std::f64::consts::FRAC_PI_2 * j as f64 / npsi as f64)
+                .collect();
+            let (e0, n0) = tp.eval(0.0);
+            b.grid(
+                &alphas,
+                &zs_end,
+                false,
+                |a, z| {
+                    let g = recess(z);
+                    let n = arc_normal(a);
+                    Pt3::new(
+                        e0.x - g * n0.x + rg_end * (n.x - n0.x),
+                        e0.y - g * n0.y + rg_end * (n.y - n0.y),
+                        z,
+                    )
+                },
+                2,
+                -Vec3::y(),
+            );
+        }
 
         if let Some(cam) = &self.cam {
             let circ = 2.0 * std::f64::consts::PI * cam.radius;

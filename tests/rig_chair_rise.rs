@@ -1,0 +1,149 @@
+//! Chair rise at 95 deg on the knee rig (issue 7 item 2): the quadriceps
+//! wraps over the trochlea, and the patella rolls over the groove's
+//! rounded end onto the condyles' rounded notch edges (docs/rig.md "Deep
+//! flexion"). The equilibrium of every body at 95 deg is checked in
+//! tests/rig_validation.rs.
+
+use nalgebra::DVector;
+use tkr::contact::SearchMode;
+use tkr::math::Velocity;
+use tkr::multibody::{fwd_position, MultibodyData};
+use tkr::rig::*;
+
+const LOADS: RigLoads = RigLoads {
+    body_mass: 9.1,
+    hamstring_mass: 0.0,
+};
+
+/// PF force (N) on the condyles and in all at a solved pose: springs
+/// whose contact point (femoral frame) lies outside the notch strip
+/// (|z| beyond the condyles' inner edges) and posterior of the groove's
+/// distal end (angle about the distal arc's centre).
+fn condyle_share(
+    m: &RigModel,
+    s: &RigSample,
+    distal_radius: f64,
+    trochlea_start_deg: f64,
+    half_notch: f64,
+) -> (f64, f64) {
+    let mut data = MultibodyData::new(&m.mb);
+    data.q.copy_from(&DVector::from_vec(s.q.clone()));
+    fwd_position(&m.mb, &mut data);
+    let fem = data.body_pose[m.b.femur.index()];
+    let pat = data.body_pose[m.b.patella.index()];
+    let mut st = m.pf_pair.new_state();
+    let mut res = m.pf_pair.new_result();
+    m.pf_pair
+        .evaluate(
+            &mut st,
+            &mut res,
+            &fem,
+            &Velocity::ZERO,
+            &pat,
+            &Velocity::ZERO,
+            SearchMode::Cold,
+        )
+        .unwrap();
+    let (mut on, mut all) = (0.0, 0.0);
+    for (i, f) in res.spring_force.iter().enumerate() {
+        if *f <= 0.0 {
+            continue;
+        }
+        let q = fem.inverse() * (pat * m.pf_pair.layer().points[i]);
+        let theta = (-q.x).atan2(distal_radius - q.y).to_degrees();
+        all += f;
+        if q.z.abs() > half_notch && theta > trochlea_start_deg {
+            on += f;
+        }
+    }
+    (on, all)
+}
+
+#[test]
+fn chair_rise_holds_95_deg_and_full_extension_at_the_matched_tension() {
+    let out = std::env::temp_dir().join(format!("tkr_chair_rise_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let script = format!("{}/lua/chair_rise.lua", env!("CARGO_MANIFEST_DIR"));
+    tkr::lua::run_script(
+        std::path::Path::new(&script),
+        &[],
+        &out,
+        tkr::protocol::sweep::SweepOptions::default(),
+        &|_| {},
+    )
+    .unwrap();
+    let mut rd = csv::Reader::from_path(out.join("chair_rise.csv")).unwrap();
+    let h = rd.headers().unwrap().clone();
+    let col = |n: &str| {
+        h.iter()
+            .position(|c| c == n)
+            .unwrap_or_else(|| panic!("{n}"))
+    };
+    let rows: Vec<Vec<f64>> = rd
+        .records()
+        .map(|r| r.unwrap().iter().map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 2);
+    let (fl, t, pf) = (
+        col("knee_flexion [rad]"),
+        col("quadriceps_tension [N]"),
+        col("pf_force [N]"),
+    );
+    assert!(
+        (rows[0][fl].to_degrees() - 95.0).abs() < 1e-9,
+        "{}",
+        rows[0][fl]
+    );
+    assert!(rows[1][fl].abs() < 1e-9);
+    // Matched: the extended pose is held at the flexed pose's tension.
+    assert_eq!(rows[0][t], rows[1][t]);
+    // Deep flexion needs far more than the squat's start (about 0.8 kN at
+    // 63 deg): the quadriceps' moment arm shrinks as it wraps.
+    assert!(rows[0][t] > 1200.0, "{} N at 95 deg", rows[0][t]);
+    assert!(rows[0][pf] > 0.5 * rows[0][t] && rows[1][pf] > 0.0);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// From 85 to 98 deg the patella leaves the groove's end for the condyles:
+/// their share of the PF force grows, and at 95 deg some of it is there.
+/// The quadriceps wrap grows with flexion.
+#[test]
+fn patella_rides_onto_the_condyles_in_deep_flexion() {
+    let m = RigModel::load(&default_rig_path()).unwrap();
+    let setup = TendonSetup {
+        tendon_length: m.tendon_length,
+        joint_line_elevation: 0.0,
+        tubercle_shift: 0.0,
+        pcl_slack: None,
+    };
+    // ps_medium_rig's femoral component (models/implants/ps_medium_rig.toml).
+    let (r, t0, half_notch) = (0.042, -10.0, 0.5 * (0.044 - 0.026));
+    let mut shares = Vec::new();
+    let mut wraps = Vec::new();
+    for deg in [85.0, 95.0, 98.0] {
+        let s = solve_pose(&m, &setup, &LOADS, deg, 1e-6).unwrap();
+        let (on, all) = condyle_share(&m, &s, r, t0, half_notch);
+        // Spring forces summed as scalars: at least the resultant.
+        assert!(
+            all >= s.pf_force_magnitude() * (1.0 - 1e-9),
+            "PF {all} vs {}",
+            s.pf_force_magnitude()
+        );
+        shares.push(on / all);
+        let mut data = MultibodyData::new(&m.mb);
+        data.q.copy_from(&DVector::from_vec(s.q.clone()));
+        fwd_position(&m.mb, &mut data);
+        let fem = data.body_pose[m.b.femur.index()];
+        let att = fem.inverse() * (data.body_pose[m.b.patella.index()] * m.quad_on_patella);
+        let path = m.quad_path(&att);
+        assert!(path.length > (att - m.quad_mount).norm());
+        wraps.push(path.wrap_angle);
+    }
+    eprintln!("condyle share of the PF force at 85/95/98 deg: {shares:?}; wrap {wraps:?} rad");
+    assert!(shares[0] < 0.02, "{shares:?}");
+    assert!(shares[1] > 0.03 && shares[2] > shares[1], "{shares:?}");
+    assert!(
+        wraps[0] > 0.0 && wraps[1] > wraps[0] && wraps[2] > wraps[1],
+        "{wraps:?}"
+    );
+}
