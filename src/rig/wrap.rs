@@ -229,34 +229,25 @@ fn convex_hull(mut pts: Vec<V2>) -> Vec<V2> {
     if pts.len() < 3 {
         return pts;
     }
-    let mut lower: Vec<V2> = Vec::new();
-    for &p in &pts {
-        while lower.len() >= 2
-            && cross(
-                lower[lower.len() - 1] - lower[lower.len() - 2],
-                p - lower[lower.len() - 2],
-            ) <= 0.0
-        {
-            lower.pop();
-        }
-        lower.push(p);
-    }
-    let mut upper: Vec<V2> = Vec::new();
-    for &p in pts.iter().rev() {
-        while upper.len() >= 2
-            && cross(
-                upper[upper.len() - 1] - upper[upper.len() - 2],
-                p - upper[upper.len() - 2],
-            ) <= 0.0
-        {
-            upper.pop();
-        }
-        upper.push(p);
-    }
+    let mut lower = half_hull(pts.iter());
+    let mut upper = half_hull(pts.iter().rev());
     lower.pop();
     upper.pop();
     lower.extend(upper);
     lower
+}
+
+/// One chain of the monotone-chain hull: the points in the given order,
+/// keeping only left turns.
+fn half_hull<'a>(pts: impl Iterator<Item = &'a V2>) -> Vec<V2> {
+    let mut h: Vec<V2> = Vec::new();
+    for &p in pts {
+        while h.len() >= 2 && cross(h[h.len() - 1] - h[h.len() - 2], p - h[h.len() - 2]) <= 0.0 {
+            h.pop();
+        }
+        h.push(p);
+    }
+    h
 }
 
 /// Each vertex of a convex counter-clockwise polygon moved out so that
