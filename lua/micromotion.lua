@@ -15,7 +15,7 @@
 --   designs        comma list of fixation designs           ("cr_5deg,cr_7deg")
 --   bone           "design" (each file's), foam or osteoporotic ("design")
 --   hamstrings_kg  hamstring weight, kg                      (9)
---   height_mm      patellar height of squat and chair rise   (35)
+--   height_mm      patellar height of every activity          (35)
 --   chair_deg      flexed pose of the chair rise, degrees    (60)
 
 local p = tkr.params {
@@ -48,8 +48,8 @@ local squat = tkr.load_protocol("squat.lua", {
   height_mm = p.height_mm,
 }, "squat")
 
--- Gait-like: about 63 kg from about 25 deg. Under 63 kg the rig's set-up
--- pose cannot reach a 35 mm patellar height: the rig's own height is kept.
+-- Gait-like: about 63 kg from about 25 deg, at the same 35 mm patellar
+-- height (the tubercle calibrated under the 63 kg load).
 local gait = tkr.load_protocol("gait.lua", {
   rig = p.rig,
   step_deg = p.step_deg,
@@ -71,5 +71,9 @@ return tkr.micromotion_study {
   designs = designs,
   bone = (p.bone ~= "design") and p.bone or nil,
   runs = { squat, gait, chair },
-  patellar_height = { squat = tkr.mm(p.height_mm), chair_rise = tkr.mm(p.height_mm) },
+  patellar_height = {
+    squat = tkr.mm(p.height_mm),
+    gait = tkr.mm(p.height_mm),
+    chair_rise = tkr.mm(p.height_mm),
+  },
 }
