@@ -1227,9 +1227,11 @@ impl<'m> RigSim<'m> {
         let (path, att) = self.quad_path();
         let b = fem.inverse() * att;
         let target = m.implant.tibiofemoral.target();
-        // The straight parts: mount to the profile, profile to patella.
-        let line = |p: Pt3, q: Pt3| (0..=40).map(move |k| p + (q - p) * (k as f64 / 40.0));
-        for p in line(m.quad_mount, path.first).chain(line(path.via, b)) {
+        // The straight parts: mount to the profile (none when the line
+        // does not wrap), profile to patella.
+        let line = |p: Pt3, q: Pt3, n: usize| (0..=n).map(move |k| p + (q - p) * (k as f64 / 40.0));
+        let first = if path.first == m.quad_mount { 0 } else { 40 };
+        for p in line(m.quad_mount, path.first, first).chain(line(path.via, b, 40)) {
             let d = target.closest_cold(&p).distance;
             if d < 0.0 && d > -0.02 {
                 return Err(Error::parameter(
