@@ -827,9 +827,16 @@ fn rounded_notch_edges_keep_the_notch_and_are_tangent() {
                 seen.insert(key(v), i);
             }
         }
-        // Seams: condyle-fillet on both condyles along the whole profile
-        // and groove-groove end across the strip.
-        assert!(seams > 250, "{file}: {seams} seam vertices");
+        // Seams: condyle and fillet share a vertex row along each
+        // condyle's whole sagittal profile, sampled at least every
+        // element_size. (The groove end meets the groove on the same
+        // curve but with its own ML samples: few shared vertices there.)
+        let profile = *p.condyle_profile().breakpoints().last().unwrap();
+        let rows = (profile / p.element_size).floor() as usize;
+        assert!(
+            seams >= 2 * rows,
+            "{file}: {seams} seam vertices, profile rows {rows}"
+        );
         // One-sided vertex normals on a 3 mm fillet meshed at 0.6 mm lean
         // by up to half a facet (about 6 deg); a kink would be tens of deg.
         assert!(

@@ -116,8 +116,16 @@ fn patella_rides_onto_the_condyles_in_deep_flexion() {
         tubercle_shift: 0.0,
         pcl_slack: None,
     };
-    // ps_medium_rig's femoral component (models/implants/ps_medium_rig.toml).
-    let (r, t0, half_notch) = (0.042, -10.0, 0.5 * (0.044 - 0.026));
+    // The rig implant's femoral parameters, read from its file.
+    let path = format!(
+        "{}/models/implants/ps_medium_rig.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let table: toml::Table = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let f: tkr::geometry::implant::FemoralParams =
+        toml::from_str(&toml::to_string(&table["femoral"]).unwrap()).unwrap();
+    let (r, t0) = (f.distal_radius, f.trochlea_start_deg);
+    let half_notch = 0.5 * (f.condyle_spacing - f.condyle_width);
     let mut shares = Vec::new();
     let mut wraps = Vec::new();
     for deg in [85.0, 95.0, 98.0] {

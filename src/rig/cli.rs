@@ -173,41 +173,9 @@ pub fn run(cmd: RigCommand) -> Result<()> {
 /// The squat's summary as Markdown: set-up, peak tension and its angle,
 /// end reason, actuator rate.
 pub fn summary_markdown(r: &SquatResult) -> String {
-    let rows = vec![
-        vec![
-            "peak quadriceps tension".to_string(),
-            format!("{:.1} N", r.peak_quadriceps_tension),
-        ],
-        vec![
-            "knee flexion at peak".to_string(),
-            format!("{:.1} deg", r.peak_flexion.to_degrees()),
-        ],
-        vec![
-            "patellar height (set-up pose)".to_string(),
-            format!("{:.2} mm", r.setup_patellar_height * 1e3),
-        ],
-        vec![
-            "patellar tendon length".to_string(),
-            format!("{:.1} mm", r.setup.tendon_length * 1e3),
-        ],
-        vec![
-            "tubercle shift (calibration)".to_string(),
-            format!("{:.2} mm", r.setup.tubercle_shift * 1e3),
-        ],
-        vec![
-            "largest actuator rate".to_string(),
-            format!(
-                "{:.2} mm/s{}",
-                r.max_excursion_rate * 1e3,
-                if r.motor_limited {
-                    " (motor-limited: the squat slowed below the commanded rate)"
-                } else {
-                    ""
-                }
-            ),
-        ],
-        vec!["end".to_string(), r.end_reason.clone()],
-    ];
+    let mut rows = crate::rig::protocol::result_rows(r);
+    rows.push(crate::rig::protocol::actuator_rate_row(r));
+    rows.push(vec!["end".to_string(), r.end_reason.clone()]);
     format!(
         "# Knee-rig squat\n\n{}",
         markdown_table(&["quantity".to_string(), "value".to_string()], &rows)

@@ -819,12 +819,7 @@ impl RigModel {
     pub fn quad_path(&self, att: &Pt3) -> QuadPath {
         match &self.quad_wrap {
             Some(w) => w.path(&self.quad_mount, att),
-            None => QuadPath {
-                first: self.quad_mount,
-                via: self.quad_mount,
-                length: (att - self.quad_mount).norm(),
-                wrap_angle: 0.0,
-            },
+            None => QuadPath::straight(&self.quad_mount, att),
         }
     }
 
@@ -982,10 +977,7 @@ fn wrap_profile(implant: &Implant, w: &WrapFile, mount: &Pt3, ctx: &str) -> Resu
             "a finite ML position in the femoral frame (m)",
         ));
     }
-    let labels = regions.face_region();
-    let faces: Vec<usize> = (0..implant.femoral.mesh.num_triangles())
-        .filter(|&t| labels[t] as usize == r)
-        .collect();
+    let faces = regions.faces(r);
     let p = WrapProfile::from_mesh(&implant.femoral.mesh, &faces, w.z, w.half_thickness, ctx)?;
     if p.contains(nalgebra::Vector2::new(mount.x, mount.y)) {
         return Err(Error::parameter(

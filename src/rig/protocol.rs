@@ -332,15 +332,11 @@ pub fn write_run(
     })
 }
 
-/// Markdown summary of one run.
-pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
-    let mut rows = vec![
-        vec!["activity".to_string(), p.activity.name().to_string()],
-        vec!["button".to_string(), p.button.name().to_string()],
-        vec![
-            "body weight above the hip".to_string(),
-            format!("{:.1} kg", p.body_mass - p.counterweight),
-        ],
+/// The summary rows every rig run shares: peak quadriceps tension and its
+/// angle, and the set-up (patellar height, tendon length, tubercle shift,
+/// last).
+pub(crate) fn result_rows(r: &SquatResult) -> Vec<Vec<String>> {
+    vec![
         vec![
             "peak quadriceps tension".to_string(),
             format!("{:.1} N", r.peak_quadriceps_tension),
@@ -358,14 +354,48 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
             format!("{:.1} mm", r.setup.tendon_length * 1e3),
         ],
         vec![
-            "joint-line elevation".to_string(),
-            format!("{:.1} mm", r.setup.joint_line_elevation * 1e3),
-        ],
-        vec![
             "tubercle shift (calibration)".to_string(),
             format!("{:.2} mm", r.setup.tubercle_shift * 1e3),
         ],
+    ]
+}
+
+/// The squat's largest actuator rate, and whether the motor limit slowed it.
+pub(crate) fn actuator_rate_row(r: &SquatResult) -> Vec<String> {
+    vec![
+        "largest actuator rate".to_string(),
+        format!(
+            "{:.2} mm/s{}",
+            r.max_excursion_rate * 1e3,
+            if r.motor_limited {
+                " (motor-limited: the squat slowed below the commanded rate)"
+            } else {
+                ""
+            }
+        ),
+    ]
+}
+
+/// Markdown summary of one run.
+pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
+    let mut rows = vec![
+        vec!["activity".to_string(), p.activity.name().to_string()],
+        vec!["button".to_string(), p.button.name().to_string()],
+        vec![
+            "body weight above the hip".to_string(),
+            format!("{:.1} kg", p.body_mass - p.counterweight),
+        ],
     ];
+    let mut result = result_rows(r);
+    // Before the tubercle shift, which it comes with.
+    result.insert(
+        result.len() - 1,
+        vec![
+            "joint-line elevation".to_string(),
+            format!("{:.1} mm", r.setup.joint_line_elevation * 1e3),
+        ],
+    );
+    rows.extend(result);
     if let Some(l0) = r.setup.pcl_slack {
         rows.push(vec![
             "PCL rope slack length".to_string(),
@@ -373,18 +403,7 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
         ]);
     }
     if let Activity::Squat { .. } = p.activity {
-        rows.push(vec![
-            "largest actuator rate".to_string(),
-            format!(
-                "{:.2} mm/s{}",
-                r.max_excursion_rate * 1e3,
-                if r.motor_limited {
-                    " (motor-limited: the squat slowed below the commanded rate)"
-                } else {
-                    ""
-                }
-            ),
-        ]);
+        rows.push(actuator_rate_row(r));
     }
     if let Some(n) = &r.start_note {
         rows.push(vec!["start".to_string(), n.clone()]);

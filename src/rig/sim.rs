@@ -632,14 +632,6 @@ impl<'m> RigSim<'m> {
         &self.data.body_pose[body.index()]
     }
 
-    /// Quadriceps path: the world point where it leaves the femur towards
-    /// the patella (the mount, or where it leaves the wrap profile,
-    /// [`RigModel::quad_path`]), world patellar attachment.
-    pub fn quad_points(&self) -> (Pt3, Pt3) {
-        let (path, att) = self.quad_path();
-        (self.world(self.model.b.femur, &path.via), att)
-    }
-
     /// The quadriceps path (femoral frame) and the world attachment.
     pub fn quad_path(&self) -> (crate::rig::wrap::QuadPath, Pt3) {
         let m = self.model;

@@ -47,6 +47,18 @@ pub struct QuadPath {
     pub wrap_angle: f64,
 }
 
+impl QuadPath {
+    /// The straight line from `mount` to `att`.
+    pub fn straight(mount: &Pt3, att: &Pt3) -> QuadPath {
+        QuadPath {
+            first: *mount,
+            via: *mount,
+            length: (att - mount).norm(),
+            wrap_angle: 0.0,
+        }
+    }
+}
+
 impl WrapProfile {
     /// The section of `faces` of `mesh` by the plane `z = z0`, its convex
     /// hull offset outwards by `half_thickness`. `ctx` names the rig file's
@@ -113,14 +125,8 @@ impl WrapProfile {
     /// and tangent again. An attachment inside the profile gives the
     /// straight line (the route check then reports it).
     pub fn path(&self, mount: &Pt3, att: &Pt3) -> QuadPath {
-        let straight = QuadPath {
-            first: *mount,
-            via: *mount,
-            length: (att - mount).norm(),
-            wrap_angle: 0.0,
-        };
         let Some((ia, ib)) = self.tangents(mount, att) else {
-            return straight;
+            return QuadPath::straight(mount, att);
         };
         let h = &self.hull;
         let n = h.len();
@@ -195,29 +201,6 @@ impl WrapProfile {
             }
         }
         t1 - t0 > 1e-12
-    }
-
-    /// The path as a polyline (femoral frame) from the mount to the
-    /// attachment, for drawing.
-    pub fn polyline(&self, mount: &Pt3, att: &Pt3) -> Vec<Pt3> {
-        let Some((ia, ib)) = self.tangents(mount, att) else {
-            return vec![*mount, *att];
-        };
-        let p = self.path(mount, att);
-        let (h, n) = (&self.hull, self.hull.len());
-        let steps = (ia + n - ib) % n;
-        let mut out = vec![*mount];
-        for k in 0..=steps {
-            let s = if steps == 0 {
-                0.0
-            } else {
-                k as f64 / steps as f64
-            };
-            let v = h[(ia + n - k % n) % n];
-            out.push(Pt3::new(v.x, v.y, p.first.z + (p.via.z - p.first.z) * s));
-        }
-        out.push(*att);
-        out
     }
 }
 

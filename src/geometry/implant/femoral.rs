@@ -548,8 +548,13 @@ impl FemoralParams {
         let rg_end = self.groove_end_radius;
         if rg_end > 0.0 {
             let t0 = self.trochlea_start_deg.to_radians();
+            // The notch is centred on the midline, the groove floor at zg.
             let wall = 0.5 * (self.condyle_spacing - self.condyle_width);
-            let zs_end = spaced(&[zg - wall, zg, zg + wall], h);
+            let zs_end = if zg.abs() < wall {
+                spaced(&[-wall, zg, wall], h)
+            } else {
+                spaced(&[-wall, wall], h)
+            };
             let npsi = ((std::f64::consts::FRAC_PI_2 * rg_end / h).ceil() as usize).max(2);
             let alphas: Vec<f64> = (0..=npsi)
                 .map(|j| t0 + std::f64::consts::FRAC_PI_2 * j as f64 / npsi as f64)
