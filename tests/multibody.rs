@@ -756,3 +756,39 @@ fn ball_joint_cardan_angles_compose_x_then_y_then_z() {
     let expected = tkr::math::rot_x(0.3) * tkr::math::rot_y(-0.2) * tkr::math::rot_z(0.5);
     assert!(d.body_pose[0].rotation.angle_to(&expected) < 1e-12);
 }
+
+#[test]
+fn point_bias_acceleration_is_the_derivative_of_the_point_velocity() {
+    // d/dt (J(q) u) along q' = u with u' = 0, by central differences in
+    // time of the velocity of a body-fixed point.
+    let m = astm();
+    let mut d = MultibodyData::new(&m);
+    let n = m.n_coords();
+    let mut rng = Lcg(17);
+    for body_name in ["femoral_component", "tibial_insert", "vv_yoke"] {
+        let body = m.body(body_name).unwrap();
+        randomise(&m, &mut d, &mut rng);
+        let (q0, u0) = (d.q.clone(), d.u.clone());
+        fwd_position(&m, &mut d);
+        fwd_velocity(&m, &mut d);
+        bias_forces(&m, &mut d);
+        let local = Pt3::new(0.02, -0.01, 0.015);
+        let point = d.body_pose[body.index()] * local;
+        let a = point_bias_acceleration(&m, &d, body, &point);
+        let mut jac = Matrix6xX::zeros(n);
+        let mut vel = |dq: f64, d: &mut MultibodyData| {
+            d.q = &q0 + &u0 * dq;
+            fwd_position(&m, d);
+            let p = d.body_pose[body.index()] * local;
+            body_jacobian(&m, d, body, &p, &mut jac);
+            (jac.fixed_rows::<3>(0) * &u0).into_owned()
+        };
+        let h = 1e-6;
+        let fd = (vel(h, &mut d) - vel(-h, &mut d)) / (2.0 * h);
+        assert!(
+            (fd - a).norm() < 1e-5 * (1.0 + a.norm()),
+            "{body_name}: bias acceleration {a:?}, finite differences {fd:?}"
+        );
+        d.q.copy_from(&q0);
+    }
+}

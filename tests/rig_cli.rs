@@ -50,3 +50,39 @@ fn bad_arguments_are_errors() {
     let e = run(cli.rig).unwrap_err().to_string();
     assert!(e.contains("step_deg"), "{e}");
 }
+
+#[test]
+fn dynamic_squat_command_writes_both_runs_and_the_integrator_work() {
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("tkr_rig_cli_dynamic");
+    let _ = std::fs::remove_dir_all(&out);
+    let cli = Cli::try_parse_from([
+        "tkr-rig",
+        "squat",
+        "--start",
+        "20",
+        "--end",
+        "18",
+        "--dynamic",
+        "--motor-rate",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap();
+    run(cli.rig).unwrap();
+    let dynamic = std::fs::read_to_string(out.join("squat.csv")).unwrap();
+    let qs = std::fs::read_to_string(out.join("quasi_static.csv")).unwrap();
+    assert_eq!(dynamic.lines().next(), qs.lines().next(), "same channels");
+    assert_eq!(qs.lines().count(), 1 + 3);
+    // Samples every 0.04 s over the motor's travel plus the settling.
+    assert!(dynamic.lines().count() > 1 + 5, "{dynamic}");
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(
+        md.contains("Dynamic run (trbdf2") && md.contains("motor 4.00 mm/s"),
+        "{md}"
+    );
+    // A motor faster than the rig's is refused by name.
+    let cli = Cli::try_parse_from(["tkr-rig", "squat", "--dynamic", "--motor-rate", "9"]).unwrap();
+    let e = run(cli.rig).unwrap_err().to_string();
+    assert!(e.contains("motor_rate"), "{e}");
+}

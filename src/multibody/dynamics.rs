@@ -25,7 +25,8 @@ use crate::error::{Error, Result};
 
 use super::data::{MultibodyData, SpatialVec};
 use super::kinematics::{ang, fwd_position, fwd_velocity, lin, spatial};
-use super::model::{CoordMode, CoordModes, MultibodyModel};
+use super::model::{BodyId, CoordMode, CoordModes, MultibodyModel};
+use crate::math::{Pt3, Vec3};
 
 #[inline]
 fn cross_motion(v: &SpatialVec, m: &SpatialVec) -> SpatialVec {
@@ -105,6 +106,26 @@ pub fn bias_forces(model: &MultibodyModel, data: &mut MultibodyData) {
             data.link_force[p] += f;
         }
     }
+}
+
+/// Acceleration (world, m/s^2) of the body-fixed point at world `point`
+/// when every `qdd` is zero, gravity left out: the velocity-product term
+/// `Jdot u` of the point, which a loop-closure constraint needs at the
+/// acceleration level. From the spatial acceleration `A` of the body's link
+/// (`bias_forces` runs with `qdd = 0` from `A_0 = (0; -g)`): `a_p = a_o + g
+/// + alpha x p + omega x v_p`. Needs `bias_forces` at the current `u`.
+pub fn point_bias_acceleration(
+    model: &MultibodyModel,
+    data: &MultibodyData,
+    body: BodyId,
+    point: &Pt3,
+) -> Vec3 {
+    let l = model.bodies[body.index()].link;
+    let a = data.link_acc[l];
+    let v = data.link_vel[l];
+    let w = ang(&v);
+    let vp = lin(&v) + w.cross(&point.coords);
+    lin(&a) + model.gravity + ang(&a).cross(&point.coords) + w.cross(&vp)
 }
 
 /// Cholesky-solve the leading `n x n` block of `a` (overwritten by its

@@ -17,7 +17,10 @@ pub mod kinematics;
 pub mod model;
 
 pub use data::{MultibodyData, SpatialVec};
-pub use dynamics::{apply_modes, bias_forces, constrained_dynamics, forward_dynamics, mass_matrix};
+pub use dynamics::{
+    apply_modes, bias_forces, constrained_dynamics, forward_dynamics, mass_matrix,
+    point_bias_acceleration,
+};
 pub use file::MultibodyFile;
 pub use kinematics::{
     body_com, body_jacobian, fwd_position, fwd_velocity, generalised_force_of_wrench,

@@ -10,6 +10,7 @@ use clap::Subcommand;
 
 use crate::error::{Error, Result};
 use crate::output::markdown_table;
+use crate::rig::dynamic::{run_dynamic_squat, DynamicOptions};
 use crate::rig::model::{ButtonDesign, RigModel};
 use crate::rig::sim::{RigLoads, TendonSetup};
 use crate::rig::squat::{
@@ -64,6 +65,16 @@ pub enum RigCommand {
         /// (`squat.replay.toml` + `.bin`, docs/viewer.md).
         #[arg(long)]
         record: bool,
+        /// Run the squat in time (inertia, contact damping, the motor as a
+        /// ramped constant-speed actuator; docs/rig.md "The dynamic rig"):
+        /// `squat.csv` is the dynamic run, `quasi_static.csv` the
+        /// quasi-static squat it starts from.
+        #[arg(long)]
+        dynamic: bool,
+        /// Motor speed of the dynamic run, mm/s (default: the quasi-static
+        /// squat's mean excursion rate).
+        #[arg(long)]
+        motor_rate: Option<f64>,
     },
     /// Patellar height (MODEL_SPEC 4) of the rig in its set-up pose (full
     /// extension held, quadriceps at the set-up tension).
@@ -106,6 +117,8 @@ pub fn run(cmd: RigCommand) -> Result<()> {
             height_mm,
             out,
             record,
+            dynamic,
+            motor_rate,
         } => {
             let button = ButtonDesign::parse(&button)?;
             let model = RigModel::load_with(&rig, button)?;
@@ -123,6 +136,13 @@ pub fn run(cmd: RigCommand) -> Result<()> {
                 button,
                 ..Default::default()
             };
+            if dynamic {
+                let dopts = DynamicOptions {
+                    motor_rate: motor_rate.map(|r| r * 1e-3),
+                    ..Default::default()
+                };
+                return run_dynamic(&model, &opts, &dopts, &out);
+            }
             let result = run_squat(&model, &opts)?;
             std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
             let csv = write_squat_csv(&out.join("squat.csv"), &result)?;
@@ -167,6 +187,48 @@ pub fn run(cmd: RigCommand) -> Result<()> {
             );
             Ok(())
         }
+    }
+}
+
+/// `tkr rig squat --dynamic`: the dynamic squat's CSV, plots and summary
+/// (with the integrator's work), the quasi-static squat beside it; the
+/// files are written before an integrator failure is reported.
+fn run_dynamic(
+    model: &RigModel,
+    opts: &SquatOptions,
+    dopts: &DynamicOptions,
+    out: &Path,
+) -> Result<()> {
+    let d = run_dynamic_squat(model, opts, dopts)?;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let csv = write_squat_csv(&out.join("squat.csv"), &d.result)?;
+    let qs = write_squat_csv(&out.join("quasi_static.csv"), &d.quasi_static)?;
+    write_plots(out, &d.result)?;
+    let st = &d.stats;
+    let summary = format!(
+        "{}\nDynamic run ({}, rtol {}, atol {}, motor {:.2} mm/s, massless patella): {} steps ({} rejected), {} rhs evaluations, {} Jacobians.\n",
+        summary_markdown(&d.result),
+        dopts.solver.name(),
+        dopts.rtol,
+        dopts.atol,
+        d.motor_rate * 1e3,
+        st.steps,
+        st.rejected_steps,
+        st.rhs_evals,
+        st.jacobian_evals
+    );
+    let md = out.join("summary.md");
+    std::fs::write(&md, &summary).map_err(|e| Error::io(&md, e))?;
+    print!("{summary}");
+    println!(
+        "wrote {}, {}, {}",
+        csv.display(),
+        qs.display(),
+        md.display()
+    );
+    match &d.failure {
+        Some(f) => Err(Error::numerical("dynamic squat", f.clone())),
+        None => Ok(()),
     }
 }
 

@@ -3,10 +3,12 @@
 //! tendon and cable geometry), one rig simulation with its quasi-static
 //! equilibrium and measurements (`sim`), and the squat (`squat`: a sequence
 //! of equilibria at prescribed knee flexion, tubercle calibration to a
-//! patellar height, output channels and CSV), and the command-line glue
+//! patellar height, output channels and CSV), the rig in time and the
+//! stability of a pose (`dynamic`), and the command-line glue
 //! (`cli`: a clap subcommand enum and its runner). See docs/rig.md.
 
 pub mod cli;
+pub mod dynamic;
 pub mod model;
 pub mod protocol;
 pub mod sim;

@@ -259,7 +259,11 @@ pub struct RigSim<'m> {
     /// Ankle force (ground on tibia, world), N.
     pub ankle_force: Vec3,
     drive: Drive,
-    tau: DVector<f64>,
+    /// Contacts evaluated with the bodies' velocities (their Kelvin-Voigt
+    /// damping acts): the dynamic rig (`rig::dynamic`); false for the
+    /// quasi-static solves, whose bodies are at rest.
+    pub(crate) dynamic: bool,
+    pub(crate) tau: DVector<f64>,
     jac: Matrix6xX<f64>,
     jb: Matrix6xX<f64>,
     /// Coordinates whose residual is solved (all but the locked hip
@@ -322,7 +326,7 @@ fn tendon_for(model: &RigModel, setup: &TendonSetup) -> Result<(Pt3, Element)> {
 
 /// Frozen contact wrenches: world force and moment about the body origin.
 #[derive(Clone, Copy)]
-struct Frozen {
+pub(crate) struct Frozen {
     tf_target: Wrench,
     tf_base: Wrench,
     pf_target: Wrench,
@@ -331,7 +335,7 @@ struct Frozen {
 
 /// Contact wrenches of a residual evaluation.
 #[derive(Clone, Copy)]
-enum Contacts {
+pub(crate) enum Contacts {
     /// Both frozen.
     Frozen(Frozen),
     /// Both evaluated at the current positions.
@@ -408,6 +412,7 @@ impl<'m> RigSim<'m> {
             pcl_scale: 1.0,
             ankle_force: Vec3::zeros(),
             drive: Drive::Force(0.0),
+            dynamic: false,
             tau: DVector::zeros(n),
             jac: Matrix6xX::zeros(n),
             jb: Matrix6xX::zeros(n),
@@ -470,7 +475,7 @@ impl<'m> RigSim<'m> {
 
     /// Newton on the ankle closure alone, moving pelvis height and hip
     /// angles (minimum-norm steps).
-    fn close_loop(&mut self) -> Result<()> {
+    pub(crate) fn close_loop(&mut self) -> Result<()> {
         let m = self.model;
         let cols = [m.c.pelvis_y.index(), m.c.hip[1].index(), m.c.hip[2].index()];
         for _ in 0..50 {
@@ -568,18 +573,19 @@ impl<'m> RigSim<'m> {
 
     /// Tibiofemoral contact evaluation at the current positions (stage
     /// run by the caller).
-    fn eval_tf(&mut self) -> Result<()> {
+    pub(crate) fn eval_tf(&mut self) -> Result<()> {
         let m = self.model;
         work::add(&work::TF_EVALS, 1);
         let fem = self.data.body_pose[m.b.femur.index()];
         let ins = self.data.body_pose[m.b.insert.index()];
+        let (vf, vi) = self.velocities(m.b.femur, m.b.insert);
         m.tf_pair.evaluate(
             &mut self.tf_state,
             &mut self.tf,
             &fem,
-            &Velocity::ZERO,
+            &vf,
             &ins,
-            &Velocity::ZERO,
+            &vi,
             SearchMode::Warm,
         )
     }
@@ -591,18 +597,35 @@ impl<'m> RigSim<'m> {
         work::add(&work::PF_EVALS, 1);
         let fem = self.data.body_pose[m.b.femur.index()];
         let pat = self.data.body_pose[m.b.patella.index()];
+        let (vf, vp) = self.velocities(m.b.femur, m.b.patella);
         m.pf_pair.evaluate(
             &mut self.pf_state,
             &mut self.pf,
             &fem,
-            &Velocity::ZERO,
+            &vf,
             &pat,
-            &Velocity::ZERO,
+            &vp,
             SearchMode::Warm,
         )
     }
 
-    fn frozen(&self) -> Frozen {
+    /// World velocities of two bodies for a contact evaluation: zero in
+    /// the quasi-static solves, `data.body_vel` (from `fwd_velocity`, run
+    /// by the caller) in the dynamic rig.
+    fn velocities(&self, a: BodyId, b: BodyId) -> (Velocity, Velocity) {
+        if self.dynamic {
+            (self.data.body_vel[a.index()], self.data.body_vel[b.index()])
+        } else {
+            (Velocity::ZERO, Velocity::ZERO)
+        }
+    }
+
+    /// Set the drive without solving (the dynamic rig's motor position).
+    pub(crate) fn set_drive(&mut self, drive: Drive) {
+        self.drive = drive;
+    }
+
+    pub(crate) fn frozen(&self) -> Frozen {
         Frozen {
             tf_target: Wrench {
                 force: self.tf.force_on_target,
@@ -665,7 +688,7 @@ impl<'m> RigSim<'m> {
     }
 
     /// Ankle closure `p_ankle - ankle` (world), m. Needs positions.
-    fn constraint(&self) -> Vec3 {
+    pub(crate) fn constraint(&self) -> Vec3 {
         let m = self.model;
         self.world(m.b.tibia, &m.ankle_on_tibia) - m.ankle
     }
@@ -695,7 +718,7 @@ impl<'m> RigSim<'m> {
     }
 
     /// [`RigSim::residual`] with the contact wrenches of `contacts`.
-    fn residual_with(&mut self, contacts: Contacts) -> Result<(DVector<f64>, Vec3)> {
+    pub(crate) fn residual_with(&mut self, contacts: Contacts) -> Result<(DVector<f64>, Vec3)> {
         let m = self.model;
         let w = match contacts {
             Contacts::Frozen(w) => {
@@ -797,7 +820,7 @@ impl<'m> RigSim<'m> {
 
     /// `J_rel^T K J_rel` of one pair (target femur, base `base`), all
     /// coordinates. Needs positions and that pair's evaluation.
-    fn contact_matrix(&mut self, base: BodyId, pf: bool) -> DMatrix<f64> {
+    pub(crate) fn contact_matrix(&mut self, base: BodyId, pf: bool) -> DMatrix<f64> {
         let m = self.model;
         let ot = Pt3::from(self.data.body_pose[m.b.femur.index()].translation.vector);
         body_jacobian(&m.mb, &self.data, m.b.femur, &ot, &mut self.jac);

@@ -210,7 +210,7 @@ impl SquatOptions {
         Ok(())
     }
 
-    fn loads(&self, model: &RigModel) -> RigLoads {
+    pub(crate) fn loads(&self, model: &RigModel) -> RigLoads {
         RigLoads {
             body_mass: self.body_mass - self.counterweight,
             hamstring_mass: self.hamstring_mass.unwrap_or(model.hamstring_mass),

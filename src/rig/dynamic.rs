@@ -1,0 +1,866 @@
+//! The rig in time: inertia, contact damping and the quadriceps motor as a
+//! position-controlled actuator (docs/rig.md "The dynamic rig").
+//!
+//! The ankle ball closes a loop, so the equations of motion are a DAE:
+//! `M u' + b(q, u) = tau(q, u, t) + G^T lambda`, `C(q) = p_ankle - ankle = 0`.
+//! It is integrated as an ODE in the independent coordinates by coordinate
+//! partitioning: the pelvis height and the hip flexion and adduction
+//! (`dep`) follow from the others (`ind`: tibiofemoral and patellar) by
+//! solving `C = 0` (the quasi-static solver's loop closure) and
+//! `u_dep = -G_d^-1 G_i u_i`, so the closure holds to the Newton tolerance
+//! at every evaluation instead of drifting (no Baumgarte terms). With
+//! `u = S u_i + s0` at the acceleration level (`s0` from the ankle's
+//! velocity-product term `Gdot u`), the reduced equations are
+//! `(S^T M S) u_i' = S^T (tau - b - M s0)` and the ankle reaction follows
+//! from the dependent rows: `G_d^T lambda = (M u' + b - tau)_dep`.
+//!
+//! The patella (20 g between two webbing tendons and a stiff contact) is
+//! by default massless: its six coordinates are solved quasi-statically
+//! at every evaluation (`PatellaModel::QuasiStatic`). Two reasons: its
+//! modes lie above 1 kHz, far above a squat's; and its tilt equilibrium is
+//! statically unstable in this rig (the tendons attach 4.3 mm anterior of
+//! the dome's centre of curvature and pull it like an inverted pendulum;
+//! the bands' width and the button's rim, which would stop it, are not
+//! modelled), so with its inertia (`PatellaModel::Inertial`) it tips off
+//! the button within about 15 ms. [`unstable_modes`] reports that
+//! analysis for any solved pose.
+//!
+//! The motor prescribes the quadriceps line's unstretched length in time
+//! (`Drive::Excursion`); the tension is `k max(0, l - l_u(t))`. The weights
+//! above the hip ride on the pelvis carriage: their mass is added to the
+//! slider's diagonal of `M` (exact for a load that only translates with
+//! it). The hamstring weights stay constant forces (their inertia is left
+//! out: at squat speeds their acceleration is a fraction of a per cent of g).
+
+use std::f64::consts::PI;
+
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix6xX};
+
+use crate::error::{Error, Result};
+use crate::math::Vec3;
+use crate::multibody::{
+    body_jacobian, fwd_position, fwd_velocity, mass_matrix, point_bias_acceleration,
+};
+use crate::rig::model::RigModel;
+use crate::rig::sim::{Contacts, Drive, RigSim, RigState};
+use crate::rig::squat::{run_squat, SquatOptions, SquatResult, SquatSample};
+use crate::solver::{Advance, Control, OdeSystem, SolverKind, SolverOptions, SolverStats};
+
+/// The quadriceps motor: the unstretched length of the quadriceps line
+/// (m) as a function of time (s).
+pub type MotorFn<'a> = dyn Fn(f64) -> f64 + 'a;
+
+/// The rig as an ODE in the independent coordinates and their velocities
+/// (state `[q_ind; u_ind]`).
+/// How the patella moves in the dynamic rig (module header).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PatellaModel {
+    /// Massless: in equilibrium at every instant (the default).
+    QuasiStatic,
+    /// With its mass and inertia, like every other body.
+    Inertial,
+}
+
+/// Residual tolerance of the massless patella's equilibrium, N and N m:
+/// far below what the integrator's finite-difference Jacobian resolves.
+const PATELLA_TOL: f64 = 1e-8;
+
+/// Residual (N, N m) below which a patellar equilibrium that no Newton step
+/// improves is accepted: the size of the force jumps of springs crossing
+/// the rims of the open patellofemoral target patches (seen: 0.012 N).
+const PATELLA_FLOOR: f64 = 0.05;
+
+pub struct RigOde<'s, 'm, 'f> {
+    pub sim: &'s mut RigSim<'m>,
+    patella: PatellaModel,
+    /// Patellar coordinates (solved, not integrated, when quasi-static),
+    /// and their values at the last accepted step.
+    pat: Vec<usize>,
+    pat_accepted: Vec<f64>,
+    motor: &'f MotorFn<'f>,
+    /// Mass riding on the pelvis carriage (kg): the weights above the hip.
+    carriage_mass: f64,
+    ind: Vec<usize>,
+    dep: [usize; 3],
+    /// Ankle reaction (ground on tibia, world, N) and the accelerations of
+    /// every coordinate at the last evaluation.
+    pub lambda: Vec3,
+    pub qdd: DVector<f64>,
+    jac: Matrix6xX<f64>,
+}
+
+impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
+    /// The ODE of `sim` (placed at a consistent state: loop closed), the
+    /// motor `motor`, and `carriage_mass` kg on the pelvis slider.
+    pub fn new(
+        sim: &'s mut RigSim<'m>,
+        motor: &'f MotorFn<'f>,
+        carriage_mass: f64,
+        patella: PatellaModel,
+    ) -> RigOde<'s, 'm, 'f> {
+        let c = &sim.model.c;
+        let dep = [c.pelvis_y.index(), c.hip[1].index(), c.hip[2].index()];
+        let locked = c.hip[0].index();
+        let pat: Vec<usize> = c
+            .patella_translation
+            .iter()
+            .chain(c.patella_rotation.iter())
+            .map(|x| x.index())
+            .collect();
+        let n = sim.model.mb.n_coords();
+        let ind = (0..n)
+            .filter(|i| {
+                *i != locked
+                    && !dep.contains(i)
+                    && !(patella == PatellaModel::QuasiStatic && pat.contains(i))
+            })
+            .collect();
+        sim.dynamic = true;
+        RigOde {
+            sim,
+            patella,
+            pat,
+            pat_accepted: Vec::new(),
+            motor,
+            carriage_mass,
+            ind,
+            dep,
+            lambda: Vec3::zeros(),
+            qdd: DVector::zeros(n),
+            jac: Matrix6xX::zeros(n),
+        }
+    }
+
+    /// The state vector of the simulation's current coordinates and
+    /// velocities.
+    pub fn state(&self) -> DVector<f64> {
+        let ni = self.ind.len();
+        let mut y = DVector::zeros(2 * ni);
+        for (k, &i) in self.ind.iter().enumerate() {
+            y[k] = self.sim.data.q[i];
+            y[ni + k] = self.sim.data.u[i];
+        }
+        y
+    }
+
+    /// The ankle's translational Jacobian (3 x n) at the current
+    /// positions.
+    fn ankle_jacobian(&mut self) -> DMatrix<f64> {
+        let m = self.sim.model;
+        let p = self.sim.world(m.b.tibia, &m.ankle_on_tibia);
+        body_jacobian(&m.mb, &self.sim.data, m.b.tibia, &p, &mut self.jac);
+        DMatrix::from_fn(3, m.mb.n_coords(), |r, c| self.jac[(r, c)])
+    }
+
+    /// Write `y` into the simulation, close the loop (dependent
+    /// coordinates and velocities) and run the position and velocity
+    /// stages. Returns the ankle Jacobian and the LU of its dependent
+    /// block.
+    fn set_state(&mut self, t: f64, y: &DVector<f64>) -> Result<(DMatrix<f64>, Matrix3<f64>)> {
+        let ni = self.ind.len();
+        for (k, &i) in self.ind.iter().enumerate() {
+            self.sim.data.q[i] = y[k];
+            self.sim.data.u[i] = y[ni + k];
+        }
+        self.sim.data.time = t;
+        self.sim
+            .close_loop()
+            .map_err(|e| e.context(format!("dynamic rig at t = {t:.4} s")))?;
+        fwd_position(&self.sim.model.mb, &mut self.sim.data);
+        let g = self.ankle_jacobian();
+        let gd = Matrix3::from_fn(|r, c| g[(r, self.dep[c])]);
+        let gd_inv = gd.try_inverse().ok_or_else(|| {
+            Error::numerical(
+                "dynamic rig",
+                format!("at t = {t:.4} s: the ankle loop's dependent coordinates are singular (hip, knee and ankle aligned?)"),
+            )
+        })?;
+        let mut gi_u = Vec3::zeros();
+        for &i in &self.ind {
+            gi_u += Vec3::new(g[(0, i)], g[(1, i)], g[(2, i)]) * self.sim.data.u[i];
+        }
+        let ud = -gd_inv * gi_u;
+        for k in 0..3 {
+            self.sim.data.u[self.dep[k]] = ud[k];
+        }
+        fwd_velocity(&self.sim.model.mb, &mut self.sim.data);
+        if self.patella == PatellaModel::QuasiStatic {
+            if let Err(e) = self.solve_patella(t) {
+                // Again from the patella of the last accepted step (a
+                // rejected trial may have left it far away).
+                if self.pat_accepted.is_empty() {
+                    return Err(e);
+                }
+                for (k, &i) in self.pat.iter().enumerate() {
+                    self.sim.data.q[i] = self.pat_accepted[k];
+                }
+                fwd_position(&self.sim.model.mb, &mut self.sim.data);
+                self.solve_patella(t)?;
+            }
+        }
+        Ok((g, gd_inv))
+    }
+
+    /// The massless patella's equilibrium at the current tibia, femur and
+    /// motor position: Newton on its six coordinates, the matrix the
+    /// analytic patellofemoral contact stiffness plus central differences
+    /// of the other loads (contacts frozen), starting from its last
+    /// position. Its velocities relative to the femur are taken as zero
+    /// (so the patellofemoral contact is elastic only).
+    fn solve_patella(&mut self, t: f64) -> Result<()> {
+        let m = self.sim.model;
+        for &i in &self.pat {
+            self.sim.data.u[i] = 0.0;
+        }
+        fwd_velocity(&m.mb, &mut self.sim.data);
+        self.sim.set_drive(Drive::Excursion((self.motor)(t)));
+        self.sim.ankle_force = Vec3::zeros();
+        // The tibiofemoral contact does not depend on the patella: once.
+        self.sim.eval_tf()?;
+        let np = self.pat.len();
+        let residual = |sim: &mut RigSim, pat: &[usize]| -> Result<DVector<f64>> {
+            let frozen = sim.frozen();
+            sim.residual_with(Contacts::Pf(frozen))?;
+            Ok(DVector::from_iterator(
+                pat.len(),
+                pat.iter().map(|&i| sim.tau[i] - sim.data.bias[i]),
+            ))
+        };
+        let mut r = residual(self.sim, &self.pat)?;
+        // After a step without decrease the matrix becomes a full central
+        // difference, the contact re-evaluated per column (as in the
+        // quasi-static solve).
+        let mut full = true;
+        for _ in 0..60 {
+            let norm = r.norm();
+            if norm < PATELLA_TOL {
+                return Ok(());
+            }
+            let frozen = self.sim.frozen();
+            let kc = self.sim.contact_matrix(m.b.patella, true);
+            let q0 = self.sim.data.q.clone();
+            let mut jm = DMatrix::zeros(np, np);
+            for (b, &j) in self.pat.iter().enumerate() {
+                let h = if m
+                    .mb
+                    .coord_is_rotational(crate::multibody::CoordId(j as u32))
+                {
+                    1e-6
+                } else {
+                    1e-8
+                };
+                let mut col = [DVector::zeros(np), DVector::zeros(np)];
+                let h = if full { 100.0 * h } else { h };
+                for (k, sgn) in [1.0, -1.0].into_iter().enumerate() {
+                    self.sim.data.q[j] = q0[j] + sgn * h;
+                    col[k] = if full {
+                        fwd_position(&m.mb, &mut self.sim.data);
+                        residual(self.sim, &self.pat)?
+                    } else {
+                        self.sim.residual_with(Contacts::Frozen(frozen))?;
+                        DVector::from_iterator(
+                            np,
+                            self.pat
+                                .iter()
+                                .map(|&i| self.sim.tau[i] - self.sim.data.bias[i]),
+                        )
+                    };
+                }
+                self.sim.data.q[j] = q0[j];
+                let d = (&col[0] - &col[1]) / (2.0 * h);
+                for a in 0..np {
+                    jm[(a, b)] = if full {
+                        d[a]
+                    } else {
+                        d[a] - kc[(self.pat[a], j)]
+                    };
+                }
+            }
+            let dq = jm.lu().solve(&(-&r)).ok_or_else(|| {
+                Error::numerical(
+                    "dynamic rig",
+                    format!(
+                        "at t = {t:.4} s: the massless patella's equilibrium matrix is singular"
+                    ),
+                )
+            })?;
+            // Steps bounded as in the quasi-static solve (0.3 mm, 10 mrad)
+            // and halved until the residual falls: a spring that engages
+            // or leaves in a full step can make Newton cycle.
+            let mut scale: f64 = 1.0;
+            for (a, &j) in self.pat.iter().enumerate() {
+                let lim = if m
+                    .mb
+                    .coord_is_rotational(crate::multibody::CoordId(j as u32))
+                {
+                    0.01
+                } else {
+                    3e-4
+                };
+                scale = scale.min(lim / dq[a].abs().max(1e-300));
+            }
+            let mut accepted = false;
+            for _ in 0..12 {
+                for (a, &j) in self.pat.iter().enumerate() {
+                    self.sim.data.q[j] = q0[j] + scale * dq[a];
+                }
+                fwd_position(&m.mb, &mut self.sim.data);
+                fwd_velocity(&m.mb, &mut self.sim.data);
+                let rn = residual(self.sim, &self.pat)?;
+                if rn.norm() < norm {
+                    r = rn;
+                    accepted = true;
+                    break;
+                }
+                scale *= 0.5;
+            }
+            if !accepted {
+                // No decrease along Newton's direction: at the floor of
+                // rounding when already small; else retry with the full
+                // matrix once, then fail.
+                self.sim.data.q.copy_from(&q0);
+                fwd_position(&m.mb, &mut self.sim.data);
+                fwd_velocity(&m.mb, &mut self.sim.data);
+                r = residual(self.sim, &self.pat)?;
+                if norm < PATELLA_FLOOR {
+                    return Ok(());
+                }
+                if full {
+                    break;
+                }
+                full = true;
+            }
+        }
+        Err(Error::numerical(
+            "dynamic rig",
+            format!("at t = {t:.4} s: the massless patella's equilibrium did not converge (60 damped Newton steps; out of its groove?)"),
+        ))
+    }
+
+    /// Every stage at `(t, y)`: accelerations into `self.qdd`, the ankle
+    /// reaction into `self.lambda`, the independent accelerations
+    /// returned.
+    fn dynamics(&mut self, t: f64, y: &DVector<f64>) -> Result<DVector<f64>> {
+        let (g, gd_inv) = self.set_state(t, y)?;
+        let lu = (self.motor)(t);
+        self.sim.set_drive(Drive::Excursion(lu));
+        self.sim.ankle_force = Vec3::zeros();
+        // Loads (contacts with their damping), gravity and velocity terms:
+        // `tau` and `bias` of every coordinate.
+        match self.patella {
+            PatellaModel::Inertial => {
+                self.sim.residual_with(Contacts::Fresh)?;
+            }
+            // `solve_patella` ended on an evaluation at this state.
+            PatellaModel::QuasiStatic => {}
+        };
+        let m = self.sim.model;
+        let mb = &m.mb;
+        mass_matrix(mb, &mut self.sim.data);
+        let n = mb.n_coords();
+        let py = m.c.pelvis_y.index();
+        let mut mass = self.sim.data.mass.clone();
+        mass[(py, py)] += self.carriage_mass;
+        let pa = self.sim.world(m.b.tibia, &m.ankle_on_tibia);
+        let a0 = point_bias_acceleration(mb, &self.sim.data, m.b.tibia, &pa);
+        // u = S u_i + s0 (accelerations).
+        let ni = self.ind.len();
+        let mut s = DMatrix::zeros(n, ni);
+        for (k, &i) in self.ind.iter().enumerate() {
+            s[(i, k)] = 1.0;
+            let gi = Vec3::new(g[(0, i)], g[(1, i)], g[(2, i)]);
+            let col = -gd_inv * gi;
+            for r in 0..3 {
+                s[(self.dep[r], k)] = col[r];
+            }
+        }
+        let mut s0 = DVector::zeros(n);
+        let d0 = -gd_inv * a0;
+        for r in 0..3 {
+            s0[self.dep[r]] = d0[r];
+        }
+        let f = &self.sim.tau - &self.sim.data.bias;
+        let rhs = s.transpose() * (&f - &mass * &s0);
+        let mr = s.transpose() * &mass * &s;
+        let ui = mr.cholesky().map(|c| c.solve(&rhs)).ok_or_else(|| {
+            Error::numerical(
+                "dynamic rig",
+                format!("at t = {t:.4} s: the reduced mass matrix is not positive definite"),
+            )
+        })?;
+        self.qdd = &s * &ui + &s0;
+        // Ankle reaction from the dependent rows.
+        let res = &mass * &self.qdd - &f;
+        let rd = Vec3::new(res[self.dep[0]], res[self.dep[1]], res[self.dep[2]]);
+        self.lambda = gd_inv.transpose() * rd;
+        self.sim.ankle_force = self.lambda;
+        if ui.iter().any(|x| !x.is_finite()) {
+            return Err(Error::numerical(
+                "dynamic rig",
+                format!("at t = {t:.4} s: non-finite acceleration"),
+            ));
+        }
+        Ok(ui)
+    }
+
+    /// Evaluate every stage at the solver's state `(t, y)`, so that the
+    /// simulation (forces, contacts, ankle reaction) describes it: before a
+    /// sample is taken.
+    pub fn settle_at(&mut self, t: f64, y: &DVector<f64>) -> Result<()> {
+        self.dynamics(t, y).map(|_| ())
+    }
+}
+
+impl OdeSystem for RigOde<'_, '_, '_> {
+    fn dim(&self) -> usize {
+        2 * self.ind.len()
+    }
+
+    fn rhs(&mut self, t: f64, y: &DVector<f64>, dy: &mut DVector<f64>) -> Result<()> {
+        // A trial state where the massless patella finds no equilibrium
+        // (too far from the last one) is rejected like a non-finite one:
+        // the integrator retries with a smaller step.
+        let ui = match self.dynamics(t, y) {
+            Ok(ui) => ui,
+            Err(e)
+                if self.patella == PatellaModel::QuasiStatic
+                    && e.to_string().contains("massless patella") =>
+            {
+                dy.fill(f64::NAN);
+                return Ok(());
+            }
+            Err(e) => return Err(e),
+        };
+        let ni = self.ind.len();
+        for k in 0..ni {
+            dy[k] = y[ni + k];
+            dy[ni + k] = ui[k];
+        }
+        Ok(())
+    }
+
+    fn accepted_step(&mut self, t: f64, _y: &DVector<f64>) -> Result<Control> {
+        // The last evaluation of the step (its final Newton iterate or
+        // stage) stands for the accepted state: no extra evaluation.
+        self.pat_accepted = self.pat.iter().map(|&i| self.sim.data.q[i]).collect();
+        if self.sim.pf.engaged == 0 {
+            return Ok(Control::Stop {
+                reason: format!(
+                    "no patellofemoral spring engaged at t = {t:.4} s: the patella left the trochlea"
+                ),
+            });
+        }
+        Ok(Control::Continue)
+    }
+}
+
+/// Options of a dynamic squat.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DynamicOptions {
+    /// Integrator (TR-BDF2 by default: the contacts make the rig stiff).
+    pub solver: SolverKind,
+    /// Relative and absolute tolerances of the integrator (absolute in the
+    /// units of each state: m, rad, m/s, rad/s).
+    pub rtol: f64,
+    pub atol: f64,
+    /// Output interval, s (0.04 s, the sampling of MODEL_SPEC 3.3).
+    pub sample_interval: f64,
+    /// Time simulated after the motor stops, s.
+    pub settle: f64,
+    /// Massless (default) or inertial patella (module header).
+    pub patella: PatellaModel,
+    /// Motor speed, m/s; `None`: the quasi-static squat's mean excursion
+    /// rate (its total excursion over its rate-limited duration).
+    pub motor_rate: Option<f64>,
+    /// Time over which the motor's speed ramps up (and down), s.
+    pub ramp: f64,
+}
+
+impl Default for DynamicOptions {
+    fn default() -> Self {
+        DynamicOptions {
+            solver: SolverKind::TrBdf2,
+            rtol: 1e-3,
+            atol: 1e-5,
+            sample_interval: 0.04,
+            settle: 0.2,
+            patella: PatellaModel::QuasiStatic,
+            motor_rate: None,
+            ramp: 0.25,
+        }
+    }
+}
+
+impl DynamicOptions {
+    pub fn validate(&self) -> Result<()> {
+        let ctx = "dynamic squat";
+        for (name, v) in [
+            ("rtol", self.rtol),
+            ("atol", self.atol),
+            ("sample_interval", self.sample_interval),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::parameter(ctx, name, v, "a finite value > 0"));
+            }
+        }
+        if !(self.ramp.is_finite() && self.ramp >= 0.0) {
+            return Err(Error::parameter(
+                ctx,
+                "ramp",
+                self.ramp,
+                "a finite time >= 0 (s)",
+            ));
+        }
+        if !(self.settle.is_finite() && self.settle >= 0.0) {
+            return Err(Error::parameter(
+                ctx,
+                "settle",
+                self.settle,
+                "a finite time >= 0 (s)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A squat in time and the quasi-static squat whose actuator motion it
+/// replays.
+#[derive(Clone, Debug)]
+pub struct DynamicSquat {
+    /// The dynamic run, sampled every `sample_interval` (time from the
+    /// start pose; `excursion` is the motor's, `end_reason` why it ended).
+    pub result: SquatResult,
+    /// The quasi-static squat: the start pose and the motor's excursion in
+    /// time (its timeline, rate-limited to the motor's 5 mm/s).
+    pub quasi_static: SquatResult,
+    /// Integrator work.
+    pub stats: SolverStats,
+    /// The motor's speed, m/s.
+    pub motor_rate: f64,
+    /// Set when the integrator failed: the error; the samples up to it are
+    /// kept in `result`.
+    pub failure: Option<String>,
+}
+
+/// The motor's travel in time: `total` metres (+ pulled in) at `rate`
+/// m/s, the speed ramped up and down over `ramp` seconds each by a
+/// raised cosine (a step in speed would make the carriage bounce on the
+/// webbing: its mode near 7 Hz is barely damped).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotorProfile {
+    total: f64,
+    rate: f64,
+    ramp: f64,
+}
+
+impl MotorProfile {
+    pub fn new(total: f64, rate: f64, ramp: f64) -> MotorProfile {
+        let dist = total.abs();
+        // A short travel has no cruise: the ramps shrink to fit it.
+        let ramp = ramp.max(0.0).min(dist / rate);
+        MotorProfile {
+            total,
+            rate: rate * total.signum(),
+            ramp,
+        }
+    }
+
+    /// Time from the start to the stop, s.
+    pub fn duration(&self) -> f64 {
+        self.total / self.rate + self.ramp
+    }
+
+    /// Distance travelled from the start, m (up a ramp from rest:
+    /// `v (t/2 - tr/(2 pi) sin(pi t/tr))`).
+    pub fn position(&self, t: f64) -> f64 {
+        let (v, tr, tt) = (self.rate, self.ramp, self.duration());
+        let up = |t: f64| {
+            if tr > 0.0 {
+                v * (0.5 * t - tr / (2.0 * PI) * (PI * t / tr).sin())
+            } else {
+                0.0
+            }
+        };
+        if t <= 0.0 {
+            0.0
+        } else if t <= tr {
+            up(t)
+        } else if t <= tt - tr {
+            0.5 * v * tr + v * (t - tr)
+        } else if t < tt {
+            self.total - up(tt - t)
+        } else {
+            self.total
+        }
+    }
+
+    /// Speed, m/s.
+    pub fn rate(&self, t: f64) -> f64 {
+        let (v, tr, tt) = (self.rate, self.ramp, self.duration());
+        let s = |t: f64| 0.5 * (1.0 - (PI * t / tr).cos());
+        if t <= 0.0 || t >= tt {
+            0.0
+        } else if t < tr {
+            v * s(t)
+        } else if t <= tt - tr {
+            v
+        } else {
+            v * s(tt - t)
+        }
+    }
+}
+
+/// The squat of `opts` in time: the quasi-static squat first (its start
+/// pose and its total actuator excursion), then, from that start at rest,
+/// the rig integrated while the motor pulls the same excursion at
+/// `motor_rate` (ramped, [`MotorProfile`]), and `settle` seconds more. The dynamic run's knee flexion and tension come
+/// out of the dynamics: at squat speeds they should follow the
+/// quasi-static poses (tests/rig_dynamic.rs).
+pub fn run_dynamic_squat(
+    model: &RigModel,
+    opts: &SquatOptions,
+    dopts: &DynamicOptions,
+) -> Result<DynamicSquat> {
+    dopts.validate()?;
+    let limit = model.quad_max_rate * (1.0 + 1e-9);
+    if let Some(r) = dopts.motor_rate {
+        if !(r.is_finite() && r > 0.0 && r <= limit) {
+            return Err(Error::parameter(
+                "dynamic squat",
+                "motor_rate",
+                format!("{r} m/s"),
+                format!(
+                    "a rate > 0 and at most the rig's motor limit {} m/s",
+                    model.quad_max_rate
+                ),
+            ));
+        }
+    }
+    let qs = run_squat(model, opts)?;
+    let start = qs.samples.first().ok_or_else(|| {
+        Error::numerical(
+            "dynamic squat",
+            "the quasi-static squat has no pose to start from",
+        )
+    })?;
+    let loads = opts.loads(model);
+    let mut sim = RigSim::new(model, &qs.setup, &loads)?;
+    sim.restore(&RigState {
+        q: DVector::from_column_slice(&start.pose.q),
+        quad_tension: start.pose.quadriceps_tension,
+        ankle_force: Vec3::from(start.pose.ankle_force),
+    });
+    sim.solve(Drive::Flexion(start.pose.knee_flexion), opts.tolerance)
+        .map_err(|e| e.context("dynamic squat: the start pose"))?;
+    sim.data.u.fill(0.0);
+    let last = qs.samples.last().unwrap_or(start);
+    let lu0 = start.pose.quadriceps_unstretched;
+    let total = lu0 - last.pose.quadriceps_unstretched;
+    let mean_rate = if last.t > 0.0 {
+        total.abs() / last.t
+    } else {
+        0.0
+    };
+    let rate = dopts.motor_rate.unwrap_or(mean_rate);
+    if !(rate.is_finite() && rate > 0.0 && rate <= limit) {
+        return Err(Error::parameter(
+            "dynamic squat",
+            "motor_rate",
+            format!("{rate} m/s"),
+            format!(
+                "a rate > 0 and at most the rig's motor limit {} m/s (the quasi-static squat moved the motor {:.4} m)",
+                model.quad_max_rate, total
+            ),
+        ));
+    }
+    let profile = MotorProfile::new(total, rate, dopts.ramp);
+    let motor = |t: f64| lu0 - profile.position(t);
+    let t_end = profile.duration() + dopts.settle;
+    let mut ode = RigOde::new(&mut sim, &motor, loads.body_mass, dopts.patella);
+    let y0 = ode.state();
+    let mut options = SolverOptions::with_tolerances(dopts.rtol, dopts.atol);
+    options.h_max = dopts.sample_interval;
+    let mut solver = dopts.solver.build(y0.len(), options)?;
+    solver.set_state(0.0, &y0)?;
+    let mut samples: Vec<SquatSample> = Vec::new();
+    let mut failure = None;
+    let mut end_reason = format!(
+        "motor stopped at {:.2} s, then {} s settled",
+        profile.duration(),
+        dopts.settle
+    );
+    let mut k = 0usize;
+    loop {
+        let t_out = (k as f64 * dopts.sample_interval).min(t_end);
+        let stopped = if k == 0 {
+            None
+        } else {
+            match solver.advance_to(&mut ode, t_out) {
+                Ok(Advance::Reached) => None,
+                Ok(Advance::Stopped { reason, .. }) => Some(reason),
+                Err(e) => {
+                    failure = Some(e.to_string());
+                    end_reason = format!("integrator failed: {e}");
+                    break;
+                }
+            }
+        };
+        let (t, y) = (solver.t(), solver.y().clone());
+        let pose = ode.settle_at(t, &y).and_then(|_| ode.sim.sample());
+        match pose {
+            Ok(pose) => samples.push(SquatSample {
+                t,
+                excursion: profile.position(t),
+                excursion_rate: profile.rate(t),
+                pose,
+            }),
+            Err(e) => {
+                failure = Some(e.to_string());
+                end_reason = format!("stopped at t = {t:.4} s: {e}");
+                break;
+            }
+        }
+        if let Some(r) = stopped {
+            end_reason = r;
+            break;
+        }
+        if t_out >= t_end {
+            break;
+        }
+        k += 1;
+    }
+    let (peak_t, peak_f) = samples
+        .iter()
+        .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
+        .fold(
+            (f64::NEG_INFINITY, 0.0),
+            |a, b| if b.0 > a.0 { b } else { a },
+        );
+    let max_rate = samples
+        .iter()
+        .map(|s| s.excursion_rate.abs())
+        .fold(0.0, f64::max);
+    let result = SquatResult {
+        samples,
+        peak_quadriceps_tension: peak_t,
+        peak_flexion: peak_f,
+        setup: qs.setup,
+        setup_patellar_height: qs.setup_patellar_height,
+        setup_pose: qs.setup_pose.clone(),
+        end_reason,
+        start_note: qs.start_note.clone(),
+        max_excursion_rate: max_rate,
+        motor_limited: qs.motor_limited,
+    };
+    let stats = solver.stats().clone();
+    ode.sim.dynamic = false;
+    Ok(DynamicSquat {
+        result,
+        quasi_static: qs,
+        stats,
+        motor_rate: rate,
+        failure,
+    })
+}
+
+/// An unstable mode of a solved pose: growth rate (1/s; the amplitude grows
+/// as `exp(rate t)`) and the coordinates it moves, largest share first
+/// (name, component of the unit mode shape in SI units).
+#[derive(Clone, Debug, PartialEq)]
+pub struct UnstableMode {
+    pub growth_rate: f64,
+    pub shape: Vec<(String, f64)>,
+}
+
+/// Linear stability of the pose `sim` is at (a solved equilibrium, bodies
+/// at rest, every body with its inertia and `carriage_mass` kg on the
+/// carriage, the motor held): the eigenvalues of `d(u')/dq` of the
+/// reduced equations (central differences), whose positive real ones are
+/// the squares of the growth rates of statically unstable modes. A
+/// quasi-static solve finds saddles as readily as minima; this tells them
+/// apart. The simulation's positions are restored afterwards.
+pub fn unstable_modes(sim: &mut RigSim, carriage_mass: f64) -> Result<Vec<UnstableMode>> {
+    let q_save = sim.data.q.clone();
+    let lu = match sim.drive() {
+        Drive::Excursion(l) => l,
+        _ => {
+            let (path, _) = sim.quad_path();
+            path.length - sim.quad_tension / sim.model.quad_stiffness
+        }
+    };
+    let drive = sim.drive();
+    let lambda = sim.ankle_force;
+    let motor = move |_t: f64| lu;
+    let mut modes = {
+        let mut ode = RigOde::new(sim, &motor, carriage_mass, PatellaModel::Inertial);
+        ode.sim.data.u.fill(0.0);
+        let y0 = ode.state();
+        let ni = ode.ind.len();
+        let mut a = DMatrix::zeros(ni, ni);
+        let mut dp = DVector::zeros(2 * ni);
+        let mut dm = DVector::zeros(2 * ni);
+        for j in 0..ni {
+            let rot = ode
+                .sim
+                .model
+                .mb
+                .coord_is_rotational(crate::multibody::CoordId(ode.ind[j] as u32));
+            let h = if rot { 1e-6 } else { 1e-7 };
+            let mut y = y0.clone();
+            y[j] += h;
+            ode.rhs(0.0, &y, &mut dp)?;
+            y[j] -= 2.0 * h;
+            ode.rhs(0.0, &y, &mut dm)?;
+            for i in 0..ni {
+                a[(i, j)] = (dp[ni + i] - dm[ni + i]) / (2.0 * h);
+            }
+        }
+        let ev = a.clone().complex_eigenvalues();
+        let mut out = Vec::new();
+        for e in ev.iter() {
+            if e.re > 0.0 && e.im.abs() < 1e-6 * e.re {
+                // Mode shape by inverse iteration near the eigenvalue.
+                let shift = &a - DMatrix::identity(ni, ni) * (e.re * (1.0 + 1e-4));
+                let lu = shift.lu();
+                let mut x = DVector::from_element(ni, 1.0);
+                for _ in 0..30 {
+                    x = lu.solve(&x).unwrap_or(x.clone());
+                    let n = x.norm();
+                    if n > 0.0 && n.is_finite() {
+                        x /= n;
+                    }
+                }
+                let mut shape: Vec<(String, f64)> = ode
+                    .ind
+                    .iter()
+                    .zip(x.iter())
+                    .map(|(&i, &v)| {
+                        let name = ode
+                            .sim
+                            .model
+                            .mb
+                            .coord_spec(crate::multibody::CoordId(i as u32))
+                            .name
+                            .clone();
+                        (name, v)
+                    })
+                    .filter(|(_, v)| v.abs() > 0.05)
+                    .collect();
+                shape.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+                out.push(UnstableMode {
+                    growth_rate: e.re.sqrt(),
+                    shape,
+                });
+            }
+        }
+        ode.sim.dynamic = false;
+        out
+    };
+    sim.data.q.copy_from(&q_save);
+    sim.data.u.fill(0.0);
+    sim.set_drive(drive);
+    sim.ankle_force = lambda;
+    fwd_position(&sim.model.mb, &mut sim.data);
+    modes.sort_by(|a, b| b.growth_rate.total_cmp(&a.growth_rate));
+    Ok(modes)
+}
