@@ -295,3 +295,42 @@ fn issue_7_pseudo_baja_severe_anatomic_runs() {
     assert!(last < 2.0 + 1e-9, "ends at {last} deg");
     assert!((o.result.setup_patellar_height - 0.0204).abs() < 1e-5);
 }
+
+#[test]
+fn dynamic_squat_from_lua_matches_the_rust_api_and_bad_options_are_named() {
+    let src = "return tkr.rig { name = 'dyn', from = math.rad(20), to = math.rad(18), \
+               model = { button = 'dome' }, dynamic = { motor_rate = 0.004 } }";
+    let Ok(Built::Rig(RigPlan::Single(p))) = build(src) else {
+        panic!("a rig protocol");
+    };
+    let d = p.dynamic.clone().expect("dynamic options");
+    assert_eq!(d.motor_rate, Some(0.004));
+    let dir = out("tkr_rig_lua_dynamic");
+    let (o, files) = tkr::rig::run_rig_to_dir(&p, &dir).unwrap();
+    // The same run through the Rust API gives the same samples.
+    let model = tkr::rig::load_model(&p).unwrap();
+    let r = tkr::rig::dynamic::run_dynamic_squat(&model, &p.options(), &d).unwrap();
+    assert_eq!(o.result.samples, r.result.samples);
+    assert!(o.result.samples.len() > 5);
+    let md = std::fs::read_to_string(&files.summary).unwrap();
+    assert!(md.contains("in time (trbdf2"), "{md}");
+    for (src, want) in [
+        (
+            "return tkr.rig { dynamic = { motor_rat = 0.004 } }",
+            "did you mean 'motor_rate'",
+        ),
+        (
+            "return tkr.rig { dynamic = { patella = 'heavy' } }",
+            "massless",
+        ),
+        ("return tkr.rig { dynamic = 3 }", "`dynamic`"),
+        ("return tkr.rig { dynamic = { rtol = -1 } }", "rtol"),
+        (
+            "return tkr.rig { activity = 'poses', poses = {0}, dynamic = true }",
+            "dynamic",
+        ),
+    ] {
+        let e = build(src).err().unwrap();
+        assert!(e.contains(want), "{src}: {e}");
+    }
+}

@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 use crate::output::markdown_table;
 use crate::plot::{line_plot_svg, Series};
+use crate::rig::dynamic::{run_dynamic_squat, DynamicOptions, PatellaModel};
 use crate::rig::model::{ButtonDesign, RigModel};
 use crate::rig::squat::{
     run_poses, run_squat, squat_channels, squat_row, SquatOptions, SquatResult, SquatSample,
@@ -79,6 +80,9 @@ pub struct RigProtocol {
     pub tolerance: f64,
     /// Actuator force limit, N (`None`: the rig file's).
     pub max_quadriceps_force: Option<f64>,
+    /// A squat run in time with these options (`rig::dynamic`); `None`:
+    /// quasi-static.
+    pub dynamic: Option<DynamicOptions>,
     /// Labels for studies: the group (e.g. the button) and the condition.
     pub group: String,
     pub condition: String,
@@ -111,6 +115,7 @@ impl RigProtocol {
             min_tension: d.min_tension,
             tolerance: d.tolerance,
             max_quadriceps_force: None,
+            dynamic: None,
             group: button.name().into(),
             condition: String::new(),
             params: Vec::new(),
@@ -165,6 +170,17 @@ impl RigProtocol {
                 "a file-name safe name (letters, digits, - _ .)",
             ));
         }
+        if let Some(d) = &self.dynamic {
+            if let Activity::Poses { .. } = self.activity {
+                return Err(Error::parameter(
+                    &ctx,
+                    "dynamic",
+                    "set",
+                    "a squat (static poses are quasi-static by definition)",
+                ));
+            }
+            d.validate().map_err(|e| e.context(ctx.clone()))?;
+        }
         if let Activity::Poses { flexions, .. } = &self.activity {
             if flexions.is_empty() {
                 return Err(Error::parameter(
@@ -200,17 +216,43 @@ pub struct RigOutcome {
 /// Solve a protocol on a loaded rig model (the caller loads it with the
 /// protocol's button: [`load_model`]).
 pub fn run_rig(model: &RigModel, p: &RigProtocol) -> Result<RigOutcome> {
+    let (o, failure) = run_rig_keeping(model, p)?;
+    match failure {
+        Some(f) => Err(failed(p, f)),
+        None => Ok(o),
+    }
+}
+
+fn failed(p: &RigProtocol, f: String) -> Error {
+    Error::numerical("dynamic squat", f).context(format!("knee-rig protocol '{}'", p.name))
+}
+
+/// [`run_rig`], but a dynamic run whose integrator failed returns the
+/// samples up to the failure with the error beside them.
+fn run_rig_keeping(model: &RigModel, p: &RigProtocol) -> Result<(RigOutcome, Option<String>)> {
     p.validate()?;
     let opts = p.options();
-    let result = match &p.activity {
-        Activity::Squat { .. } => run_squat(model, &opts),
-        Activity::Poses {
-            flexions,
-            match_tension,
-        } => run_poses(model, &opts, flexions, *match_tension),
-    }
-    .map_err(|e| e.context(format!("knee-rig protocol '{}'", p.name)))?;
-    Ok(RigOutcome { result })
+    let ctx = || format!("knee-rig protocol '{}'", p.name);
+    let (result, failure) = match (&p.activity, &p.dynamic) {
+        (Activity::Squat { .. }, Some(d)) => {
+            let r = run_dynamic_squat(model, &opts, d).map_err(|e| e.context(ctx()))?;
+            (r.result, r.failure)
+        }
+        (Activity::Squat { .. }, None) => {
+            (run_squat(model, &opts).map_err(|e| e.context(ctx()))?, None)
+        }
+        (
+            Activity::Poses {
+                flexions,
+                match_tension,
+            },
+            _,
+        ) => (
+            run_poses(model, &opts, flexions, *match_tension).map_err(|e| e.context(ctx()))?,
+            None,
+        ),
+    };
+    Ok((RigOutcome { result }, failure))
 }
 
 /// Load the protocol's rig with its button.
@@ -230,9 +272,12 @@ pub struct RigFiles {
 /// `<name>_patella.svg` and `<name>_summary.md`.
 pub fn run_rig_to_dir(p: &RigProtocol, out: &Path) -> Result<(RigOutcome, RigFiles)> {
     let model = load_model(p)?;
-    let o = run_rig(&model, p)?;
+    let (o, failure) = run_rig_keeping(&model, p)?;
     let files = write_run(out, p, &o.result, None)?;
-    Ok((o, files))
+    match failure {
+        Some(f) => Err(failed(p, f)),
+        None => Ok((o, files)),
+    }
 }
 
 /// Patellar kinematics reference (the normal-height patella at full
@@ -404,6 +449,21 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
     }
     if let Activity::Squat { .. } = p.activity {
         rows.push(actuator_rate_row(r));
+    }
+    if let Some(d) = &p.dynamic {
+        rows.push(vec![
+            "method".to_string(),
+            format!(
+                "in time ({}, rtol {}, atol {}, {} patella; docs/rig.md \"The dynamic rig\")",
+                d.solver.name(),
+                d.rtol,
+                d.atol,
+                match d.patella {
+                    PatellaModel::QuasiStatic => "massless",
+                    PatellaModel::Inertial => "inertial",
+                }
+            ),
+        ]);
     }
     if let Some(n) = &r.start_note {
         rows.push(vec!["start".to_string(), n.clone()]);

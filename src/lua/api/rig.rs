@@ -13,9 +13,11 @@ use mlua::{Lua, Table, UserData, Value};
 use super::{
     boolean, check_keys, engine, err, here, num, num_list, string, table, type_of, Shared,
 };
+use crate::rig::dynamic::{DynamicOptions, PatellaModel};
 use crate::rig::model::ButtonDesign;
 use crate::rig::protocol::{Activity, RigProtocol};
 use crate::rig::study::RigStudy;
+use crate::solver::SolverKind;
 
 #[derive(Clone)]
 pub(in crate::lua) struct LRig(pub RigProtocol);
@@ -24,7 +26,7 @@ impl UserData for LRig {}
 pub(in crate::lua) struct LRigStudy(pub RigStudy);
 impl UserData for LRigStudy {}
 
-const RIG_KEYS: [&str; 22] = [
+const RIG_KEYS: [&str; 23] = [
     "name",
     "model",
     "activity",
@@ -47,6 +49,17 @@ const RIG_KEYS: [&str; 22] = [
     "group",
     "condition",
     "record",
+    "dynamic",
+];
+const DYNAMIC_KEYS: [&str; 8] = [
+    "motor_rate",
+    "ramp",
+    "settle",
+    "sample_interval",
+    "rtol",
+    "atol",
+    "solver",
+    "patella",
 ];
 const RIG_MODEL_KEYS: [&str; 2] = ["rig", "button"];
 const STUDY_KEYS: [&str; 3] = ["name", "runs", "reference"];
@@ -236,6 +249,7 @@ fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
             ),
         ));
     }
+    p.dynamic = dynamic(lua, t, ctx)?;
     p.params = st.borrow().resolved.clone();
     p.validate().map_err(|e| engine(lua, e))?;
     Ok(p)
@@ -280,4 +294,56 @@ pub(super) fn rig_runs(lua: &Lua, list: &Table, ctx: &str) -> mlua::Result<Vec<R
         }
     }
     Ok(runs)
+}
+
+/// `dynamic = true` or `dynamic = { motor_rate = .., ramp = .., ... }`:
+/// the squat in time (docs/rig.md "The dynamic rig").
+fn dynamic(lua: &Lua, t: &Table, ctx: &str) -> mlua::Result<Option<DynamicOptions>> {
+    let v: Value = t.raw_get("dynamic")?;
+    let mut d = DynamicOptions::default();
+    match v {
+        Value::Nil | Value::Boolean(false) => Ok(None),
+        Value::Boolean(true) => Ok(Some(d)),
+        Value::Table(dt) => {
+            let dctx = "tkr.rig: dynamic";
+            check_keys(lua, &dt, &DYNAMIC_KEYS, dctx)?;
+            d.motor_rate = num(lua, &dt, "motor_rate", dctx)?;
+            for (k, slot) in [
+                ("ramp", &mut d.ramp),
+                ("settle", &mut d.settle),
+                ("sample_interval", &mut d.sample_interval),
+                ("rtol", &mut d.rtol),
+                ("atol", &mut d.atol),
+            ] {
+                if let Some(x) = num(lua, &dt, k, dctx)? {
+                    *slot = x;
+                }
+            }
+            if let Some(s) = string(lua, &dt, "solver", dctx)? {
+                d.solver = SolverKind::from_name(&s).map_err(|e| engine(lua, e))?;
+            }
+            if let Some(s) = string(lua, &dt, "patella", dctx)? {
+                d.patella = match s.as_str() {
+                    "massless" => PatellaModel::QuasiStatic,
+                    "inertial" => PatellaModel::Inertial,
+                    other => {
+                        return Err(err(
+                            lua,
+                            format!(
+                            "{dctx}: patella \"{other}\": expected \"massless\" or \"inertial\""
+                        ),
+                        ))
+                    }
+                };
+            }
+            Ok(Some(d))
+        }
+        other => Err(err(
+            lua,
+            format!(
+                "{ctx}: `dynamic`: expected true or a table of options, got {}",
+                type_of(&other)
+            ),
+        )),
+    }
 }
