@@ -545,7 +545,7 @@ pub struct DynamicSquat {
 /// The motor's travel in time: `total` metres (+ pulled in) at `rate`
 /// m/s, the speed ramped up and down over `ramp` seconds each by a
 /// raised cosine (a step in speed would make the carriage bounce on the
-/// webbing: its mode near 7 Hz is barely damped).
+/// webbing: its mode at 5-7 Hz is barely damped).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MotorProfile {
     total: f64,
