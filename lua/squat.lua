@@ -21,6 +21,11 @@
 --   elevation_mm  joint-line elevation, mm               (0)
 --   height_mm     patellar height to set, mm (0: no calibration) (0)
 --   tol_n         equilibrium residual tolerance, N      (1e-4)
+--   dynamic       1: run the squat in time (inertia, contact damping,
+--                 the motor at a constant speed; docs/rig.md "The
+--                 dynamic rig"), 0: quasi-static          (0)
+--   motor_mm_s    motor speed of a dynamic run, mm/s (0: the
+--                 quasi-static squat's mean excursion rate) (0)
 --   condition, group  labels used by studies             ("", button)
 
 local p = tkr.params {
@@ -37,6 +42,8 @@ local p = tkr.params {
   elevation_mm = 0,
   height_mm = 0,
   tol_n = 1e-4,
+  dynamic = 0,
+  motor_mm_s = 0,
   condition = "",
   group = "",
 }
@@ -56,6 +63,9 @@ return tkr.rig {
   joint_line_elevation = tkr.mm(p.elevation_mm),
   patellar_height = (p.height_mm > 0) and tkr.mm(p.height_mm) or nil,
   tol = p.tol_n,
+  dynamic = (p.dynamic ~= 0)
+      and { motor_rate = (p.motor_mm_s > 0) and tkr.mm(p.motor_mm_s) or nil }
+      or nil,
   condition = p.condition,
   group = (p.group ~= "") and p.group or p.button,
 }

@@ -303,6 +303,18 @@ fn dynamic_squat_from_lua_matches_the_rust_api_and_bad_options_are_named() {
     let Ok(Built::Rig(RigPlan::Single(p))) = build(src) else {
         panic!("a rig protocol");
     };
+    // lua/squat.lua builds the same options from its parameters.
+    let (_, b) = Script::built_from_source(
+        &std::fs::read_to_string(lua("squat.lua")).unwrap(),
+        &lua("squat.lua"),
+        &sets(&[("dynamic", "1"), ("motor_mm_s", "4")]),
+        Limits::default(),
+    )
+    .unwrap();
+    let Built::Rig(RigPlan::Single(sq)) = b else {
+        panic!("a rig protocol");
+    };
+    assert_eq!(sq.dynamic, p.dynamic);
     let d = p.dynamic.clone().expect("dynamic options");
     assert_eq!(d.motor_rate, Some(0.004));
     let dir = out("tkr_rig_lua_dynamic");
