@@ -202,9 +202,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
     }
 
     /// The massless patella's equilibrium at the current tibia, femur and
-    /// motor position: Newton on its six coordinates, the matrix the
-    /// analytic patellofemoral contact stiffness plus central differences
-    /// of the other loads (contacts frozen), starting from its last
+    /// motor position: damped Newton on its six coordinates from its last
     /// position. Its velocities relative to the femur are taken as zero
     /// (so the patellofemoral contact is elastic only).
     fn solve_patella(&mut self, t: f64) -> Result<()> {
@@ -227,17 +225,16 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             ))
         };
         let mut r = residual(self.sim, &self.pat)?;
-        // After a step without decrease the matrix becomes a full central
-        // difference, the contact re-evaluated per column (as in the
-        // quasi-static solve).
-        let mut full = true;
         for _ in 0..60 {
             let norm = r.norm();
             if norm < PATELLA_TOL {
                 return Ok(());
             }
-            let frozen = self.sim.frozen();
-            let kc = self.sim.contact_matrix(m.b.patella, true);
+            // Newton's matrix by central differences, the contact
+            // re-evaluated per column: the analytic contact stiffness
+            // leaves out how the pair's wrench turns with a rotation, a
+            // term as large as the patella's own small rotational
+            // stiffnesses (Newton then stalls in tilt).
             let q0 = self.sim.data.q.clone();
             let mut jm = DMatrix::zeros(np, np);
             for (b, &j) in self.pat.iter().enumerate() {
@@ -245,36 +242,18 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
                     .mb
                     .coord_is_rotational(crate::multibody::CoordId(j as u32))
                 {
-                    1e-6
+                    1e-4
                 } else {
-                    1e-8
+                    1e-6
                 };
                 let mut col = [DVector::zeros(np), DVector::zeros(np)];
-                let h = if full { 100.0 * h } else { h };
                 for (k, sgn) in [1.0, -1.0].into_iter().enumerate() {
                     self.sim.data.q[j] = q0[j] + sgn * h;
-                    col[k] = if full {
-                        fwd_position(&m.mb, &mut self.sim.data);
-                        residual(self.sim, &self.pat)?
-                    } else {
-                        self.sim.residual_with(Contacts::Frozen(frozen))?;
-                        DVector::from_iterator(
-                            np,
-                            self.pat
-                                .iter()
-                                .map(|&i| self.sim.tau[i] - self.sim.data.bias[i]),
-                        )
-                    };
+                    fwd_position(&m.mb, &mut self.sim.data);
+                    col[k] = residual(self.sim, &self.pat)?;
                 }
                 self.sim.data.q[j] = q0[j];
-                let d = (&col[0] - &col[1]) / (2.0 * h);
-                for a in 0..np {
-                    jm[(a, b)] = if full {
-                        d[a]
-                    } else {
-                        d[a] - kc[(self.pat[a], j)]
-                    };
-                }
+                jm.set_column(b, &((&col[0] - &col[1]) / (2.0 * h)));
             }
             let dq = jm.lu().solve(&(-&r)).ok_or_else(|| {
                 Error::numerical(
@@ -315,20 +294,16 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
                 scale *= 0.5;
             }
             if !accepted {
-                // No decrease along Newton's direction: at the floor of
-                // rounding when already small; else retry with the full
-                // matrix once, then fail.
+                // No decrease along Newton's direction: accepted at the
+                // floor of the contact's force jumps, else a failure.
                 self.sim.data.q.copy_from(&q0);
                 fwd_position(&m.mb, &mut self.sim.data);
                 fwd_velocity(&m.mb, &mut self.sim.data);
-                r = residual(self.sim, &self.pat)?;
+                residual(self.sim, &self.pat)?;
                 if norm < PATELLA_FLOOR {
                     return Ok(());
                 }
-                if full {
-                    break;
-                }
-                full = true;
+                break;
             }
         }
         Err(Error::numerical(
