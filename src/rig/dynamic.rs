@@ -61,9 +61,12 @@ pub enum PatellaModel {
     Inertial,
 }
 
-/// Residual tolerance of the massless patella's equilibrium, N and N m:
-/// far below what the integrator's finite-difference Jacobian resolves.
-const PATELLA_TOL: f64 = 1e-8;
+/// Residual tolerance of the massless patella's equilibrium, N and N m. Its
+/// solves converge linearly (chord steps), so what is left of the residual
+/// is close to this; at 1e-8 that noise, seen through the patella's small
+/// tilt stiffness, upset the integrator's finite-difference Jacobian (1417
+/// instead of 825 steps on the test segment).
+const PATELLA_TOL: f64 = 1e-10;
 
 /// Residual (N, N m) below which a patellar equilibrium that no Newton step
 /// improves is accepted: the size of the force jumps of springs crossing
@@ -77,6 +80,8 @@ pub struct RigOde<'s, 'm, 'f> {
     /// and their values at the last accepted step.
     pat: Vec<usize>,
     pat_accepted: Vec<f64>,
+    /// LU of the patella's last Newton matrix (reused across solves).
+    pat_lu: Option<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>>,
     motor: &'f MotorFn<'f>,
     /// Mass riding on the pelvis carriage (kg): the weights above the hip.
     carriage_mass: f64,
@@ -121,6 +126,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             patella,
             pat,
             pat_accepted: Vec::new(),
+            pat_lu: None,
             motor,
             carriage_mass,
             ind,
@@ -225,44 +231,59 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             ))
         };
         let mut r = residual(self.sim, &self.pat)?;
+        // The matrix of an earlier solve is reused (a chord step) while its
+        // full step halves the residual; otherwise it is rebuilt here.
+        let mut stale = self.pat_lu.is_some();
         for _ in 0..60 {
             let norm = r.norm();
             if norm < PATELLA_TOL {
                 return Ok(());
             }
-            // Newton's matrix by central differences, the contact
-            // re-evaluated per column: the analytic contact stiffness
-            // leaves out how the pair's wrench turns with a rotation, a
-            // term as large as the patella's own small rotational
-            // stiffnesses (Newton then stalls in tilt).
             let q0 = self.sim.data.q.clone();
-            let mut jm = DMatrix::zeros(np, np);
-            for (b, &j) in self.pat.iter().enumerate() {
-                let h = if m
-                    .mb
-                    .coord_is_rotational(crate::multibody::CoordId(j as u32))
-                {
-                    1e-4
-                } else {
-                    1e-6
-                };
-                let mut col = [DVector::zeros(np), DVector::zeros(np)];
-                for (k, sgn) in [1.0, -1.0].into_iter().enumerate() {
-                    self.sim.data.q[j] = q0[j] + sgn * h;
-                    fwd_position(&m.mb, &mut self.sim.data);
-                    col[k] = residual(self.sim, &self.pat)?;
+            if self.pat_lu.is_none() {
+                // Newton's matrix by central differences, the contact
+                // re-evaluated per column: the analytic contact stiffness
+                // leaves out how the pair's wrench turns with a rotation, a
+                // term as large as the patella's own small rotational
+                // stiffnesses (Newton then stalls in tilt).
+                let mut jm = DMatrix::zeros(np, np);
+                for (b, &j) in self.pat.iter().enumerate() {
+                    let h = if m
+                        .mb
+                        .coord_is_rotational(crate::multibody::CoordId(j as u32))
+                    {
+                        1e-4
+                    } else {
+                        1e-6
+                    };
+                    let mut col = [DVector::zeros(np), DVector::zeros(np)];
+                    for (k, sgn) in [1.0, -1.0].into_iter().enumerate() {
+                        self.sim.data.q[j] = q0[j] + sgn * h;
+                        fwd_position(&m.mb, &mut self.sim.data);
+                        col[k] = residual(self.sim, &self.pat)?;
+                    }
+                    self.sim.data.q[j] = q0[j];
+                    jm.set_column(b, &((&col[0] - &col[1]) / (2.0 * h)));
                 }
-                self.sim.data.q[j] = q0[j];
-                jm.set_column(b, &((&col[0] - &col[1]) / (2.0 * h)));
+                self.pat_lu = Some(jm.lu());
+                stale = false;
             }
-            let dq = jm.lu().solve(&(-&r)).ok_or_else(|| {
-                Error::numerical(
-                    "dynamic rig",
-                    format!(
-                        "at t = {t:.4} s: the massless patella's equilibrium matrix is singular"
-                    ),
-                )
-            })?;
+            let solved = self.pat_lu.as_ref().and_then(|lu| lu.solve(&(-&r)));
+            let dq = match solved {
+                Some(dq) => dq,
+                None if stale => {
+                    self.pat_lu = None;
+                    continue;
+                }
+                None => {
+                    return Err(Error::numerical(
+                        "dynamic rig",
+                        format!(
+                            "at t = {t:.4} s: the massless patella's equilibrium matrix is singular"
+                        ),
+                    ))
+                }
+            };
             // Steps bounded as in the quasi-static solve (0.3 mm, 10 mrad)
             // and halved until the residual falls: a spring that engages
             // or leaves in a full step can make Newton cycle.
@@ -277,6 +298,23 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
                     3e-4
                 };
                 scale = scale.min(lim / dq[a].abs().max(1e-300));
+            }
+            if stale {
+                for (a, &j) in self.pat.iter().enumerate() {
+                    self.sim.data.q[j] = q0[j] + scale * dq[a];
+                }
+                fwd_position(&m.mb, &mut self.sim.data);
+                fwd_velocity(&m.mb, &mut self.sim.data);
+                let rn = residual(self.sim, &self.pat)?;
+                if rn.norm() < 0.5 * norm {
+                    r = rn;
+                } else {
+                    self.sim.data.q.copy_from(&q0);
+                    fwd_position(&m.mb, &mut self.sim.data);
+                    fwd_velocity(&m.mb, &mut self.sim.data);
+                    self.pat_lu = None;
+                }
+                continue;
             }
             let mut accepted = false;
             for _ in 0..12 {
