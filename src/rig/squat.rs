@@ -1064,7 +1064,7 @@ pub fn squat_channels() -> ChannelSet {
         (
             "time",
             "s",
-            "squat time: the extension rate, slowed where the motor limit binds",
+            "squat time: quasi-static, from the extension rate slowed where the motor limit binds; dynamic (rig::dynamic), simulated time",
         ),
         (
             "knee_flexion",
