@@ -190,28 +190,27 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             self.sim.data.u[self.dep[k]] = ud[k];
         }
         fwd_velocity(&self.sim.model.mb, &mut self.sim.data);
-        if self.patella == PatellaModel::QuasiStatic {
-            if let Err(e) = self.solve_patella(t) {
-                // Again from the patella of the last accepted step (a
-                // rejected trial may have left it far away).
-                if self.pat_accepted.is_empty() {
-                    return Err(e);
-                }
+        if self.patella == PatellaModel::QuasiStatic && self.solve_patella(t, false).is_err() {
+            // Again with a fresh matrix at every step, from the patella of
+            // the last accepted step when there is one (a rejected trial
+            // may have left it far away).
+            if !self.pat_accepted.is_empty() {
                 for (k, &i) in self.pat.iter().enumerate() {
                     self.sim.data.q[i] = self.pat_accepted[k];
                 }
                 fwd_position(&self.sim.model.mb, &mut self.sim.data);
-                self.solve_patella(t)?;
             }
+            self.solve_patella(t, true)?;
         }
         Ok((g, gd_inv))
     }
 
     /// The massless patella's equilibrium at the current tibia, femur and
     /// motor position: damped Newton on its six coordinates from its last
-    /// position. Its velocities relative to the femur are taken as zero
+    /// position, the matrix of earlier solves reused (chord steps) unless
+    /// `fresh`. Its velocities relative to the femur are taken as zero
     /// (so the patellofemoral contact is elastic only).
-    fn solve_patella(&mut self, t: f64) -> Result<()> {
+    fn solve_patella(&mut self, t: f64, fresh: bool) -> Result<()> {
         let m = self.sim.model;
         for &i in &self.pat {
             self.sim.data.u[i] = 0.0;
@@ -233,11 +232,17 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
         let mut r = residual(self.sim, &self.pat)?;
         // The matrix of an earlier solve is reused (a chord step) while its
         // full step halves the residual; otherwise it is rebuilt here.
+        if fresh {
+            self.pat_lu = None;
+        }
         let mut stale = self.pat_lu.is_some();
         for _ in 0..60 {
             let norm = r.norm();
             if norm < PATELLA_TOL {
                 return Ok(());
+            }
+            if fresh {
+                self.pat_lu = None;
             }
             let q0 = self.sim.data.q.clone();
             if self.pat_lu.is_none() {
