@@ -86,3 +86,19 @@ fn dynamic_squat_command_writes_both_runs_and_the_integrator_work() {
     let e = run(cli.rig).unwrap_err().to_string();
     assert!(e.contains("motor_rate"), "{e}");
 }
+
+#[test]
+fn stability_command_reports_the_patella_tilt_mode() {
+    let model =
+        tkr::rig::RigModel::load_with(&tkr::rig::default_rig_path(), tkr::rig::ButtonDesign::Dome)
+            .unwrap();
+    let r = tkr::rig::cli::stability_report(&model, 30.0, 9.1).unwrap();
+    assert!(
+        r.contains("1 unstable mode") && r.contains("patella_tilt"),
+        "{r}"
+    );
+    let cli = Cli::try_parse_from(["tkr-rig", "stability", "--flexion", "20"]).unwrap();
+    run(cli.rig).unwrap();
+    let cli = Cli::try_parse_from(["tkr-rig", "stability", "--button", "flat"]).unwrap();
+    assert!(run(cli.rig).unwrap_err().to_string().contains("button"));
+}

@@ -10,11 +10,12 @@ use clap::Subcommand;
 
 use crate::error::{Error, Result};
 use crate::output::markdown_table;
-use crate::rig::dynamic::{run_dynamic_squat, DynamicOptions};
+use crate::rig::dynamic::{run_dynamic_squat, unstable_modes, DynamicOptions};
 use crate::rig::model::{ButtonDesign, RigModel};
-use crate::rig::sim::{RigLoads, TendonSetup};
+use crate::rig::sim::{Drive, RigLoads, RigSim, RigState, TendonSetup};
 use crate::rig::squat::{
-    measure_patellar_height, run_squat, tension_pcl, write_squat_csv, SquatOptions, SquatResult,
+    measure_patellar_height, run_squat, solve_pose, tension_pcl, write_squat_csv, SquatOptions,
+    SquatResult,
 };
 
 /// Knee-rig commands.
@@ -75,6 +76,21 @@ pub enum RigCommand {
         /// squat's mean excursion rate).
         #[arg(long)]
         motor_rate: Option<f64>,
+    },
+    /// Linear stability of a solved pose: the statically unstable modes
+    /// (growth rate, e-folding time and the coordinates they move), every
+    /// body with its inertia (docs/rig.md "The dynamic rig").
+    Stability {
+        #[arg(long, default_value_os_t = crate::rig::model::default_rig_path())]
+        rig: PathBuf,
+        #[arg(long, default_value = "implant")]
+        button: String,
+        /// Knee flexion of the pose, degrees.
+        #[arg(long, default_value_t = 30.0)]
+        flexion: f64,
+        /// Weights above the hip, kg.
+        #[arg(long, default_value_t = 9.1)]
+        body_mass: f64,
     },
     /// Patellar height (MODEL_SPEC 4) of the rig in its set-up pose (full
     /// extension held, quadriceps at the set-up tension).
@@ -158,6 +174,16 @@ pub fn run(cmd: RigCommand) -> Result<()> {
             println!("wrote {}, {}", csv.display(), md.display());
             Ok(())
         }
+        RigCommand::Stability {
+            rig,
+            button,
+            flexion,
+            body_mass,
+        } => {
+            let model = RigModel::load_with(&rig, ButtonDesign::parse(&button)?)?;
+            print!("{}", stability_report(&model, flexion, body_mass)?);
+            Ok(())
+        }
         RigCommand::Height {
             rig,
             button,
@@ -188,6 +214,50 @@ pub fn run(cmd: RigCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// The unstable modes of the rig's pose at `flexion_deg` under
+/// `body_mass` kg (no hamstrings, the rig file's tendon), as text: one line
+/// per mode, or a line saying the pose is stable.
+pub fn stability_report(model: &RigModel, flexion_deg: f64, body_mass: f64) -> Result<String> {
+    let setup = TendonSetup {
+        tendon_length: model.tendon_length,
+        joint_line_elevation: 0.0,
+        tubercle_shift: 0.0,
+        pcl_slack: None,
+    };
+    let loads = RigLoads {
+        body_mass,
+        hamstring_mass: 0.0,
+    };
+    let s = solve_pose(model, &setup, &loads, flexion_deg, 1e-6)?;
+    let mut sim = RigSim::new(model, &setup, &loads)?;
+    sim.restore(&RigState {
+        q: nalgebra::DVector::from_vec(s.q.clone()),
+        quad_tension: s.quadriceps_tension,
+        ankle_force: s.ankle_force.into(),
+    });
+    sim.solve(Drive::Flexion(flexion_deg.to_radians()), 1e-6)?;
+    let modes = unstable_modes(&mut sim, body_mass)?;
+    let mut out = format!(
+        "pose at {flexion_deg} deg, quadriceps {:.1} N: {} unstable mode(s)\n",
+        s.quadriceps_tension,
+        modes.len()
+    );
+    for m in &modes {
+        let shape: Vec<String> = m
+            .shape
+            .iter()
+            .map(|(n, v)| format!("{n} {v:+.3}"))
+            .collect();
+        out.push_str(&format!(
+            "  growth {:.1} /s (e-folding {:.2} ms): {}\n",
+            m.growth_rate,
+            1e3 / m.growth_rate,
+            shape.join(", ")
+        ));
+    }
+    Ok(out)
 }
 
 /// `tkr rig squat --dynamic`: the dynamic squat's CSV, plots and summary
