@@ -177,14 +177,7 @@ fn pose(model: &RigModel, deg: f64) -> RigSim<'_> {
         hamstring_mass: 0.0,
     };
     let s = solve_pose(model, &setup, &loads, deg, 1e-6).unwrap();
-    let mut sim = RigSim::new(model, &setup, &loads).unwrap();
-    sim.restore(&RigState {
-        q: DVector::from_vec(s.q.clone()),
-        quad_tension: s.quadriceps_tension,
-        ankle_force: s.ankle_force.into(),
-    });
-    sim.solve(Drive::Flexion(deg.to_radians()), 1e-6).unwrap();
-    sim
+    RigSim::at_sample(model, &setup, &loads, &s, 1e-6).unwrap()
 }
 
 #[test]

@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::output::markdown_table;
 use crate::rig::dynamic::{run_dynamic_squat, unstable_modes, DynamicOptions};
 use crate::rig::model::{ButtonDesign, RigModel};
-use crate::rig::sim::{Drive, RigLoads, RigSim, RigState, TendonSetup};
+use crate::rig::sim::{RigLoads, RigSim, TendonSetup};
 use crate::rig::squat::{
     measure_patellar_height, run_squat, solve_pose, tension_pcl, write_squat_csv, SquatOptions,
     SquatResult,
@@ -231,13 +231,7 @@ pub fn stability_report(model: &RigModel, flexion_deg: f64, body_mass: f64) -> R
         hamstring_mass: 0.0,
     };
     let s = solve_pose(model, &setup, &loads, flexion_deg, 1e-6)?;
-    let mut sim = RigSim::new(model, &setup, &loads)?;
-    sim.restore(&RigState {
-        q: nalgebra::DVector::from_vec(s.q.clone()),
-        quad_tension: s.quadriceps_tension,
-        ankle_force: s.ankle_force.into(),
-    });
-    sim.solve(Drive::Flexion(flexion_deg.to_radians()), 1e-6)?;
+    let mut sim = RigSim::at_sample(model, &setup, &loads, &s, 1e-6)?;
     let modes = unstable_modes(&mut sim, body_mass)?;
     let mut out = format!(
         "pose at {flexion_deg} deg, quadriceps {:.1} N: {} unstable mode(s)\n",

@@ -42,7 +42,7 @@ use crate::multibody::{
     body_jacobian, fwd_position, fwd_velocity, mass_matrix, point_bias_acceleration,
 };
 use crate::rig::model::RigModel;
-use crate::rig::sim::{Contacts, Drive, RigSim, RigState};
+use crate::rig::sim::{Contacts, Drive, RigSim};
 use crate::rig::squat::{run_squat, SquatOptions, SquatResult, SquatSample};
 use crate::solver::{Advance, Control, OdeSystem, SolverKind, SolverOptions, SolverStats};
 
@@ -169,10 +169,11 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             self.sim.data.u[i] = y[ni + k];
         }
         self.sim.data.time = t;
+        // The loop closure returns with the positions stage run at its
+        // converged coordinates.
         self.sim
             .close_loop()
             .map_err(|e| e.context(format!("dynamic rig at t = {t:.4} s")))?;
-        fwd_position(&self.sim.model.mb, &mut self.sim.data);
         let g = self.ankle_jacobian();
         let gd = Matrix3::from_fn(|r, c| g[(r, self.dep[c])]);
         let gd_inv = gd.try_inverse().ok_or_else(|| {
@@ -294,15 +295,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             // or leaves in a full step can make Newton cycle.
             let mut scale: f64 = 1.0;
             for (a, &j) in self.pat.iter().enumerate() {
-                let lim = if m
-                    .mb
-                    .coord_is_rotational(crate::multibody::CoordId(j as u32))
-                {
-                    0.01
-                } else {
-                    3e-4
-                };
-                scale = scale.min(lim / dq[a].abs().max(1e-300));
+                scale = scale.min(self.sim.step_limit(j) / dq[a].abs().max(1e-300));
             }
             if stale {
                 for (a, &j) in self.pat.iter().enumerate() {
@@ -662,15 +655,8 @@ pub fn run_dynamic_squat(
         )
     })?;
     let loads = opts.loads(model);
-    let mut sim = RigSim::new(model, &qs.setup, &loads)?;
-    sim.restore(&RigState {
-        q: DVector::from_column_slice(&start.pose.q),
-        quad_tension: start.pose.quadriceps_tension,
-        ankle_force: Vec3::from(start.pose.ankle_force),
-    });
-    sim.solve(Drive::Flexion(start.pose.knee_flexion), opts.tolerance)
+    let mut sim = RigSim::at_sample(model, &qs.setup, &loads, &start.pose, opts.tolerance)
         .map_err(|e| e.context("dynamic squat: the start pose"))?;
-    sim.data.u.fill(0.0);
     let last = qs.samples.last().unwrap_or(start);
     let lu0 = start.pose.quadriceps_unstretched;
     let total = lu0 - last.pose.quadriceps_unstretched;

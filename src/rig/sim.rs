@@ -420,6 +420,28 @@ impl<'m> RigSim<'m> {
         })
     }
 
+    /// A simulation placed at a solved sample of this model and set-up
+    /// (coordinates, tension, ankle force), re-solved there at the sample's
+    /// flexion to `tol` (no iteration when the sample is within it), at
+    /// rest: the start of a dynamic run or of a stability analysis.
+    pub fn at_sample(
+        model: &'m RigModel,
+        setup: &TendonSetup,
+        loads: &RigLoads,
+        sample: &RigSample,
+        tol: f64,
+    ) -> Result<RigSim<'m>> {
+        let mut sim = RigSim::new(model, setup, loads)?;
+        sim.restore(&RigState {
+            q: DVector::from_column_slice(&sample.q),
+            quad_tension: sample.quadriceps_tension,
+            ankle_force: Vec3::from(sample.ankle_force),
+        });
+        sim.solve(Drive::Flexion(sample.knee_flexion), tol)?;
+        sim.data.u.fill(0.0);
+        Ok(sim)
+    }
+
     /// Change the tendon set-up (tendon length, elevation, tubercle shift)
     /// of this simulation, keeping its state (calibration re-solves from
     /// the last equilibrium).
@@ -855,7 +877,7 @@ impl<'m> RigSim<'m> {
             .collect();
     }
 
-    fn step_limit(&self, i: usize) -> f64 {
+    pub(crate) fn step_limit(&self, i: usize) -> f64 {
         let c = &self.model.c;
         if i == c.pelvis_y.index() {
             0.02
