@@ -495,6 +495,20 @@ fn wrong_types_and_unknown_keys_are_rejected_with_the_line_and_a_suggestion() {
         "return tkr.protocol{ axial = 1, solver = 'trbfd2', phases = {{ duration = 1 }} }",
     );
     assert!(e.contains("did you mean 'trbdf2'"), "{e}");
+    let e = error_of(
+        "return tkr.protocol{ axial = 1, solver = 'trbdf2', velocity_atol = -1, phases = {{ duration = 1 }} }",
+    );
+    assert!(e.contains("velocity_atol"), "{e}");
+    let p = protocol_of(
+        "return tkr.protocol{ axial = 1, solver = 'trbdf2', atol = 1e-6, velocity_atol = 2e-5, phases = {{ duration = 1 }} }",
+        &[],
+    );
+    match &p.method {
+        tkr::testframe::run::Method::Dynamic { options, .. } => {
+            assert_eq!((options.atol, options.velocity_atol), (1e-6, Some(2e-5)))
+        }
+        m => panic!("{m:?}"),
+    }
     let e = error_of("return tkr.protocol{ axial = 1, phases = {{ duration = 1, drive = { ap = tkr.ramp(1) } }} }");
     assert!(e.contains("tkr.prescribe"), "{e}");
     // --set of a parameter the script does not declare.

@@ -546,3 +546,98 @@ fn h_max_is_honoured() {
         );
     }
 }
+
+/// The contact-like spring-damper of [`SpringDamper`] with small force jumps
+/// (a square wave, as springs of the elastic foundation engage and leave),
+/// declaring its state as `(x, v)`: `velocities_from` = 1 when `declare`.
+struct KickedSpring {
+    declare: bool,
+}
+
+const KICK: f64 = 0.5;
+
+impl KickedSpring {
+    fn force(t: f64) -> f64 {
+        // 0.5 N jumps every 0.05 s.
+        if ((t / 0.05).floor() as i64) % 2 == 0 {
+            0.0
+        } else {
+            KICK
+        }
+    }
+}
+
+impl OdeSystem for KickedSpring {
+    fn dim(&self) -> usize {
+        2
+    }
+    fn rhs(&mut self, t: f64, y: &DVector<f64>, dy: &mut DVector<f64>) -> Result<()> {
+        dy[0] = y[1];
+        dy[1] = (F_PRE + F_AMP * (OMEGA * t).sin() + Self::force(t) - K * y[0] - C * y[1]) / M;
+        Ok(())
+    }
+    fn velocities_from(&self) -> Option<usize> {
+        self.declare.then_some(1)
+    }
+}
+
+fn kicked_run(kind: SolverKind, declare: bool, velocity_atol: Option<f64>) -> (Vec<f64>, u64) {
+    let opt = SolverOptions {
+        velocity_atol,
+        ..SolverOptions::with_tolerances(1e-4, 1e-8)
+    };
+    let (x0, v0) = SpringDamper::exact(0.0);
+    let mut xs = Vec::new();
+    let solver = run(
+        kind,
+        opt,
+        &mut KickedSpring { declare },
+        &[x0, v0],
+        0.04,
+        2.0,
+        |_, y| xs.push(y[0]),
+    );
+    let work = solver.stats().rhs_evals;
+    (xs, work)
+}
+
+#[test]
+fn velocity_atol_weighs_only_the_declared_velocities() {
+    for kind in [SolverKind::TrBdf2, SolverKind::Dopri5] {
+        let name = kind.name();
+        // Same tolerance for both halves: bit for bit the plain run.
+        let (base, base_work) = kicked_run(kind, true, None);
+        assert_eq!(
+            kicked_run(kind, true, Some(1e-8)),
+            (base.clone(), base_work)
+        );
+        // Undeclared velocities: the option does nothing.
+        assert_eq!(
+            kicked_run(kind, false, Some(1e-3)),
+            (base.clone(), base_work)
+        );
+        // Declared and loosened: less work (measured 0.58x trbdf2, 0.69x dopri5),
+        // positions as accurate. The
+        // kicks move x by KICK / K = 1.25 um; the answers must agree far
+        // better than that.
+        let (loose, loose_work) = kicked_run(kind, true, Some(1e-8 / 0.04));
+        eprintln!("{name}: {loose_work} rhs with velocity_atol, {base_work} without");
+        assert!(
+            loose_work * 4 < base_work * 3,
+            "{name}: {loose_work} rhs with velocity_atol vs {base_work} without"
+        );
+        let dx = base
+            .iter()
+            .zip(&loose)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(dx < 0.01 * KICK / K, "{name}: positions differ by {dx:e} m");
+    }
+    let bad = SolverOptions {
+        velocity_atol: Some(-1.0),
+        ..Default::default()
+    };
+    match TrBdf2::new(2, bad) {
+        Err(e) => assert!(e.to_string().contains("velocity_atol"), "{e}"),
+        Ok(_) => panic!("a negative velocity_atol must be refused"),
+    }
+}

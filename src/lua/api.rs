@@ -785,7 +785,7 @@ enum Loaded {
     Rig(crate::rig::RigProtocol),
 }
 
-const PROTOCOL_KEYS: [&str; 11] = [
+const PROTOCOL_KEYS: [&str; 12] = [
     "name",
     "model",
     "settle_load",
@@ -794,6 +794,7 @@ const PROTOCOL_KEYS: [&str; 11] = [
     "tol",
     "rtol",
     "atol",
+    "velocity_atol",
     "axial",
     "phases",
     "record",
@@ -930,6 +931,7 @@ fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
         num(lua, t, "tol", ctx)?.unwrap_or(1e-6),
         num(lua, t, "rtol", ctx)?.unwrap_or(1e-4),
         num(lua, t, "atol", ctx)?.unwrap_or(1e-7),
+        num(lua, t, "velocity_atol", ctx)?,
     )
     .map_err(|e| engine(lua, e))?;
     let axial = profile_of(lua, &t.raw_get::<Value>("axial")?, "tkr.protocol: axial")?;

@@ -204,8 +204,16 @@ pub enum Plan {
 }
 
 /// A method by name: `quasi-static` (Newton tolerance `tol`, N or N m) or a
-/// solver kind (`trbdf2`, `dopri5`, `merson`) with tolerances `rtol`, `atol`.
-pub fn method_from_name(name: &str, tol: f64, rtol: f64, atol: f64) -> Result<Method> {
+/// solver kind (`trbdf2`, `dopri5`, `merson`) with tolerances `rtol`, `atol`
+/// and, optionally, `velocity_atol` (m/s or rad/s; `None`: `atol` over the
+/// sample interval, [`crate::solver::SolverOptions::velocity_atol`]).
+pub fn method_from_name(
+    name: &str,
+    tol: f64,
+    rtol: f64,
+    atol: f64,
+    velocity_atol: Option<f64>,
+) -> Result<Method> {
     if name == "quasi-static" {
         crate::error::require_positive("method", "tol", tol)?;
         return Ok(Method::QuasiStatic { tol });
@@ -220,9 +228,15 @@ pub fn method_from_name(name: &str, tol: f64, rtol: f64, atol: f64) -> Result<Me
     })?;
     crate::error::require_positive("method", "rtol", rtol)?;
     crate::error::require_positive("method", "atol", atol)?;
+    if let Some(v) = velocity_atol {
+        crate::error::require_positive("method", "velocity_atol", v)?;
+    }
     Ok(Method::Dynamic {
         kind,
-        options: crate::solver::SolverOptions::with_tolerances(rtol, atol),
+        options: crate::solver::SolverOptions {
+            velocity_atol,
+            ..crate::solver::SolverOptions::with_tolerances(rtol, atol)
+        },
     })
 }
 

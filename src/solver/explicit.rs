@@ -132,6 +132,8 @@ pub struct ExplicitRk {
     tab: &'static Tableau,
     opt: SolverOptions,
     dim: usize,
+    /// First velocity component ([`OdeSystem::velocities_from`]; `dim`: none).
+    vel_from: usize,
     t: f64,
     y: DVector<f64>,
     /// Proposed next step size (0: not yet estimated).
@@ -159,6 +161,7 @@ impl ExplicitRk {
             tab,
             opt: options,
             dim,
+            vel_from: dim,
             t: 0.0,
             y: DVector::zeros(dim),
             h: 0.0,
@@ -222,7 +225,13 @@ impl ExplicitRk {
         if first_non_finite(&self.y_new).is_some() {
             return Ok(f64::INFINITY);
         }
-        Ok(error_norm(&self.err_vec, &self.y, &self.y_new, &self.opt))
+        Ok(error_norm(
+            &self.err_vec,
+            &self.y,
+            &self.y_new,
+            &self.opt,
+            self.vel_from,
+        ))
     }
 
     fn stage_name(&self) -> String {
@@ -251,6 +260,7 @@ impl Solver for ExplicitRk {
     fn advance_to(&mut self, sys: &mut dyn OdeSystem, t_out: f64) -> Result<Advance> {
         let name = self.tab.name;
         check_t_out(name, self.t, t_out, sys.dim(), self.dim)?;
+        self.vel_from = sys.velocities_from().unwrap_or(self.dim).min(self.dim);
         if t_out == self.t {
             return Ok(Advance::Reached);
         }

@@ -70,6 +70,8 @@ enum Newton {
 pub struct TrBdf2 {
     opt: SolverOptions,
     dim: usize,
+    /// First velocity component ([`OdeSystem::velocities_from`]; `dim`: none).
+    vel_from: usize,
     t: f64,
     y: DVector<f64>,
     h: f64,
@@ -106,6 +108,7 @@ impl TrBdf2 {
         Ok(TrBdf2 {
             opt: options,
             dim,
+            vel_from: dim,
             t: 0.0,
             y: DVector::zeros(dim),
             h: 0.0,
@@ -220,7 +223,7 @@ impl TrBdf2 {
             }
             self.z.axpy(1.0, &self.r, 1.0);
             self.stats.newton_iterations += 1;
-            let norm = error_norm(&self.r, &self.y, &self.y, &self.opt);
+            let norm = error_norm(&self.r, &self.y, &self.y, &self.opt, self.vel_from);
             if !norm.is_finite() {
                 return Ok(Newton::Failed("non-finite Newton increment"));
             }
@@ -295,7 +298,13 @@ impl TrBdf2 {
         if let Some(lu) = self.lu.as_ref() {
             lu.solve_mut(&mut self.r);
         }
-        Ok(Ok(error_norm(&self.r, &self.y, &self.z, &self.opt)))
+        Ok(Ok(error_norm(
+            &self.r,
+            &self.y,
+            &self.z,
+            &self.opt,
+            self.vel_from,
+        )))
     }
 }
 
@@ -322,6 +331,7 @@ impl Solver for TrBdf2 {
 
     fn advance_to(&mut self, sys: &mut dyn OdeSystem, t_out: f64) -> Result<Advance> {
         check_t_out(NAME, self.t, t_out, sys.dim(), self.dim)?;
+        self.vel_from = sys.velocities_from().unwrap_or(self.dim).min(self.dim);
         if t_out == self.t {
             return Ok(Advance::Reached);
         }

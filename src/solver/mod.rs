@@ -84,6 +84,14 @@ pub trait OdeSystem {
     fn accepted_step(&mut self, _t: f64, _y: &DVector<f64>) -> Result<Control> {
         Ok(Control::Continue)
     }
+
+    /// For a mechanical state `(q, u)`: the index of the first velocity
+    /// component (every component from it on is a velocity), so that
+    /// [`SolverOptions::velocity_atol`] applies to them. The default, `None`,
+    /// treats every component alike.
+    fn velocities_from(&self) -> Option<usize> {
+        None
+    }
 }
 
 /// Options shared by every solver. Validated by [`SolverOptions::validate`]
@@ -94,6 +102,14 @@ pub struct SolverOptions {
     pub rtol: f64,
     /// Absolute tolerance, in the units of each state component (default 1e-9).
     pub atol: f64,
+    /// Absolute tolerance of the velocity components of a mechanical system
+    /// (those from [`OdeSystem::velocities_from`] on), m/s or rad/s. `None`
+    /// (default): `atol`. Why a separate one: a spring of the elastic
+    /// foundation that engages or leaves kicks the velocities by far more
+    /// than an `atol` chosen for positions, while the positions (and the
+    /// forces) hardly change; the test frame uses `atol / sample interval`
+    /// when it is `None` (docs/solvers.md, "Velocity tolerance").
+    pub velocity_atol: Option<f64>,
     /// First step size; `None` estimates it from the derivative (Hairer's
     /// algorithm, *Solving ODE I*, II.4).
     pub h_init: Option<f64>,
@@ -116,6 +132,7 @@ impl Default for SolverOptions {
         SolverOptions {
             rtol: 1e-6,
             atol: 1e-9,
+            velocity_atol: None,
             h_init: None,
             h_max: f64::INFINITY,
             h_min: 0.0,
@@ -161,6 +178,16 @@ impl SolverOptions {
                 self.atol,
                 "a finite value >= 0",
             ));
+        }
+        if let Some(v) = self.velocity_atol {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::parameter(
+                    CTX,
+                    "velocity_atol",
+                    v,
+                    "a finite value >= 0 (m/s or rad/s)",
+                ));
+            }
         }
         if let Some(h) = self.h_init {
             positive("h_init", h)?;
@@ -322,21 +349,26 @@ impl SolverKind {
 // ---------------------------------------------------------------------------
 // Shared machinery of the implementations.
 
-/// Weighted RMS norm of `e` with weights `atol + rtol max(|a_i|, |b_i|)`.
-/// Non-finite input gives `INFINITY` (never NaN), so comparisons reject it.
+/// Weighted RMS norm of `e` with weights `atol + rtol max(|a_i|, |b_i|)`,
+/// where `atol` is [`SolverOptions::velocity_atol`] (when set) for the
+/// components from `vel_from` on. Non-finite input gives `INFINITY` (never
+/// NaN), so comparisons reject it.
 pub(crate) fn error_norm(
     e: &DVector<f64>,
     a: &DVector<f64>,
     b: &DVector<f64>,
     opt: &SolverOptions,
+    vel_from: usize,
 ) -> f64 {
     let n = e.len();
     if n == 0 {
         return 0.0;
     }
+    let atol_v = opt.velocity_atol.unwrap_or(opt.atol);
     let mut sum = 0.0;
     for i in 0..n {
-        let sc = opt.atol + opt.rtol * a[i].abs().max(b[i].abs());
+        let atol = if i < vel_from { opt.atol } else { atol_v };
+        let sc = atol + opt.rtol * a[i].abs().max(b[i].abs());
         let r = e[i] / sc;
         sum += r * r;
     }
@@ -389,8 +421,9 @@ pub(crate) fn initial_step(
     scratch_y: &mut DVector<f64>,
     scratch_f: &mut DVector<f64>,
 ) -> Result<f64> {
-    let d0 = error_norm(y0, y0, y0, opt);
-    let d1 = error_norm(f0, y0, y0, opt);
+    let vf = sys.velocities_from().unwrap_or(y0.len());
+    let d0 = error_norm(y0, y0, y0, opt, vf);
+    let d1 = error_norm(f0, y0, y0, opt, vf);
     let h0 = if d0 < 1e-5 || d1 < 1e-5 {
         1e-6
     } else {
@@ -401,7 +434,7 @@ pub(crate) fn initial_step(
     scratch_y.axpy(h0, f0, 1.0);
     eval_rhs(sys, stats, t0 + h0, scratch_y, scratch_f)?;
     scratch_f.axpy(-1.0, f0, 1.0);
-    let d2 = error_norm(scratch_f, y0, y0, opt) / h0;
+    let d2 = error_norm(scratch_f, y0, y0, opt, vf) / h0;
     let dmax = d1.max(d2);
     let h1 = if !dmax.is_finite() {
         // The trial derivative was not finite: start tiny and let the

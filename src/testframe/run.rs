@@ -227,7 +227,18 @@ pub fn run_until_carry(
         }
         Method::Dynamic { kind, options } => {
             let y0 = sim.state();
-            let mut solver = kind.build(y0.len(), options.clone())?;
+            let mut options = options.clone();
+            if options.velocity_atol.is_none() {
+                // A velocity error weighs as the position error it makes
+                // over one output interval (docs/solvers.md, "Velocity
+                // tolerance").
+                if let [a, b, ..] = times {
+                    if b > a {
+                        options.velocity_atol = Some(options.atol / (b - a));
+                    }
+                }
+            }
+            let mut solver = kind.build(y0.len(), options)?;
             solver.set_state(t0, &y0)?;
             let mut n = 0;
             let mut stopped = None;

@@ -597,6 +597,10 @@ impl OdeSystem for FrameOde<'_, '_> {
         2 * self.sim.free.len()
     }
 
+    fn velocities_from(&self) -> Option<usize> {
+        Some(self.sim.free.len())
+    }
+
     fn rhs(&mut self, t: f64, y: &DVector<f64>, dy: &mut DVector<f64>) -> Result<()> {
         self.sim.set_state(y);
         self.sim.dynamics(t)?;
