@@ -129,3 +129,28 @@ fn negative_hamstring_and_counterweight_are_errors() {
         .to_string();
     assert!(e.contains("hamstrings") && e.contains("mass"), "{e}");
 }
+
+#[test]
+fn a_negative_or_missing_carriage_damper_is_handled() {
+    let t = text();
+    let bad = t.replacen("slider_damping = 28.0", "slider_damping = -1.0", 1);
+    assert_ne!(bad, t);
+    let e = RigModel::from_toml(&bad, &default_rig_path(), ButtonDesign::Implant)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("pelvis") && e.contains("slider_damping"), "{e}");
+    // A rig file without the key gets the documented default.
+    let lines: Vec<&str> = t.lines().collect();
+    let start = lines
+        .iter()
+        .position(|l| l.starts_with("slider_damping"))
+        .unwrap();
+    // The key's comment continues on indented lines.
+    let end = (start + 1..lines.len())
+        .find(|&i| !lines[i].starts_with(' '))
+        .unwrap();
+    let without = [&lines[..start], &lines[end..]].concat().join("\n");
+    let m = RigModel::from_toml(&without, &default_rig_path(), ButtonDesign::Implant).unwrap();
+    assert_eq!(m.mb.coord_spec(m.c.pelvis_y).damping, 28.0);
+}

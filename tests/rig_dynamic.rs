@@ -272,3 +272,96 @@ fn bad_dynamic_options_are_errors_naming_them() {
         assert!(e.contains(name), "{name}: {e}");
     }
 }
+
+/// Peak-to-peak of `y` about its least-squares line over the samples with
+/// `t` in `[a, b)`: the oscillation left when the squat's trend is removed.
+fn oscillation(s: &[SquatSample], a: f64, b: f64, y: impl Fn(&SquatSample) -> f64) -> f64 {
+    let w: Vec<(f64, f64)> = s
+        .iter()
+        .filter(|x| x.t >= a && x.t < b)
+        .map(|x| (x.t, y(x)))
+        .collect();
+    let n = w.len() as f64;
+    assert!(n >= 5.0, "{n} samples in [{a}, {b})");
+    let (mt, my) = (
+        w.iter().map(|p| p.0).sum::<f64>() / n,
+        w.iter().map(|p| p.1).sum::<f64>() / n,
+    );
+    let slope = w.iter().map(|p| (p.0 - mt) * (p.1 - my)).sum::<f64>()
+        / w.iter().map(|p| (p.0 - mt).powi(2)).sum::<f64>();
+    let res: Vec<f64> = w.iter().map(|p| p.1 - my - slope * (p.0 - mt)).collect();
+    res.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+        - res.iter().cloned().fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn full_dynamic_squat_reaches_extension_and_the_carriage_damper_settles_it() {
+    // The whole squat, 63 deg to extension, with the rig file's carriage
+    // damper (28 N s/m).
+    let path = default_rig_path();
+    let model = RigModel::load_with(&path, ButtonDesign::Dome).unwrap();
+    assert_eq!(model.mb.coord_spec(model.c.pelvis_y).damping, 28.0);
+    let opts = SquatOptions {
+        button: ButtonDesign::Dome,
+        lower_start: false,
+        ..Default::default()
+    };
+    let dopts = DynamicOptions::default();
+    let d = run_dynamic_squat(&model, &opts, &dopts).unwrap();
+    assert!(d.failure.is_none(), "{:?}", d.failure);
+    let s = &d.result.samples;
+    let qs = &d.quasi_static;
+    let end_qs = qs.samples.last().unwrap().pose.knee_flexion;
+    let last = s.last().unwrap();
+    eprintln!(
+        "{} samples, end {:.2} deg (quasi-static {:.2}): {}; {}",
+        s.len(),
+        last.pose.knee_flexion.to_degrees(),
+        end_qs.to_degrees(),
+        d.result.end_reason,
+        d.stats
+    );
+    assert!(
+        last.pose.knee_flexion < end_qs + 1f64.to_radians(),
+        "ended at {:.2} deg",
+        last.pose.knee_flexion.to_degrees()
+    );
+    // The start (from rest, through the motor's ramp) rings the carriage's
+    // 4-5 Hz mode; the damper takes it out (an exponential decay), and the
+    // tension then follows the quasi-static curve.
+    let osc = |a: f64, b: f64| oscillation(s, a, b, |x| x.pose.quadriceps_tension);
+    let (early, late) = (osc(0.0, 0.8), osc(3.0, 3.8));
+    eprintln!("tension oscillation: {early:.1} N at 0-0.8 s, {late:.1} N at 3-3.8 s");
+    assert!(late < 0.2 * early, "{late} N vs {early} N");
+    let peak = qs
+        .samples
+        .iter()
+        .map(|x| x.pose.quadriceps_tension)
+        .fold(0.0, f64::max);
+    let mut worst: f64 = 0.0;
+    for x in s.iter().filter(|x| x.t > 3.0) {
+        if let Some(tq) = qs_tension_at(qs, x.pose.knee_flexion) {
+            worst = worst.max((x.pose.quadriceps_tension - tq).abs());
+        }
+    }
+    eprintln!("after 3 s: largest tension difference {worst:.1} N (peak {peak:.1} N)");
+    assert!(worst < 0.01 * peak, "{worst} N");
+
+    // Without the damper (the same rig, `slider_damping = 0`) the ring does
+    // not die out: over the first 2.4 s it is as large at the end as at
+    // the start.
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("slider_damping = 28.0", "slider_damping = 0.0");
+    let bare = RigModel::from_toml(&text, &path, ButtonDesign::Dome).unwrap();
+    let short = SquatOptions {
+        end_flexion_deg: 45.0,
+        ..opts.clone()
+    };
+    let u = run_dynamic_squat(&bare, &short, &dopts).unwrap();
+    let us = &u.result.samples;
+    let osc0 = |a: f64, b: f64| oscillation(us, a, b, |x| x.pose.quadriceps_tension);
+    let (e0, l0) = (osc0(0.0, 0.8), osc0(1.6, 2.4));
+    eprintln!("undamped: {e0:.1} N at 0-0.8 s, {l0:.1} N at 1.6-2.4 s");
+    assert!(l0 > 0.8 * e0, "{l0} N vs {e0} N");
+}

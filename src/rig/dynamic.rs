@@ -68,6 +68,11 @@ pub enum PatellaModel {
 /// instead of 825 steps on the test segment).
 const PATELLA_TOL: f64 = 1e-10;
 
+/// Newton steps of the massless patella's equilibrium. Near extension,
+/// on a handful of springs, it converges linearly (measured: about 0.78 per
+/// step at 12 deg), and 60 steps stopped it short of the tolerance.
+const PAT_ITER: usize = 200;
+
 /// Residual (N, N m) below which a patellar equilibrium that no Newton step
 /// improves is accepted: the size of the force jumps of springs crossing
 /// the rims of the open patellofemoral target patches (seen: 0.012 N).
@@ -237,7 +242,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             self.pat_lu = None;
         }
         let mut stale = self.pat_lu.is_some();
-        for _ in 0..60 {
+        for _ in 0..PAT_ITER {
             let norm = r.norm();
             if norm < PATELLA_TOL {
                 return Ok(());
@@ -344,7 +349,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
         }
         Err(Error::numerical(
             "dynamic rig",
-            format!("at t = {t:.4} s: the massless patella's equilibrium did not converge (60 damped Newton steps; out of its groove?)"),
+            format!("at t = {t:.4} s: the massless patella's equilibrium did not converge ({PAT_ITER} damped Newton steps; out of its groove?)"),
         ))
     }
 
@@ -390,7 +395,15 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
         for r in 0..3 {
             s0[self.dep[r]] = d0[r];
         }
-        let f = &self.sim.tau - &self.sim.data.bias;
+        let mut f = &self.sim.tau - &self.sim.data.bias;
+        // Joint dampers (the carriage's slider, `[pelvis] slider_damping`):
+        // zero at rest, so the quasi-static solves never see them.
+        for (i, fi) in f.iter_mut().enumerate() {
+            let c = mb.coord_spec(crate::multibody::CoordId(i as u32)).damping;
+            if c != 0.0 {
+                *fi -= c * self.sim.data.u[i];
+            }
+        }
         let rhs = s.transpose() * (&f - &mass * &s0);
         let mr = s.transpose() * &mass * &s;
         let ui = mr.cholesky().map(|c| c.solve(&rhs)).ok_or_else(|| {
@@ -703,8 +716,31 @@ pub fn run_dynamic_squat(
                 Ok(Advance::Reached) => None,
                 Ok(Advance::Stopped { reason, .. }) => Some(reason),
                 Err(e) => {
-                    failure = Some(e.to_string());
-                    end_reason = format!("integrator failed: {e}");
+                    // At full extension the quadriceps and the patella carry
+                    // almost nothing and the massless patella's equilibrium
+                    // is ill-posed on its last few springs: as the
+                    // quasi-static squat does there, end (not fail) when the
+                    // knee has reached the quasi-static end under a tension
+                    // below 10 x `min_tension`.
+                    let qs_end = qs.samples.last().map(|s| s.pose.knee_flexion);
+                    let extended = samples.last().zip(qs_end).filter(|(s, f)| {
+                        s.pose.knee_flexion <= f + 0.5 * opts.step_deg.to_radians()
+                            && s.pose.quadriceps_tension < 10.0 * opts.min_tension.max(1.0)
+                    });
+                    match extended {
+                        Some((s, _)) => {
+                            end_reason = format!(
+                                "extended at t = {:.2} s ({:.2} deg, quadriceps {:.1} N, the quasi-static squat's end): the patella's equilibrium on its last springs ends the run ({e})",
+                                s.t,
+                                s.pose.knee_flexion.to_degrees(),
+                                s.pose.quadriceps_tension
+                            );
+                        }
+                        None => {
+                            failure = Some(e.to_string());
+                            end_reason = format!("integrator failed: {e}");
+                        }
+                    }
                     break;
                 }
             }

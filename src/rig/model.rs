@@ -66,6 +66,15 @@ struct TibiaFile {
 #[serde(deny_unknown_fields)]
 struct PelvisFile {
     mass: f64,
+    /// Viscous damping of the carriage on its slider, N s/m.
+    #[serde(default = "default_slider_damping")]
+    slider_damping: f64,
+}
+
+/// The carriage's damping when the rig file gives none (docs/rig.md "The
+/// dynamic rig": the value and why).
+fn default_slider_damping() -> f64 {
+    28.0
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -446,6 +455,11 @@ impl RigModel {
             ));
         }
         require_positive(&ctx("pelvis"), "mass", f.pelvis.mass)?;
+        crate::error::require_non_negative(
+            &ctx("pelvis"),
+            "slider_damping",
+            f.pelvis.slider_damping,
+        )?;
         require_positive(&ctx("patella"), "mass", f.patella.mass)?;
         require_positive(&ctx("tibia"), "insert_mass", f.tibia.insert_mass)?;
         let q = &f.quadriceps;
@@ -598,7 +612,10 @@ impl RigModel {
             "pelvis",
             id,
             id,
-            vec![cs("pelvis_y", Vec3::y())],
+            vec![CoordSpec {
+                damping: f.pelvis.slider_damping,
+                ..cs("pelvis_y", Vec3::y())
+            }],
         ));
         b.add_joint(joint(
             "hip",
