@@ -7,8 +7,9 @@
 //! CPU time, the ratio to the target and the time before the set-up reuse
 //! of docs/benchmarks.md "Knee rig") and the deterministic work of each
 //! (`rig::sim::work`: solves, Newton iterations, contact evaluations: the
-//! figures to compare on a shared machine); `cargo bench --bench rig` (`--
-//! --squat` for the squat only, `-- --study` for the study only).
+//! figures to compare on a shared machine). After the squat, the dynamic
+//! squat (no target; reported). `cargo bench --bench rig` (`-- --squat`
+//! for the squats only, `-- --study` for the study only).
 
 use std::time::Instant;
 
@@ -87,6 +88,31 @@ fn squat() {
         }
     }
     println!("squat: best of 3 {best:.2} s; target under 2 s");
+    // The same squat in time (docs/rig.md "The dynamic rig"): no target,
+    // reported beside the quasi-static one it starts from and follows.
+    let opts = SquatOptions {
+        button: ButtonDesign::Dome,
+        lower_start: false,
+        ..Default::default()
+    };
+    let t0 = Instant::now();
+    let d = pool
+        .install(|| {
+            tkr::rig::dynamic::run_dynamic_squat(
+                &model,
+                &opts,
+                &tkr::rig::dynamic::DynamicOptions::default(),
+            )
+        })
+        .unwrap_or_else(|e| panic!("dynamic squat: {e}"));
+    let secs = t0.elapsed().as_secs_f64();
+    let last = d.result.samples.last().map(|s| s.t).unwrap_or(0.0);
+    println!(
+        "dynamic squat 63 deg -> extension on 1 thread (quasi-static squat included): {secs:.2} s for {last:.2} s simulated; {}; {}{}",
+        d.stats,
+        d.result.end_reason,
+        d.failure.map(|f| format!("; FAILED: {f}")).unwrap_or_default()
+    );
 }
 
 fn study() {

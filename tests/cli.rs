@@ -187,6 +187,23 @@ fn run_rejects_unknown_secondary_dof_and_solver() {
     ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("rk99"));
+    for (flag, value, name) in [
+        ("--velocity-atol", "-1", "velocity_atol"),
+        ("--rtol", "0", "rtol"),
+    ] {
+        let o = tkr(&[
+            "run",
+            "ap-drawer",
+            "--solver",
+            "trbdf2",
+            &format!("{flag}={value}"),
+            "--out",
+            tmp("bad-tolerance").to_str().unwrap(),
+        ]);
+        assert!(!o.status.success(), "{flag}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(name), "{e}");
+    }
 }
 
 #[test]

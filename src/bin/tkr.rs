@@ -154,6 +154,17 @@ struct FrameArgs {
     /// quasi-static, trbdf2 (implicit), dopri5 or merson (explicit).
     #[arg(long, default_value = "quasi-static")]
     solver: String,
+    /// Relative tolerance of a time integrator (--solver other than
+    /// quasi-static).
+    #[arg(long, default_value_t = 1e-4)]
+    rtol: f64,
+    /// Absolute tolerance of a time integrator, m and rad.
+    #[arg(long, default_value_t = 1e-7)]
+    atol: f64,
+    /// Absolute tolerance of the velocities, m/s and rad/s (default: atol
+    /// over the sample interval, docs/solvers.md "Velocity tolerance").
+    #[arg(long)]
+    velocity_atol: Option<f64>,
     /// Secondary DOFs to free (comma-separated: ml, vv, ie for the drawer,
     /// ml, vv, ap for IE rotation); the others are locked at neutral.
     #[arg(long, default_value = "vv")]
@@ -402,8 +413,11 @@ fn run(cli: Cli) -> Result<()> {
                 rayon::current_num_threads()
             );
             let started = std::time::Instant::now();
-            let (summaries, md) =
-                tkr::study::secondary_dof::run_study(&cases, &method_named(&solver)?, &out)?;
+            let (summaries, md) = tkr::study::secondary_dof::run_study(
+                &cases,
+                &method_named(&solver, 1e-4, 1e-7, None)?,
+                &out,
+            )?;
             let failed = summaries.iter().filter(|s| s.error.is_some()).count();
             println!("{} runs in {:.1?} ({failed} failed or stopped part-way); wrote one CSV per run, {} and summary.csv in {}", summaries.len(), started.elapsed(), md.display(), out.display());
             Ok(())
@@ -936,7 +950,7 @@ fn run_test(test: RunTest) -> Result<()> {
     spec.freq = args.freq;
     spec.cycles = args.cycles;
     spec.sample_interval = args.dt;
-    let method = method_named(&args.solver)?;
+    let method = method_named(&args.solver, args.rtol, args.atol, args.velocity_atol)?;
     let implant = load(&args.implant)?;
     let frame = TestFrame::new(
         implant,
@@ -1034,15 +1048,15 @@ fn run_test(test: RunTest) -> Result<()> {
     Ok(())
 }
 
-fn method_named(solver: &str) -> Result<tkr::testframe::run::Method> {
-    Ok(if solver == "quasi-static" {
-        tkr::testframe::run::Method::QuasiStatic { tol: 1e-6 }
-    } else {
-        tkr::testframe::run::Method::Dynamic {
-            kind: tkr::solver::SolverKind::from_name(solver)?,
-            options: tkr::solver::SolverOptions::with_tolerances(1e-4, 1e-7),
-        }
-    })
+/// The method named `solver` (quasi-static with Newton tolerance 1e-6 N, or
+/// a time integrator with the given tolerances).
+fn method_named(
+    solver: &str,
+    rtol: f64,
+    atol: f64,
+    velocity_atol: Option<f64>,
+) -> Result<tkr::testframe::run::Method> {
+    tkr::protocol::spec::method_from_name(solver, 1e-6, rtol, atol, velocity_atol)
 }
 
 fn micromotion_study(
