@@ -7,6 +7,11 @@ use crate::contact::{ContactPair, ContactResult, SearchMode, SearchState};
 use crate::error::{require_non_negative, Error, Result};
 use crate::math::{Pose, Pt3, Vec3, Velocity};
 
+/// How far below the first touch (m) the seating starts, and its first step
+/// down when that finds no contact yet: a light contact, well inside the
+/// elastic foundation's range.
+const TOUCH_PROBE: f64 = 2e-5;
+
 /// The femur's pose at `flexion` (rad) about the axis (point, unit direction
 /// in the femoral frame), lifted by `y` along +Y.
 pub fn femur_pose(axis: &(Pt3, Vec3), flexion: f64, y: f64) -> Pose {
@@ -112,7 +117,28 @@ pub fn press_lifted(
     // The deep end of the bracket is checked only when the iterations come
     // near it (a full evaluation with every spring engaged is costly).
     let mut lo_checked = false;
-    let mut y = hi;
+    // Start just below first touch: how far the femur must come down from
+    // `hi` before a spring reaches its surface, by a ray from every spring
+    // along the lift in the femur's frame. Why: bisecting from `hi` lands
+    // deep in the insert, where every spring engages and one evaluation
+    // costs tens of light ones. Until contact is found the iterations then
+    // step down from there by doubling steps (never bisecting into the
+    // deep end).
+    let touch = {
+        let from = lift(hi).inverse();
+        let up = from.rotation * Vec3::y();
+        layer
+            .points
+            .iter()
+            .filter_map(|p| pair.target().ray_hit(&(from * p), &up, hi - lo))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let mut probe = TOUCH_PROBE;
+    let mut y = if touch.is_finite() {
+        (hi - touch - probe).clamp(lo, hi)
+    } else {
+        hi
+    };
     let tol_f = 1e-6 * load.max(1.0);
     for it in 0..200 {
         if !lo_checked && y - lo < 1e-4 {
@@ -145,7 +171,15 @@ pub fn press_lifted(
         }
         // Newton step with the analytic stiffness: dF/dy = -K_yy.
         let kyy = out.stiffness[(1, 1)];
-        let newton = if kyy > 0.0 { y + r / kyy } else { f64::NAN };
+        let newton = if kyy > 0.0 {
+            y + r / kyy
+        } else if !lo_checked {
+            // Nothing touches yet and nothing has been found to: on down.
+            probe *= 2.0;
+            y - probe
+        } else {
+            f64::NAN
+        };
         y = if newton > lo && newton < hi {
             newton
         } else {

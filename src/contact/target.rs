@@ -403,6 +403,14 @@ impl TargetMesh {
         c
     }
 
+    /// Distance along the unit direction `dir` from `q` to the first
+    /// crossing of the surface within `max`, if any (either side counts).
+    pub fn ray_hit(&self, q: &Pt3, dir: &Vec3, max: f64) -> Option<f64> {
+        use parry3d_f64::query::{Ray, RayCast};
+        let ray = Ray::new(PVec::new(q.x, q.y, q.z), PVec::new(dir.x, dir.y, dir.z));
+        self.bvh.cast_local_ray(&ray, max, false)
+    }
+
     /// Cold query: BVH search for the closest triangle, then the exact
     /// canonical evaluation over that triangle's ring.
     pub fn closest_cold(&self, q: &Pt3) -> Closest {
