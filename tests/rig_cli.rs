@@ -78,7 +78,9 @@ fn dynamic_squat_command_writes_both_runs_and_the_integrator_work() {
     assert!(dynamic.lines().count() > 1 + 5, "{dynamic}");
     let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
     assert!(
-        md.contains("Dynamic run (trbdf2") && md.contains("motor 4.00 mm/s"),
+        md.contains("Dynamic run (trbdf2")
+            && md.contains("motor 4.00 mm/s")
+            && md.contains("carriage damper 28 N s/m"),
         "{md}"
     );
     // A motor faster than the rig's is refused by name.

@@ -270,12 +270,13 @@ fn run_dynamic(
     write_plots(out, &d.result)?;
     let st = &d.stats;
     let summary = format!(
-        "{}\nDynamic run ({}, rtol {}, atol {}, motor {:.2} mm/s, massless patella): {} steps ({} rejected), {} rhs evaluations, {} Jacobians.\n",
+        "{}\nDynamic run ({}, rtol {}, atol {}, motor {:.2} mm/s, carriage damper {} N s/m, massless patella): {} steps ({} rejected), {} rhs evaluations, {} Jacobians.\n",
         summary_markdown(&d.result),
         dopts.solver.name(),
         dopts.rtol,
         dopts.atol,
         d.motor_rate * 1e3,
+        model.mb.coord_spec(model.c.pelvis_y).damping,
         st.steps,
         st.rejected_steps,
         st.rhs_evals,
