@@ -104,3 +104,55 @@ fn ps_seat_is_symmetric_and_contact_stiffness_matches_finite_differences() {
         );
     }
 }
+
+/// The seating press (first touch by rays, then doubling steps and Newton)
+/// finds the seat that plain bisection of the load curve finds: an
+/// independent root finder on the same contact, with cold searches.
+#[test]
+fn seating_press_matches_bisection_of_the_load_curve() {
+    use tkr::contact::press::femur_pose;
+    for (name, load_n) in [("ps_medium", 300.0), ("cr_condylar", 712.0)] {
+        let imp = load(name);
+        let pair = &imp.tibiofemoral;
+        for deg in [0.0f64, 30.0, 60.0, 90.0] {
+            let flex = deg.to_radians();
+            let seat = press(pair, &imp.flexion_axis, flex, load_n).unwrap();
+            // Bisection on F_y(y) - W with a cold search at every point.
+            let mut state = pair.new_state();
+            let mut out = pair.new_result();
+            let mut force = |y: f64| {
+                pair.evaluate(
+                    &mut state,
+                    &mut out,
+                    &femur_pose(&imp.flexion_axis, flex, y),
+                    &Velocity::ZERO,
+                    &Pose::identity(),
+                    &Velocity::ZERO,
+                    SearchMode::Cold,
+                )
+                .unwrap();
+                out.force_on_target.y - load_n
+            };
+            // From 0.5 mm below the seat (inside the foundation's 1 mm range,
+            // where the force grows with depth) to 5 mm above it.
+            let (mut lo, mut hi) = (seat.y - 5e-4, seat.y + 5e-3);
+            assert!(force(lo) > 0.0 && force(hi) < 0.0, "{name} {deg}: bracket");
+            while hi - lo > 1e-11 {
+                let mid = 0.5 * (lo + hi);
+                if force(mid) > 0.0 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            assert!(
+                (seat.y - 0.5 * (lo + hi)).abs() < 1e-8,
+                "{name} at {deg} deg: press {} m, bisection {} m ({} iterations)",
+                seat.y,
+                0.5 * (lo + hi),
+                seat.iterations
+            );
+            assert!(seat.iterations <= 12, "{name} {deg}: {}", seat.iterations);
+        }
+    }
+}
