@@ -15,6 +15,11 @@
 --   rate_deg_s    extension rate, deg/s                  (7.5)
 --   body_kg       weights above the hip, kg              (63)
 --   hamstrings_kg hamstring weight, kg (-1: the rig file's) (-1)
+--   dynamic       1: run it in time (inertia, contact damping, the motor
+--                 at a constant speed; docs/rig.md "The dynamic rig"),
+--                 0: quasi-static                        (0)
+--   motor_mm_s    motor speed of a dynamic run, mm/s (0: the
+--                 quasi-static run's mean rate)          (0)
 
 local p = tkr.params {
   rig = "oxford_rig",
@@ -25,6 +30,8 @@ local p = tkr.params {
   rate_deg_s = 7.5,
   body_kg = 63,
   hamstrings_kg = -1,
+  dynamic = 0,
+  motor_mm_s = 0,
 }
 
 return tkr.rig {
@@ -37,4 +44,7 @@ return tkr.rig {
   rate = tkr.deg(p.rate_deg_s),
   body_mass = p.body_kg,
   hamstring_mass = (p.hamstrings_kg >= 0) and p.hamstrings_kg or nil,
+  dynamic = (p.dynamic ~= 0)
+      and { motor_rate = (p.motor_mm_s > 0) and tkr.mm(p.motor_mm_s) or nil }
+      or nil,
 }

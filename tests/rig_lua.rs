@@ -315,6 +315,19 @@ fn dynamic_squat_from_lua_matches_the_rust_api_and_bad_options_are_named() {
         panic!("a rig protocol");
     };
     assert_eq!(sq.dynamic, p.dynamic);
+    // And lua/gait.lua, with its own load and range.
+    let (_, b) = Script::built_from_source(
+        &std::fs::read_to_string(lua("gait.lua")).unwrap(),
+        &lua("gait.lua"),
+        &sets(&[("dynamic", "1"), ("motor_mm_s", "4")]),
+        Limits::default(),
+    )
+    .unwrap();
+    let Built::Rig(RigPlan::Single(gait)) = b else {
+        panic!("a rig protocol");
+    };
+    assert_eq!(gait.dynamic, p.dynamic);
+    assert_eq!(gait.options().body_mass, 63.0);
     let d = p.dynamic.clone().expect("dynamic options");
     assert_eq!(d.motor_rate, Some(0.004));
     let dir = out("tkr_rig_lua_dynamic");
