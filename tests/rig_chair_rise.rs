@@ -155,3 +155,34 @@ fn patella_rides_onto_the_condyles_in_deep_flexion() {
         "{wraps:?}"
     );
 }
+
+/// On the CR rig the extended pose at the 95 deg pose's tension is out of
+/// reach: near extension the 7 deg quadriceps angle pulls the patella
+/// laterally by about 0.12 T while the groove's facets push back by at most
+/// about 0.36 of the small PF force (docs/rig.md, Limitations). The error
+/// names the pose and says where the patella was: far lateral, on a few
+/// springs.
+#[test]
+fn cr_extended_pose_at_the_matched_tension_reports_the_patella_subluxing() {
+    let m = RigModel::load_with(
+        &default_rig_path().with_file_name("oxford_rig_cr.toml"),
+        ButtonDesign::Dome,
+    )
+    .unwrap();
+    let opts = SquatOptions {
+        button: ButtonDesign::Dome,
+        ..Default::default()
+    };
+    let e = run_poses(&m, &opts, &[95f64.to_radians(), 0.0], true)
+        .err()
+        .expect("the extended pose fails")
+        .to_string();
+    assert!(e.contains("static pose 2 of 2"), "{e}");
+    let shift: f64 = e
+        .split("patella ")
+        .nth(1)
+        .and_then(|r| r.split(" mm lateral").next())
+        .and_then(|x| x.parse().ok())
+        .unwrap_or_else(|| panic!("no lateral shift in: {e}"));
+    assert!(shift > 10.0, "{shift} mm: {e}");
+}

@@ -1044,9 +1044,19 @@ fn hold(sim: &mut RigSim, deg: f64, tension: f64, tol: f64) -> Result<()> {
         .ceil()
         .max((f0 - deg) / 0.5)
         .max(1.0);
-    walk_steps(sim, 0.0, 10.0, 10.0 / steps, tol, &drive).map_err(|e| {
+    let walked = walk_steps(sim, 0.0, 10.0, 10.0 / steps, tol, &drive);
+    walked.map_err(|e| {
+        // `sim` holds the last pose solved on the way: where the patella
+        // was tells a lateral subluxation near extension (docs/rig.md,
+        // Limitations) from other failures.
+        let m = sim.model;
+        let z = sim.data.q[m.c.patella_translation[2].index()] + m.patella_reference.z;
         e.context(format!(
-            "holding the pose with the fixture, quadriceps {t0:.1} -> {tension:.1} N"
+            "holding the pose with the fixture, quadriceps {t0:.1} -> {tension:.1} N (last pose solved: {:.2} deg at {:.1} N, patella {:.1} mm lateral, {} patellofemoral springs)",
+            sim.data.q[m.c.knee[0].index()].to_degrees(),
+            sim.quad_tension,
+            z * 1e3,
+            sim.pf.engaged
         ))
     })
 }
