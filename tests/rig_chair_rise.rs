@@ -174,8 +174,8 @@ fn cr_extended_pose_at_the_matched_tension_reports_the_patella_subluxing() {
         ..Default::default()
     };
     let e = run_poses(&m, &opts, &[95f64.to_radians(), 0.0], true)
-        .err()
-        .expect("the extended pose fails")
+        .map(|r| r.samples.len())
+        .expect_err("the extended pose fails")
         .to_string();
     assert!(e.contains("static pose 2 of 2"), "{e}");
     let shift: f64 = e
