@@ -19,6 +19,9 @@
 --   vv_axis_m      height of the VV axis above the FE axis, m (0.128)
 --   slope_deg      extra posterior tibial slope, degrees      (0)
 --   solver         quasi-static, trbdf2, dopri5 or merson     (quasi-static)
+--   rtol, atol     time-integrator tolerances (atol in m, rad) (1e-4, 1e-7)
+--   velocity_atol  velocity tolerance, m/s, rad/s (0: atol / dt,
+--                  docs/solvers.md "Velocity tolerance")       (0)
 --   dt             sample interval, s                         (0.04)
 --   stop_force_n   end the run when |AP force| exceeds this, N (0: never)
 
@@ -35,6 +38,9 @@ local p = tkr.params {
   vv_axis_m = 0.128,
   slope_deg = 0,
   solver = "quasi-static",
+  rtol = 1e-4,
+  atol = 1e-7,
+  velocity_atol = 0,
   dt = 0.04,
   stop_force_n = 0,
 }
@@ -70,6 +76,9 @@ return tkr.protocol {
     slope = tkr.deg(p.slope_deg),
   },
   solver = p.solver,
+  rtol = p.rtol,
+  atol = p.atol,
+  velocity_atol = (p.velocity_atol > 0) and p.velocity_atol or nil,
   sample_interval = p.dt,
   settle_load = 50,
   axial = p.axial_n,

@@ -509,6 +509,33 @@ fn wrong_types_and_unknown_keys_are_rejected_with_the_line_and_a_suggestion() {
         }
         m => panic!("{m:?}"),
     }
+    // lua/ap_drawer.lua passes its tolerance parameters on (and so does the
+    // FMU, whose parameters are the default script's).
+    let src = std::fs::read_to_string("lua/ap_drawer.lua").unwrap();
+    let set = [
+        ("solver", "trbdf2"),
+        ("rtol", "1e-3"),
+        ("atol", "1e-5"),
+        ("velocity_atol", "3e-4"),
+    ];
+    let (_, plan) = load_src(&src, &set, Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    match &p.method {
+        tkr::testframe::run::Method::Dynamic { options, .. } => assert_eq!(
+            (options.rtol, options.atol, options.velocity_atol),
+            (1e-3, 1e-5, Some(3e-4))
+        ),
+        m => panic!("{m:?}"),
+    }
+    let (_, plan) = load_src(&src, &[("solver", "trbdf2")], Limits::default()).unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    match &p.method {
+        tkr::testframe::run::Method::Dynamic { options, .. } => assert_eq!(
+            (options.rtol, options.atol, options.velocity_atol),
+            (1e-4, 1e-7, None)
+        ),
+        m => panic!("{m:?}"),
+    }
     let e = error_of("return tkr.protocol{ axial = 1, phases = {{ duration = 1, drive = { ap = tkr.ramp(1) } }} }");
     assert!(e.contains("tkr.prescribe"), "{e}");
     // --set of a parameter the script does not declare.
