@@ -96,7 +96,7 @@ fn main() {
             options.atol,
             match options.velocity_atol {
                 Some(v) => format!("{v:e}"),
-                None => "atol / 0.04 s".into(),
+                None => "atol / sample interval".into(),
             }
         ),
     };

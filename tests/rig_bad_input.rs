@@ -18,12 +18,7 @@ const LOADS: RigLoads = RigLoads {
 };
 
 fn setup(m: &RigModel) -> TendonSetup {
-    TendonSetup {
-        tendon_length: m.tendon_length,
-        joint_line_elevation: 0.0,
-        tubercle_shift: 0.0,
-        pcl_slack: None,
-    }
+    TendonSetup::of_rig(m)
 }
 
 #[test]

@@ -110,12 +110,7 @@ fn chair_rise_holds_95_deg_and_full_extension_at_the_matched_tension() {
 #[test]
 fn patella_rides_onto_the_condyles_in_deep_flexion() {
     let m = RigModel::load(&default_rig_path()).unwrap();
-    let setup = TendonSetup {
-        tendon_length: m.tendon_length,
-        joint_line_elevation: 0.0,
-        tubercle_shift: 0.0,
-        pcl_slack: None,
-    };
+    let setup = TendonSetup::of_rig(&m);
     // The rig implant's femoral parameters, read from its file.
     let path = format!(
         "{}/models/implants/ps_medium_rig.toml",

@@ -8,12 +8,7 @@ use nalgebra::{DVector, Vector3};
 use tkr::rig::*;
 
 fn setup(m: &RigModel) -> TendonSetup {
-    TendonSetup {
-        tendon_length: m.tendon_length,
-        joint_line_elevation: 0.0,
-        tubercle_shift: 0.0,
-        pcl_slack: None,
-    }
+    TendonSetup::of_rig(m)
 }
 
 fn sim_at<'m>(m: &'m RigModel, loads: &RigLoads, s: &RigSample) -> RigSim<'m> {

@@ -166,12 +166,7 @@ fn motor_profile_reaches_its_travel_smoothly_at_its_rate() {
 
 /// A solved pose of `model` at `deg` degrees (9.1 kg, no hamstrings).
 fn pose(model: &RigModel, deg: f64) -> RigSim<'_> {
-    let setup = TendonSetup {
-        tendon_length: model.tendon_length,
-        joint_line_elevation: 0.0,
-        tubercle_shift: 0.0,
-        pcl_slack: None,
-    };
+    let setup = TendonSetup::of_rig(model);
     let loads = RigLoads {
         body_mass: 9.1,
         hamstring_mass: 0.0,

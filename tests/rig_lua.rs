@@ -303,31 +303,22 @@ fn dynamic_squat_from_lua_matches_the_rust_api_and_bad_options_are_named() {
     let Ok(Built::Rig(RigPlan::Single(p))) = build(src) else {
         panic!("a rig protocol");
     };
-    // lua/squat.lua builds the same options from its parameters.
-    let (_, b) = Script::built_from_source(
-        &std::fs::read_to_string(lua("squat.lua")).unwrap(),
-        &lua("squat.lua"),
-        &sets(&[("dynamic", "1"), ("motor_mm_s", "4")]),
-        Limits::default(),
-    )
-    .unwrap();
-    let Built::Rig(RigPlan::Single(sq)) = b else {
-        panic!("a rig protocol");
-    };
-    assert_eq!(sq.dynamic, p.dynamic);
-    // And lua/gait.lua, with its own load and range.
-    let (_, b) = Script::built_from_source(
-        &std::fs::read_to_string(lua("gait.lua")).unwrap(),
-        &lua("gait.lua"),
-        &sets(&[("dynamic", "1"), ("motor_mm_s", "4")]),
-        Limits::default(),
-    )
-    .unwrap();
-    let Built::Rig(RigPlan::Single(gait)) = b else {
-        panic!("a rig protocol");
-    };
-    assert_eq!(gait.dynamic, p.dynamic);
-    assert_eq!(gait.options().body_mass, 63.0);
+    // lua/squat.lua and lua/gait.lua (its own load: 63 kg) build the same
+    // options from their parameters.
+    for (script, body_mass) in [("squat.lua", 9.1), ("gait.lua", 63.0)] {
+        let (_, b) = Script::built_from_source(
+            &std::fs::read_to_string(lua(script)).unwrap(),
+            &lua(script),
+            &sets(&[("dynamic", "1"), ("motor_mm_s", "4")]),
+            Limits::default(),
+        )
+        .unwrap();
+        let Built::Rig(RigPlan::Single(q)) = b else {
+            panic!("{script}: a rig protocol");
+        };
+        assert_eq!(q.dynamic, p.dynamic, "{script}");
+        assert_eq!(q.options().body_mass, body_mass, "{script}");
+    }
     let d = p.dynamic.clone().expect("dynamic options");
     assert_eq!(d.motor_rate, Some(0.004));
     let dir = out("tkr_rig_lua_dynamic");

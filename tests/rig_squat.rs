@@ -13,12 +13,7 @@ fn model() -> RigModel {
 }
 
 fn normal_setup(m: &RigModel) -> TendonSetup {
-    TendonSetup {
-        tendon_length: m.tendon_length,
-        joint_line_elevation: 0.0,
-        tubercle_shift: 0.0,
-        pcl_slack: None,
-    }
+    TendonSetup::of_rig(m)
 }
 
 const LOADS: RigLoads = RigLoads {

@@ -220,12 +220,7 @@ pub fn run(cmd: RigCommand) -> Result<()> {
 /// `body_mass` kg (no hamstrings, the rig file's tendon), as text: one line
 /// per mode, or a line saying the pose is stable.
 pub fn stability_report(model: &RigModel, flexion_deg: f64, body_mass: f64) -> Result<String> {
-    let setup = TendonSetup {
-        tendon_length: model.tendon_length,
-        joint_line_elevation: 0.0,
-        tubercle_shift: 0.0,
-        pcl_slack: None,
-    };
+    let setup = TendonSetup::of_rig(model);
     let loads = RigLoads {
         body_mass,
         hamstring_mass: 0.0,

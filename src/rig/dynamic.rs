@@ -39,7 +39,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Matrix6xX};
 use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::multibody::{
-    body_jacobian, fwd_position, fwd_velocity, mass_matrix, point_bias_acceleration,
+    body_jacobian, fwd_position, fwd_velocity, mass_matrix, point_bias_acceleration, CoordId,
 };
 use crate::rig::model::RigModel;
 use crate::rig::sim::{Contacts, Drive, RigSim};
@@ -92,6 +92,8 @@ pub struct RigOde<'s, 'm, 'f> {
     carriage_mass: f64,
     ind: Vec<usize>,
     dep: [usize; 3],
+    /// The joint dampers: (coordinate, N s/m or N m s/rad), nonzero only.
+    dampers: Vec<(usize, f64)>,
     /// Ankle reaction (ground on tibia, world, N) and the accelerations of
     /// every coordinate at the last evaluation.
     pub lambda: Vec3,
@@ -125,6 +127,12 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
                     && !(patella == PatellaModel::QuasiStatic && pat.contains(i))
             })
             .collect();
+        // The carriage's slider (`[pelvis] slider_damping`) and any other
+        // damped joint of the model.
+        let dampers = (0..n)
+            .map(|i| (i, sim.model.mb.coord_spec(CoordId(i as u32)).damping))
+            .filter(|&(_, c)| c != 0.0)
+            .collect();
         sim.dynamic = true;
         RigOde {
             sim,
@@ -136,6 +144,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             carriage_mass,
             ind,
             dep,
+            dampers,
             lambda: Vec3::zeros(),
             qdd: DVector::zeros(n),
             jac: Matrix6xX::zeros(n),
@@ -259,10 +268,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
                 // stiffnesses (Newton then stalls in tilt).
                 let mut jm = DMatrix::zeros(np, np);
                 for (b, &j) in self.pat.iter().enumerate() {
-                    let h = if m
-                        .mb
-                        .coord_is_rotational(crate::multibody::CoordId(j as u32))
-                    {
+                    let h = if m.mb.coord_is_rotational(CoordId(j as u32)) {
                         1e-4
                     } else {
                         1e-6
@@ -396,13 +402,10 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             s0[self.dep[r]] = d0[r];
         }
         let mut f = &self.sim.tau - &self.sim.data.bias;
-        // Joint dampers (the carriage's slider, `[pelvis] slider_damping`):
-        // zero at rest, so the quasi-static solves never see them.
-        for (i, fi) in f.iter_mut().enumerate() {
-            let c = mb.coord_spec(crate::multibody::CoordId(i as u32)).damping;
-            if c != 0.0 {
-                *fi -= c * self.sim.data.u[i];
-            }
+        // Joint dampers: zero at rest, so the quasi-static solves never see
+        // them.
+        for &(i, c) in &self.dampers {
+            f[i] -= c * self.sim.data.u[i];
         }
         let rhs = s.transpose() * (&f - &mass * &s0);
         let mr = s.transpose() * &mass * &s;
@@ -724,8 +727,10 @@ pub fn run_dynamic_squat(
                     // below 10 x `min_tension`.
                     let qs_end = qs.samples.last().map(|s| s.pose.knee_flexion);
                     let extended = samples.last().zip(qs_end).filter(|(s, f)| {
-                        s.pose.knee_flexion <= f + 0.5 * opts.step_deg.to_radians()
-                            && s.pose.quadriceps_tension < 10.0 * opts.min_tension.max(1.0)
+                        opts.failure_ends_at_extension(
+                            (s.pose.knee_flexion - f).to_degrees(),
+                            s.pose.quadriceps_tension,
+                        )
                     });
                     match extended {
                         Some((s, _)) => {
@@ -844,7 +849,7 @@ pub fn unstable_modes(sim: &mut RigSim, carriage_mass: f64) -> Result<Vec<Unstab
                 .sim
                 .model
                 .mb
-                .coord_is_rotational(crate::multibody::CoordId(ode.ind[j] as u32));
+                .coord_is_rotational(CoordId(ode.ind[j] as u32));
             let h = if rot { 1e-6 } else { 1e-7 };
             let mut y = y0.clone();
             y[j] += h;
@@ -875,13 +880,7 @@ pub fn unstable_modes(sim: &mut RigSim, carriage_mass: f64) -> Result<Vec<Unstab
                     .iter()
                     .zip(x.iter())
                     .map(|(&i, &v)| {
-                        let name = ode
-                            .sim
-                            .model
-                            .mb
-                            .coord_spec(crate::multibody::CoordId(i as u32))
-                            .name
-                            .clone();
+                        let name = ode.sim.model.mb.coord_spec(CoordId(i as u32)).name.clone();
                         (name, v)
                     })
                     .filter(|(_, v)| v.abs() > 0.05)

@@ -152,6 +152,20 @@ pub struct TendonSetup {
     pub pcl_slack: Option<f64>,
 }
 
+impl TendonSetup {
+    /// The rig file's own set-up: its patellar tendon, the joint line and
+    /// tubercle where the file puts them, the rope (if any) at its
+    /// pretension.
+    pub fn of_rig(model: &RigModel) -> TendonSetup {
+        TendonSetup {
+            tendon_length: model.tendon_length,
+            joint_line_elevation: 0.0,
+            tubercle_shift: 0.0,
+            pcl_slack: None,
+        }
+    }
+}
+
 /// Loads of one run.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RigLoads {
@@ -1295,7 +1309,7 @@ impl<'m> RigSim<'m> {
     /// that from the femoral midplane. Needs positions and contact.
     pub fn check_groove(&self) -> Result<()> {
         let m = self.model;
-        let z = self.data.q[m.c.patella_translation[2].index()] + m.patella_reference.z;
+        let z = self.patella_lateral_shift();
         let flex = self.data.q[m.c.knee[0].index()].to_degrees();
         let out = self.pf.engaged == 0 || m.patella_max_shift.is_some_and(|s| z.abs() > s);
         if out {
@@ -1313,6 +1327,13 @@ impl<'m> RigSim<'m> {
             ));
         }
         Ok(())
+    }
+
+    /// The button origin's distance from the femoral midplane (m, + lateral):
+    /// what [`Self::check_groove`] limits.
+    pub fn patella_lateral_shift(&self) -> f64 {
+        let m = self.model;
+        self.data.q[m.c.patella_translation[2].index()] + m.patella_reference.z
     }
 
     /// Measure the current (solved) state; evaluates the stages once.

@@ -210,6 +210,16 @@ impl SquatOptions {
         Ok(())
     }
 
+    /// Whether a failed solve `deg_from_end` degrees short of the squat's
+    /// end, after a pose held by `tension` N, ends the squat at extension
+    /// instead of failing it: within half a step of the end and under 10 x
+    /// `min_tension` (at least 10 N), the patella rides on its last few
+    /// springs and carries almost nothing, and its equilibrium there is
+    /// ill-posed. The quasi-static squat and the dynamic one share it.
+    pub(crate) fn failure_ends_at_extension(&self, deg_from_end: f64, tension: f64) -> bool {
+        deg_from_end < 0.5 * self.step_deg && tension < 10.0 * self.min_tension.max(1.0)
+    }
+
     pub(crate) fn loads(&self, model: &RigModel) -> RigLoads {
         RigLoads {
             body_mass: self.body_mass - self.counterweight,
@@ -602,10 +612,8 @@ fn calibrate(
         // the file's own set-up (the height follows the tubercle 1:1, and
         // the tendon length 1:1): h = h_file + shift + (l - l_file) - e.
         let file = TendonSetup {
-            tendon_length: model.tendon_length,
-            joint_line_elevation: 0.0,
-            tubercle_shift: 0.0,
             pcl_slack: s.pcl_slack,
+            ..TendonSetup::of_rig(model)
         };
         let mut fsim = RigSim::new(model, &file, loads).map_err(|e2| fail(&s, e2))?;
         match set_up_pose(&mut fsim, tension, tol, from) {
@@ -824,7 +832,7 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
         // solves each; where they succeed, the tension there is below
         // `min_tension` and the squat ends the same way). Sub-steps before
         // that pose still run (the default squat reaches 1 deg by them).
-        let ending = deg.abs() < 0.5 * opts.step_deg && t_save < 10.0 * opts.min_tension.max(1.0);
+        let ending = opts.failure_ends_at_extension(deg.abs(), t_save);
         if solved.is_err() && k > 0 && !ending {
             // Adaptive continuation from the last pose (half steps down
             // to 1/32 of a step) before giving up on this one.
@@ -1050,7 +1058,7 @@ fn hold(sim: &mut RigSim, deg: f64, tension: f64, tol: f64) -> Result<()> {
         // was tells a lateral subluxation near extension (docs/rig.md,
         // Limitations) from other failures.
         let m = sim.model;
-        let z = sim.data.q[m.c.patella_translation[2].index()] + m.patella_reference.z;
+        let z = sim.patella_lateral_shift();
         e.context(format!(
             "holding the pose with the fixture, quadriceps {t0:.1} -> {tension:.1} N (last pose solved: {:.2} deg at {:.1} N, patella {:.1} mm lateral, {} patellofemoral springs)",
             sim.data.q[m.c.knee[0].index()].to_degrees(),
