@@ -22,6 +22,8 @@ pub(super) struct State {
     name: String,
     stem: String,
     base_dir: PathBuf,
+    /// Where rig names resolve (`models/rigs/<name>.toml`).
+    models: PathBuf,
     sets: Vec<(String, String)>,
     params_called: bool,
     pub(super) hooks: Vec<Function>,
@@ -270,12 +272,14 @@ pub(super) fn install(
     name: &str,
     stem: &str,
     base_dir: PathBuf,
+    models: PathBuf,
     sets: &[(String, String)],
 ) -> mlua::Result<Shared> {
     let state: Shared = Rc::new(RefCell::new(State {
         name: name.to_string(),
         stem: stem.to_string(),
         base_dir,
+        models,
         sets: sets.to_vec(),
         params_called: false,
         hooks: Vec::new(),
@@ -742,7 +746,8 @@ fn load_protocol(
         ));
     }
     LOAD_DEPTH.with(|d| d.set(depth + 1));
-    let loaded = super::Script::load_built(&path, &sets, super::Limits::default());
+    let models = st.borrow().models.clone();
+    let loaded = super::Script::load_built_in(&path, &sets, super::Limits::default(), &models);
     LOAD_DEPTH.with(|d| d.set(depth));
     let (_, built) = loaded.map_err(|e| err(lua, format!("{ctx}: {e}")))?;
     let plan = match built {

@@ -106,12 +106,41 @@ impl Script {
         Script::built_from_source(&source, path, sets, limits)
     }
 
+    /// [`Script::load_built`] with rig names (`model.rig`) resolved in the
+    /// models folder `models` (the FMU's `resources/models`) instead of
+    /// the built-in one.
+    pub fn load_built_in(
+        path: &Path,
+        sets: &[(String, String)],
+        limits: Limits,
+        models: &Path,
+    ) -> Result<(Script, Built)> {
+        let source = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Script::built_from_source_in(&source, path, sets, limits, models.to_path_buf())
+    }
+
     /// [`Script::load_built`] from source text.
     pub fn built_from_source(
         source: &str,
         path: &Path,
         sets: &[(String, String)],
         limits: Limits,
+    ) -> Result<(Script, Built)> {
+        Script::built_from_source_in(
+            source,
+            path,
+            sets,
+            limits,
+            crate::model::implant::models_dir(),
+        )
+    }
+
+    fn built_from_source_in(
+        source: &str,
+        path: &Path,
+        sets: &[(String, String)],
+        limits: Limits,
+        models: PathBuf,
     ) -> Result<(Script, Built)> {
         let name = path.display().to_string();
         let lua = sandbox(&name, limits).map_err(|e| Error::script(&name, e.to_string()))?;
@@ -126,7 +155,7 @@ impl Script {
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "protocol".into());
-        let state = api::install(&lua, &name, &stem, base_dir, sets)
+        let state = api::install(&lua, &name, &stem, base_dir, models, sets)
             .map_err(|e| Error::script(&name, e.to_string()))?;
         budget.store(0, Ordering::Relaxed);
         let value: Value = lua

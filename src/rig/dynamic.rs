@@ -46,9 +46,10 @@ use crate::rig::sim::{Contacts, Drive, RigSim};
 use crate::rig::squat::{run_squat, SquatOptions, SquatResult, SquatSample};
 use crate::solver::{Advance, Control, OdeSystem, SolverKind, SolverOptions, SolverStats};
 
-/// The quadriceps motor: the unstretched length of the quadriceps line
-/// (m) as a function of time (s).
-pub type MotorFn<'a> = dyn Fn(f64) -> f64 + 'a;
+/// The quadriceps actuator as a function of time (s): a motor position
+/// (`Drive::Excursion`, the line's unstretched length, m) or a tension
+/// (`Drive::Force`, N).
+pub type MotorFn<'a> = dyn Fn(f64) -> Drive + 'a;
 
 /// The rig as an ODE in the independent coordinates and their velocities
 /// (state `[q_ind; u_ind]`).
@@ -163,6 +164,16 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
         y
     }
 
+    /// The actuator's drive at `t` into the simulation (a prescribed
+    /// tension is the quadriceps tension itself).
+    fn actuate(&mut self, t: f64) {
+        let d = (self.motor)(t);
+        if let Drive::Force(f) = d {
+            self.sim.quad_tension = f;
+        }
+        self.sim.set_drive(d);
+    }
+
     /// The ankle's translational Jacobian (3 x n) at the current
     /// positions.
     fn ankle_jacobian(&mut self) -> DMatrix<f64> {
@@ -231,7 +242,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
             self.sim.data.u[i] = 0.0;
         }
         fwd_velocity(&m.mb, &mut self.sim.data);
-        self.sim.set_drive(Drive::Excursion((self.motor)(t)));
+        self.actuate(t);
         self.sim.ankle_force = Vec3::zeros();
         // The tibiofemoral contact does not depend on the patella: once.
         self.sim.eval_tf()?;
@@ -364,8 +375,7 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
     /// returned.
     fn dynamics(&mut self, t: f64, y: &DVector<f64>) -> Result<DVector<f64>> {
         let (g, gd_inv) = self.set_state(t, y)?;
-        let lu = (self.motor)(t);
-        self.sim.set_drive(Drive::Excursion(lu));
+        self.actuate(t);
         self.sim.ankle_force = Vec3::zeros();
         // Loads (contacts with their damping), gravity and velocity terms:
         // `tau` and `bias` of every coordinate.
@@ -637,6 +647,63 @@ impl MotorProfile {
     }
 }
 
+/// The start of a dynamic squat: the simulation at the quasi-static
+/// squat's first pose (at rest), the motor's start position (the line's
+/// unstretched length, m), speed (m/s) and travel in time.
+pub(crate) struct DynamicStart<'m> {
+    pub sim: RigSim<'m>,
+    pub lu0: f64,
+    pub rate: f64,
+    pub profile: MotorProfile,
+}
+
+/// [`DynamicStart`] of the squat of `opts` from its quasi-static run `qs`
+/// ([`run_dynamic_squat`] and the stepped rig, `rig::stepper`).
+pub(crate) fn dynamic_start<'m>(
+    model: &'m RigModel,
+    opts: &SquatOptions,
+    dopts: &DynamicOptions,
+    qs: &SquatResult,
+) -> Result<DynamicStart<'m>> {
+    let limit = model.quad_max_rate * (1.0 + 1e-9);
+    let start = qs.samples.first().ok_or_else(|| {
+        Error::numerical(
+            "dynamic squat",
+            "the quasi-static squat has no pose to start from",
+        )
+    })?;
+    let loads = opts.loads(model);
+    let sim = RigSim::at_sample(model, &qs.setup, &loads, &start.pose, opts.tolerance)
+        .map_err(|e| e.context("dynamic squat: the start pose"))?;
+    let last = qs.samples.last().unwrap_or(start);
+    let lu0 = start.pose.quadriceps_unstretched;
+    let total = lu0 - last.pose.quadriceps_unstretched;
+    let mean_rate = if last.t > 0.0 {
+        total.abs() / last.t
+    } else {
+        0.0
+    };
+    let rate = dopts.motor_rate.unwrap_or(mean_rate);
+    if !(rate.is_finite() && rate > 0.0 && rate <= limit) {
+        return Err(Error::parameter(
+            "dynamic squat",
+            "motor_rate",
+            format!("{rate} m/s"),
+            format!(
+                "a rate > 0 and at most the rig's motor limit {} m/s (the quasi-static squat moved the motor {:.4} m)",
+                model.quad_max_rate, total
+            ),
+        ));
+    }
+    let profile = MotorProfile::new(total, rate, dopts.ramp);
+    Ok(DynamicStart {
+        sim,
+        lu0,
+        rate,
+        profile,
+    })
+}
+
 /// The squat of `opts` in time: the quasi-static squat first (its start
 /// pose and its total actuator excursion), then, from that start at rest,
 /// the rig integrated while the motor pulls the same excursion at
@@ -664,37 +731,14 @@ pub fn run_dynamic_squat(
         }
     }
     let qs = run_squat(model, opts)?;
-    let start = qs.samples.first().ok_or_else(|| {
-        Error::numerical(
-            "dynamic squat",
-            "the quasi-static squat has no pose to start from",
-        )
-    })?;
+    let DynamicStart {
+        mut sim,
+        lu0,
+        rate,
+        profile,
+    } = dynamic_start(model, opts, dopts, &qs)?;
     let loads = opts.loads(model);
-    let mut sim = RigSim::at_sample(model, &qs.setup, &loads, &start.pose, opts.tolerance)
-        .map_err(|e| e.context("dynamic squat: the start pose"))?;
-    let last = qs.samples.last().unwrap_or(start);
-    let lu0 = start.pose.quadriceps_unstretched;
-    let total = lu0 - last.pose.quadriceps_unstretched;
-    let mean_rate = if last.t > 0.0 {
-        total.abs() / last.t
-    } else {
-        0.0
-    };
-    let rate = dopts.motor_rate.unwrap_or(mean_rate);
-    if !(rate.is_finite() && rate > 0.0 && rate <= limit) {
-        return Err(Error::parameter(
-            "dynamic squat",
-            "motor_rate",
-            format!("{rate} m/s"),
-            format!(
-                "a rate > 0 and at most the rig's motor limit {} m/s (the quasi-static squat moved the motor {:.4} m)",
-                model.quad_max_rate, total
-            ),
-        ));
-    }
-    let profile = MotorProfile::new(total, rate, dopts.ramp);
-    let motor = |t: f64| lu0 - profile.position(t);
+    let motor = |t: f64| Drive::Excursion(lu0 - profile.position(t));
     let t_end = profile.duration() + dopts.settle;
     let mut ode = RigOde::new(&mut sim, &motor, loads.body_mass, dopts.patella);
     let y0 = ode.state();
@@ -835,7 +879,7 @@ pub fn unstable_modes(sim: &mut RigSim, carriage_mass: f64) -> Result<Vec<Unstab
     };
     let drive = sim.drive();
     let lambda = sim.ankle_force;
-    let motor = move |_t: f64| lu;
+    let motor = move |_t: f64| Drive::Excursion(lu);
     let mut modes = {
         let mut ode = RigOde::new(sim, &motor, carriage_mass, PatellaModel::Inertial);
         ode.sim.data.u.fill(0.0);

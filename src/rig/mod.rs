@@ -13,6 +13,7 @@ pub mod model;
 pub mod protocol;
 pub mod sim;
 pub mod squat;
+pub mod stepper;
 pub mod study;
 pub mod wrap;
 

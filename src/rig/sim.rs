@@ -1411,6 +1411,12 @@ impl<'m> RigSim<'m> {
         }
     }
 
+    /// Unstretched length of the quadriceps line at the current pose and
+    /// tension, `l - T/k` (m): the actuator's position.
+    pub fn quadriceps_unstretched(&self) -> f64 {
+        self.quad_length() - self.quad_tension / self.model.quad_stiffness
+    }
+
     /// Current drive.
     pub fn drive(&self) -> Drive {
         self.drive

@@ -266,7 +266,7 @@ fn walk(
 /// [`walk`] with a given step (deg). A step whose solve fails is retried
 /// from the last solution in halves, down to 1/16 of the step (adaptive
 /// continuation); the failure is reported when that does not help.
-fn walk_steps(
+pub(crate) fn walk_steps(
     sim: &mut RigSim,
     from: f64,
     to: f64,
@@ -705,7 +705,12 @@ pub fn tension_pcl(
 
 /// A quadriceps stall: the pose needs more tension than the actuator can
 /// give (the force limit of the options or of the rig file).
-fn check_stall(model: &RigModel, opts: &SquatOptions, sim: &RigSim, deg: f64) -> Result<()> {
+pub(crate) fn check_stall(
+    model: &RigModel,
+    opts: &SquatOptions,
+    sim: &RigSim,
+    deg: f64,
+) -> Result<()> {
     let Some(fmax) = opts.max_quadriceps_force.or(model.quad_max_force) else {
         return Ok(());
     };
@@ -772,13 +777,24 @@ fn prepare(
     Ok((loads, setup, setup_pose, at10))
 }
 
-/// Run a squat on a compiled rig: from `start` towards `end` in steps,
-/// until the end angle or until the quadriceps tension that holds the knee
-/// falls below `min_tension` (full extension reached under the load).
-pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
+/// Where a squat starts: the set-up, the set-up pose, and a simulation
+/// in equilibrium at the start angle (deg; lowered below the requested one
+/// when `lower_start` and the continuation stalls, with the reason), with
+/// the equilibria the continuation solved on its way (deg, state).
+pub(crate) struct SquatStart<'m> {
+    pub sim: RigSim<'m>,
+    pub setup: TendonSetup,
+    pub setup_pose: RigSample,
+    pub start_deg: f64,
+    pub start_note: Option<String>,
+    pub passed: Vec<(f64, RigState)>,
+}
+
+/// The start of the squat of `opts` ([`run_squat`] and the stepped rig,
+/// `rig::stepper`).
+pub(crate) fn squat_start<'m>(model: &'m RigModel, opts: &SquatOptions) -> Result<SquatStart<'m>> {
     opts.validate()?;
     let (loads, setup, setup_pose, at10) = prepare(model, opts)?;
-    let setup_height = setup_pose.patellar_height;
     let mut sim = RigSim::new(model, &setup, &loads)?;
     let (a, b) = (opts.start_flexion_deg, opts.end_flexion_deg);
     // The equilibria the continuation to the start solved on its way: the
@@ -803,6 +819,30 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
         reach(&mut sim, a, opts.tolerance)?;
         (a, None)
     };
+    Ok(SquatStart {
+        sim,
+        setup,
+        setup_pose,
+        start_deg: a,
+        start_note,
+        passed,
+    })
+}
+
+/// Run a squat on a compiled rig: from `start` towards `end` in steps,
+/// until the end angle or until the quadriceps tension that holds the knee
+/// falls below `min_tension` (full extension reached under the load).
+pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
+    let SquatStart {
+        mut sim,
+        setup,
+        setup_pose,
+        start_deg: a,
+        start_note,
+        passed,
+    } = squat_start(model, opts)?;
+    let setup_height = setup_pose.patellar_height;
+    let b = opts.end_flexion_deg;
     let n = ((a - b).abs() / opts.step_deg).ceil().max(1.0) as usize;
     let mut samples: Vec<SquatSample> = Vec::with_capacity(n + 1);
     let mut motor_limited = false;

@@ -109,7 +109,7 @@ fn rig_path(lua: &Lua, st: &Shared, name: &str) -> mlua::Result<PathBuf> {
         }
         return Ok(p);
     }
-    let models = crate::model::implant::models_dir();
+    let models = st.borrow().models.clone();
     let p = models.join("rigs").join(format!("{name}.toml"));
     if p.is_file() {
         return Ok(p);

@@ -1,0 +1,726 @@
+//! The knee rig stepped in time by a front end that may set the quadriceps
+//! drive between steps (the FMU, `crate::cosim`): a squat protocol
+//! advanced one communication step at a time, quasi-statically (one
+//! equilibrium per step) or in time (`rig::dynamic`), with the quadriceps
+//! driven by the script, by an excursion command or by a force; its
+//! channel row, its end, and a state to save and restore (FMU states).
+//!
+//! The actuator is the rig's motor: an excursion command is followed at
+//! most at the rig's `[quadriceps] max_rate` (5 mm/s), so a step in the
+//! command becomes a ramp, as on the bench; a force command is the
+//! tension itself and is refused above the actuator's force limit. In the
+//! quasi-static script mode the knee extends at the protocol's rate, and
+//! where the motor cannot pull the excursion that needs in one step the
+//! step ends where the motor got to (the squat slows, as in
+//! `rig::squat::run_squat`). Excursions are from the start pose (m, +
+//! pulled in). docs/fmu.md "Knee-rig protocols".
+
+use crate::error::{Error, Result};
+use crate::math::Vec3;
+use crate::multibody::{fwd_position, fwd_velocity};
+use crate::output::ChannelSet;
+use crate::protocol::stepper::Reader;
+use crate::rig::dynamic::{dynamic_start, DynamicOptions, MotorProfile, RigOde};
+use crate::rig::model::RigModel;
+use crate::rig::protocol::{load_model, Activity, RigProtocol};
+use crate::rig::sim::{Drive, RigSample, RigSim, RigState};
+use crate::rig::squat::{
+    check_stall, run_squat, squat_channels, squat_row, squat_start, walk_steps, SquatOptions,
+    SquatSample,
+};
+use crate::solver::{Advance, SolverOptions};
+
+/// What drives the quadriceps in the next step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum QuadInput {
+    /// The protocol: the squat's flexion schedule (quasi-static) or its
+    /// motor profile (dynamic).
+    Script,
+    /// Actuator excursion from the start pose, m (+ pulled in), followed
+    /// at most at the motor's rate.
+    Excursion(f64),
+    /// Quadriceps tension, N.
+    Force(f64),
+}
+
+/// Everything that determines how a stepped rig run continues.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RigStepState {
+    pub t: f64,
+    q: Vec<f64>,
+    u: Vec<f64>,
+    quad_tension: f64,
+    ankle_force: [f64; 3],
+    /// Knee flexion of the last pose, rad (the scripted quasi-static
+    /// squat continues from it).
+    flexion: f64,
+    /// Actuator excursion from the start pose (m) and its rate (m/s).
+    excursion: f64,
+    rate: f64,
+    /// The integrator's next step (dynamic; 0: estimate it).
+    h_next: f64,
+    pub finished: Option<String>,
+    pub input: QuadInput,
+    row: Vec<f64>,
+}
+
+/// A rig protocol being stepped; it owns its rig model.
+pub struct RigStepper {
+    // Declared before the model: dropped first, while the model still lives.
+    sim: RigSim<'static>,
+    _model: Box<RigModel>,
+    p: RigProtocol,
+    opts: SquatOptions,
+    dynamic: Option<DynamicOptions>,
+    /// The scripted motor (dynamic) and when the script ends (s).
+    profile: Option<MotorProfile>,
+    script_end: f64,
+    /// Unstretched length of the quadriceps line at the start pose, m.
+    lu0: f64,
+    /// Knee flexion where the quasi-static squat ends (dynamic script: the
+    /// quasi-static run's last pose), rad.
+    end_flexion: f64,
+    /// Mass riding on the pelvis carriage, kg.
+    carriage_mass: f64,
+    channels: ChannelSet,
+    state: RigStepState,
+}
+
+const CTX: &str = "stepped knee rig";
+
+impl RigStepper {
+    /// The protocol at its start pose (a dynamic protocol runs its
+    /// quasi-static squat first, as `tkr run` does, for its start and its
+    /// motor profile). Static poses are refused: they have no time axis.
+    pub fn new(p: RigProtocol) -> Result<RigStepper> {
+        p.validate()?;
+        if let Activity::Poses { .. } = p.activity {
+            return Err(Error::parameter(
+                format!("knee-rig protocol '{}' ({})", p.name, p.origin),
+                "activity",
+                "poses",
+                "a squat to step in time (static poses, e.g. chair_rise.lua, have no time axis: run them with tkr run)",
+            ));
+        }
+        let model = Box::new(load_model(&p)?);
+        // SAFETY: the model lives on the heap behind a Box that is never
+        // moved out of, replaced or mutated while `sim` exists, and `sim`
+        // (with everything built from this reference) is dropped before it
+        // (field order). The 'static reference never leaves this type.
+        let m: &'static RigModel = unsafe { &*(model.as_ref() as *const RigModel) };
+        let opts = p.options();
+        let ctx = || format!("knee-rig protocol '{}'", p.name);
+        let loads = opts.loads(m);
+        let (mut sim, profile, script_end, end_flexion) = match &p.dynamic {
+            Some(d) => {
+                let qs = run_squat(m, &opts).map_err(|e| e.context(ctx()))?;
+                let st = dynamic_start(m, &opts, d, &qs).map_err(|e| e.context(ctx()))?;
+                let end = qs
+                    .samples
+                    .last()
+                    .map_or(opts.end_flexion_deg.to_radians(), |s| s.pose.knee_flexion);
+                let t_end = st.profile.duration() + d.settle;
+                (st.sim, Some(st.profile), t_end, end)
+            }
+            None => {
+                let st = squat_start(m, &opts).map_err(|e| e.context(ctx()))?;
+                (
+                    st.sim,
+                    None,
+                    f64::INFINITY,
+                    opts.end_flexion_deg.to_radians(),
+                )
+            }
+        };
+        let pose = sim.sample().map_err(|e| e.context(ctx()))?;
+        let lu0 = pose.quadriceps_unstretched;
+        let row = squat_row(&SquatSample {
+            t: 0.0,
+            excursion: 0.0,
+            excursion_rate: 0.0,
+            pose: pose.clone(),
+        });
+        let state = RigStepState {
+            t: 0.0,
+            q: sim.data.q.iter().copied().collect(),
+            u: sim.data.u.iter().copied().collect(),
+            quad_tension: sim.quad_tension,
+            ankle_force: sim.ankle_force.into(),
+            flexion: pose.knee_flexion,
+            excursion: 0.0,
+            rate: 0.0,
+            h_next: 0.0,
+            finished: None,
+            input: QuadInput::Script,
+            row,
+        };
+        Ok(RigStepper {
+            sim,
+            _model: model,
+            opts,
+            dynamic: p.dynamic.clone(),
+            p,
+            profile,
+            script_end,
+            lu0,
+            end_flexion,
+            carriage_mass: loads.body_mass,
+            channels: squat_channels(),
+            state,
+        })
+    }
+
+    pub fn protocol(&self) -> &RigProtocol {
+        &self.p
+    }
+    /// The channels of [`RigStepper::row`] (those of `rig::squat_channels`).
+    pub fn channels(&self) -> &ChannelSet {
+        &self.channels
+    }
+    pub fn row(&self) -> &[f64] {
+        &self.state.row
+    }
+    pub fn time(&self) -> f64 {
+        self.state.t
+    }
+    pub fn finished(&self) -> Option<&str> {
+        self.state.finished.as_deref()
+    }
+    pub fn input_mut(&mut self) -> &mut QuadInput {
+        &mut self.state.input
+    }
+    pub fn state(&self) -> &RigStepState {
+        &self.state
+    }
+    /// Whether it runs in time (inertia) or as a sequence of equilibria.
+    pub fn is_dynamic(&self) -> bool {
+        self.dynamic.is_some()
+    }
+
+    /// Continue from a saved state (of this protocol on this rig).
+    pub fn restore(&mut self, s: &RigStepState) -> Result<()> {
+        if s.q.len() != self.state.q.len() || s.row.len() != self.state.row.len() {
+            return Err(Error::parameter(
+                "FMU state",
+                "state",
+                "from another model",
+                "a state saved from this protocol and rig",
+            ));
+        }
+        self.state = s.clone();
+        Ok(())
+    }
+
+    /// Advance to `t1` (> the current time). Returns false (and leaves the
+    /// state) when the run has already ended; after a step that ends it,
+    /// [`RigStepper::finished`] says why and the time stays at the last
+    /// pose. On error the state stays at the last good step.
+    pub fn step_to(&mut self, t1: f64) -> Result<bool> {
+        if self.state.finished.is_some() {
+            return Ok(false);
+        }
+        if !(t1.is_finite() && t1 > self.state.t) {
+            return Err(Error::parameter(
+                "step",
+                "end time",
+                t1,
+                format!("a finite time after the current {} s", self.state.t),
+            ));
+        }
+        self.check_input()?;
+        self.load_state();
+        let r = if self.dynamic.is_some() {
+            self.step_dynamic(t1)
+        } else {
+            self.step_quasi_static(t1)
+        };
+        r.map(|_| true).map_err(|e| {
+            e.context(format!(
+                "knee-rig protocol '{}' from t = {} s to {t1} s",
+                self.p.name, self.state.t
+            ))
+        })
+    }
+
+    fn check_input(&self) -> Result<()> {
+        match self.state.input {
+            QuadInput::Force(f) => {
+                let fmax = self
+                    .opts
+                    .max_quadriceps_force
+                    .or(self.sim.model.quad_max_force);
+                if !(f.is_finite() && f >= 0.0) || fmax.is_some_and(|m| f > m) {
+                    return Err(Error::parameter(
+                        CTX,
+                        "quadriceps_input (force)",
+                        format!("{f} N"),
+                        match fmax {
+                            Some(m) => format!("a tension in [0, {m}] N (the actuator's limit)"),
+                            None => "a tension >= 0 N".to_string(),
+                        },
+                    ));
+                }
+            }
+            QuadInput::Excursion(e) if !e.is_finite() => {
+                return Err(Error::parameter(
+                    CTX,
+                    "quadriceps_input (excursion)",
+                    e,
+                    "a finite excursion (m)",
+                ));
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// The saved state into the simulation.
+    fn load_state(&mut self) {
+        let s = &self.state;
+        for (i, v) in s.q.iter().enumerate() {
+            self.sim.data.q[i] = *v;
+        }
+        for (i, v) in s.u.iter().enumerate() {
+            self.sim.data.u[i] = *v;
+        }
+        self.sim.quad_tension = s.quad_tension;
+        self.sim.ankle_force = Vec3::from(s.ankle_force);
+        fwd_position(&self.sim.model.mb, &mut self.sim.data);
+        fwd_velocity(&self.sim.model.mb, &mut self.sim.data);
+    }
+
+    /// The simulation's pose at `t` as the new state.
+    fn record(&mut self, t: f64, excursion: f64, rate: f64) -> Result<()> {
+        let pose = self.sim.sample()?;
+        self.record_pose(t, pose, excursion, rate);
+        Ok(())
+    }
+
+    fn record_pose(&mut self, t: f64, pose: RigSample, excursion: f64, rate: f64) {
+        self.state.row = squat_row(&SquatSample {
+            t,
+            excursion,
+            excursion_rate: rate,
+            pose: pose.clone(),
+        });
+        self.state.t = t;
+        self.state.flexion = pose.knee_flexion;
+        self.state.excursion = excursion;
+        self.state.rate = rate;
+        self.state.q = self.sim.data.q.iter().copied().collect();
+        self.state.u = self.sim.data.u.iter().copied().collect();
+        self.state.quad_tension = self.sim.quad_tension;
+        self.state.ankle_force = self.sim.ankle_force.into();
+    }
+
+    /// The actuator's excursion (m) after `h` seconds from `e0` towards
+    /// `target`, at most at the motor's rate, and its rate then (m/s).
+    fn follow(&self, e0: f64, target: f64, h: f64) -> (f64, f64) {
+        let r = self.sim.model.quad_max_rate;
+        let d = target - e0;
+        if d.abs() <= r * h {
+            (target, 0.0)
+        } else {
+            (e0 + r * h * d.signum(), r * d.signum())
+        }
+    }
+
+    /// One equilibrium per step (from the last one, by continuation).
+    fn step_quasi_static(&mut self, t1: f64) -> Result<()> {
+        let t0 = self.state.t;
+        let h = t1 - t0;
+        let tol = self.opts.tolerance;
+        let e0 = self.state.excursion;
+        match self.state.input {
+            QuadInput::Script => self.scripted_pose(t0, t1),
+            QuadInput::Excursion(c) => {
+                let (e1, rate) = self.follow(e0, c, h);
+                let (la, lb) = (self.lu0 - e0, self.lu0 - e1);
+                self.continuation(tol, &|s| Drive::Excursion(la + (lb - la) * s))
+                    .map_err(|e| {
+                        e.context(format!(
+                            "quadriceps excursion {:.3} -> {:.3} mm",
+                            e0 * 1e3,
+                            e1 * 1e3
+                        ))
+                    })?;
+                if let Err(e) = check_stall(
+                    self.sim.model,
+                    &self.opts,
+                    &self.sim,
+                    self.sim.data.q[self.sim.model.c.knee[0].index()].to_degrees(),
+                ) {
+                    self.load_state();
+                    self.state.finished = Some(e.to_string());
+                    return Ok(());
+                }
+                self.record(t1, e1, rate)
+            }
+            QuadInput::Force(f) => {
+                let f0 = self.state.quad_tension;
+                self.continuation(tol, &|s| Drive::Force(f0 + (f - f0) * s))
+                    .map_err(|e| {
+                        e.context(format!(
+                            "quadriceps tension {f0:.1} -> {f:.1} N (the knee finds no equilibrium under that tension?)"
+                        ))
+                    })?;
+                let e1 = self.lu0 - self.sim.quadriceps_unstretched();
+                self.record(t1, e1, (e1 - e0) / h)
+            }
+        }
+    }
+
+    /// Solve the path `drive(s)`, s from 0 to 1, from the current state:
+    /// one step, halved on failure down to 1/16 (`rig::squat` continuation).
+    fn continuation(&mut self, tol: f64, drive: &dyn Fn(f64) -> Drive) -> Result<()> {
+        // A pseudo-angle 0..10 "deg" carries the path parameter.
+        let d = |x: f64| drive((x.to_degrees() / 10.0).clamp(0.0, 1.0));
+        walk_steps(&mut self.sim, 0.0, 10.0, 10.0, tol, &d)
+    }
+
+    /// The scripted quasi-static squat: the knee extended at the protocol's
+    /// rate, slowed where the motor cannot pull the excursion in the step.
+    fn scripted_pose(&mut self, t0: f64, t1: f64) -> Result<()> {
+        let Activity::Squat { end, rate, .. } = self.p.activity else {
+            unreachable!("poses are refused in RigStepper::new")
+        };
+        let o = self.opts.clone();
+        let h = t1 - t0;
+        let f0 = self.state.flexion;
+        let dir = if end >= f0 { 1.0 } else { -1.0 };
+        let reach = (end - f0).abs();
+        if reach < 1e-12 {
+            self.state.finished = Some(format!("end angle {} deg reached", o.end_flexion_deg));
+            return Ok(());
+        }
+        let mut f1 = f0 + dir * (rate * h).min(reach);
+        let t_save = self.state.quad_tension;
+        let solved = self.flexion_pose(f0, f1);
+        if let Err(e) = solved {
+            let deg = f1.to_degrees();
+            self.load_state();
+            if o.failure_ends_at_extension(deg.abs(), t_save)
+                || (deg.abs() < 3.0 && t_save < 10.0 * o.min_tension.max(1.0))
+            {
+                self.state.finished = Some(format!(
+                    "no equilibrium at {deg:.2} deg near full extension (the patella leaves the flange): the squat ends at the last solved pose ({e})"
+                ));
+                return Ok(());
+            }
+            return Err(e.context(format!("squat at {deg:.2} deg")));
+        }
+        // The motor's reach in the step: where the excursion the pose
+        // needs exceeds it, the step ends on the way, at the flexion where
+        // the motor gets to (regula falsi on the flexion, every trial
+        // solved from the step's start; a failed trial counts as too far).
+        let e0 = self.state.excursion;
+        let lim = self.sim.model.quad_max_rate * h;
+        let mut e1 = self.lu0 - self.sim.quadriceps_unstretched();
+        if (e1 - e0).abs() > lim * (1.0 + 1e-9) {
+            let g = |e: f64| (e - e0).abs() - lim;
+            let (mut fa, mut ga) = (f0, -lim);
+            let (mut fb, mut gb) = (f1, Some(g(e1)));
+            let mut best: Option<(f64, f64, RigState)> = None;
+            for _ in 0..16 {
+                let fm = match gb {
+                    Some(gb) => fa + (fb - fa) * (-ga / (gb - ga)).clamp(0.02, 0.98),
+                    None => 0.5 * (fa + fb),
+                };
+                self.load_state();
+                match self.flexion_pose(f0, fm) {
+                    Ok(()) => {
+                        let e = self.lu0 - self.sim.quadriceps_unstretched();
+                        let gm = g(e);
+                        if gm <= 0.0 {
+                            (fa, ga) = (fm, gm);
+                            best = Some((fm, e, self.sim.snapshot()));
+                            if gm > -1e-3 * lim {
+                                break;
+                            }
+                        } else {
+                            (fb, gb) = (fm, Some(gm));
+                        }
+                    }
+                    Err(_) => (fb, gb) = (fm, None),
+                }
+            }
+            let Some((f, e, st)) = best else {
+                return Err(Error::numerical(
+                    CTX,
+                    format!(
+                        "slowing the squat to the motor's rate: no pose between {:.2} and {:.2} deg within the motor's reach",
+                        f0.to_degrees(),
+                        f1.to_degrees()
+                    ),
+                ));
+            };
+            self.sim.restore(&st);
+            fwd_position(&self.sim.model.mb, &mut self.sim.data);
+            f1 = f;
+            e1 = e;
+        }
+        if self.sim.quad_tension < o.min_tension {
+            self.load_state();
+            self.state.finished = Some(format!(
+                "quadriceps tension below {} N at {:.2} deg: full extension under the load",
+                o.min_tension,
+                f1.to_degrees()
+            ));
+            return Ok(());
+        }
+        if let Err(e) = check_stall(self.sim.model, &o, &self.sim, f1.to_degrees()) {
+            self.load_state();
+            self.state.finished = Some(e.to_string());
+            return Ok(());
+        }
+        self.record(t1, e1, (e1 - e0) / h)?;
+        if (end - f1).abs() < 1e-12 {
+            self.state.finished = Some(format!("end angle {} deg reached", o.end_flexion_deg));
+        }
+        Ok(())
+    }
+
+    /// The equilibrium at knee flexion `to` (rad) from the one at `from`.
+    fn flexion_pose(&mut self, from: f64, to: f64) -> Result<()> {
+        let step = self.opts.step_deg;
+        walk_steps(
+            &mut self.sim,
+            from.to_degrees(),
+            to.to_degrees(),
+            step,
+            self.opts.tolerance,
+            &Drive::Flexion,
+        )
+    }
+
+    /// The rig integrated over the step.
+    fn step_dynamic(&mut self, t1: f64) -> Result<()> {
+        let d = self.dynamic.clone().expect("dynamic protocol");
+        let t0 = self.state.t;
+        // The script ends with its motor profile and settling time: a step
+        // past it ends there.
+        let t1 = match self.state.input {
+            QuadInput::Script if self.script_end > t0 => t1.min(self.script_end),
+            _ => t1,
+        };
+        let e0 = self.state.excursion;
+        let input = self.state.input;
+        let r = self.sim.model.quad_max_rate;
+        let lu0 = self.lu0;
+        let profile = self.profile;
+        // The motor's excursion at t: the command followed at most at the
+        // motor's rate from where it was at t0 (the scripted profile itself
+        // when it started on it: its speed is within the limit).
+        let command = move |t: f64| -> f64 {
+            match (input, profile) {
+                (QuadInput::Excursion(c), _) => c,
+                (_, Some(p)) => p.position(t),
+                (_, None) => e0,
+            }
+        };
+        let excursion = move |t: f64| -> f64 {
+            let reach = r * (t - t0).max(0.0);
+            e0 + (command(t) - e0).clamp(-reach, reach)
+        };
+        let motor = move |t: f64| match input {
+            QuadInput::Force(f) => Drive::Force(f),
+            _ => Drive::Excursion(lu0 - excursion(t)),
+        };
+        let mut options = SolverOptions::with_tolerances(d.rtol, d.atol);
+        options.h_max = d.sample_interval;
+        if self.state.h_next > 0.0 {
+            options.h_init = Some(self.state.h_next.min(t1 - t0));
+        }
+        let (outcome, t, h_next) = {
+            let mut ode = RigOde::new(&mut self.sim, &motor, self.carriage_mass, d.patella);
+            let y0 = ode.state();
+            let mut solver = d.solver.build(y0.len(), options)?;
+            solver.set_state(t0, &y0)?;
+            let out = solver.advance_to(&mut ode, t1);
+            let (t, y) = (solver.t(), solver.y().clone());
+            // Sampled with the contact damping on, as `run_dynamic_squat`.
+            let out = out.and_then(|adv| {
+                ode.settle_at(t, &y)?;
+                Ok((adv, ode.sim.sample()?))
+            });
+            let h_next = solver.h_next();
+            ode.sim.dynamic = false;
+            (out, t, h_next)
+        };
+        let scripted = matches!(input, QuadInput::Script);
+        match outcome {
+            Ok((adv, pose)) => {
+                let (e, rate) = match input {
+                    QuadInput::Force(_) => {
+                        let e = lu0 - pose.quadriceps_unstretched;
+                        (e, (e - e0) / (t - t0))
+                    }
+                    _ => {
+                        let e = excursion(t);
+                        let dt = 1e-6 * (t - t0);
+                        (e, (e - excursion(t - dt)) / dt)
+                    }
+                };
+                self.record_pose(t, pose, e, rate);
+                self.state.h_next = h_next;
+                if let Advance::Stopped { reason, .. } = adv {
+                    self.state.finished = Some(reason);
+                } else if scripted && t >= self.script_end - 1e-9 * self.script_end.max(1.0) {
+                    self.state.finished = Some(format!(
+                        "protocol complete: the motor stopped at {:.2} s, then {} s settled",
+                        self.script_end - d.settle,
+                        d.settle
+                    ));
+                }
+                Ok(())
+            }
+            Err(e) => {
+                self.load_state();
+                let from_end = (self.state.flexion - self.end_flexion).to_degrees();
+                if scripted
+                    && self
+                        .opts
+                        .failure_ends_at_extension(from_end, self.state.quad_tension)
+                {
+                    self.state.finished = Some(format!(
+                        "extended at t = {:.2} s ({:.2} deg, quadriceps {:.1} N, the quasi-static squat's end): the patella's equilibrium on its last springs ends the run ({e})",
+                        self.state.t,
+                        self.state.flexion.to_degrees(),
+                        self.state.quad_tension
+                    ));
+                    return Ok(());
+                }
+                Err(e)
+            }
+        }
+    }
+}
+
+impl RigStepState {
+    /// A compact image (little-endian), read back by
+    /// [`RigStepState::from_bytes`].
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = b"TKRR1".to_vec();
+        let f = |b: &mut Vec<u8>, x: f64| b.extend_from_slice(&x.to_le_bytes());
+        let fs = |b: &mut Vec<u8>, v: &[f64]| {
+            b.extend_from_slice(&(v.len() as u64).to_le_bytes());
+            for x in v {
+                b.extend_from_slice(&x.to_le_bytes());
+            }
+        };
+        f(&mut b, self.t);
+        fs(&mut b, &self.q);
+        fs(&mut b, &self.u);
+        f(&mut b, self.quad_tension);
+        fs(&mut b, &self.ankle_force);
+        for x in [self.flexion, self.excursion, self.rate, self.h_next] {
+            f(&mut b, x);
+        }
+        let (tag, v) = match self.input {
+            QuadInput::Script => (0u8, 0.0),
+            QuadInput::Excursion(e) => (1, e),
+            QuadInput::Force(x) => (2, x),
+        };
+        b.push(tag);
+        f(&mut b, v);
+        match &self.finished {
+            None => b.push(0),
+            Some(s) => {
+                b.push(1);
+                b.extend_from_slice(&(s.len() as u64).to_le_bytes());
+                b.extend_from_slice(s.as_bytes());
+            }
+        }
+        fs(&mut b, &self.row);
+        b
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<RigStepState> {
+        let bad = || {
+            Error::parameter(
+                "fmi2DeSerializeFMUstate",
+                "serializedState",
+                format!("{} bytes", bytes.len()),
+                "bytes written by fmi2SerializeFMUstate of this FMU (a knee-rig state)",
+            )
+        };
+        let mut r = Reader { b: bytes, i: 0 };
+        if r.take(5).ok_or_else(bad)? != b"TKRR1" {
+            return Err(bad());
+        }
+        let t = r.f().ok_or_else(bad)?;
+        let q = r.floats().ok_or_else(bad)?;
+        let u = r.floats().ok_or_else(bad)?;
+        let quad_tension = r.f().ok_or_else(bad)?;
+        let af = r.floats().ok_or_else(bad)?;
+        let ankle_force: [f64; 3] = af.try_into().map_err(|_| bad())?;
+        let mut g = [0.0; 4];
+        for x in &mut g {
+            *x = r.f().ok_or_else(bad)?;
+        }
+        let tag = r.u8().ok_or_else(bad)?;
+        let v = r.f().ok_or_else(bad)?;
+        let input = match tag {
+            0 => QuadInput::Script,
+            1 => QuadInput::Excursion(v),
+            2 => QuadInput::Force(v),
+            _ => return Err(bad()),
+        };
+        let finished = match r.u8().ok_or_else(bad)? {
+            0 => None,
+            1 => {
+                let len = r.n().ok_or_else(bad)?;
+                Some(String::from_utf8_lossy(r.take(len).ok_or_else(bad)?).to_string())
+            }
+            _ => return Err(bad()),
+        };
+        let row = r.floats().ok_or_else(bad)?;
+        if r.i != bytes.len() || q.len() != u.len() {
+            return Err(bad());
+        }
+        Ok(RigStepState {
+            t,
+            q,
+            u,
+            quad_tension,
+            ankle_force,
+            flexion: g[0],
+            excursion: g[1],
+            rate: g[2],
+            h_next: g[3],
+            finished,
+            input,
+            row,
+        })
+    }
+}
+
+/// The channel rows of a stepped run from its start to `t_end` at
+/// communication step `h` (s), the input set by `input(t)` before each
+/// step; stops at the run's end. For tests and the bench.
+pub fn step_run(
+    stepper: &mut RigStepper,
+    h: f64,
+    t_end: f64,
+    input: &dyn Fn(f64) -> QuadInput,
+) -> Result<Vec<Vec<f64>>> {
+    let mut rows = vec![stepper.row().to_vec()];
+    let mut k = 0usize;
+    while stepper.finished().is_none() {
+        let t1 = ((k + 1) as f64 * h).min(t_end);
+        if t1 <= stepper.time() {
+            break;
+        }
+        let t0 = stepper.time();
+        *stepper.input_mut() = input(t0);
+        stepper.step_to(t1)?;
+        if stepper.time() > t0 {
+            rows.push(stepper.row().to_vec());
+        }
+        k += 1;
+        if t1 >= t_end {
+            break;
+        }
+    }
+    Ok(rows)
+}

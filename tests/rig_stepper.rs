@@ -1,0 +1,266 @@
+//! The knee rig stepped one communication step at a time
+//! (`tkr::rig::stepper`, what `tkr.fmu` runs for a rig protocol): the
+//! scripted squat must give the poses `tkr run` gives (two continuation
+//! paths to one equilibrium), an excursion or a force command must bring
+//! the knee to the pose the prescribed-flexion solve found for that
+//! excursion or tension (three drives, one equilibrium), the motor must
+//! follow a command at its rate limit, a saved state must continue bit
+//! for bit, and bad commands must be refused by name.
+
+use tkr::rig::dynamic::{run_dynamic_squat, DynamicOptions};
+use tkr::rig::stepper::{step_run, QuadInput, RigStepState, RigStepper};
+use tkr::rig::*;
+
+fn protocol(start: f64, end: f64) -> RigProtocol {
+    let mut p = RigProtocol::squat("stepped", default_rig_path(), ButtonDesign::Dome);
+    p.activity = Activity::Squat {
+        start: start.to_radians(),
+        end: end.to_radians(),
+        step: 1f64.to_radians(),
+        rate: 7.5f64.to_radians(),
+    };
+    p
+}
+
+fn col(name: &str) -> usize {
+    squat_channels()
+        .iter()
+        .position(|c| c.name == name)
+        .unwrap()
+}
+
+/// Linear interpolation of `y` against flexion on the squat's samples.
+fn on_curve(qs: &SquatResult, f: f64, y: &dyn Fn(&RigSample) -> f64) -> Option<f64> {
+    qs.samples.windows(2).find_map(|w| {
+        let (a, b) = (&w[0].pose, &w[1].pose);
+        if (a.knee_flexion - f) * (b.knee_flexion - f) <= 0.0 && a.knee_flexion != b.knee_flexion {
+            let x = (f - a.knee_flexion) / (b.knee_flexion - a.knee_flexion);
+            Some(y(a) + x * (y(b) - y(a)))
+        } else {
+            None
+        }
+    })
+}
+
+#[test]
+fn scripted_quasi_static_steps_lie_on_the_squat_of_tkr_run() {
+    let p = protocol(40.0, 20.0);
+    let model = load_model(&p).unwrap();
+    let qs = run_squat(&model, &p.options()).unwrap();
+    let mut st = RigStepper::new(p).unwrap();
+    assert!(!st.is_dynamic());
+    // Half the squat's step: the stepped poses fall between its samples.
+    let h = 0.5 / 7.5;
+    let rows = step_run(&mut st, h, 100.0, &|_| QuadInput::Script).unwrap();
+    assert!(
+        st.finished().unwrap().contains("end angle"),
+        "{:?}",
+        st.finished()
+    );
+    let (kf, kt, ke) = (
+        col("knee_flexion"),
+        col("quadriceps_tension"),
+        col("quadriceps_excursion"),
+    );
+    let peak = qs.peak_quadriceps_tension;
+    let mut worst: f64 = 0.0;
+    for r in &rows {
+        let t_qs = on_curve(&qs, r[kf], &|s| s.quadriceps_tension).unwrap();
+        worst = worst.max((r[kt] - t_qs).abs());
+    }
+    // Interpolating a 1 deg grid: the curve's curvature, not the solver.
+    assert!(worst < 0.005 * peak, "worst {worst} N of {peak} N");
+    // The end pose and its excursion are the squat's.
+    let last = rows.last().unwrap();
+    let qs_last = qs.samples.last().unwrap();
+    assert!((last[kf] - qs_last.pose.knee_flexion).abs() < 1e-9);
+    assert!((last[kt] - qs_last.pose.quadriceps_tension).abs() < 0.01 * peak);
+    assert!((last[ke] - qs_last.excursion).abs() < 1e-5);
+    // The motor's rate limit holds on every step, and the stepped timeline
+    // is the squat's within one step (it slows where the motor binds).
+    let rate = col("quadriceps_rate");
+    for r in &rows {
+        assert!(
+            r[rate].abs() <= model.quad_max_rate * (1.0 + 1e-6),
+            "{}",
+            r[rate]
+        );
+    }
+    let t_end = last[col("time")];
+    assert!(
+        (t_end - qs_last.t).abs() <= 2.0 * h,
+        "{t_end} vs {}",
+        qs_last.t
+    );
+}
+
+#[test]
+fn excursion_and_force_commands_reach_the_poses_of_the_prescribed_flexion() {
+    let p = protocol(40.0, 20.0);
+    let model = load_model(&p).unwrap();
+    let qs = run_squat(&model, &p.options()).unwrap();
+    let at = |deg: f64| {
+        qs.samples
+            .iter()
+            .find(|s| (s.pose.knee_flexion.to_degrees() - deg).abs() < 1e-6)
+            .unwrap()
+            .clone()
+    };
+    let s30 = at(30.0);
+    let mut st = RigStepper::new(p).unwrap();
+    let h = 0.1;
+    let r = model.quad_max_rate;
+    // The motor follows the command at its rate: the excursion advances by
+    // exactly r h per step until it gets there.
+    let (kf, kt, ke) = (
+        col("knee_flexion"),
+        col("quadriceps_tension"),
+        col("quadriceps_excursion"),
+    );
+    let mut t = 0.0;
+    let mut last_e = 0.0;
+    let mut steps = 0;
+    while (st.row()[ke] - s30.excursion).abs() > 1e-12 {
+        *st.input_mut() = QuadInput::Excursion(s30.excursion);
+        t += h;
+        st.step_to(t).unwrap();
+        let e = st.row()[ke];
+        let de = (e - last_e).abs();
+        assert!(de <= r * h * (1.0 + 1e-9), "step {steps}: {de} m");
+        if (e - s30.excursion).abs() > 1e-12 {
+            assert!((de - r * h).abs() < 1e-12, "step {steps}: {de} m");
+        }
+        last_e = e;
+        steps += 1;
+        assert!(steps < 100);
+    }
+    assert!(steps >= 2, "{steps} steps");
+    let row = st.row().to_vec();
+    assert!(
+        (row[kf] - s30.pose.knee_flexion).abs() < 0.05f64.to_radians(),
+        "{} deg",
+        row[kf].to_degrees()
+    );
+    assert!(
+        (row[kt] - s30.pose.quadriceps_tension).abs() < 0.5,
+        "{} vs {} N",
+        row[kt],
+        s30.pose.quadriceps_tension
+    );
+    // Then the tension of the 25 deg pose as a force command.
+    let s25 = at(25.0);
+    *st.input_mut() = QuadInput::Force(s25.pose.quadriceps_tension);
+    st.step_to(t + h).unwrap();
+    let row = st.row();
+    assert!(
+        (row[kf] - s25.pose.knee_flexion).abs() < 0.05f64.to_radians(),
+        "{} deg",
+        row[kf].to_degrees()
+    );
+    assert!((row[kt] - s25.pose.quadriceps_tension).abs() < 1e-9);
+    assert!(
+        (row[ke] - s25.excursion).abs() < 2e-5,
+        "{} vs {}",
+        row[ke],
+        s25.excursion
+    );
+}
+
+#[test]
+fn a_saved_state_continues_bit_for_bit() {
+    let mut st = RigStepper::new(protocol(40.0, 30.0)).unwrap();
+    let h = 0.1;
+    st.step_to(h).unwrap();
+    *st.input_mut() = QuadInput::Excursion(0.004);
+    st.step_to(2.0 * h).unwrap();
+    let saved = RigStepState::from_bytes(&st.state().to_bytes()).unwrap();
+    assert_eq!(&saved, st.state());
+    let run = |st: &mut RigStepper| {
+        let mut rows = Vec::new();
+        for k in 3..6 {
+            st.step_to(k as f64 * h).unwrap();
+            rows.push(st.row().to_vec());
+        }
+        rows
+    };
+    let a = run(&mut st);
+    st.restore(&saved).unwrap();
+    let b = run(&mut st);
+    assert_eq!(a, b);
+    // A corrupt image is refused by name.
+    let mut bytes = saved.to_bytes();
+    bytes.truncate(bytes.len() - 3);
+    let e = RigStepState::from_bytes(&bytes).unwrap_err().to_string();
+    assert!(e.contains("serializedState"), "{e}");
+}
+
+#[test]
+fn the_scripted_dynamic_squat_steps_like_tkr_run() {
+    let mut p = protocol(40.0, 34.0);
+    p.dynamic = Some(DynamicOptions::default());
+    let model = load_model(&p).unwrap();
+    let d = run_dynamic_squat(&model, &p.options(), p.dynamic.as_ref().unwrap()).unwrap();
+    assert!(d.failure.is_none(), "{:?}", d.failure);
+    let mut st = RigStepper::new(p).unwrap();
+    assert!(st.is_dynamic());
+    let h = 0.04;
+    let rows = step_run(&mut st, h, 100.0, &|_| QuadInput::Script).unwrap();
+    assert!(
+        st.finished().unwrap().contains("protocol complete"),
+        "{:?}",
+        st.finished()
+    );
+    let s = &d.result.samples;
+    assert_eq!(rows.len(), s.len(), "samples");
+    let (kt, kf, ke) = (
+        col("quadriceps_tension"),
+        col("knee_flexion"),
+        col("quadriceps_excursion"),
+    );
+    let peak = d.result.peak_quadriceps_tension;
+    for (r, x) in rows.iter().zip(s) {
+        assert!((r[0] - x.t).abs() < 1e-9, "{} vs {}", r[0], x.t);
+        // The motor is the same function of time.
+        assert!((r[ke] - x.excursion).abs() < 1e-12);
+        // One integrator restarted at every communication point against
+        // one run straight through: within the integration tolerance.
+        assert!(
+            (r[kt] - x.pose.quadriceps_tension).abs() < 0.01 * peak,
+            "t = {}: {} vs {} N",
+            x.t,
+            r[kt],
+            x.pose.quadriceps_tension
+        );
+        assert!((r[kf] - x.pose.knee_flexion).abs() < 0.1f64.to_radians());
+    }
+}
+
+#[test]
+fn bad_commands_and_static_poses_are_refused_by_name() {
+    let mut p = protocol(40.0, 30.0);
+    p.activity = Activity::Poses {
+        flexions: vec![0.5],
+        match_tension: true,
+    };
+    let e = RigStepper::new(p).err().unwrap().to_string();
+    assert!(e.contains("activity") && e.contains("tkr run"), "{e}");
+    let model = load_model(&protocol(40.0, 30.0)).unwrap();
+    let mut st = RigStepper::new(protocol(40.0, 30.0)).unwrap();
+    for f in [-1.0, f64::NAN] {
+        *st.input_mut() = QuadInput::Force(f);
+        let e = st.step_to(0.1).unwrap_err().to_string();
+        assert!(e.contains("quadriceps_input"), "{e}");
+    }
+    if let Some(fmax) = model.quad_max_force {
+        *st.input_mut() = QuadInput::Force(fmax * 1.5);
+        let e = st.step_to(0.1).unwrap_err().to_string();
+        assert!(e.contains("quadriceps_input") && e.contains("limit"), "{e}");
+    }
+    *st.input_mut() = QuadInput::Excursion(f64::INFINITY);
+    let e = st.step_to(0.1).unwrap_err().to_string();
+    assert!(e.contains("quadriceps_input"), "{e}");
+    // Nothing moved.
+    assert_eq!(st.time(), 0.0);
+    let e = st.step_to(-1.0).unwrap_err().to_string();
+    assert!(e.contains("end time"), "{e}");
+}
