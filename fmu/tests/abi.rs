@@ -533,3 +533,105 @@ fn resource_locations_parse_in_every_form() {
     let i = instantiate_at(&format!("file:{dir}"), &fmu().guid);
     assert!(!i.c.is_null(), "{:?}", i.log());
 }
+
+#[test]
+fn a_knee_rig_squat_runs_under_the_quadriceps_input_and_restores() {
+    let i = instantiate();
+    assert_eq!(i.set_string("protocol", "squat.lua"), OK);
+    assert_eq!(i.set_string("settings", "start_deg=40;end_deg=30"), OK);
+    assert_eq!(i.init(), OK, "{:?}", i.log());
+    let rig = |i: &Inst| {
+        [
+            "knee_flexion",
+            "quadriceps_tension",
+            "quadriceps_excursion",
+            "patella_lateral_shift",
+            "tf_force",
+        ]
+        .iter()
+        .map(|n| i.get_real(n))
+        .collect::<Vec<f64>>()
+    };
+    let r0 = rig(&i);
+    assert!((r0[0].to_degrees() - 40.0).abs() < 1e-6, "{r0:?}");
+    assert!(r0[1] > 100.0 && r0[4] > 50.0, "{r0:?}");
+    // Test-frame channels read 0 in a rig protocol.
+    assert_eq!(i.get_real("ap_force"), 0.0);
+    // The script extends the knee at 7.5 deg/s.
+    let mut t = 0.0;
+    assert_eq!(i.step(t, 0.2), OK, "{:?}", i.log());
+    t += 0.2;
+    let r1 = rig(&i);
+    assert!(
+        r1[0] < r0[0] && r0[0] - r1[0] <= 1.5f64.to_radians() + 1e-9,
+        "{r1:?}"
+    );
+    // Then the actuator, commanded 1 mm further than it is, gets there in
+    // 0.2 s at its 5 mm/s.
+    assert_eq!(i.set_int("quadriceps_input_mode", 1), OK);
+    assert_eq!(i.set_real("quadriceps_input", r1[2] + 1e-3), OK);
+    let get = sym!(
+        b"fmi2GetFMUstate",
+        unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int
+    );
+    let set = sym!(
+        b"fmi2SetFMUstate",
+        unsafe extern "C" fn(Comp, *mut c_void) -> c_int
+    );
+    let free = sym!(
+        b"fmi2FreeFMUstate",
+        unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int
+    );
+    let mut st: *mut c_void = std::ptr::null_mut();
+    assert_eq!(unsafe { get(i.c, &mut st) }, OK);
+    let mut first = Vec::new();
+    let t1 = t;
+    for _ in 0..2 {
+        assert_eq!(i.step(t, 0.1), OK, "{:?}", i.log());
+        t += 0.1;
+        first.push(rig(&i));
+    }
+    assert!((first[0][2] - (r1[2] + 0.5e-3)).abs() < 1e-12, "{first:?}");
+    assert!((first[1][2] - (r1[2] + 1e-3)).abs() < 1e-12, "{first:?}");
+    // Pulled in: the knee extends.
+    assert!(first[1][0] < r1[0], "{first:?}");
+    // A force command: the tension is the command.
+    assert_eq!(i.set_int("quadriceps_input_mode", 2), OK);
+    assert_eq!(i.set_real("quadriceps_input", first[1][1]), OK);
+    assert_eq!(i.step(t, 0.1), OK, "{:?}", i.log());
+    let r3 = rig(&i);
+    assert!((r3[1] - first[1][1]).abs() < 1e-9, "{r3:?}");
+    assert!((r3[0] - first[1][0]).abs() < 0.05f64.to_radians(), "{r3:?}");
+    // Back to the saved state: the same steps, bit for bit.
+    assert_eq!(unsafe { set(i.c, st) }, OK);
+    let mut t = t1;
+    for row in &first {
+        assert_eq!(i.step(t, 0.1), OK, "{:?}", i.log());
+        t += 0.1;
+        let again = rig(&i);
+        for (a, b) in again.iter().zip(row) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+    }
+    assert_eq!(unsafe { free(i.c, &mut st) }, OK);
+    // A bad mode is named.
+    assert_eq!(i.set_int("quadriceps_input_mode", 5), ERROR);
+    assert!(
+        i.last_log().contains("quadriceps_input_mode"),
+        "{}",
+        i.last_log()
+    );
+}
+
+#[test]
+fn a_rig_study_or_static_poses_are_refused_by_name() {
+    for (proto, want) in [
+        ("chair_rise.lua", "activity"),
+        ("patellar_height_study.lua", "tkr.rig"),
+    ] {
+        let i = instantiate();
+        assert_eq!(i.set_string("protocol", proto), OK);
+        assert_eq!(i.init(), ERROR, "{proto}");
+        assert!(i.last_log().contains(want), "{proto}: {}", i.last_log());
+    }
+}

@@ -153,6 +153,42 @@ fn fmpy_simulate_matches_tkr_run() {
     script(s, "simulate.py", &[&s.fmu, &csv]);
 }
 
+/// The knee rig through the FMU (issue 7): fmpy simulates squat.lua and
+/// its quadriceps tension against knee flexion lies on `tkr run`'s curve.
+/// `TKR_MODELS` points nowhere, so the FMU must use its own resources.
+#[test]
+fn fmpy_simulate_of_the_rig_squat_matches_tkr_run() {
+    let s = setup();
+    let out = s.work.join("tkr-run-squat");
+    let sets: Vec<(String, String)> = [("start_deg", "40"), ("end_deg", "30")]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    let ran = tkr::lua::run_script(
+        &root().join("lua/squat.lua"),
+        &sets,
+        &out,
+        tkr::protocol::sweep::SweepOptions::default(),
+        &|_| {},
+    )
+    .unwrap_or_else(|e| panic!("tkr run lua/squat.lua: {e}"));
+    let csv = match ran {
+        tkr::lua::ScriptRun::Rig { files, .. } => files.csv,
+        _ => panic!("lua/squat.lua did not run as a rig protocol"),
+    };
+    let path = root().join("fmu/tests/py/rig_simulate.py");
+    let o = run(
+        Command::new(&s.python)
+            .arg(&path)
+            .arg(&s.fmu)
+            .arg(&csv)
+            .env("TKR_MODELS", s.work.join("no-models-here"))
+            .current_dir(&s.work),
+        "rig_simulate.py",
+    );
+    print!("{}", String::from_utf8_lossy(&o.stdout));
+}
+
 #[test]
 fn pythonfmu_pi_controller_closes_the_force_loop() {
     let s = setup();

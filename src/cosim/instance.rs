@@ -8,11 +8,13 @@ use std::path::{Path, PathBuf};
 
 use crate::cosim::variables::{read_table, InputVar, Role, VarType, Variable};
 use crate::error::{Error, Result};
-use crate::lua::{Limits, Script};
+use crate::lua::{Built, Limits, Script};
 use crate::model::implant::resolve_implant_in;
 use crate::protocol::exec::{build_frame, load_implant};
 use crate::protocol::spec::Plan;
 use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, Reader, StepState};
+use crate::rig::stepper::{QuadInput, RigStepState, RigStepper};
+use crate::rig::RigPlan;
 
 /// FMI 2.0 Co-Simulation states.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -81,9 +83,64 @@ pub enum StepResult {
     Discard,
 }
 
+/// What runs: a test-frame protocol (with its script, for hooks) or a
+/// knee-rig protocol.
+enum Engine {
+    Frame {
+        stepper: Box<OwnedStepper>,
+        script: Box<Script>,
+    },
+    Rig(Box<RigStepper>),
+}
+
+impl Engine {
+    fn row(&self) -> &[f64] {
+        match self {
+            Engine::Frame { stepper, .. } => stepper.row(),
+            Engine::Rig(r) => r.row(),
+        }
+    }
+    fn finished(&self) -> Option<&str> {
+        match self {
+            Engine::Frame { stepper, .. } => stepper.finished(),
+            Engine::Rig(r) => r.finished(),
+        }
+    }
+    fn time(&self) -> f64 {
+        match self {
+            Engine::Frame { stepper, .. } => stepper.time(),
+            Engine::Rig(r) => r.time(),
+        }
+    }
+    fn state(&self) -> EngineState {
+        match self {
+            Engine::Frame { stepper, .. } => EngineState::Frame(stepper.state().clone()),
+            Engine::Rig(r) => EngineState::Rig(r.state().clone()),
+        }
+    }
+    fn restore(&mut self, s: &EngineState) -> Result<()> {
+        match (self, s) {
+            (Engine::Frame { stepper, .. }, EngineState::Frame(st)) => stepper.restore(st),
+            (Engine::Rig(r), EngineState::Rig(st)) => r.restore(st),
+            _ => Err(Error::parameter(
+                "fmi2SetFMUstate",
+                "state",
+                "of another kind of protocol",
+                "a state saved while the same protocol ran",
+            )),
+        }
+    }
+}
+
+/// A saved run state of either engine.
+#[derive(Clone, Debug, PartialEq)]
+enum EngineState {
+    Frame(StepState),
+    Rig(RigStepState),
+}
+
 struct Run {
-    stepper: OwnedStepper,
-    script: Script,
+    engine: Engine,
     /// Row index of each variable's channel (None: not a channel, or this
     /// implant has no such region).
     out_idx: Vec<Option<usize>>,
@@ -98,7 +155,7 @@ pub struct InstanceState {
     time: f64,
     start: f64,
     terminated: bool,
-    step: Option<StepState>,
+    step: Option<EngineState>,
 }
 
 pub struct Instance {
@@ -284,41 +341,49 @@ impl Instance {
                 sets.extend(extra);
             }
         }
-        let (script, plan) = Script::load(&path, &sets, Limits::default())?;
-        let Plan::Single(mut p) = plan else {
-            return Err(Error::parameter(
-                "protocol",
-                "script",
-                path.display(),
-                "a script that returns one tkr.protocol{...} (the FMU runs one protocol; sweeps run with tkr run or the Dask sweep)",
-            ));
+        let models = self.resources.join("models");
+        let (script, built) = Script::load_built_in(&path, &sets, Limits::default(), &models)?;
+        let engine = match built {
+            Built::Frame(Plan::Single(mut p)) => {
+                p.model.implant = resolve_implant_in(&models, &p.model.implant)?
+                    .display()
+                    .to_string();
+                if let Some(l) = p.model.frame.ligament.as_mut() {
+                    l.file = crate::testframe::ligament::resolve_ligament_in(&models, &l.file)?
+                        .display()
+                        .to_string();
+                }
+                let frame = build_frame(&p, load_implant(&p)?)?;
+                Engine::Frame {
+                    stepper: Box::new(OwnedStepper::new(p, frame)?),
+                    script: Box::new(script),
+                }
+            }
+            Built::Rig(RigPlan::Single(p)) => Engine::Rig(Box::new(RigStepper::new(*p)?)),
+            _ => {
+                return Err(Error::parameter(
+                    "protocol",
+                    "script",
+                    path.display(),
+                    "a script that returns one tkr.protocol{...} or one tkr.rig{...} squat (the FMU runs one protocol; sweeps and studies run with tkr run or the Dask sweep)",
+                ))
+            }
         };
-        p.model.implant = resolve_implant_in(&self.resources.join("models"), &p.model.implant)?
-            .display()
-            .to_string();
-        if let Some(l) = p.model.frame.ligament.as_mut() {
-            l.file = crate::testframe::ligament::resolve_ligament_in(
-                &self.resources.join("models"),
-                &l.file,
-            )?
-            .display()
-            .to_string();
-        }
-        let frame = build_frame(&p, load_implant(&p)?)?;
-        let stepper = OwnedStepper::new(p, frame)?;
+        let names: Vec<String> = match &engine {
+            Engine::Frame { stepper, .. } => {
+                stepper.channels().all.iter().map(|c| c.0.clone()).collect()
+            }
+            Engine::Rig(r) => r.channels().iter().map(|c| c.name.clone()).collect(),
+        };
         let out_idx = self
             .vars
             .iter()
             .map(|v| match &v.role {
-                Role::Channel(n) => stepper.channels().all.iter().position(|c| &c.0 == n),
+                Role::Channel(n) => names.iter().position(|c| c == n),
                 _ => None,
             })
             .collect();
-        self.run = Some(Run {
-            stepper,
-            script,
-            out_idx,
-        });
+        self.run = Some(Run { engine, out_idx });
         Ok(())
     }
 
@@ -330,13 +395,13 @@ impl Instance {
                 self.ensure_run()?;
                 let run = self.run.as_ref().expect("run created above");
                 Ok(Value::Real(
-                    run.out_idx[i].map_or(0.0, |k| run.stepper.row()[k]),
+                    run.out_idx[i].map_or(0.0, |k| run.engine.row()[k]),
                 ))
             }
             Role::Finished => Ok(Value::Boolean(
                 self.run
                     .as_ref()
-                    .is_some_and(|r| r.stepper.finished().is_some()),
+                    .is_some_and(|r| r.engine.finished().is_some()),
             )),
             _ => Ok(self.values[i].clone()),
         }
@@ -391,15 +456,21 @@ impl Instance {
                 return Err(Error::parameter(ctx, "value", x, "a finite number"));
             }
         }
-        if let (Role::Input(InputVar::ApMode | InputVar::IeMode), Value::Integer(m)) =
-            (&v.role, &value)
+        if let (
+            Role::Input(InputVar::ApMode | InputVar::IeMode | InputVar::QuadMode),
+            Value::Integer(m),
+        ) = (&v.role, &value)
         {
             if !(0..=2).contains(m) {
                 return Err(Error::parameter(
                     ctx,
                     "value",
                     m,
-                    "0 (script), 1 (position) or 2 (force)",
+                    if v.role == Role::Input(InputVar::QuadMode) {
+                        "0 (script), 1 (excursion) or 2 (force)"
+                    } else {
+                        "0 (script), 1 (position) or 2 (force)"
+                    },
                 ));
             }
         }
@@ -413,7 +484,7 @@ impl Instance {
         Ok(())
     }
 
-    fn inputs(&self) -> Inputs {
+    fn inputs(&self) -> (Inputs, QuadInput) {
         let mut inp = Inputs::default();
         let val = |iv: InputVar| -> Option<&Value> {
             self.input_idx
@@ -435,7 +506,12 @@ impl Instance {
         inp.ie = mode(InputVar::IeMode, InputVar::Ie);
         inp.axial = on(InputVar::AxialOn).then(|| real(InputVar::Axial));
         inp.flexion = on(InputVar::FlexionOn).then(|| real(InputVar::Flexion));
-        inp
+        let quad = match val(InputVar::QuadMode) {
+            Some(Value::Integer(1)) => QuadInput::Excursion(real(InputVar::Quad)),
+            Some(Value::Integer(2)) => QuadInput::Force(real(InputVar::Quad)),
+            _ => QuadInput::Script,
+        };
+        (inp, quad)
     }
 
     /// Advance from `t` by `h`.
@@ -456,7 +532,7 @@ impl Instance {
                 format!("the instance's current time {} s", self.time),
             ));
         }
-        let inputs = self.inputs();
+        let (inputs, quad) = self.inputs();
         let start = self.start;
         let run = self.run.as_mut().ok_or_else(|| {
             Error::parameter(
@@ -466,20 +542,29 @@ impl Instance {
                 "fmi2ExitInitializationMode first",
             )
         })?;
-        *run.stepper.inputs_mut() = inputs;
         let target = t + h - start;
-        let hook: Option<&mut dyn crate::protocol::exec::Hook> =
-            if run.stepper.protocol().has_hooks() {
-                Some(&mut run.script)
-            } else {
-                None
-            };
-        if !run.stepper.step_to(target, hook)? {
+        let stepped = match &mut run.engine {
+            Engine::Frame { stepper, script } => {
+                *stepper.inputs_mut() = inputs;
+                let hook: Option<&mut dyn crate::protocol::exec::Hook> =
+                    if stepper.protocol().has_hooks() {
+                        Some(script.as_mut())
+                    } else {
+                        None
+                    };
+                stepper.step_to(target, hook)?
+            }
+            Engine::Rig(r) => {
+                *r.input_mut() = quad;
+                r.step_to(target)?
+            }
+        };
+        if !stepped {
             self.terminated = true;
             return Ok(StepResult::Discard);
         }
-        let reached = run.stepper.time() + start;
-        if run.stepper.finished().is_some() && reached < t + h - 1e-9 * (t + h).abs().max(1.0) {
+        let reached = run.engine.time() + start;
+        if run.engine.finished().is_some() && reached < t + h - 1e-9 * (t + h).abs().max(1.0) {
             self.time = reached;
             self.terminated = true;
             return Ok(StepResult::Discard);
@@ -492,7 +577,7 @@ impl Instance {
     pub fn finished(&self) -> Option<String> {
         self.run
             .as_ref()
-            .and_then(|r| r.stepper.finished().map(str::to_string))
+            .and_then(|r| r.engine.finished().map(str::to_string))
     }
 
     pub fn terminated(&self) -> bool {
@@ -511,7 +596,7 @@ impl Instance {
             time: self.time,
             start: self.start,
             terminated: self.terminated,
-            step: self.run.as_ref().map(|r| r.stepper.state().clone()),
+            step: self.run.as_ref().map(|r| r.engine.state()),
         }
     }
 
@@ -544,7 +629,7 @@ impl Instance {
             self.run
                 .as_mut()
                 .expect("run created above")
-                .stepper
+                .engine
                 .restore(st)?;
         } else {
             self.run = None;
@@ -585,8 +670,12 @@ impl InstanceState {
         }
         match &self.step {
             None => b.push(0),
-            Some(s) => {
+            Some(EngineState::Frame(s)) => {
                 b.push(1);
+                b.extend_from_slice(&s.to_bytes())
+            }
+            Some(EngineState::Rig(s)) => {
+                b.push(2);
                 b.extend_from_slice(&s.to_bytes())
             }
         }
@@ -642,7 +731,8 @@ impl InstanceState {
         }
         let step = match r.u8().ok_or_else(bad)? {
             0 => None,
-            1 => Some(StepState::from_bytes(&bytes[r.i..])?),
+            1 => Some(EngineState::Frame(StepState::from_bytes(&bytes[r.i..])?)),
+            2 => Some(EngineState::Rig(RigStepState::from_bytes(&bytes[r.i..])?)),
             _ => return Err(bad()),
         };
         if step.is_none() && r.i != bytes.len() {

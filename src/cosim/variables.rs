@@ -61,10 +61,12 @@ pub enum InputVar {
     Axial,
     FlexionOn,
     Flexion,
+    QuadMode,
+    Quad,
 }
 
 impl InputVar {
-    const ALL: [(InputVar, &'static str); 8] = [
+    const ALL: [(InputVar, &'static str); 10] = [
         (InputVar::ApMode, "ap_input_mode"),
         (InputVar::Ap, "ap_input"),
         (InputVar::IeMode, "ie_input_mode"),
@@ -73,6 +75,8 @@ impl InputVar {
         (InputVar::Axial, "axial_input"),
         (InputVar::FlexionOn, "flexion_input_on"),
         (InputVar::Flexion, "flexion_input"),
+        (InputVar::QuadMode, "quadriceps_input_mode"),
+        (InputVar::Quad, "quadriceps_input"),
     ];
 }
 
@@ -176,7 +180,7 @@ pub fn build_table(
         description: "more script parameters as key=value;key=value (as tkr run --set)".into(),
         role: Role::Settings,
     });
-    let inputs: [(&str, VarType, &str, &str); 8] = [
+    let inputs: [(&str, VarType, &str, &str); 10] = [
         (
             "0",
             VarType::Integer,
@@ -224,6 +228,18 @@ pub fn build_table(
             VarType::Real,
             "rad",
             "flexion angle when flexion_input_on",
+        ),
+        (
+            "0",
+            VarType::Integer,
+            "",
+            "knee-rig quadriceps drive: 0 script, 1 quadriceps_input is the actuator excursion from the start pose (m, + pulled in; followed at most at the motor's rate), 2 the tension (N)",
+        ),
+        (
+            "0",
+            VarType::Real,
+            "",
+            "knee-rig actuator excursion (m) or quadriceps tension (N), by quadriceps_input_mode",
         ),
     ];
     for (k, ((iv, name), (start, ty, unit, desc))) in InputVar::ALL.iter().zip(inputs).enumerate() {
@@ -312,6 +328,23 @@ pub fn build_table(
             ));
             next += 1;
         }
+    }
+    // The knee rig's channels (rig protocols, e.g. squat.lua): the same
+    // names and units as `tkr run`'s CSV.
+    for c in crate::rig::squat_channels().iter() {
+        if c.name == "time" || v.iter().any(|x| x.name == c.name) {
+            continue;
+        }
+        v.push(channel(
+            next,
+            &c.name,
+            &c.unit,
+            format!(
+                "{} (knee-rig protocols; 0 in test-frame protocols)",
+                c.description
+            ),
+        ));
+        next += 1;
     }
     let ex = DefaultExperiment {
         start: 0.0,
