@@ -88,6 +88,31 @@ fn squat() {
         }
     }
     println!("squat: best of 3 {best:.2} s; target under 2 s");
+    // The same squat stepped as tkr.fmu steps it (rig::stepper, the
+    // communication step = the squat's 1 deg step at 7.5 deg/s): its start
+    // (model load, set-up and start pose) and its steps, beside run_squat.
+    let p = tkr::rig::RigProtocol::squat("bench", default_rig_path(), ButtonDesign::Dome);
+    let t0 = Instant::now();
+    let mut st = pool
+        .install(|| tkr::rig::stepper::RigStepper::new(p))
+        .unwrap_or_else(|e| panic!("stepper: {e}"));
+    let t_new = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    let rows = pool
+        .install(|| {
+            tkr::rig::stepper::step_run(&mut st, 1.0 / 7.5, 1e3, &|_| {
+                tkr::rig::stepper::QuadInput::Script
+            })
+        })
+        .unwrap_or_else(|e| panic!("stepped squat: {e}"));
+    let t_steps = t0.elapsed().as_secs_f64();
+    println!(
+        "stepped squat (the FMU's engine) on 1 thread: start {t_new:.2} s (rig load included) + {} steps {t_steps:.2} s = {:.2} s; {} ; ratio to run_squat's best {:.2}",
+        rows.len() - 1,
+        t_new + t_steps,
+        st.finished().unwrap_or("not finished"),
+        (t_new + t_steps - load) / best
+    );
     // The same squat in time (docs/rig.md "The dynamic rig"): no target,
     // reported beside the quasi-static one it starts from and follows.
     let opts = SquatOptions {

@@ -189,6 +189,14 @@ fn fmpy_simulate_of_the_rig_squat_matches_tkr_run() {
     print!("{}", String::from_utf8_lossy(&o.stdout));
 }
 
+/// The knee rig coupled with another FMU: a pythonfmu PI controller holds
+/// the knee at 35 deg through the quadriceps excursion input.
+#[test]
+fn pythonfmu_pi_controller_holds_the_rig_knee_angle() {
+    let s = setup();
+    script(s, "rig_closed_loop.py", &[&s.fmu]);
+}
+
 #[test]
 fn pythonfmu_pi_controller_closes_the_force_loop() {
     let s = setup();

@@ -367,7 +367,7 @@ pub fn model_description(vars: &[Variable], guid: &str, ex: &DefaultExperiment) 
     let _ = writeln!(x, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
     let _ = writeln!(
         x,
-        r#"<fmiModelDescription fmiVersion="2.0" modelName="tkr" guid="{guid}" description="tkr: total-knee-replacement bench tests (test frame, contact, Lua protocols)" generationTool="tkr {}" version="{}" variableNamingConvention="flat" numberOfEventIndicators="0">"#,
+        r#"<fmiModelDescription fmiVersion="2.0" modelName="tkr" guid="{guid}" description="tkr: total-knee-replacement bench tests (test frame, knee rig, contact, Lua protocols)" generationTool="tkr {}" version="{}" variableNamingConvention="flat" numberOfEventIndicators="0">"#,
         env!("CARGO_PKG_VERSION"),
         env!("CARGO_PKG_VERSION")
     );
@@ -573,7 +573,7 @@ pub fn read_table(text: &str, file: &str) -> Result<Vec<Variable>> {
 /// `documentation/index.html`: the variables and the protocols.
 pub fn documentation(vars: &[Variable], scripts: &[(String, String)]) -> String {
     let mut h = String::from(
-        "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>tkr.fmu</title></head><body>\n<h1>tkr.fmu</h1>\n<p>FMI 2.0 Co-Simulation FMU of tkr: a Lua protocol on the ASTM F1223-style test frame with elastic-foundation contact. Set <code>protocol</code> to a script below (or a path) and its parameters; couple through the inputs; read the channels.</p>\n<h2>Variables</h2>\n<table border=\"1\"><tr><th>name</th><th>vr</th><th>type</th><th>causality</th><th>start</th><th>unit</th><th>description</th></tr>\n",
+        "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>tkr.fmu</title></head><body>\n<h1>tkr.fmu</h1>\n<p>FMI 2.0 Co-Simulation FMU of tkr: a Lua protocol on the ASTM F1223-style test frame with elastic-foundation contact, or a squat of the Oxford-type knee rig (quadriceps driven by the script, an excursion or a force). Set <code>protocol</code> to a script below (or a path) and its parameters; couple through the inputs; read the channels.</p>\n<h2>Variables</h2>\n<table border=\"1\"><tr><th>name</th><th>vr</th><th>type</th><th>causality</th><th>start</th><th>unit</th><th>description</th></tr>\n",
     );
     for v in vars {
         let _ = writeln!(

@@ -88,7 +88,7 @@ impl Script {
             Built::Rig(_) => Err(Error::script(
                 &script.name,
                 format!(
-                    "{}: returns a knee-rig protocol (tkr.rig / tkr.rig_study): run it with `tkr run`; the FMU and sweep files take test-frame protocols",
+                    "{}: returns a knee-rig protocol (tkr.rig / tkr.rig_study): run it with `tkr run` or as the FMU's protocol; sweep files take test-frame protocols",
                     script.name
                 ),
             )),
