@@ -213,6 +213,18 @@ impl Drop for Inst {
     }
 }
 
+type GetState = unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int;
+type SetState = unsafe extern "C" fn(Comp, *mut c_void) -> c_int;
+
+/// fmi2GetFMUstate, fmi2SetFMUstate, fmi2FreeFMUstate.
+fn state_fns() -> (GetState, SetState, GetState) {
+    (
+        sym!(b"fmi2GetFMUstate", GetState),
+        sym!(b"fmi2SetFMUstate", SetState),
+        sym!(b"fmi2FreeFMUstate", GetState),
+    )
+}
+
 fn short(i: &Inst, axial: f64) {
     assert_eq!(i.set_real("cycles", 0.5), OK);
     assert_eq!(i.set_real("dt", 0.2), OK);
@@ -311,18 +323,7 @@ fn a_restored_fmu_state_continues_bit_for_bit() {
         assert_eq!(i.step(t, 0.2), OK);
         t += 0.2;
     }
-    let get = sym!(
-        b"fmi2GetFMUstate",
-        unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int
-    );
-    let set = sym!(
-        b"fmi2SetFMUstate",
-        unsafe extern "C" fn(Comp, *mut c_void) -> c_int
-    );
-    let free = sym!(
-        b"fmi2FreeFMUstate",
-        unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int
-    );
+    let (get, set, free) = state_fns();
     let size = sym!(
         b"fmi2SerializedFMUstateSize",
         unsafe extern "C" fn(Comp, *mut c_void, *mut usize) -> c_int
@@ -570,18 +571,7 @@ fn a_knee_rig_squat_runs_under_the_quadriceps_input_and_restores() {
     // 0.2 s at its 5 mm/s.
     assert_eq!(i.set_int("quadriceps_input_mode", 1), OK);
     assert_eq!(i.set_real("quadriceps_input", r1[2] + 1e-3), OK);
-    let get = sym!(
-        b"fmi2GetFMUstate",
-        unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int
-    );
-    let set = sym!(
-        b"fmi2SetFMUstate",
-        unsafe extern "C" fn(Comp, *mut c_void) -> c_int
-    );
-    let free = sym!(
-        b"fmi2FreeFMUstate",
-        unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int
-    );
+    let (get, set, free) = state_fns();
     let mut st: *mut c_void = std::ptr::null_mut();
     assert_eq!(unsafe { get(i.c, &mut st) }, OK);
     let mut first = Vec::new();

@@ -525,88 +525,72 @@ impl<'f> Stepper<'f> {
 impl StepState {
     /// A self-describing byte image (FMU state serialisation).
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut b = Vec::new();
-        b.extend_from_slice(b"TKRS1");
-        let f = |b: &mut Vec<u8>, x: f64| b.extend_from_slice(&x.to_le_bytes());
-        let n = |b: &mut Vec<u8>, x: usize| b.extend_from_slice(&(x as u64).to_le_bytes());
-        let floats = |b: &mut Vec<u8>, v: &[f64]| {
-            n(b, v.len());
-            for x in v {
-                f(b, *x);
-            }
-        };
-        f(&mut b, self.t);
+        let mut w = Writer::new(b"TKRS1");
+        w.f(self.t);
         for v in [&self.q, &self.u, &self.row] {
-            floats(&mut b, v);
+            w.floats(v);
         }
-        n(&mut b, self.act.len());
+        w.n(self.act.len());
         for a in &self.act {
             match *a {
-                Act::Free => b.push(0),
+                Act::Free => w.u8(0),
                 Act::Lock(v) => {
-                    b.push(1);
-                    f(&mut b, v)
+                    w.u8(1);
+                    w.f(v)
                 }
                 Act::Prescribe { phase, t0, off } => {
-                    b.push(2);
-                    n(&mut b, phase);
-                    f(&mut b, t0);
-                    f(&mut b, off)
+                    w.u8(2);
+                    w.n(phase);
+                    w.f(t0);
+                    w.f(off)
                 }
                 Act::Load { phase, t0 } => {
-                    b.push(3);
-                    n(&mut b, phase);
-                    f(&mut b, t0)
+                    w.u8(3);
+                    w.n(phase);
+                    w.f(t0)
                 }
                 Act::Controlled(v) => {
-                    b.push(4);
-                    f(&mut b, v)
+                    w.u8(4);
+                    w.f(v)
                 }
             }
         }
-        n(&mut b, self.axial.0);
-        f(&mut b, self.axial.1);
-        n(&mut b, self.phase);
-        f(&mut b, self.phase_start);
-        match &self.finished {
-            None => b.push(0),
-            Some(s) => {
-                b.push(1);
-                n(&mut b, s.len());
-                b.extend_from_slice(s.as_bytes());
-            }
-        }
+        w.n(self.axial.0);
+        w.f(self.axial.1);
+        w.n(self.phase);
+        w.f(self.phase_start);
+        w.text(self.finished.as_deref());
         for m in [self.inputs.ap, self.inputs.ie] {
             match m {
-                InputMode::Script => b.push(0),
+                InputMode::Script => w.u8(0),
                 InputMode::Position(v) => {
-                    b.push(1);
-                    f(&mut b, v)
+                    w.u8(1);
+                    w.f(v)
                 }
                 InputMode::Force(v) => {
-                    b.push(2);
-                    f(&mut b, v)
+                    w.u8(2);
+                    w.f(v)
                 }
             }
         }
         for o in [self.inputs.axial, self.inputs.flexion] {
             match o {
-                None => b.push(0),
+                None => w.u8(0),
                 Some(v) => {
-                    b.push(1);
-                    f(&mut b, v)
+                    w.u8(1);
+                    w.f(v)
                 }
             }
         }
-        b.push(self.carry.settled as u8);
+        w.u8(self.carry.settled as u8);
         match &self.carry.prev {
-            None => b.push(0),
+            None => w.u8(0),
             Some(p) => {
-                b.push(1);
-                floats(&mut b, p);
+                w.u8(1);
+                w.floats(p);
             }
         }
-        b
+        w.0
     }
 
     /// Inverse of [`StepState::to_bytes`]; an error for anything else.
@@ -653,15 +637,7 @@ impl StepState {
         let axial = (r.n().ok_or_else(bad)?, r.f().ok_or_else(bad)?);
         let phase = r.n().ok_or_else(bad)?;
         let phase_start = r.f().ok_or_else(bad)?;
-        let finished = match r.u8().ok_or_else(bad)? {
-            0 => None,
-            1 => {
-                let len = r.n().ok_or_else(bad)?;
-                let s = r.take(len).ok_or_else(bad)?;
-                Some(String::from_utf8_lossy(s).to_string())
-            }
-            _ => return Err(bad()),
-        };
+        let finished = r.text().ok_or_else(bad)?;
         let mut modes = Vec::new();
         for _ in 0..2 {
             modes.push(match r.u8().ok_or_else(bad)? {
@@ -739,6 +715,18 @@ impl<'a> Reader<'a> {
         self.take(8)
             .map(|s| u64::from_le_bytes(s.try_into().unwrap_or([0; 8])) as usize)
     }
+    /// An optional text written by [`Writer::text`] (`None`: corrupt).
+    pub(crate) fn text(&mut self) -> Option<Option<String>> {
+        match self.u8()? {
+            0 => Some(None),
+            1 => {
+                let len = self.n()?;
+                let s = self.take(len)?;
+                Some(Some(String::from_utf8_lossy(s).to_string()))
+            }
+            _ => None,
+        }
+    }
     /// A length-prefixed list of f64 (a length beyond the image is corrupt).
     pub(crate) fn floats(&mut self) -> Option<Vec<f64>> {
         let len = self.n()?;
@@ -746,6 +734,43 @@ impl<'a> Reader<'a> {
             return None;
         }
         (0..len).map(|_| self.f()).collect()
+    }
+}
+
+/// Little-endian writer of a state image, the inverse of [`Reader`].
+pub(crate) struct Writer(pub(crate) Vec<u8>);
+
+impl Writer {
+    /// An image starting with its `magic` bytes.
+    pub(crate) fn new(magic: &[u8]) -> Writer {
+        Writer(magic.to_vec())
+    }
+    pub(crate) fn u8(&mut self, x: u8) {
+        self.0.push(x);
+    }
+    pub(crate) fn f(&mut self, x: f64) {
+        self.0.extend_from_slice(&x.to_le_bytes());
+    }
+    pub(crate) fn n(&mut self, x: usize) {
+        self.0.extend_from_slice(&(x as u64).to_le_bytes());
+    }
+    /// A length-prefixed list of f64.
+    pub(crate) fn floats(&mut self, v: &[f64]) {
+        self.n(v.len());
+        for x in v {
+            self.f(*x);
+        }
+    }
+    /// An optional text: 0, or 1 and the length-prefixed UTF-8 bytes.
+    pub(crate) fn text(&mut self, s: Option<&str>) {
+        match s {
+            None => self.u8(0),
+            Some(s) => {
+                self.u8(1);
+                self.n(s.len());
+                self.0.extend_from_slice(s.as_bytes());
+            }
+        }
     }
 }
 

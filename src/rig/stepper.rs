@@ -19,7 +19,7 @@ use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::multibody::{fwd_position, fwd_velocity};
 use crate::output::ChannelSet;
-use crate::protocol::stepper::Reader;
+use crate::protocol::stepper::{Reader, Writer};
 use crate::rig::dynamic::{dynamic_start, DynamicOptions, MotorProfile, RigOde};
 use crate::rig::model::RigModel;
 use crate::rig::protocol::{load_model, Activity, RigProtocol};
@@ -600,39 +600,25 @@ impl RigStepState {
     /// A compact image (little-endian), read back by
     /// [`RigStepState::from_bytes`].
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut b = b"TKRR1".to_vec();
-        let f = |b: &mut Vec<u8>, x: f64| b.extend_from_slice(&x.to_le_bytes());
-        let fs = |b: &mut Vec<u8>, v: &[f64]| {
-            b.extend_from_slice(&(v.len() as u64).to_le_bytes());
-            for x in v {
-                b.extend_from_slice(&x.to_le_bytes());
-            }
-        };
-        f(&mut b, self.t);
-        fs(&mut b, &self.q);
-        fs(&mut b, &self.u);
-        f(&mut b, self.quad_tension);
-        fs(&mut b, &self.ankle_force);
+        let mut w = Writer::new(b"TKRR1");
+        w.f(self.t);
+        w.floats(&self.q);
+        w.floats(&self.u);
+        w.f(self.quad_tension);
+        w.floats(&self.ankle_force);
         for x in [self.flexion, self.excursion, self.rate, self.h_next] {
-            f(&mut b, x);
+            w.f(x);
         }
         let (tag, v) = match self.input {
             QuadInput::Script => (0u8, 0.0),
             QuadInput::Excursion(e) => (1, e),
             QuadInput::Force(x) => (2, x),
         };
-        b.push(tag);
-        f(&mut b, v);
-        match &self.finished {
-            None => b.push(0),
-            Some(s) => {
-                b.push(1);
-                b.extend_from_slice(&(s.len() as u64).to_le_bytes());
-                b.extend_from_slice(s.as_bytes());
-            }
-        }
-        fs(&mut b, &self.row);
-        b
+        w.u8(tag);
+        w.f(v);
+        w.text(self.finished.as_deref());
+        w.floats(&self.row);
+        w.0
     }
 
     pub fn from_bytes(bytes: &[u8]) -> Result<RigStepState> {
@@ -666,14 +652,7 @@ impl RigStepState {
             2 => QuadInput::Force(v),
             _ => return Err(bad()),
         };
-        let finished = match r.u8().ok_or_else(bad)? {
-            0 => None,
-            1 => {
-                let len = r.n().ok_or_else(bad)?;
-                Some(String::from_utf8_lossy(r.take(len).ok_or_else(bad)?).to_string())
-            }
-            _ => return Err(bad()),
-        };
+        let finished = r.text().ok_or_else(bad)?;
         let row = r.floats().ok_or_else(bad)?;
         if r.i != bytes.len() || q.len() != u.len() {
             return Err(bad());
