@@ -97,6 +97,7 @@ fn squat() {
         .install(|| tkr::rig::stepper::RigStepper::new(p))
         .unwrap_or_else(|e| panic!("stepper: {e}"));
     let t_new = t0.elapsed().as_secs_f64();
+    let w0 = work::now();
     let t0 = Instant::now();
     let rows = pool
         .install(|| {
@@ -112,6 +113,10 @@ fn squat() {
         t_new + t_steps,
         st.finished().unwrap_or("not finished"),
         (t_new + t_steps - load) / best
+    );
+    println!(
+        "stepped squat work (steps): {}",
+        work_line(&work::now().since(&w0))
     );
     // The same squat in time (docs/rig.md "The dynamic rig"): no target,
     // reported beside the quasi-static one it starts from and follows.

@@ -23,7 +23,7 @@ use crate::protocol::stepper::{Reader, Writer};
 use crate::rig::dynamic::{dynamic_start, DynamicOptions, MotorProfile, RigOde};
 use crate::rig::model::RigModel;
 use crate::rig::protocol::{load_model, Activity, RigProtocol};
-use crate::rig::sim::{Drive, RigSample, RigSim, RigState};
+use crate::rig::sim::{Drive, RigSample, RigSim};
 use crate::rig::squat::{
     check_stall, run_squat, squat_channels, squat_row, squat_start, walk_steps, SquatOptions,
     SquatSample,
@@ -59,6 +59,9 @@ pub struct RigStepState {
     rate: f64,
     /// The integrator's next step (dynamic; 0: estimate it).
     h_next: f64,
+    /// Knee flexion (rad) and coordinates of the pose before this one: the
+    /// linear predictor of the next scripted pose, as `run_squat`'s.
+    prev: Option<(f64, Vec<f64>)>,
     pub finished: Option<String>,
     pub input: QuadInput,
     row: Vec<f64>,
@@ -150,6 +153,7 @@ impl RigStepper {
             excursion: 0.0,
             rate: 0.0,
             h_next: 0.0,
+            prev: None,
             finished: None,
             input: QuadInput::Script,
             row,
@@ -297,6 +301,7 @@ impl RigStepper {
     }
 
     fn record_pose(&mut self, t: f64, pose: RigSample, excursion: f64, rate: f64) {
+        self.state.prev = Some((self.state.flexion, std::mem::take(&mut self.state.q)));
         self.state.row = squat_row(&SquatSample {
             t,
             excursion,
@@ -395,7 +400,10 @@ impl RigStepper {
         }
         let mut f1 = f0 + dir * (rate * h).min(reach);
         let t_save = self.state.quad_tension;
-        let solved = self.flexion_pose(f0, f1);
+        // Within half a step of full extension a failed pose ends the squat
+        // (as in `run_squat`): no sub-steps there.
+        let substeps = !o.failure_ends_at_extension(f1.to_degrees().abs(), t_save);
+        let solved = self.flexion_pose(f0, f1, substeps);
         if let Err(e) = solved {
             let deg = f1.to_degrees();
             self.load_state();
@@ -410,54 +418,35 @@ impl RigStepper {
             return Err(e.context(format!("squat at {deg:.2} deg")));
         }
         // The motor's reach in the step: where the excursion the pose
-        // needs exceeds it, the step ends on the way, at the flexion where
-        // the motor gets to (regula falsi on the flexion, every trial
-        // solved from the step's start; a failed trial counts as too far).
+        // needs exceeds it, the step ends where the motor gets to: the
+        // equilibrium with the actuator at its reach (the flexion solved,
+        // by continuation in the excursion from the step's start).
         let e0 = self.state.excursion;
         let lim = self.sim.model.quad_max_rate * h;
         let mut e1 = self.lu0 - self.sim.quadriceps_unstretched();
         if (e1 - e0).abs() > lim * (1.0 + 1e-9) {
-            let g = |e: f64| (e - e0).abs() - lim;
-            let (mut fa, mut ga) = (f0, -lim);
-            let (mut fb, mut gb) = (f1, Some(g(e1)));
-            let mut best: Option<(f64, f64, RigState)> = None;
-            for _ in 0..16 {
-                let fm = match gb {
-                    Some(gb) => fa + (fb - fa) * (-ga / (gb - ga)).clamp(0.02, 0.98),
-                    None => 0.5 * (fa + fb),
-                };
-                self.load_state();
-                match self.flexion_pose(f0, fm) {
-                    Ok(()) => {
-                        let e = self.lu0 - self.sim.quadriceps_unstretched();
-                        let gm = g(e);
-                        if gm <= 0.0 {
-                            (fa, ga) = (fm, gm);
-                            best = Some((fm, e, self.sim.snapshot()));
-                            if gm > -1e-3 * lim {
-                                break;
-                            }
-                        } else {
-                            (fb, gb) = (fm, Some(gm));
-                        }
-                    }
-                    Err(_) => (fb, gb) = (fm, None),
-                }
+            // From the pose interpolated between the step's start and the
+            // pose it asked for, at the motor's share of the way.
+            let x = lim / (e1 - e0).abs();
+            e1 = e0 + lim * (e1 - e0).signum();
+            let (la, lb) = (self.lu0 - e0, self.lu0 - e1);
+            let (q1, t1_, a1) = (
+                self.sim.data.q.clone(),
+                self.sim.quad_tension,
+                self.sim.ankle_force,
+            );
+            self.load_state();
+            for (i, q0) in self.state.q.iter().enumerate() {
+                self.sim.data.q[i] = q0 + (q1[i] - q0) * x;
             }
-            let Some((f, e, st)) = best else {
-                return Err(Error::numerical(
-                    CTX,
-                    format!(
-                        "slowing the squat to the motor's rate: no pose between {:.2} and {:.2} deg within the motor's reach",
-                        f0.to_degrees(),
-                        f1.to_degrees()
-                    ),
-                ));
-            };
-            self.sim.restore(&st);
-            fwd_position(&self.sim.model.mb, &mut self.sim.data);
-            f1 = f;
-            e1 = e;
+            self.sim.quad_tension += (t1_ - self.sim.quad_tension) * x;
+            self.sim.ankle_force += (a1 - self.sim.ankle_force) * x;
+            if self.sim.solve(Drive::Excursion(lb), o.tolerance).is_err() {
+                self.load_state();
+                self.continuation(o.tolerance, &|s| Drive::Excursion(la + (lb - la) * s))
+                    .map_err(|e| e.context("the squat slowed to the motor's rate"))?;
+            }
+            f1 = self.sim.data.q[self.sim.model.c.knee[0].index()];
         }
         if self.sim.quad_tension < o.min_tension {
             self.load_state();
@@ -480,8 +469,26 @@ impl RigStepper {
         Ok(())
     }
 
-    /// The equilibrium at knee flexion `to` (rad) from the one at `from`.
-    fn flexion_pose(&mut self, from: f64, to: f64) -> Result<()> {
+    /// The equilibrium at knee flexion `to` (rad) from the one at `from`:
+    /// first from the linear prediction of the last two poses, then (with
+    /// `substeps`) by continuation from the last pose in halving steps.
+    fn flexion_pose(&mut self, from: f64, to: f64, substeps: bool) -> Result<()> {
+        let tol = self.opts.tolerance;
+        if let Some((fp, qp)) = &self.state.prev {
+            if (from - fp).abs() > 1e-9 && qp.len() == self.state.q.len() {
+                let w = (to - from) / (from - fp);
+                for (i, (q, p)) in self.state.q.iter().zip(qp).enumerate() {
+                    self.sim.data.q[i] = q + (q - p) * w;
+                }
+                if self.sim.solve(Drive::Flexion(to), tol).is_ok() {
+                    return Ok(());
+                }
+                self.load_state();
+            }
+        }
+        if !substeps {
+            return self.sim.solve(Drive::Flexion(to), tol).map(|_| ());
+        }
         let step = self.opts.step_deg;
         walk_steps(
             &mut self.sim,
@@ -609,6 +616,14 @@ impl RigStepState {
         for x in [self.flexion, self.excursion, self.rate, self.h_next] {
             w.f(x);
         }
+        match &self.prev {
+            None => w.u8(0),
+            Some((f, q)) => {
+                w.u8(1);
+                w.f(*f);
+                w.floats(q);
+            }
+        }
         let (tag, v) = match self.input {
             QuadInput::Script => (0u8, 0.0),
             QuadInput::Excursion(e) => (1, e),
@@ -644,6 +659,11 @@ impl RigStepState {
         for x in &mut g {
             *x = r.f().ok_or_else(bad)?;
         }
+        let prev = match r.u8().ok_or_else(bad)? {
+            0 => None,
+            1 => Some((r.f().ok_or_else(bad)?, r.floats().ok_or_else(bad)?)),
+            _ => return Err(bad()),
+        };
         let tag = r.u8().ok_or_else(bad)?;
         let v = r.f().ok_or_else(bad)?;
         let input = match tag {
@@ -667,6 +687,7 @@ impl RigStepState {
             excursion: g[1],
             rate: g[2],
             h_next: g[3],
+            prev,
             finished,
             input,
             row,
