@@ -94,17 +94,13 @@ fn squat() {
     let p = tkr::rig::RigProtocol::squat("bench", default_rig_path(), ButtonDesign::Dome);
     let t0 = Instant::now();
     let mut st = pool
-        .install(|| tkr::rig::stepper::RigStepper::new(p))
+        .install(|| tkr::rig::stepper::OwnedRigStepper::new(p))
         .unwrap_or_else(|e| panic!("stepper: {e}"));
     let t_new = t0.elapsed().as_secs_f64();
     let w0 = work::now();
     let t0 = Instant::now();
     let rows = pool
-        .install(|| {
-            tkr::rig::stepper::step_run(&mut st, 1.0 / 7.5, 1e3, &|_| {
-                tkr::rig::stepper::QuadInput::Script
-            })
-        })
+        .install(|| st.run_to(1.0 / 7.5, 1e3, &|_| tkr::rig::stepper::QuadInput::Script))
         .unwrap_or_else(|e| panic!("stepped squat: {e}"));
     let t_steps = t0.elapsed().as_secs_f64();
     println!(

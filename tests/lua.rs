@@ -96,6 +96,12 @@ fn short_settings(script: &str) -> Vec<(&'static str, &'static str)> {
         "squat.lua" => vec![("start_deg", "20"), ("end_deg", "16"), ("step_deg", "2")],
         "gait.lua" => vec![("start_deg", "12"), ("end_deg", "10"), ("step_deg", "2")],
         "chair_rise.lua" => vec![("flexed_deg", "20")],
+        "quadriceps_drive.lua" => vec![
+            ("start_deg", "20"),
+            ("to", "1"),
+            ("duration_s", "0.4"),
+            ("dt", "0.1"),
+        ],
         "patellar_height_study.lua" => vec![
             ("buttons", "dome"),
             ("conditions", "normal"),

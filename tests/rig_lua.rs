@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use tkr::lua::{run_script, Built, Limits, Script, ScriptRun};
 use tkr::protocol::sweep::SweepOptions;
-use tkr::rig::RigPlan;
+use tkr::rig::{Activity, RigPlan};
 
 fn lua(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("lua").join(name)
@@ -234,7 +234,7 @@ fn bad_rig_tables_are_errors() {
         .err()
         .unwrap();
     assert!(e.contains("reference"), "{e}");
-    // A rig script is not a test-frame protocol (FMU, sweep files).
+    // A rig script is not a test-frame protocol (sweep files).
     let e = Script::from_source(
         "return tkr.rig {}",
         &lua("inline_test.lua"),
@@ -248,6 +248,56 @@ fn bad_rig_tables_are_errors() {
     assert!(matches!(
         build("return tkr.rig {}"),
         Ok(Built::Rig(RigPlan::Single(_)))
+    ));
+    // Driven runs (activity = "drive"): what they need, named.
+    for (src, want) in [
+        (
+            "return tkr.rig { activity = 'drive', profile = 300, duration = 1 }",
+            "needs `quadriceps`",
+        ),
+        (
+            "return tkr.rig { activity = 'drive', quadriceps = 'speed', profile = 300, duration = 1 }",
+            "\"excursion\" or \"force\"",
+        ),
+        (
+            "return tkr.rig { activity = 'drive', quadriceps = 'force', duration = 1 }",
+            "needs `profile`",
+        ),
+        (
+            "return tkr.rig { activity = 'drive', quadriceps = 'force', profile = 300 }",
+            "needs `duration`",
+        ),
+        (
+            "return tkr.rig { activity = 'drive', quadriceps = 'force', profile = 300, duration = 1, to = 0 }",
+            "`to` does not belong",
+        ),
+        (
+            "return tkr.rig { quadriceps = 'force' }",
+            "belongs to activity = \"drive\"",
+        ),
+        (
+            "return tkr.rig { activity = 'drive', quadriceps = 'force', profile = 300, duration = 1, dt = 2 }",
+            "dt",
+        ),
+    ] {
+        let e = build(src).err().unwrap_or_default();
+        assert!(e.contains(want), "{src}: {e}");
+    }
+    let b = build(
+        "return tkr.rig { activity = 'drive', from = tkr.deg(30), quadriceps = 'excursion', profile = tkr.ramp(0.002), duration = 2 }",
+    )
+    .unwrap();
+    let Built::Rig(RigPlan::Single(p)) = b else {
+        panic!("not a rig protocol")
+    };
+    assert!(matches!(
+        p.activity,
+        Activity::Drive {
+            quantity: tkr::rig::protocol::QuadQuantity::Excursion,
+            duration,
+            dt,
+            ..
+        } if duration == 2.0 && dt == 0.04
     ));
 }
 

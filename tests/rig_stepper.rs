@@ -7,8 +7,10 @@
 //! follow a command at its rate limit, a saved state must continue bit
 //! for bit, and bad commands must be refused by name.
 
+use tkr::protocol::profile::Profile;
 use tkr::rig::dynamic::{run_dynamic_squat, DynamicOptions};
-use tkr::rig::stepper::{step_run, QuadInput, RigStepState, RigStepper};
+use tkr::rig::protocol::QuadQuantity;
+use tkr::rig::stepper::{OwnedRigStepper, QuadInput, RigStepState};
 use tkr::rig::*;
 
 fn protocol(start: f64, end: f64) -> RigProtocol {
@@ -47,11 +49,11 @@ fn scripted_quasi_static_steps_lie_on_the_squat_of_tkr_run() {
     let p = protocol(40.0, 20.0);
     let model = load_model(&p).unwrap();
     let qs = run_squat(&model, &p.options()).unwrap();
-    let mut st = RigStepper::new(p).unwrap();
+    let mut st = OwnedRigStepper::new(p).unwrap();
     assert!(!st.is_dynamic());
     // Half the squat's step: the stepped poses fall between its samples.
     let h = 0.5 / 7.5;
-    let rows = step_run(&mut st, h, 100.0, &|_| QuadInput::Script).unwrap();
+    let rows = st.run_to(h, 100.0, &|_| QuadInput::Script).unwrap();
     assert!(
         st.finished().unwrap().contains("end angle"),
         "{:?}",
@@ -107,7 +109,7 @@ fn excursion_and_force_commands_reach_the_poses_of_the_prescribed_flexion() {
             .clone()
     };
     let s30 = at(30.0);
-    let mut st = RigStepper::new(p).unwrap();
+    let mut st = OwnedRigStepper::new(p).unwrap();
     let h = 0.1;
     let r = model.quad_max_rate;
     // The motor follows the command at its rate: the excursion advances by
@@ -168,14 +170,14 @@ fn excursion_and_force_commands_reach_the_poses_of_the_prescribed_flexion() {
 
 #[test]
 fn a_saved_state_continues_bit_for_bit() {
-    let mut st = RigStepper::new(protocol(40.0, 30.0)).unwrap();
+    let mut st = OwnedRigStepper::new(protocol(40.0, 30.0)).unwrap();
     let h = 0.1;
     st.step_to(h).unwrap();
     *st.input_mut() = QuadInput::Excursion(0.004);
     st.step_to(2.0 * h).unwrap();
     let saved = RigStepState::from_bytes(&st.state().to_bytes()).unwrap();
     assert_eq!(&saved, st.state());
-    let run = |st: &mut RigStepper| {
+    let run = |st: &mut OwnedRigStepper| {
         let mut rows = Vec::new();
         for k in 3..6 {
             st.step_to(k as f64 * h).unwrap();
@@ -201,10 +203,10 @@ fn the_scripted_dynamic_squat_steps_like_tkr_run() {
     let model = load_model(&p).unwrap();
     let d = run_dynamic_squat(&model, &p.options(), p.dynamic.as_ref().unwrap()).unwrap();
     assert!(d.failure.is_none(), "{:?}", d.failure);
-    let mut st = RigStepper::new(p).unwrap();
+    let mut st = OwnedRigStepper::new(p).unwrap();
     assert!(st.is_dynamic());
     let h = 0.04;
-    let rows = step_run(&mut st, h, 100.0, &|_| QuadInput::Script).unwrap();
+    let rows = st.run_to(h, 100.0, &|_| QuadInput::Script).unwrap();
     assert!(
         st.finished().unwrap().contains("protocol complete"),
         "{:?}",
@@ -242,10 +244,10 @@ fn bad_commands_and_static_poses_are_refused_by_name() {
         flexions: vec![0.5],
         match_tension: true,
     };
-    let e = RigStepper::new(p).err().unwrap().to_string();
+    let e = OwnedRigStepper::new(p).err().unwrap().to_string();
     assert!(e.contains("activity") && e.contains("tkr run"), "{e}");
     let model = load_model(&protocol(40.0, 30.0)).unwrap();
-    let mut st = RigStepper::new(protocol(40.0, 30.0)).unwrap();
+    let mut st = OwnedRigStepper::new(protocol(40.0, 30.0)).unwrap();
     for f in [-1.0, f64::NAN] {
         *st.input_mut() = QuadInput::Force(f);
         let e = st.step_to(0.1).unwrap_err().to_string();
@@ -263,4 +265,133 @@ fn bad_commands_and_static_poses_are_refused_by_name() {
     assert_eq!(st.time(), 0.0);
     let e = st.step_to(-1.0).unwrap_err().to_string();
     assert!(e.contains("end time"), "{e}");
+}
+
+fn driven(quantity: QuadQuantity, profile: Profile, duration: f64, dt: f64) -> RigProtocol {
+    let mut p = protocol(40.0, 40.0);
+    p.activity = Activity::Drive {
+        start: 40f64.to_radians(),
+        quantity,
+        profile,
+        duration,
+        dt,
+    };
+    p
+}
+
+#[test]
+fn a_driven_run_follows_its_profile_onto_the_squat_curve() {
+    let model = load_model(&protocol(40.0, 20.0)).unwrap();
+    let qs = run_squat(&model, &protocol(40.0, 20.0).options()).unwrap();
+    let peak = qs.peak_quadriceps_tension;
+    // The actuator pulls 8 mm in 4 s (2 mm/s, under the motor's 5 mm/s).
+    let ramp = Profile::Table {
+        t: vec![0.0, 4.0],
+        v: vec![0.0, 8e-3],
+    };
+    let p = driven(QuadQuantity::Excursion, ramp, 4.0, 0.2);
+    let r = run_rig(&model, &p).unwrap().result;
+    assert!(
+        r.end_reason.contains("protocol complete"),
+        "{}",
+        r.end_reason
+    );
+    assert_eq!(r.samples.len(), 21);
+    let mut last_flex = f64::INFINITY;
+    for s in &r.samples {
+        assert!(
+            (s.excursion - 2e-3 * s.t).abs() < 1e-12,
+            "{} at {}",
+            s.excursion,
+            s.t
+        );
+        if s.t > 0.0 {
+            assert!(
+                (s.excursion_rate - 2e-3).abs() < 1e-9,
+                "{}",
+                s.excursion_rate
+            );
+        }
+        assert!(s.pose.knee_flexion < last_flex, "the knee extends");
+        last_flex = s.pose.knee_flexion;
+        // The excursion drive finds the poses the prescribed flexion found.
+        let t = on_curve(&qs, s.pose.knee_flexion, &|x| x.quadriceps_tension).unwrap();
+        assert!(
+            (s.pose.quadriceps_tension - t).abs() < 0.005 * peak,
+            "{} vs {t}",
+            s.pose.quadriceps_tension
+        );
+        let e = on_curve(&qs, s.pose.knee_flexion, &|x| x.quadriceps_unstretched).unwrap();
+        let e_qs = qs.samples[0].pose.quadriceps_unstretched - e;
+        assert!(
+            (s.excursion - e_qs).abs() < 5e-5,
+            "{} vs {e_qs}",
+            s.excursion
+        );
+    }
+    // A tension held constant: the knee settles at the pose that tension
+    // holds in the squat.
+    let s25 = qs
+        .samples
+        .iter()
+        .find(|s| (s.pose.knee_flexion.to_degrees() - 25.0).abs() < 1e-6)
+        .unwrap();
+    let p = driven(
+        QuadQuantity::Force,
+        Profile::Constant(s25.pose.quadriceps_tension),
+        0.4,
+        0.2,
+    );
+    let r = run_rig(&model, &p).unwrap().result;
+    let last = r.samples.last().unwrap();
+    assert!(
+        (last.pose.knee_flexion - s25.pose.knee_flexion).abs() < 0.05f64.to_radians(),
+        "{} deg",
+        last.pose.knee_flexion.to_degrees()
+    );
+    assert!((last.pose.quadriceps_tension - s25.pose.quadriceps_tension).abs() < 1e-9);
+}
+
+#[test]
+fn a_driven_run_in_the_fmu_engine_is_the_script_and_bad_drives_are_named() {
+    // The stepper's script mode is the profile: the same samples as
+    // `tkr run`'s runner.
+    let ramp = Profile::Table {
+        t: vec![0.0, 1.0],
+        v: vec![0.0, 2e-3],
+    };
+    let p = driven(QuadQuantity::Excursion, ramp.clone(), 1.0, 0.25);
+    let model = load_model(&p).unwrap();
+    let r = run_rig(&model, &p).unwrap().result;
+    let mut st = OwnedRigStepper::new(p).unwrap();
+    let rows = st.run_to(0.25, 10.0, &|_| QuadInput::Script).unwrap();
+    assert!(st.finished().unwrap().contains("protocol complete"));
+    assert_eq!(rows.len(), r.samples.len());
+    for (row, s) in rows.iter().zip(&r.samples) {
+        assert_eq!(row, &squat_row(s));
+    }
+    // Bad drives are named.
+    for (p, want) in [
+        (
+            driven(QuadQuantity::Force, Profile::Constant(300.0), 0.0, 0.1),
+            "duration",
+        ),
+        (
+            driven(QuadQuantity::Force, Profile::Constant(300.0), 1.0, 2.0),
+            "dt",
+        ),
+        (
+            driven(QuadQuantity::Force, Profile::Constant(f64::NAN), 1.0, 0.1),
+            "profile",
+        ),
+    ] {
+        let e = p.validate().unwrap_err().to_string();
+        assert!(e.contains(want), "{want}: {e}");
+    }
+    let p = driven(QuadQuantity::Force, Profile::Constant(-5.0), 1.0, 0.5);
+    let e = run_rig(&model, &p).unwrap_err().to_string();
+    assert!(
+        e.contains("quadriceps profile") && e.contains("force"),
+        "{e}"
+    );
 }

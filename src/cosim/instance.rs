@@ -13,7 +13,7 @@ use crate::model::implant::resolve_implant_in;
 use crate::protocol::exec::{build_frame, load_implant};
 use crate::protocol::spec::Plan;
 use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, Reader, StepState};
-use crate::rig::stepper::{QuadInput, RigStepState, RigStepper};
+use crate::rig::stepper::{OwnedRigStepper, QuadInput, RigStepState};
 use crate::rig::RigPlan;
 
 /// FMI 2.0 Co-Simulation states.
@@ -90,7 +90,7 @@ enum Engine {
         stepper: Box<OwnedStepper>,
         script: Box<Script>,
     },
-    Rig(Box<RigStepper>),
+    Rig(Box<OwnedRigStepper>),
 }
 
 impl Engine {
@@ -359,7 +359,7 @@ impl Instance {
                     script: Box::new(script),
                 }
             }
-            Built::Rig(RigPlan::Single(p)) => Engine::Rig(Box::new(RigStepper::new(*p)?)),
+            Built::Rig(RigPlan::Single(p)) => Engine::Rig(Box::new(OwnedRigStepper::new(*p)?)),
             _ => {
                 return Err(Error::parameter(
                     "protocol",

@@ -241,7 +241,7 @@ fn str_list(lua: &Lua, v: Value, ctx: &str) -> mlua::Result<Vec<String>> {
 }
 
 /// A profile from a profile object or a plain number (a constant).
-fn profile_of(lua: &Lua, v: &Value, ctx: &str) -> mlua::Result<Option<Profile>> {
+pub(super) fn profile_of(lua: &Lua, v: &Value, ctx: &str) -> mlua::Result<Option<Profile>> {
     match v {
         Value::Nil => Ok(None),
         Value::Number(_) | Value::Integer(_) => {

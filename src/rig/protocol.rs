@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 use crate::output::markdown_table;
 use crate::plot::{line_plot_svg, Series};
+use crate::protocol::profile::Profile;
 use crate::rig::dynamic::{run_dynamic_squat, DynamicOptions, PatellaModel};
 use crate::rig::model::{ButtonDesign, RigModel};
 use crate::rig::squat::{
@@ -40,6 +41,25 @@ pub enum Activity {
         flexions: Vec<f64>,
         match_tension: bool,
     },
+    /// The quadriceps driven by a profile in time from the equilibrium at
+    /// `start` (rad): the actuator's excursion from the start pose (m, +
+    /// pulled in; followed at most at the motor's rate) or the tension (N),
+    /// for `duration` s, sampled every `dt` s; the knee flexion follows
+    /// (`rig::stepper`).
+    Drive {
+        start: f64,
+        quantity: QuadQuantity,
+        profile: Profile,
+        duration: f64,
+        dt: f64,
+    },
+}
+
+/// What a driven run's profile prescribes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QuadQuantity {
+    Excursion,
+    Force,
 }
 
 impl Activity {
@@ -47,6 +67,7 @@ impl Activity {
         match self {
             Activity::Squat { .. } => "squat",
             Activity::Poses { .. } => "poses",
+            Activity::Drive { .. } => "drive",
         }
     }
 }
@@ -151,6 +172,12 @@ impl RigProtocol {
             o.step_deg = step.to_degrees();
             o.rate_deg_s = rate.to_degrees();
         }
+        if let Activity::Drive { start, .. } = &self.activity {
+            // The start pose is the squat's start (no squat follows).
+            o.start_flexion_deg = start.to_degrees();
+            o.end_flexion_deg = start.to_degrees();
+            o.lower_start = false;
+        }
         o
     }
 
@@ -180,6 +207,42 @@ impl RigProtocol {
                 ));
             }
             d.validate().map_err(|e| e.context(ctx.clone()))?;
+        }
+        if let Activity::Drive {
+            start,
+            profile,
+            duration,
+            dt,
+            ..
+        } = &self.activity
+        {
+            if !(start.is_finite() && (-10f64.to_radians()..=2.1).contains(start)) {
+                return Err(Error::parameter(
+                    &ctx,
+                    "from",
+                    start,
+                    "a start flexion in [-10, 120] deg (in rad)",
+                ));
+            }
+            if !(duration.is_finite() && *duration > 0.0) {
+                return Err(Error::parameter(
+                    &ctx,
+                    "duration",
+                    duration,
+                    "a finite time > 0 (s)",
+                ));
+            }
+            if !(dt.is_finite() && *dt > 0.0 && dt <= duration) {
+                return Err(Error::parameter(
+                    &ctx,
+                    "dt",
+                    dt,
+                    "a sample interval > 0 and at most the duration (s)",
+                ));
+            }
+            profile
+                .validate(&format!("{ctx}: profile"))
+                .map_err(|e| e.context(ctx.clone()))?;
         }
         if let Activity::Poses { flexions, .. } = &self.activity {
             if flexions.is_empty() {
@@ -224,7 +287,11 @@ pub fn run_rig(model: &RigModel, p: &RigProtocol) -> Result<RigOutcome> {
 }
 
 fn failed(p: &RigProtocol, f: String) -> Error {
-    Error::numerical("dynamic squat", f).context(format!("knee-rig protocol '{}'", p.name))
+    let stage = match (&p.activity, &p.dynamic) {
+        (Activity::Drive { .. }, _) => "driven run",
+        _ => "dynamic squat",
+    };
+    Error::numerical(stage, f).context(format!("knee-rig protocol '{}'", p.name))
 }
 
 /// [`run_rig`], but a dynamic run whose integrator failed returns the
@@ -240,6 +307,11 @@ fn run_rig_keeping(model: &RigModel, p: &RigProtocol) -> Result<(RigOutcome, Opt
         }
         (Activity::Squat { .. }, None) => {
             (run_squat(model, &opts).map_err(|e| e.context(ctx()))?, None)
+        }
+        (Activity::Drive { .. }, _) => {
+            let mut st = crate::rig::stepper::RigStepper::new(model, p.clone())
+                .map_err(|e| e.context(ctx()))?;
+            st.run_driven().map_err(|e| e.context(ctx()))?
         }
         (
             Activity::Poses {
@@ -447,8 +519,26 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
             format!("{:.2} mm", l0 * 1e3),
         ]);
     }
-    if let Activity::Squat { .. } = p.activity {
+    if let Activity::Squat { .. } | Activity::Drive { .. } = p.activity {
         rows.push(actuator_rate_row(r));
+    }
+    if let Activity::Drive {
+        quantity, duration, ..
+    } = &p.activity
+    {
+        rows.push(vec![
+            "drive".to_string(),
+            format!(
+                "quadriceps {} profile for {duration} s from {:.1} deg",
+                match quantity {
+                    QuadQuantity::Excursion => "excursion",
+                    QuadQuantity::Force => "tension",
+                },
+                r.samples
+                    .first()
+                    .map_or(0.0, |s| s.pose.knee_flexion.to_degrees())
+            ),
+        ]);
     }
     if let Some(d) = &p.dynamic {
         rows.push(vec![

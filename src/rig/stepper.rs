@@ -22,11 +22,11 @@ use crate::output::ChannelSet;
 use crate::protocol::stepper::{Reader, Writer};
 use crate::rig::dynamic::{dynamic_start, DynamicOptions, MotorProfile, RigOde};
 use crate::rig::model::RigModel;
-use crate::rig::protocol::{load_model, Activity, RigProtocol};
-use crate::rig::sim::{Drive, RigSample, RigSim};
+use crate::rig::protocol::{load_model, Activity, QuadQuantity, RigProtocol};
+use crate::rig::sim::{Drive, RigSample, RigSim, TendonSetup};
 use crate::rig::squat::{
     check_stall, run_squat, squat_channels, squat_row, squat_start, walk_steps, SquatOptions,
-    SquatSample,
+    SquatResult, SquatSample,
 };
 use crate::solver::{Advance, SolverOptions};
 
@@ -59,23 +59,23 @@ pub struct RigStepState {
     rate: f64,
     /// The integrator's next step (dynamic; 0: estimate it).
     h_next: f64,
-    /// Knee flexion (rad) and coordinates of the pose before this one: the
-    /// linear predictor of the next scripted pose, as `run_squat`'s.
-    prev: Option<(f64, Vec<f64>)>,
+    /// Knee flexion (rad), excursion (m), tension (N) and coordinates of
+    /// the pose before this one: the linear predictor of the next pose in
+    /// whichever of the three drives it (as `run_squat`'s in flexion).
+    prev: Option<([f64; 3], Vec<f64>)>,
     pub finished: Option<String>,
     pub input: QuadInput,
     row: Vec<f64>,
 }
 
-/// A rig protocol being stepped; it owns its rig model.
-pub struct RigStepper {
-    // Declared before the model: dropped first, while the model still lives.
-    sim: RigSim<'static>,
-    _model: Box<RigModel>,
+/// A rig protocol being stepped on a rig model it borrows
+/// ([`OwnedRigStepper`] owns its model).
+pub struct RigStepper<'m> {
+    sim: RigSim<'m>,
     p: RigProtocol,
     opts: SquatOptions,
     dynamic: Option<DynamicOptions>,
-    /// The scripted motor (dynamic) and when the script ends (s).
+    /// The scripted motor of a dynamic squat, and when the script ends (s).
     profile: Option<MotorProfile>,
     script_end: f64,
     /// Unstretched length of the quadriceps line at the start pose, m.
@@ -87,54 +87,79 @@ pub struct RigStepper {
     carriage_mass: f64,
     channels: ChannelSet,
     state: RigStepState,
+    /// The set-up of the run and its set-up pose (the reference of
+    /// relative patellar kinematics), a note when the start was lowered,
+    /// and the last pose recorded (the run's result, `run_driven`).
+    setup: TendonSetup,
+    setup_pose: RigSample,
+    start_note: Option<String>,
+    last_pose: RigSample,
 }
 
 const CTX: &str = "stepped knee rig";
+/// The quantities of the predictor (`RigStepState::prev`).
+const FLEXION: usize = 0;
+const EXCURSION: usize = 1;
+const TENSION: usize = 2;
 
-impl RigStepper {
-    /// The protocol at its start pose (a dynamic protocol runs its
-    /// quasi-static squat first, as `tkr run` does, for its start and its
-    /// motor profile). Static poses are refused: they have no time axis.
-    pub fn new(p: RigProtocol) -> Result<RigStepper> {
+impl<'m> RigStepper<'m> {
+    /// The protocol on `model` (loaded with the protocol's button) at its
+    /// start pose. A dynamic squat runs its quasi-static squat first, as
+    /// `tkr run` does, for its start and its motor profile; a driven run
+    /// starts at rest in the equilibrium at its start flexion. Static poses
+    /// are refused: they have no time axis.
+    pub fn new(model: &'m RigModel, p: RigProtocol) -> Result<RigStepper<'m>> {
         p.validate()?;
         if let Activity::Poses { .. } = p.activity {
             return Err(Error::parameter(
                 format!("knee-rig protocol '{}' ({})", p.name, p.origin),
                 "activity",
                 "poses",
-                "a squat to step in time (static poses, e.g. chair_rise.lua, have no time axis: run them with tkr run)",
+                "a squat or a driven run to step in time (static poses, e.g. chair_rise.lua, have no time axis: run them with tkr run)",
             ));
         }
-        let model = Box::new(load_model(&p)?);
-        // SAFETY: the model lives on the heap behind a Box that is never
-        // moved out of, replaced or mutated while `sim` exists, and `sim`
-        // (with everything built from this reference) is dropped before it
-        // (field order). The 'static reference never leaves this type.
-        let m: &'static RigModel = unsafe { &*(model.as_ref() as *const RigModel) };
+        let m = model;
         let opts = p.options();
         let ctx = || format!("knee-rig protocol '{}'", p.name);
         let loads = opts.loads(m);
-        let (mut sim, profile, script_end, end_flexion) = match &p.dynamic {
-            Some(d) => {
-                let qs = run_squat(m, &opts).map_err(|e| e.context(ctx()))?;
-                let st = dynamic_start(m, &opts, d, &qs).map_err(|e| e.context(ctx()))?;
-                let end = qs
-                    .samples
-                    .last()
-                    .map_or(opts.end_flexion_deg.to_radians(), |s| s.pose.knee_flexion);
-                let t_end = st.profile.duration() + d.settle;
-                (st.sim, Some(st.profile), t_end, end)
-            }
-            None => {
-                let st = squat_start(m, &opts).map_err(|e| e.context(ctx()))?;
-                (
-                    st.sim,
-                    None,
-                    f64::INFINITY,
-                    opts.end_flexion_deg.to_radians(),
-                )
-            }
-        };
+        let (mut sim, profile, script_end, end_flexion, setup, setup_pose, start_note) =
+            match (&p.activity, &p.dynamic) {
+                (Activity::Squat { .. }, Some(d)) => {
+                    let qs = run_squat(m, &opts).map_err(|e| e.context(ctx()))?;
+                    let st = dynamic_start(m, &opts, d, &qs).map_err(|e| e.context(ctx()))?;
+                    let end = qs
+                        .samples
+                        .last()
+                        .map_or(opts.end_flexion_deg.to_radians(), |s| s.pose.knee_flexion);
+                    let t_end = st.profile.duration() + d.settle;
+                    (
+                        st.sim,
+                        Some(st.profile),
+                        t_end,
+                        end,
+                        qs.setup,
+                        qs.setup_pose,
+                        qs.start_note,
+                    )
+                }
+                (activity, _) => {
+                    let st = squat_start(m, &opts).map_err(|e| e.context(ctx()))?;
+                    let t_end = match activity {
+                        Activity::Drive { duration, .. } => *duration,
+                        _ => f64::INFINITY,
+                    };
+                    (
+                        st.sim,
+                        None,
+                        t_end,
+                        opts.end_flexion_deg.to_radians(),
+                        st.setup,
+                        st.setup_pose,
+                        st.start_note,
+                    )
+                }
+            };
+        sim.data.u.fill(0.0);
         let pose = sim.sample().map_err(|e| e.context(ctx()))?;
         let lu0 = pose.quadriceps_unstretched;
         let row = squat_row(&SquatSample {
@@ -160,7 +185,6 @@ impl RigStepper {
         };
         Ok(RigStepper {
             sim,
-            _model: model,
             opts,
             dynamic: p.dynamic.clone(),
             p,
@@ -171,6 +195,10 @@ impl RigStepper {
             carriage_mass: loads.body_mass,
             channels: squat_channels(),
             state,
+            setup,
+            setup_pose,
+            start_note,
+            last_pose: pose,
         })
     }
 
@@ -231,13 +259,35 @@ impl RigStepper {
                 format!("a finite time after the current {} s", self.state.t),
             ));
         }
-        self.check_input()?;
+        // A driven run ends with its drive's duration: a step past it ends
+        // there.
+        let t1 = match (&self.p.activity, self.state.input) {
+            (Activity::Drive { .. }, QuadInput::Script) if self.script_end > self.state.t => {
+                t1.min(self.script_end)
+            }
+            _ => t1,
+        };
+        self.check_input(self.effective_input(self.state.t))?;
+        self.check_input(self.effective_input(t1))?;
         self.load_state();
         let r = if self.dynamic.is_some() {
             self.step_dynamic(t1)
         } else {
             self.step_quasi_static(t1)
         };
+        if r.is_ok()
+            && self.state.finished.is_none()
+            && matches!(
+                (&self.p.activity, self.state.input),
+                (Activity::Drive { .. }, QuadInput::Script)
+            )
+            && self.state.t >= self.script_end - 1e-9 * self.script_end.max(1.0)
+        {
+            self.state.finished = Some(format!(
+                "protocol complete: the drive's {} s",
+                self.script_end
+            ));
+        }
         r.map(|_| true).map_err(|e| {
             e.context(format!(
                 "knee-rig protocol '{}' from t = {} s to {t1} s",
@@ -246,8 +296,31 @@ impl RigStepper {
         })
     }
 
-    fn check_input(&self) -> Result<()> {
-        match self.state.input {
+    /// The input at `t`: a driven run's script is its profile.
+    fn effective_input(&self, t: f64) -> QuadInput {
+        match (&self.p.activity, self.state.input) {
+            (
+                Activity::Drive {
+                    quantity, profile, ..
+                },
+                QuadInput::Script,
+            ) => {
+                let v = profile.eval(t).0;
+                match quantity {
+                    QuadQuantity::Excursion => QuadInput::Excursion(v),
+                    QuadQuantity::Force => QuadInput::Force(v),
+                }
+            }
+            (_, i) => i,
+        }
+    }
+
+    fn check_input(&self, input: QuadInput) -> Result<()> {
+        let name = match self.state.input {
+            QuadInput::Script => "the protocol's quadriceps profile",
+            _ => "quadriceps_input",
+        };
+        match input {
             QuadInput::Force(f) => {
                 let fmax = self
                     .opts
@@ -256,7 +329,7 @@ impl RigStepper {
                 if !(f.is_finite() && f >= 0.0) || fmax.is_some_and(|m| f > m) {
                     return Err(Error::parameter(
                         CTX,
-                        "quadriceps_input (force)",
+                        format!("{name} (force)"),
                         format!("{f} N"),
                         match fmax {
                             Some(m) => format!("a tension in [0, {m}] N (the actuator's limit)"),
@@ -268,7 +341,7 @@ impl RigStepper {
             QuadInput::Excursion(e) if !e.is_finite() => {
                 return Err(Error::parameter(
                     CTX,
-                    "quadriceps_input (excursion)",
+                    format!("{name} (excursion)"),
                     e,
                     "a finite excursion (m)",
                 ));
@@ -301,13 +374,19 @@ impl RigStepper {
     }
 
     fn record_pose(&mut self, t: f64, pose: RigSample, excursion: f64, rate: f64) {
-        self.state.prev = Some((self.state.flexion, std::mem::take(&mut self.state.q)));
+        let keys = [
+            self.state.flexion,
+            self.state.excursion,
+            self.state.quad_tension,
+        ];
+        self.state.prev = Some((keys, std::mem::take(&mut self.state.q)));
         self.state.row = squat_row(&SquatSample {
             t,
             excursion,
             excursion_rate: rate,
             pose: pose.clone(),
         });
+        self.last_pose = pose.clone();
         self.state.t = t;
         self.state.flexion = pose.knee_flexion;
         self.state.excursion = excursion;
@@ -324,7 +403,7 @@ impl RigStepper {
         let r = self.sim.model.quad_max_rate;
         let d = target - e0;
         if d.abs() <= r * h {
-            (target, 0.0)
+            (target, d / h)
         } else {
             (e0 + r * h * d.signum(), r * d.signum())
         }
@@ -334,21 +413,22 @@ impl RigStepper {
     fn step_quasi_static(&mut self, t1: f64) -> Result<()> {
         let t0 = self.state.t;
         let h = t1 - t0;
-        let tol = self.opts.tolerance;
         let e0 = self.state.excursion;
-        match self.state.input {
+        match self.effective_input(t1) {
             QuadInput::Script => self.scripted_pose(t0, t1),
             QuadInput::Excursion(c) => {
                 let (e1, rate) = self.follow(e0, c, h);
                 let (la, lb) = (self.lu0 - e0, self.lu0 - e1);
-                self.continuation(tol, &|s| Drive::Excursion(la + (lb - la) * s))
-                    .map_err(|e| {
-                        e.context(format!(
-                            "quadriceps excursion {:.3} -> {:.3} mm",
-                            e0 * 1e3,
-                            e1 * 1e3
-                        ))
-                    })?;
+                self.predicted_solve(EXCURSION, e1, Drive::Excursion(lb), &|s| {
+                    Drive::Excursion(la + (lb - la) * s)
+                })
+                .map_err(|e| {
+                    e.context(format!(
+                        "quadriceps excursion {:.3} -> {:.3} mm",
+                        e0 * 1e3,
+                        e1 * 1e3
+                    ))
+                })?;
                 if let Err(e) = check_stall(
                     self.sim.model,
                     &self.opts,
@@ -363,8 +443,10 @@ impl RigStepper {
             }
             QuadInput::Force(f) => {
                 let f0 = self.state.quad_tension;
-                self.continuation(tol, &|s| Drive::Force(f0 + (f - f0) * s))
-                    .map_err(|e| {
+                self.predicted_solve(TENSION, f, Drive::Force(f), &|s| {
+                    Drive::Force(f0 + (f - f0) * s)
+                })
+                .map_err(|e| {
                         e.context(format!(
                             "quadriceps tension {f0:.1} -> {f:.1} N (the knee finds no equilibrium under that tension?)"
                         ))
@@ -373,6 +455,120 @@ impl RigStepper {
                 self.record(t1, e1, (e1 - e0) / h)
             }
         }
+    }
+
+    /// The linear prediction from the last two poses of the pose where
+    /// quantity `k` (FLEXION, EXCURSION or TENSION) is `to`, into the
+    /// simulation; false (nothing changed) when there is none.
+    fn predict(&mut self, k: usize, to: f64) -> bool {
+        let Some((keys, qp)) = &self.state.prev else {
+            return false;
+        };
+        let now = [
+            self.state.flexion,
+            self.state.excursion,
+            self.state.quad_tension,
+        ][k];
+        let d = now - keys[k];
+        let w = (to - now) / d;
+        if d.abs() < 1e-12 || !(w.is_finite() && w.abs() <= 4.0) || qp.len() != self.state.q.len() {
+            return false;
+        }
+        for (i, (q, p)) in self.state.q.iter().zip(qp).enumerate() {
+            self.sim.data.q[i] = q + (q - p) * w;
+        }
+        true
+    }
+
+    /// The equilibrium under `drive` where quantity `k` is `to`: from the
+    /// linear prediction, else by continuation along `path` from the last
+    /// pose.
+    fn predicted_solve(
+        &mut self,
+        k: usize,
+        to: f64,
+        drive: Drive,
+        path: &dyn Fn(f64) -> Drive,
+    ) -> Result<()> {
+        let tol = self.opts.tolerance;
+        if self.predict(k, to) {
+            if self.sim.solve(drive, tol).is_ok() {
+                return Ok(());
+            }
+            self.load_state();
+        }
+        match self.continuation(tol, path) {
+            Ok(()) => Ok(()),
+            Err(e) => {
+                // Where the flexion is free the equilibrium can be
+                // ill-conditioned (Newton stalls a little above the
+                // tolerance); the same equilibrium with the flexion
+                // prescribed is well posed: find the flexion whose
+                // equilibrium has the asked excursion or tension.
+                self.load_state();
+                self.solve_by_flexion(k, to)
+                    .map_err(|e2| e.context(format!("(and by the prescribed flexion: {e2})")))
+            }
+        }
+    }
+
+    /// The equilibrium at the flexion where quantity `k` (EXCURSION or
+    /// TENSION) of the prescribed-flexion equilibrium is `to` (secant on
+    /// the flexion from the last pose).
+    fn solve_by_flexion(&mut self, k: usize, to: f64) -> Result<()> {
+        let measure = |st: &RigStepper| -> f64 {
+            match k {
+                EXCURSION => st.lu0 - st.sim.quadriceps_unstretched(),
+                _ => st.sim.quad_tension,
+            }
+        };
+        let f0 = self.state.flexion;
+        let (mut fa, mut ma) = (
+            f0,
+            [
+                self.state.flexion,
+                self.state.excursion,
+                self.state.quad_tension,
+            ][k],
+        );
+        // First guess: the slope of the last two poses, else 0.2 deg
+        // towards extension for more excursion or tension.
+        let slope = self.state.prev.as_ref().and_then(|(keys, _)| {
+            let (df, dm) = (f0 - keys[FLEXION], ma - keys[k]);
+            (dm.abs() > 1e-12 && df.abs() > 1e-12).then_some(df / dm)
+        });
+        let cap = 2f64.to_radians();
+        let mut fb = match slope {
+            Some(s) => f0 + ((to - ma) * s).clamp(-cap, cap),
+            None => f0 - 0.2f64.to_radians() * (to - ma).signum(),
+        };
+        let eps = if k == EXCURSION { 1e-9 } else { 1e-6 };
+        for _ in 0..16 {
+            self.load_state();
+            self.flexion_pose(f0, fb, true)?;
+            let mb = measure(self);
+            if (mb - to).abs() < eps {
+                return Ok(());
+            }
+            let next = fb - (mb - to) * (fb - fa) / (mb - ma);
+            if !next.is_finite() {
+                break;
+            }
+            (fa, ma) = (fb, mb);
+            fb += (next - fb).clamp(-cap, cap);
+        }
+        Err(Error::numerical(
+            CTX,
+            format!(
+                "no flexion near {:.2} deg gives the {} asked ({to})",
+                f0.to_degrees(),
+                if k == EXCURSION {
+                    "excursion (m)"
+                } else {
+                    "tension (N)"
+                }
+            ),
+        ))
     }
 
     /// Solve the path `drive(s)`, s from 0 to 1, from the current state:
@@ -474,17 +670,11 @@ impl RigStepper {
     /// `substeps`) by continuation from the last pose in halving steps.
     fn flexion_pose(&mut self, from: f64, to: f64, substeps: bool) -> Result<()> {
         let tol = self.opts.tolerance;
-        if let Some((fp, qp)) = &self.state.prev {
-            if (from - fp).abs() > 1e-9 && qp.len() == self.state.q.len() {
-                let w = (to - from) / (from - fp);
-                for (i, (q, p)) in self.state.q.iter().zip(qp).enumerate() {
-                    self.sim.data.q[i] = q + (q - p) * w;
-                }
-                if self.sim.solve(Drive::Flexion(to), tol).is_ok() {
-                    return Ok(());
-                }
-                self.load_state();
+        if self.predict(FLEXION, to) {
+            if self.sim.solve(Drive::Flexion(to), tol).is_ok() {
+                return Ok(());
             }
+            self.load_state();
         }
         if !substeps {
             return self.sim.solve(Drive::Flexion(to), tol).map(|_| ());
@@ -518,19 +708,31 @@ impl RigStepper {
         // The motor's excursion at t: the command followed at most at the
         // motor's rate from where it was at t0 (the scripted profile itself
         // when it started on it: its speed is within the limit).
-        let command = move |t: f64| -> f64 {
-            match (input, profile) {
-                (QuadInput::Excursion(c), _) => c,
-                (_, Some(p)) => p.position(t),
-                (_, None) => e0,
+        // A driven run's script: its profile, continuous in time.
+        let driven = match (&self.p.activity, input) {
+            (
+                Activity::Drive {
+                    quantity, profile, ..
+                },
+                QuadInput::Script,
+            ) => Some((*quantity, profile.clone())),
+            _ => None,
+        };
+        let command = |t: f64| -> f64 {
+            match (input, profile, &driven) {
+                (QuadInput::Excursion(c), _, _) => c,
+                (_, _, Some((_, p))) => p.eval(t).0,
+                (_, Some(p), _) => p.position(t),
+                _ => e0,
             }
         };
-        let excursion = move |t: f64| -> f64 {
+        let excursion = |t: f64| -> f64 {
             let reach = r * (t - t0).max(0.0);
             e0 + (command(t) - e0).clamp(-reach, reach)
         };
-        let motor = move |t: f64| match input {
-            QuadInput::Force(f) => Drive::Force(f),
+        let motor = |t: f64| match (input, &driven) {
+            (QuadInput::Force(f), _) => Drive::Force(f),
+            (_, Some((QuadQuantity::Force, p))) => Drive::Force(p.eval(t).0.max(0.0)),
             _ => Drive::Excursion(lu0 - excursion(t)),
         };
         let mut options = SolverOptions::with_tolerances(d.rtol, d.atol);
@@ -554,15 +756,18 @@ impl RigStepper {
             ode.sim.dynamic = false;
             (out, t, h_next)
         };
-        let scripted = matches!(input, QuadInput::Script);
+        let scripted =
+            matches!(input, QuadInput::Script) && matches!(self.p.activity, Activity::Squat { .. });
         match outcome {
             Ok((adv, pose)) => {
-                let (e, rate) = match input {
-                    QuadInput::Force(_) => {
+                let forced = matches!(input, QuadInput::Force(_))
+                    || matches!(driven, Some((QuadQuantity::Force, _)));
+                let (e, rate) = match forced {
+                    true => {
                         let e = lu0 - pose.quadriceps_unstretched;
                         (e, (e - e0) / (t - t0))
                     }
-                    _ => {
+                    false => {
                         let e = excursion(t);
                         let dt = 1e-6 * (t - t0);
                         (e, (e - excursion(t - dt)) / dt)
@@ -618,9 +823,9 @@ impl RigStepState {
         }
         match &self.prev {
             None => w.u8(0),
-            Some((f, q)) => {
+            Some((k, q)) => {
                 w.u8(1);
-                w.f(*f);
+                w.floats(k);
                 w.floats(q);
             }
         }
@@ -661,7 +866,10 @@ impl RigStepState {
         }
         let prev = match r.u8().ok_or_else(bad)? {
             0 => None,
-            1 => Some((r.f().ok_or_else(bad)?, r.floats().ok_or_else(bad)?)),
+            1 => {
+                let k: [f64; 3] = r.floats().ok_or_else(bad)?.try_into().map_err(|_| bad())?;
+                Some((k, r.floats().ok_or_else(bad)?))
+            }
             _ => return Err(bad()),
         };
         let tag = r.u8().ok_or_else(bad)?;
@@ -695,32 +903,171 @@ impl RigStepState {
     }
 }
 
-/// The channel rows of a stepped run from its start to `t_end` at
-/// communication step `h` (s), the input set by `input(t)` before each
-/// step; stops at the run's end. For tests and the bench.
-pub fn step_run(
-    stepper: &mut RigStepper,
-    h: f64,
-    t_end: f64,
-    input: &dyn Fn(f64) -> QuadInput,
-) -> Result<Vec<Vec<f64>>> {
-    let mut rows = vec![stepper.row().to_vec()];
-    let mut k = 0usize;
-    while stepper.finished().is_none() {
-        let t1 = ((k + 1) as f64 * h).min(t_end);
-        if t1 <= stepper.time() {
-            break;
-        }
-        let t0 = stepper.time();
-        *stepper.input_mut() = input(t0);
-        stepper.step_to(t1)?;
-        if stepper.time() > t0 {
-            rows.push(stepper.row().to_vec());
-        }
-        k += 1;
-        if t1 >= t_end {
-            break;
-        }
+/// A [`RigStepper`] that owns its rig model (for front ends such as the
+/// FMU whose instances outlive any borrow).
+pub struct OwnedRigStepper {
+    // Declared before the model: dropped first, while the model still lives.
+    stepper: RigStepper<'static>,
+    _model: Box<RigModel>,
+}
+
+impl OwnedRigStepper {
+    /// Load the protocol's rig (with its button) and start it
+    /// ([`RigStepper::new`]).
+    pub fn new(p: RigProtocol) -> Result<OwnedRigStepper> {
+        p.validate()?;
+        let model = Box::new(load_model(&p)?);
+        // SAFETY: the model lives on the heap behind a Box that is never
+        // moved out of, replaced or mutated while `stepper` exists, and
+        // `stepper` (the only holder of this reference) is dropped before it
+        // (field order). The 'static reference never leaves this type:
+        // every method hands out borrows tied to `&self` / `&mut self`, and
+        // the stepper itself is never handed out.
+        let m: &'static RigModel = unsafe { &*(model.as_ref() as *const RigModel) };
+        let stepper = RigStepper::new(m, p)?;
+        Ok(OwnedRigStepper {
+            stepper,
+            _model: model,
+        })
     }
-    Ok(rows)
+    pub fn step_to(&mut self, t1: f64) -> Result<bool> {
+        self.stepper.step_to(t1)
+    }
+    pub fn run_to(
+        &mut self,
+        h: f64,
+        t_end: f64,
+        input: &dyn Fn(f64) -> QuadInput,
+    ) -> Result<Vec<Vec<f64>>> {
+        self.stepper.run_to(h, t_end, input)
+    }
+    pub fn protocol(&self) -> &RigProtocol {
+        self.stepper.protocol()
+    }
+    pub fn channels(&self) -> &ChannelSet {
+        self.stepper.channels()
+    }
+    pub fn row(&self) -> &[f64] {
+        self.stepper.row()
+    }
+    pub fn time(&self) -> f64 {
+        self.stepper.time()
+    }
+    pub fn finished(&self) -> Option<&str> {
+        self.stepper.finished()
+    }
+    pub fn input_mut(&mut self) -> &mut QuadInput {
+        self.stepper.input_mut()
+    }
+    pub fn state(&self) -> &RigStepState {
+        self.stepper.state()
+    }
+    pub fn restore(&mut self, s: &RigStepState) -> Result<()> {
+        self.stepper.restore(s)
+    }
+    pub fn is_dynamic(&self) -> bool {
+        self.stepper.is_dynamic()
+    }
+}
+
+impl<'m> RigStepper<'m> {
+    /// The channel rows from the current state to `t_end` at communication
+    /// step `h` (s; the grid `k h` from 0), the input set by `input(t)`
+    /// before each step; stops at the run's end.
+    pub fn run_to(
+        &mut self,
+        h: f64,
+        t_end: f64,
+        input: &dyn Fn(f64) -> QuadInput,
+    ) -> Result<Vec<Vec<f64>>> {
+        let mut rows = vec![self.row().to_vec()];
+        let mut k = (self.time() / h + 1e-9).floor() as usize;
+        while self.finished().is_none() {
+            let t1 = ((k + 1) as f64 * h).min(t_end);
+            let t0 = self.time();
+            if t1 <= t0 {
+                break;
+            }
+            *self.input_mut() = input(t0);
+            self.step_to(t1)?;
+            if self.time() > t0 {
+                rows.push(self.row().to_vec());
+            }
+            k += 1;
+            if t1 >= t_end {
+                break;
+            }
+        }
+        Ok(rows)
+    }
+
+    /// A driven run (`Activity::Drive`) from the start to its end or to a
+    /// failure: the result of its samples (every `dt`), and the failure.
+    pub fn run_driven(&mut self) -> Result<(SquatResult, Option<String>)> {
+        let Activity::Drive { dt, duration, .. } = self.p.activity else {
+            return Err(Error::parameter(
+                CTX,
+                "activity",
+                self.p.activity.name(),
+                "a driven run (activity = \"drive\")",
+            ));
+        };
+        let sample = |st: &RigStepper| SquatSample {
+            t: st.state.t,
+            excursion: st.state.excursion,
+            excursion_rate: st.state.rate,
+            pose: st.last_pose.clone(),
+        };
+        let mut samples = vec![sample(self)];
+        let mut failure = None;
+        let mut k = 0usize;
+        while self.finished().is_none() {
+            let t1 = ((k + 1) as f64 * dt).min(duration);
+            let t0 = self.time();
+            if t1 <= t0 {
+                break;
+            }
+            *self.input_mut() = QuadInput::Script;
+            if let Err(e) = self.step_to(t1) {
+                failure = Some(e.to_string());
+                break;
+            }
+            if self.time() > t0 {
+                samples.push(sample(self));
+            }
+            k += 1;
+        }
+        let (peak_t, peak_f) = samples
+            .iter()
+            .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
+            .fold(
+                (f64::NEG_INFINITY, 0.0),
+                |a, b| if b.0 > a.0 { b } else { a },
+            );
+        let max_rate = samples
+            .iter()
+            .map(|s| s.excursion_rate.abs())
+            .fold(0.0, f64::max);
+        let end_reason = match (&failure, self.finished()) {
+            (Some(f), _) => format!("failed: {f}"),
+            (None, Some(r)) => r.to_string(),
+            (None, None) => "stopped".to_string(),
+        };
+        let limit = self.sim.model.quad_max_rate;
+        Ok((
+            SquatResult {
+                samples,
+                peak_quadriceps_tension: peak_t,
+                peak_flexion: peak_f,
+                setup: self.setup,
+                setup_patellar_height: self.setup_pose.patellar_height,
+                setup_pose: self.setup_pose.clone(),
+                end_reason,
+                start_note: self.start_note.clone(),
+                max_excursion_rate: max_rate,
+                motor_limited: max_rate >= limit * (1.0 - 1e-9),
+            },
+            failure,
+        ))
+    }
 }

@@ -11,11 +11,12 @@ use std::path::PathBuf;
 use mlua::{Lua, Table, UserData, Value};
 
 use super::{
-    boolean, check_keys, engine, err, here, num, num_list, string, table, type_of, Shared,
+    boolean, check_keys, engine, err, here, num, num_list, profile_of, string, table, type_of,
+    Shared,
 };
 use crate::rig::dynamic::{DynamicOptions, PatellaModel};
 use crate::rig::model::ButtonDesign;
-use crate::rig::protocol::{Activity, RigProtocol};
+use crate::rig::protocol::{Activity, QuadQuantity, RigProtocol};
 use crate::rig::study::RigStudy;
 use crate::solver::SolverKind;
 
@@ -26,8 +27,12 @@ impl UserData for LRig {}
 pub(in crate::lua) struct LRigStudy(pub RigStudy);
 impl UserData for LRigStudy {}
 
-const RIG_KEYS: [&str; 23] = [
+const RIG_KEYS: [&str; 27] = [
     "name",
+    "quadriceps",
+    "profile",
+    "duration",
+    "dt",
     "model",
     "activity",
     "from",
@@ -150,8 +155,70 @@ fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
     let activity = string(lua, t, "activity", ctx)?.unwrap_or_else(|| "squat".into());
     let squat_only = ["from", "to", "step", "rate"];
     let poses_only = ["poses", "match_tension"];
+    let drive_only = ["quadriceps", "profile", "duration", "dt"];
     let has = |k: &str| -> mlua::Result<bool> { Ok(!t.raw_get::<Value>(k)?.is_nil()) };
+    if activity != "drive" {
+        for k in drive_only {
+            if has(k)? {
+                return Err(err(
+                    lua,
+                    format!("{ctx}: `{k}` belongs to activity = \"drive\", not {activity}"),
+                ));
+            }
+        }
+    }
     match activity.as_str() {
+        "drive" => {
+            for k in poses_only.iter().chain(&["to", "step", "rate"]) {
+                if has(k)? {
+                    return Err(err(
+                        lua,
+                        format!("{ctx}: `{k}` does not belong to activity = \"drive\""),
+                    ));
+                }
+            }
+            let q = string(lua, t, "quadriceps", ctx)?.ok_or_else(|| {
+                err(
+                    lua,
+                    format!("{ctx}: activity = \"drive\" needs `quadriceps` = \"excursion\" (m, + pulled in) or \"force\" (N)"),
+                )
+            })?;
+            let quantity = match q.as_str() {
+                "excursion" => QuadQuantity::Excursion,
+                "force" => QuadQuantity::Force,
+                other => {
+                    return Err(err(
+                        lua,
+                        format!(
+                            "{ctx}: quadriceps \"{other}\": expected \"excursion\" or \"force\""
+                        ),
+                    ))
+                }
+            };
+            let profile = profile_of(lua, &t.raw_get::<Value>("profile")?, &format!("{ctx}: profile"))?
+                .ok_or_else(|| {
+                    err(
+                        lua,
+                        format!("{ctx}: activity = \"drive\" needs `profile` (a tkr profile or a number: the {q} in time from the start)"),
+                    )
+                })?;
+            let duration = num(lua, t, "duration", ctx)?.or(profile.duration()).ok_or_else(|| {
+                err(
+                    lua,
+                    format!("{ctx}: activity = \"drive\" needs `duration` (s; this profile has no end of its own)"),
+                )
+            })?;
+            let Activity::Squat { start, .. } = p.activity else {
+                unreachable!("RigProtocol::squat builds a squat")
+            };
+            p.activity = Activity::Drive {
+                start: num(lua, t, "from", ctx)?.unwrap_or(start),
+                quantity,
+                profile,
+                duration,
+                dt: num(lua, t, "dt", ctx)?.unwrap_or(0.04),
+            };
+        }
         "squat" => {
             for k in poses_only {
                 if has(k)? {
@@ -209,7 +276,7 @@ fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
         other => {
             return Err(err(
                 lua,
-                format!("{ctx}: activity \"{other}\": expected \"squat\" or \"poses\""),
+                format!("{ctx}: activity \"{other}\": expected \"squat\", \"poses\" or \"drive\""),
             ))
         }
     }
