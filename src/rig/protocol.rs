@@ -519,8 +519,23 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
             format!("{:.2} mm", l0 * 1e3),
         ]);
     }
-    if let Activity::Squat { .. } | Activity::Drive { .. } = p.activity {
-        rows.push(actuator_rate_row(r));
+    match p.activity {
+        Activity::Squat { .. } => rows.push(actuator_rate_row(r)),
+        Activity::Drive { quantity, .. } => rows.push(vec![
+            "largest actuator rate".to_string(),
+            format!(
+                "{:.2} mm/s{}",
+                r.max_excursion_rate * 1e3,
+                match (quantity, r.motor_limited) {
+                    (QuadQuantity::Excursion, true) =>
+                        " (motor-limited: the actuator followed the profile at the motor's rate)",
+                    (QuadQuantity::Force, true) =>
+                        " (faster than the rig motor's limit: the bench motor could not follow this tension profile)",
+                    _ => "",
+                }
+            ),
+        ]),
+        Activity::Poses { .. } => {}
     }
     if let Activity::Drive {
         quantity, duration, ..

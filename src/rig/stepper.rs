@@ -1053,7 +1053,16 @@ impl<'m> RigStepper<'m> {
             (None, Some(r)) => r.to_string(),
             (None, None) => "stopped".to_string(),
         };
+        // An excursion drive is limited where it runs at the motor's rate;
+        // a tension drive where the actuator had to run faster than that.
         let limit = self.sim.model.quad_max_rate;
+        let limited = match self.p.activity {
+            Activity::Drive {
+                quantity: QuadQuantity::Force,
+                ..
+            } => max_rate > limit * (1.0 + 1e-9),
+            _ => max_rate >= limit * (1.0 - 1e-9),
+        };
         Ok((
             SquatResult {
                 samples,
@@ -1065,7 +1074,7 @@ impl<'m> RigStepper<'m> {
                 end_reason,
                 start_note: self.start_note.clone(),
                 max_excursion_rate: max_rate,
-                motor_limited: max_rate >= limit * (1.0 - 1e-9),
+                motor_limited: limited,
             },
             failure,
         ))
