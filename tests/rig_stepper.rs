@@ -395,3 +395,34 @@ fn a_driven_run_in_the_fmu_engine_is_the_script_and_bad_drives_are_named() {
         "{e}"
     );
 }
+
+#[test]
+fn dynamic_and_quasi_static_steppers_settle_to_one_equilibrium_under_a_held_excursion() {
+    // The actuator pulls 1 mm (0.2 s at 5 mm/s) and holds; in time the rig
+    // rings on its carriage and settles where the quasi-static stepper
+    // puts it at once (two solvers, one equilibrium).
+    let mut qs = OwnedRigStepper::new(protocol(40.0, 36.0)).unwrap();
+    let mut p = protocol(40.0, 36.0);
+    p.dynamic = Some(DynamicOptions::default());
+    let mut dy = OwnedRigStepper::new(p).unwrap();
+    let hold = |_t: f64| QuadInput::Excursion(1e-3);
+    let a = qs.run_to(0.1, 0.5, &hold).unwrap();
+    let b = dy.run_to(0.1, 4.0, &hold).unwrap();
+    let (kf, kt, ke) = (
+        col("knee_flexion"),
+        col("quadriceps_tension"),
+        col("quadriceps_excursion"),
+    );
+    let (x, y) = (a.last().unwrap(), b.last().unwrap());
+    assert!((x[ke] - 1e-3).abs() < 1e-15 && (y[ke] - 1e-3).abs() < 1e-15);
+    eprintln!(
+        "quasi-static {:.4} deg {:.2} N; dynamic after 4 s {:.4} deg {:.2} N",
+        x[kf].to_degrees(),
+        x[kt],
+        y[kf].to_degrees(),
+        y[kt]
+    );
+    // Measured: 38.5461 and 38.5460 deg, 295.17 N both.
+    assert!((x[kf] - y[kf]).abs() < 0.005f64.to_radians());
+    assert!((x[kt] - y[kt]).abs() < 0.2, "{} vs {} N", x[kt], y[kt]);
+}
