@@ -43,7 +43,7 @@ use crate::multibody::{
 };
 use crate::rig::model::RigModel;
 use crate::rig::sim::{Contacts, Drive, RigSim};
-use crate::rig::squat::{run_squat, SquatOptions, SquatResult, SquatSample};
+use crate::rig::squat::{peaks, run_squat, SquatOptions, SquatResult, SquatSample};
 use crate::solver::{Advance, Control, OdeSystem, SolverKind, SolverOptions, SolverStats};
 
 /// The quadriceps actuator as a function of time (s): a motor position
@@ -818,17 +818,7 @@ pub fn run_dynamic_squat(
         }
         k += 1;
     }
-    let (peak_t, peak_f) = samples
-        .iter()
-        .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
-        .fold(
-            (f64::NEG_INFINITY, 0.0),
-            |a, b| if b.0 > a.0 { b } else { a },
-        );
-    let max_rate = samples
-        .iter()
-        .map(|s| s.excursion_rate.abs())
-        .fold(0.0, f64::max);
+    let (peak_t, peak_f, max_rate) = peaks(&samples);
     let result = SquatResult {
         samples,
         peak_quadriceps_tension: peak_t,

@@ -962,17 +962,7 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
             excursion_rate: rate,
         });
     }
-    let (peak_t, peak_f) = samples
-        .iter()
-        .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
-        .fold(
-            (f64::NEG_INFINITY, 0.0),
-            |a, b| if b.0 > a.0 { b } else { a },
-        );
-    let max_rate = samples
-        .iter()
-        .map(|s| s.excursion_rate.abs())
-        .fold(0.0, f64::max);
+    let (peak_t, peak_f, max_rate) = peaks(&samples);
     Ok(SquatResult {
         samples,
         peak_quadriceps_tension: peak_t,
@@ -985,6 +975,23 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
         end_reason,
         start_note: route_note.or(start_note),
     })
+}
+
+/// Peak quadriceps tension (N), the knee flexion where it occurs (rad) and
+/// the largest actuator rate (m/s) of a run's samples.
+pub(crate) fn peaks(samples: &[SquatSample]) -> (f64, f64, f64) {
+    let (t, f) = samples
+        .iter()
+        .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
+        .fold(
+            (f64::NEG_INFINITY, 0.0),
+            |a, b| if b.0 > a.0 { b } else { a },
+        );
+    let rate = samples
+        .iter()
+        .map(|s| s.excursion_rate.abs())
+        .fold(0.0, f64::max);
+    (t, f, rate)
 }
 
 /// Static poses (chair rise, MODEL_SPEC 5) at knee flexions `flexions`
@@ -1039,13 +1046,7 @@ pub fn run_poses(
             excursion_rate: 0.0,
         });
     }
-    let (peak_t, peak_f) = samples
-        .iter()
-        .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
-        .fold(
-            (f64::NEG_INFINITY, 0.0),
-            |a, b| if b.0 > a.0 { b } else { a },
-        );
+    let (peak_t, peak_f, _) = peaks(&samples);
     let end_reason = match matched {
         Some(t) => format!(
             "{} static poses, quadriceps matched at {t:.1} N (the first pose's holding tension)",

@@ -25,8 +25,8 @@ use crate::rig::model::RigModel;
 use crate::rig::protocol::{load_model, Activity, QuadQuantity, RigProtocol};
 use crate::rig::sim::{Drive, RigSample, RigSim, TendonSetup};
 use crate::rig::squat::{
-    check_stall, run_squat, squat_channels, squat_row, squat_start, walk_steps, SquatOptions,
-    SquatResult, SquatSample,
+    check_stall, peaks, run_squat, squat_channels, squat_row, squat_start, walk_steps,
+    SquatOptions, SquatResult, SquatSample,
 };
 use crate::solver::{Advance, SolverOptions};
 
@@ -1037,17 +1037,7 @@ impl<'m> RigStepper<'m> {
             }
             k += 1;
         }
-        let (peak_t, peak_f) = samples
-            .iter()
-            .map(|s| (s.pose.quadriceps_tension, s.pose.knee_flexion))
-            .fold(
-                (f64::NEG_INFINITY, 0.0),
-                |a, b| if b.0 > a.0 { b } else { a },
-            );
-        let max_rate = samples
-            .iter()
-            .map(|s| s.excursion_rate.abs())
-            .fold(0.0, f64::max);
+        let (peak_t, peak_f, max_rate) = peaks(&samples);
         let end_reason = match (&failure, self.finished()) {
             (Some(f), _) => format!("failed: {f}"),
             (None, Some(r)) => r.to_string(),
