@@ -23,7 +23,7 @@ use crate::protocol::stepper::{Reader, Writer};
 use crate::rig::dynamic::{dynamic_start, DynamicOptions, MotorProfile, RigOde};
 use crate::rig::model::RigModel;
 use crate::rig::protocol::{load_model, Activity, QuadQuantity, RigProtocol};
-use crate::rig::sim::{Drive, RigSample, RigSim, TendonSetup};
+use crate::rig::sim::{Drive, RigSample, RigSim, RigState, TendonSetup};
 use crate::rig::squat::{
     check_stall, peaks, run_squat, squat_channels, squat_row, squat_start, walk_steps,
     SquatOptions, SquatResult, SquatSample,
@@ -94,6 +94,10 @@ pub struct RigStepper<'m> {
     setup_pose: RigSample,
     start_note: Option<String>,
     last_pose: RigSample,
+    /// The equilibria the climb to the start solved on its way (flexion
+    /// in rad, ascending; state): interpolated, they start a scripted pose
+    /// between them (`run_squat` reuses them the same way on its grid).
+    passed: Vec<(f64, RigState)>,
 }
 
 const CTX: &str = "stepped knee rig";
@@ -122,7 +126,7 @@ impl<'m> RigStepper<'m> {
         let opts = p.options();
         let ctx = || format!("knee-rig protocol '{}'", p.name);
         let loads = opts.loads(m);
-        let (mut sim, profile, script_end, end_flexion, setup, setup_pose, start_note) =
+        let (mut sim, profile, script_end, end_flexion, setup, setup_pose, start_note, passed) =
             match (&p.activity, &p.dynamic) {
                 (Activity::Squat { .. }, Some(d)) => {
                     let qs = run_squat(m, &opts).map_err(|e| e.context(ctx()))?;
@@ -140,6 +144,7 @@ impl<'m> RigStepper<'m> {
                         qs.setup,
                         qs.setup_pose,
                         qs.start_note,
+                        Vec::new(),
                     )
                 }
                 (activity, _) => {
@@ -156,6 +161,7 @@ impl<'m> RigStepper<'m> {
                         st.setup,
                         st.setup_pose,
                         st.start_note,
+                        st.passed,
                     )
                 }
             };
@@ -199,6 +205,14 @@ impl<'m> RigStepper<'m> {
             setup_pose,
             start_note,
             last_pose: pose,
+            passed: {
+                let mut v: Vec<(f64, RigState)> = passed
+                    .into_iter()
+                    .map(|(deg, st)| (deg.to_radians(), st))
+                    .collect();
+                v.sort_by(|a, b| a.0.total_cmp(&b.0));
+                v
+            },
         })
     }
 
@@ -457,6 +471,27 @@ impl<'m> RigStepper<'m> {
         }
     }
 
+    /// The pose interpolated between the two climb equilibria that bracket
+    /// knee flexion `f` (rad), into the simulation; false (nothing changed)
+    /// when none do.
+    fn between_passed(&mut self, f: f64) -> bool {
+        let i = self.passed.partition_point(|(x, _)| *x < f);
+        if i == 0 || i >= self.passed.len() {
+            return false;
+        }
+        let ((fa, a), (fb, b)) = (&self.passed[i - 1], &self.passed[i]);
+        let w = if fb > fa { (f - fa) / (fb - fa) } else { 0.0 };
+        if a.q.len() != self.sim.data.q.len() {
+            return false;
+        }
+        for k in 0..a.q.len() {
+            self.sim.data.q[k] = a.q[k] + (b.q[k] - a.q[k]) * w;
+        }
+        self.sim.quad_tension = a.quad_tension + (b.quad_tension - a.quad_tension) * w;
+        self.sim.ankle_force = a.ankle_force + (b.ankle_force - a.ankle_force) * w;
+        true
+    }
+
     /// The linear prediction from the last two poses of the pose where
     /// quantity `k` (FLEXION, EXCURSION or TENSION) is `to`, into the
     /// simulation; false (nothing changed) when there is none.
@@ -670,6 +705,12 @@ impl<'m> RigStepper<'m> {
     /// `substeps`) by continuation from the last pose in halving steps.
     fn flexion_pose(&mut self, from: f64, to: f64, substeps: bool) -> Result<()> {
         let tol = self.opts.tolerance;
+        if self.between_passed(to) {
+            if self.sim.solve(Drive::Flexion(to), tol).is_ok() {
+                return Ok(());
+            }
+            self.load_state();
+        }
         if self.predict(FLEXION, to) {
             if self.sim.solve(Drive::Flexion(to), tol).is_ok() {
                 return Ok(());
