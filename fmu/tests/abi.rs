@@ -625,3 +625,54 @@ fn a_rig_study_or_static_poses_are_refused_by_name() {
         assert!(i.last_log().contains(want), "{proto}: {}", i.last_log());
     }
 }
+
+#[test]
+fn a_dynamic_rig_squat_steps_in_time_and_restores_bit_for_bit() {
+    let i = instantiate();
+    assert_eq!(i.set_string("protocol", "squat.lua"), OK);
+    assert_eq!(
+        i.set_string("settings", "start_deg=40;end_deg=37;dynamic=1"),
+        OK
+    );
+    assert_eq!(i.init(), OK, "{:?}", i.log());
+    let rig = |i: &Inst| {
+        [
+            "knee_flexion",
+            "quadriceps_tension",
+            "hip_height",
+            "ankle_force_y",
+        ]
+        .iter()
+        .map(|n| i.get_real(n))
+        .collect::<Vec<f64>>()
+    };
+    let mut t = 0.0;
+    for _ in 0..5 {
+        assert_eq!(i.step(t, 0.04), OK, "{:?}", i.log());
+        t += 0.04;
+    }
+    let (get, set, free) = state_fns();
+    let mut st: *mut c_void = std::ptr::null_mut();
+    assert_eq!(unsafe { get(i.c, &mut st) }, OK);
+    let t5 = t;
+    let mut first = Vec::new();
+    for _ in 0..5 {
+        assert_eq!(i.step(t, 0.04), OK, "{:?}", i.log());
+        t += 0.04;
+        first.push(rig(&i));
+    }
+    // In time: the carriage carries the weight on average, and the knee
+    // has started to extend.
+    let r = first.last().unwrap();
+    assert!(r[0] < 40f64.to_radians() && r[3] > 50.0, "{r:?}");
+    assert_eq!(unsafe { set(i.c, st) }, OK);
+    let mut t = t5;
+    for row in &first {
+        assert_eq!(i.step(t, 0.04), OK, "{:?}", i.log());
+        t += 0.04;
+        for (a, b) in rig(&i).iter().zip(row) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+    }
+    assert_eq!(unsafe { free(i.c, &mut st) }, OK);
+}
