@@ -1,9 +1,10 @@
 //! The knee rig stepped in time by a front end that may set the quadriceps
-//! drive between steps (the FMU, `crate::cosim`): a squat protocol
-//! advanced one communication step at a time, quasi-statically (one
-//! equilibrium per step) or in time (`rig::dynamic`), with the quadriceps
-//! driven by the script, by an excursion command or by a force; its
-//! channel row, its end, and a state to save and restore (FMU states).
+//! drive between steps (the FMU, `crate::cosim`): a squat or a driven run
+//! (`Activity::Drive`, which `tkr run` also runs through it) advanced one
+//! communication step at a time, quasi-statically (one equilibrium per
+//! step) or in time (`rig::dynamic`), with the quadriceps driven by the
+//! script, by an excursion command or by a force; its channel row, its
+//! end, and a state to save and restore (FMU states).
 //!
 //! The actuator is the rig's motor: an excursion command is followed at
 //! most at the rig's `[quadriceps] max_rate` (5 mm/s), so a step in the
