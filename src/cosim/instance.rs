@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use crate::cosim::variables::{read_table, InputVar, Role, VarType, Variable};
 use crate::error::{Error, Result};
 use crate::lua::{Built, Limits, Script};
-use crate::model::implant::resolve_implant_in;
 use crate::protocol::exec::{build_frame, load_implant};
 use crate::protocol::spec::Plan;
 use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, Reader, StepState};
@@ -345,14 +344,7 @@ impl Instance {
         let (script, built) = Script::load_built_in(&path, &sets, Limits::default(), &models)?;
         let engine = match built {
             Built::Frame(Plan::Single(mut p)) => {
-                p.model.implant = resolve_implant_in(&models, &p.model.implant)?
-                    .display()
-                    .to_string();
-                if let Some(l) = p.model.frame.ligament.as_mut() {
-                    l.file = crate::testframe::ligament::resolve_ligament_in(&models, &l.file)?
-                        .display()
-                        .to_string();
-                }
+                crate::protocol::exec::resolve_models_in(&mut p, &models)?;
                 let frame = build_frame(&p, load_implant(&p)?)?;
                 Engine::Frame {
                     stepper: Box::new(OwnedStepper::new(p, frame)?),
@@ -365,7 +357,7 @@ impl Instance {
                     "protocol",
                     "script",
                     path.display(),
-                    "a script that returns one tkr.protocol{...} or one tkr.rig{...} squat (the FMU runs one protocol; sweeps and studies run with tkr run or the Dask sweep)",
+                    "a script that returns one tkr.protocol{...} or one tkr.rig{...} squat or driven run (the FMU runs one protocol; sweeps and studies run with tkr run or the Dask sweep)",
                 ))
             }
         };

@@ -10,7 +10,6 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 use crate::lua::{Limits, ParamValue, Script};
-use crate::model::implant::resolve_implant_in;
 use crate::protocol::exec::{build_frame, channels_of, Channels};
 use crate::protocol::spec::Plan;
 
@@ -128,14 +127,7 @@ fn script_channels(
             "a script that returns one tkr.protocol{...}",
         ));
     };
-    p.model.implant = resolve_implant_in(models, &p.model.implant)?
-        .display()
-        .to_string();
-    if let Some(l) = p.model.frame.ligament.as_mut() {
-        l.file = crate::testframe::ligament::resolve_ligament_in(models, &l.file)?
-            .display()
-            .to_string();
-    }
+    crate::protocol::exec::resolve_models_in(&mut p, models)?;
     let implant = crate::protocol::exec::load_implant(&p)?;
     let frame = build_frame(&p, implant)?;
     let ch = channels_of(&p, &frame)?;

@@ -78,6 +78,20 @@ pub struct Outcome {
     pub neutral: Neutral,
 }
 
+/// Resolve the protocol's implant and ligament names against the models
+/// folder `models` (the FMU's `resources/models`), as paths.
+pub fn resolve_models_in(p: &mut Protocol, models: &std::path::Path) -> Result<()> {
+    p.model.implant = crate::model::implant::resolve_implant_in(models, &p.model.implant)?
+        .display()
+        .to_string();
+    if let Some(l) = p.model.frame.ligament.as_mut() {
+        l.file = crate::testframe::ligament::resolve_ligament_in(models, &l.file)?
+            .display()
+            .to_string();
+    }
+    Ok(())
+}
+
 /// The frame a protocol runs on.
 pub fn build_frame(p: &Protocol, implant: Arc<Implant>) -> Result<TestFrame> {
     TestFrame::new(implant, p.model.frame.clone())
