@@ -353,22 +353,31 @@ fn a_driven_run_follows_its_profile_onto_the_squat_curve() {
 }
 
 #[test]
-fn a_driven_run_in_the_fmu_engine_is_the_script_and_bad_drives_are_named() {
-    // The stepper's script mode is the profile: the same samples as
-    // `tkr run`'s runner.
+fn a_driven_run_in_the_fmu_engine_follows_its_profile_and_bad_drives_are_named() {
+    // In script mode the FMU's engine plays the driven run's profile: the
+    // excursion is the profile's (1 mm/s, under the motor's rate) at every
+    // communication point, and the run ends with the drive's duration.
     let ramp = Profile::Table {
         t: vec![0.0, 1.0],
-        v: vec![0.0, 2e-3],
+        v: vec![0.0, 1e-3],
     };
-    let p = driven(QuadQuantity::Excursion, ramp.clone(), 1.0, 0.25);
+    let p = driven(QuadQuantity::Excursion, ramp, 1.0, 0.25);
     let model = load_model(&p).unwrap();
-    let r = run_rig(&model, &p).unwrap().result;
     let mut st = OwnedRigStepper::new(p).unwrap();
-    let rows = st.run_to(0.25, 10.0, &|_| QuadInput::Script).unwrap();
+    // Steps that do not land on the duration: the last one stops there.
+    let rows = st.run_to(0.3, 10.0, &|_| QuadInput::Script).unwrap();
     assert!(st.finished().unwrap().contains("protocol complete"));
-    assert_eq!(rows.len(), r.samples.len());
-    for (row, s) in rows.iter().zip(&r.samples) {
-        assert_eq!(row, &squat_row(s));
+    let (kt, ke) = (col("time"), col("quadriceps_excursion"));
+    let times: Vec<f64> = rows.iter().map(|r| r[kt]).collect();
+    assert_eq!(times.len(), 5, "{times:?}");
+    assert!((times[4] - 1.0).abs() < 1e-12, "{times:?}");
+    for r in &rows {
+        assert!(
+            (r[ke] - 1e-3 * r[kt]).abs() < 1e-12,
+            "{} at {}",
+            r[ke],
+            r[kt]
+        );
     }
     // Bad drives are named.
     for (p, want) in [

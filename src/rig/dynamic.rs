@@ -704,6 +704,22 @@ pub(crate) fn dynamic_start<'m>(
     })
 }
 
+/// Why a scripted dynamic squat ended normally: its motor stopped at
+/// `stop` s and it settled for `settle` s.
+pub(crate) fn motor_stopped(stop: f64, settle: f64) -> String {
+    format!("motor stopped at {stop:.2} s, then {settle} s settled")
+}
+
+/// Why a dynamic squat ended at extension: the integrator failed (`e`)
+/// after the pose at `t` s, `flexion` rad, `tension` N, which is the
+/// quasi-static squat's end (`SquatOptions::failure_ends_at_extension`).
+pub(crate) fn extended_at(t: f64, flexion: f64, tension: f64, e: &Error) -> String {
+    format!(
+        "extended at t = {t:.2} s ({:.2} deg, quadriceps {tension:.1} N, the quasi-static squat's end): the patella's equilibrium on its last springs ends the run ({e})",
+        flexion.to_degrees()
+    )
+}
+
 /// The squat of `opts` in time: the quasi-static squat first (its start
 /// pose and its total actuator excursion), then, from that start at rest,
 /// the rig integrated while the motor pulls the same excursion at
@@ -748,11 +764,7 @@ pub fn run_dynamic_squat(
     solver.set_state(0.0, &y0)?;
     let mut samples: Vec<SquatSample> = Vec::new();
     let mut failure = None;
-    let mut end_reason = format!(
-        "motor stopped at {:.2} s, then {} s settled",
-        profile.duration(),
-        dopts.settle
-    );
+    let mut end_reason = motor_stopped(profile.duration(), dopts.settle);
     let mut k = 0usize;
     loop {
         let t_out = (k as f64 * dopts.sample_interval).min(t_end);
@@ -778,11 +790,11 @@ pub fn run_dynamic_squat(
                     });
                     match extended {
                         Some((s, _)) => {
-                            end_reason = format!(
-                                "extended at t = {:.2} s ({:.2} deg, quadriceps {:.1} N, the quasi-static squat's end): the patella's equilibrium on its last springs ends the run ({e})",
+                            end_reason = extended_at(
                                 s.t,
-                                s.pose.knee_flexion.to_degrees(),
-                                s.pose.quadriceps_tension
+                                s.pose.knee_flexion,
+                                s.pose.quadriceps_tension,
+                                &e,
                             );
                         }
                         None => {

@@ -21,7 +21,9 @@ use crate::math::Vec3;
 use crate::multibody::{fwd_position, fwd_velocity};
 use crate::output::ChannelSet;
 use crate::protocol::stepper::{Reader, Writer};
-use crate::rig::dynamic::{dynamic_start, DynamicOptions, MotorProfile, RigOde};
+use crate::rig::dynamic::{
+    dynamic_start, extended_at, motor_stopped, DynamicOptions, MotorProfile, RigOde,
+};
 use crate::rig::model::RigModel;
 use crate::rig::protocol::{load_model, Activity, QuadQuantity, RigProtocol};
 use crate::rig::sim::{Drive, RigSample, RigSim, RigState, TendonSetup};
@@ -90,7 +92,9 @@ pub struct RigStepper<'m> {
     state: RigStepState,
     /// The set-up of the run and its set-up pose (the reference of
     /// relative patellar kinematics), a note when the start was lowered,
-    /// and the last pose recorded (the run's result, `run_driven`).
+    /// and the last pose recorded (the run's result, `run_driven`; not part
+    /// of the state, so stale after [`RigStepper::restore`] until the next
+    /// step).
     setup: TendonSetup,
     setup_pose: RigSample,
     start_note: Option<String>,
@@ -274,13 +278,14 @@ impl<'m> RigStepper<'m> {
                 format!("a finite time after the current {} s", self.state.t),
             ));
         }
-        // A driven run ends with its drive's duration: a step past it ends
-        // there.
-        let t1 = match (&self.p.activity, self.state.input) {
-            (Activity::Drive { .. }, QuadInput::Script) if self.script_end > self.state.t => {
-                t1.min(self.script_end)
-            }
-            _ => t1,
+        // A script with an end (a dynamic squat's motor profile and
+        // settling, a driven run's duration) ends there: a step past it
+        // ends there.
+        let scripted = self.state.input == QuadInput::Script;
+        let t1 = if scripted && self.script_end > self.state.t {
+            t1.min(self.script_end)
+        } else {
+            t1
         };
         self.check_input(self.effective_input(self.state.t))?;
         self.check_input(self.effective_input(t1))?;
@@ -291,17 +296,17 @@ impl<'m> RigStepper<'m> {
             self.step_quasi_static(t1)
         };
         if r.is_ok()
+            && scripted
             && self.state.finished.is_none()
-            && matches!(
-                (&self.p.activity, self.state.input),
-                (Activity::Drive { .. }, QuadInput::Script)
-            )
             && self.state.t >= self.script_end - 1e-9 * self.script_end.max(1.0)
         {
-            self.state.finished = Some(format!(
-                "protocol complete: the drive's {} s",
-                self.script_end
-            ));
+            self.state.finished = Some(match (&self.p.activity, &self.dynamic) {
+                (Activity::Squat { .. }, Some(d)) => format!(
+                    "protocol complete: {}",
+                    motor_stopped(self.script_end - d.settle, d.settle)
+                ),
+                _ => format!("protocol complete: the drive's {} s", self.script_end),
+            });
         }
         r.map(|_| true).map_err(|e| {
             e.context(format!(
@@ -482,14 +487,7 @@ impl<'m> RigStepper<'m> {
         }
         let ((fa, a), (fb, b)) = (&self.passed[i - 1], &self.passed[i]);
         let w = if fb > fa { (f - fa) / (fb - fa) } else { 0.0 };
-        if a.q.len() != self.sim.data.q.len() {
-            return false;
-        }
-        for k in 0..a.q.len() {
-            self.sim.data.q[k] = a.q[k] + (b.q[k] - a.q[k]) * w;
-        }
-        self.sim.quad_tension = a.quad_tension + (b.quad_tension - a.quad_tension) * w;
-        self.sim.ankle_force = a.ankle_force + (b.ankle_force - a.ankle_force) * w;
+        set_between(&mut self.sim, a, b, w);
         true
     }
 
@@ -662,21 +660,17 @@ impl<'m> RigStepper<'m> {
             let x = lim / (e1 - e0).abs();
             e1 = e0 + lim * (e1 - e0).signum();
             let (la, lb) = (self.lu0 - e0, self.lu0 - e1);
-            let (q1, t1_, a1) = (
-                self.sim.data.q.clone(),
-                self.sim.quad_tension,
-                self.sim.ankle_force,
-            );
+            let asked = self.sim.snapshot();
             self.load_state();
-            for (i, q0) in self.state.q.iter().enumerate() {
-                self.sim.data.q[i] = q0 + (q1[i] - q0) * x;
-            }
-            self.sim.quad_tension += (t1_ - self.sim.quad_tension) * x;
-            self.sim.ankle_force += (a1 - self.sim.ankle_force) * x;
+            let start = self.sim.snapshot();
+            set_between(&mut self.sim, &start, &asked, x);
             if self.sim.solve(Drive::Excursion(lb), o.tolerance).is_err() {
+                // As an excursion command would be solved.
                 self.load_state();
-                self.continuation(o.tolerance, &|s| Drive::Excursion(la + (lb - la) * s))
-                    .map_err(|e| e.context("the squat slowed to the motor's rate"))?;
+                self.predicted_solve(EXCURSION, e1, Drive::Excursion(lb), &|s| {
+                    Drive::Excursion(la + (lb - la) * s)
+                })
+                .map_err(|e| e.context("the squat slowed to the motor's rate"))?;
             }
             f1 = self.sim.data.q[self.sim.model.c.knee[0].index()];
         }
@@ -736,12 +730,6 @@ impl<'m> RigStepper<'m> {
     fn step_dynamic(&mut self, t1: f64) -> Result<()> {
         let d = self.dynamic.clone().expect("dynamic protocol");
         let t0 = self.state.t;
-        // The script ends with its motor profile and settling time: a step
-        // past it ends there.
-        let t1 = match self.state.input {
-            QuadInput::Script if self.script_end > t0 => t1.min(self.script_end),
-            _ => t1,
-        };
         let e0 = self.state.excursion;
         let input = self.state.input;
         let r = self.sim.model.quad_max_rate;
@@ -819,12 +807,6 @@ impl<'m> RigStepper<'m> {
                 self.state.h_next = h_next;
                 if let Advance::Stopped { reason, .. } = adv {
                     self.state.finished = Some(reason);
-                } else if scripted && t >= self.script_end - 1e-9 * self.script_end.max(1.0) {
-                    self.state.finished = Some(format!(
-                        "protocol complete: the motor stopped at {:.2} s, then {} s settled",
-                        self.script_end - d.settle,
-                        d.settle
-                    ));
                 }
                 Ok(())
             }
@@ -836,11 +818,11 @@ impl<'m> RigStepper<'m> {
                         .opts
                         .failure_ends_at_extension(from_end, self.state.quad_tension)
                 {
-                    self.state.finished = Some(format!(
-                        "extended at t = {:.2} s ({:.2} deg, quadriceps {:.1} N, the quasi-static squat's end): the patella's equilibrium on its last springs ends the run ({e})",
+                    self.state.finished = Some(extended_at(
                         self.state.t,
-                        self.state.flexion.to_degrees(),
-                        self.state.quad_tension
+                        self.state.flexion,
+                        self.state.quad_tension,
+                        &e,
                     ));
                     return Ok(());
                 }
@@ -848,6 +830,16 @@ impl<'m> RigStepper<'m> {
             }
         }
     }
+}
+
+/// `a + w (b - a)` of two solver states (coordinates, tension, ankle
+/// force) into `sim`: the start of a solve between two equilibria.
+fn set_between(sim: &mut RigSim, a: &RigState, b: &RigState, w: f64) {
+    sim.restore(&RigState {
+        q: &a.q + (&b.q - &a.q) * w,
+        quad_tension: a.quad_tension + (b.quad_tension - a.quad_tension) * w,
+        ankle_force: a.ankle_force + (b.ankle_force - a.ankle_force) * w,
+    });
 }
 
 impl RigStepState {
