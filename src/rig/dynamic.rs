@@ -657,6 +657,23 @@ pub(crate) struct DynamicStart<'m> {
     pub profile: MotorProfile,
 }
 
+/// A motor speed (m/s) the rig's motor can run: > 0 and at most its
+/// `[quadriceps] max_rate`; `why` is added to the message.
+pub(crate) fn check_motor_rate(model: &RigModel, rate: f64, why: &str) -> Result<()> {
+    if rate.is_finite() && rate > 0.0 && rate <= model.quad_max_rate * (1.0 + 1e-9) {
+        return Ok(());
+    }
+    Err(Error::parameter(
+        "dynamic squat",
+        "motor_rate",
+        format!("{rate} m/s"),
+        format!(
+            "a rate > 0 and at most the rig's motor limit {} m/s{why}",
+            model.quad_max_rate
+        ),
+    ))
+}
+
 /// [`DynamicStart`] of the squat of `opts` from its quasi-static run `qs`
 /// ([`run_dynamic_squat`] and the stepped rig, `rig::stepper`).
 pub(crate) fn dynamic_start<'m>(
@@ -665,7 +682,6 @@ pub(crate) fn dynamic_start<'m>(
     dopts: &DynamicOptions,
     qs: &SquatResult,
 ) -> Result<DynamicStart<'m>> {
-    let limit = model.quad_max_rate * (1.0 + 1e-9);
     let start = qs.samples.first().ok_or_else(|| {
         Error::numerical(
             "dynamic squat",
@@ -684,17 +700,11 @@ pub(crate) fn dynamic_start<'m>(
         0.0
     };
     let rate = dopts.motor_rate.unwrap_or(mean_rate);
-    if !(rate.is_finite() && rate > 0.0 && rate <= limit) {
-        return Err(Error::parameter(
-            "dynamic squat",
-            "motor_rate",
-            format!("{rate} m/s"),
-            format!(
-                "a rate > 0 and at most the rig's motor limit {} m/s (the quasi-static squat moved the motor {:.4} m)",
-                model.quad_max_rate, total
-            ),
-        ));
-    }
+    check_motor_rate(
+        model,
+        rate,
+        &format!(" (the quasi-static squat moved the motor {total:.4} m)"),
+    )?;
     let profile = MotorProfile::new(total, rate, dopts.ramp);
     Ok(DynamicStart {
         sim,
@@ -732,19 +742,9 @@ pub fn run_dynamic_squat(
     dopts: &DynamicOptions,
 ) -> Result<DynamicSquat> {
     dopts.validate()?;
-    let limit = model.quad_max_rate * (1.0 + 1e-9);
+    // A bad motor speed is named before the quasi-static squat runs.
     if let Some(r) = dopts.motor_rate {
-        if !(r.is_finite() && r > 0.0 && r <= limit) {
-            return Err(Error::parameter(
-                "dynamic squat",
-                "motor_rate",
-                format!("{r} m/s"),
-                format!(
-                    "a rate > 0 and at most the rig's motor limit {} m/s",
-                    model.quad_max_rate
-                ),
-            ));
-        }
+        check_motor_rate(model, r, "")?;
     }
     let qs = run_squat(model, opts)?;
     let DynamicStart {

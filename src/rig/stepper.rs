@@ -22,7 +22,8 @@ use crate::multibody::{fwd_position, fwd_velocity};
 use crate::output::ChannelSet;
 use crate::protocol::stepper::{Reader, Writer};
 use crate::rig::dynamic::{
-    dynamic_start, extended_at, motor_stopped, DynamicOptions, MotorProfile, RigOde,
+    check_motor_rate, dynamic_start, extended_at, motor_stopped, DynamicOptions, MotorProfile,
+    RigOde,
 };
 use crate::rig::model::RigModel;
 use crate::rig::protocol::{load_model, Activity, QuadQuantity, RigProtocol};
@@ -134,6 +135,9 @@ impl<'m> RigStepper<'m> {
         let (mut sim, profile, script_end, end_flexion, setup, setup_pose, start_note, passed) =
             match (&p.activity, &p.dynamic) {
                 (Activity::Squat { .. }, Some(d)) => {
+                    if let Some(r) = d.motor_rate {
+                        check_motor_rate(m, r, "").map_err(|e| e.context(ctx()))?;
+                    }
                     let qs = run_squat(m, &opts).map_err(|e| e.context(ctx()))?;
                     let st = dynamic_start(m, &opts, d, &qs).map_err(|e| e.context(ctx()))?;
                     let end = qs
