@@ -216,7 +216,7 @@ impl RigProtocol {
             ..
         } = &self.activity
         {
-            if !(start.is_finite() && (-10f64.to_radians()..=2.1).contains(start)) {
+            if !rig_flexion(*start) {
                 return Err(Error::parameter(
                     &ctx,
                     "from",
@@ -254,7 +254,7 @@ impl RigProtocol {
                 ));
             }
             for &f in flexions {
-                if !(f.is_finite() && (-10f64.to_radians()..=2.1).contains(&f)) {
+                if !rig_flexion(f) {
                     return Err(Error::parameter(
                         &ctx,
                         "poses",
@@ -268,6 +268,11 @@ impl RigProtocol {
             .validate()
             .map_err(|e| e.context(ctx.clone()))
     }
+}
+
+/// A knee flexion the rig protocols accept: [-10, 120] deg, in rad.
+fn rig_flexion(f: f64) -> bool {
+    f.is_finite() && (-10f64.to_radians()..=2.1).contains(&f)
 }
 
 /// A solved rig protocol.
@@ -519,41 +524,40 @@ pub fn summary_markdown(p: &RigProtocol, r: &SquatResult) -> String {
             format!("{:.2} mm", l0 * 1e3),
         ]);
     }
-    match p.activity {
+    match &p.activity {
         Activity::Squat { .. } => rows.push(actuator_rate_row(r)),
-        Activity::Drive { quantity, .. } => rows.push(vec![
-            "largest actuator rate".to_string(),
-            format!(
-                "{:.2} mm/s{}",
-                r.max_excursion_rate * 1e3,
-                match (quantity, r.motor_limited) {
-                    (QuadQuantity::Excursion, true) =>
-                        " (motor-limited: the actuator followed the profile at the motor's rate)",
-                    (QuadQuantity::Force, true) =>
-                        " (faster than the rig motor's limit: the bench motor could not follow this tension profile)",
-                    _ => "",
-                }
-            ),
-        ]),
+        Activity::Drive {
+            quantity, duration, ..
+        } => {
+            rows.push(vec![
+                "largest actuator rate".to_string(),
+                format!(
+                    "{:.2} mm/s{}",
+                    r.max_excursion_rate * 1e3,
+                    match (quantity, r.motor_limited) {
+                        (QuadQuantity::Excursion, true) =>
+                            " (motor-limited: the actuator followed the profile at the motor's rate)",
+                        (QuadQuantity::Force, true) =>
+                            " (faster than the rig motor's limit: the bench motor could not follow this tension profile)",
+                        _ => "",
+                    }
+                ),
+            ]);
+            rows.push(vec![
+                "drive".to_string(),
+                format!(
+                    "quadriceps {} profile for {duration} s from {:.1} deg",
+                    match quantity {
+                        QuadQuantity::Excursion => "excursion",
+                        QuadQuantity::Force => "tension",
+                    },
+                    r.samples
+                        .first()
+                        .map_or(0.0, |s| s.pose.knee_flexion.to_degrees())
+                ),
+            ]);
+        }
         Activity::Poses { .. } => {}
-    }
-    if let Activity::Drive {
-        quantity, duration, ..
-    } = &p.activity
-    {
-        rows.push(vec![
-            "drive".to_string(),
-            format!(
-                "quadriceps {} profile for {duration} s from {:.1} deg",
-                match quantity {
-                    QuadQuantity::Excursion => "excursion",
-                    QuadQuantity::Force => "tension",
-                },
-                r.samples
-                    .first()
-                    .map_or(0.0, |s| s.pose.knee_flexion.to_degrees())
-            ),
-        ]);
     }
     if let Some(d) = &p.dynamic {
         rows.push(vec![
