@@ -102,8 +102,7 @@ impl Script {
         sets: &[(String, String)],
         limits: Limits,
     ) -> Result<(Script, Built)> {
-        let source = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        Script::built_from_source(&source, path, sets, limits)
+        Script::load_built_in(path, sets, limits, &crate::model::implant::models_dir())
     }
 
     /// [`Script::load_built`] with rig names (`model.rig`) resolved in the
