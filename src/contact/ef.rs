@@ -211,21 +211,25 @@ impl ContactPair {
         let layer = &self.layer;
         let nodes_before = state.lattice.len();
         for i in 0..layer.len() {
-            if mode == SearchMode::Warm && state.may_skip(i, &rel, r_max) {
+            if mode == SearchMode::Warm && state.skip_by_acc(i) {
                 stats.skipped += 1;
                 continue;
             }
             let p = layer.points[i];
             let q = to_target * p;
-            let seed = state.seed[i];
+            if mode == SearchMode::Warm && state.skip_by_anchor(i, &q, r_max) {
+                stats.skipped += 1;
+                continue;
+            }
             if mode == SearchMode::Warm && state.clearance[i] > 0.0 {
-                let c = self.lattice_clearance(state, &q, seed, max_pen, r_max);
+                let c = self.lattice_clearance(state, i, &q, max_pen);
                 if c > 0.0 {
-                    state.record(i, &rel, c);
+                    state.record(i, &q, c, r_max);
                     stats.lattice += 1;
                     continue;
                 }
             }
+            let seed = state.seed[i];
             let closest = if mode == SearchMode::Warm && seed != NO_SEED {
                 let (c, warm) = self.target.closest_warm(&q, seed);
                 if warm {
@@ -240,7 +244,7 @@ impl ContactPair {
             };
             state.seed[i] = closest.triangle;
             let d = closest.distance;
-            state.record(i, &rel, self.clearance_of(&q, &closest, max_pen));
+            state.record(i, &q, self.clearance_of(&q, &closest, max_pen), r_max);
             if d >= 0.0 || d <= -max_pen {
                 continue;
             }
@@ -335,20 +339,13 @@ impl ContactPair {
 
     /// A lower bound on the distance of `q` (target frame) to the contact
     /// set from the nearest node of the state's clearance lattice, the node
-    /// evaluated exactly on first use (warm from `seed`). Scaled like
-    /// [`TargetMesh::clearance`] for points beyond `r_max`.
-    fn lattice_clearance(
-        &self,
-        state: &mut SearchState,
-        q: &Pt3,
-        seed: u32,
-        max_pen: f64,
-        r_max: f64,
-    ) -> f64 {
+    /// evaluated exactly on first use (warm from spring `i`'s seed).
+    fn lattice_clearance(&self, state: &mut SearchState, i: usize, q: &Pt3, max_pen: f64) -> f64 {
         let (key, node) = Lattice::node_of(q);
         let c_node = match state.lattice.get(&key) {
             Some(c) => c,
             None => {
+                let seed = state.seed[i];
                 let closest = if seed != NO_SEED {
                     self.target.closest_warm(&node, seed).0
                 } else {
@@ -359,12 +356,7 @@ impl ContactPair {
                 c
             }
         };
-        let mut c = c_node - (q - node).norm();
-        let r = q.coords.norm();
-        if r > r_max {
-            c *= r_max / r;
-        }
-        c
+        c_node - (q - node).norm()
     }
 }
 

@@ -8,8 +8,11 @@
 //!   `delta = |dt| + 2 sin(theta/2) r_max`, so a signed distance cannot change
 //!   by more than the sum of these bounds. A spring whose last distance `d > 0`
 //!   exceeds the motion accumulated since then cannot be in contact and is
-//!   skipped (when the accumulated sum runs out, the direct bound from the
-//!   pose of its last exact evaluation is tried before re-evaluating). Its clearance also keeps half the margin to the target's
+//!   skipped. When the accumulated sum runs out, the spring's own
+//!   displacement in the target frame since its last exact evaluation is
+//!   tried before re-evaluating: distance to a set is 1-Lipschitz, and
+//!   that displacement neither grows with back-and-forth motion nor with
+//!   the target's size under a rotation. Its clearance also keeps half the margin to the target's
 //!   boundary (`(rim - 2d)/2`), where the sign of an open surface may jump;
 //!   since a jump happens at the current distance, a spring farther than
 //!   `max_penetration` may also be skipped for `d - max_penetration`.
@@ -97,10 +100,12 @@ pub struct SearchState {
     pub(crate) seed: Vec<u32>,
     /// Skip spring i while `acc < expiry[i]`.
     pub(crate) expiry: Vec<f64>,
-    /// Relative pose and clearance at spring i's last exact evaluation: when
-    /// the accumulated bound runs out, the direct bound from that pose (which
-    /// does not grow with back-and-forth motion) may still allow the skip.
-    pub(crate) anchor: Vec<Pose>,
+    /// Spring i's point in the target frame at its last exact evaluation,
+    /// and the clearance found there: when the accumulated bound runs out,
+    /// the point's own displacement in the target frame since then (which
+    /// does not grow with back-and-forth motion, nor with the target's size
+    /// under a small rotation) may still allow the skip.
+    pub(crate) anchor: Vec<Pt3>,
     pub(crate) clearance: Vec<f64>,
     /// Accumulated motion bound since the state was created, m.
     pub(crate) acc: f64,
@@ -122,12 +127,25 @@ pub(crate) fn motion_bound(a: &Pose, b: &Pose, r_max: f64) -> f64 {
     delta * (1.0 + 1e-12) + 1e-18
 }
 
+/// The share of a clearance at target-frame point `q` that the accumulated
+/// bound may spend: that bound holds for points within `r_max` of the target
+/// origin, and a point farther out moves up to `|q| / r_max` times as far.
+#[inline]
+fn acc_share(q: &Pt3, r_max: f64) -> f64 {
+    let r = q.coords.norm();
+    if r > r_max {
+        r_max / r
+    } else {
+        1.0
+    }
+}
+
 impl SearchState {
     pub fn new(num_springs: usize) -> SearchState {
         SearchState {
             seed: vec![NO_SEED; num_springs],
             expiry: vec![f64::NEG_INFINITY; num_springs],
-            anchor: vec![Pose::identity(); num_springs],
+            anchor: vec![Pt3::origin(); num_springs],
             clearance: vec![0.0; num_springs],
             acc: 0.0,
             lattice: Lattice::default(),
@@ -152,34 +170,38 @@ impl SearchState {
         self.last_rel = Some(*rel);
     }
 
-    /// Spring `i` was evaluated exactly at relative pose `rel` with clearance `c`.
+    /// Spring `i` was evaluated exactly at target-frame point `q`, where a
+    /// lower bound on its distance to the contact set is `c`.
     #[inline]
-    pub(crate) fn record(&mut self, i: usize, rel: &Pose, c: f64) {
+    pub(crate) fn record(&mut self, i: usize, q: &Pt3, c: f64, r_max: f64) {
         self.clearance[i] = c;
-        self.anchor[i] = *rel;
+        self.anchor[i] = *q;
         self.expiry[i] = if c > 0.0 {
-            self.acc + c
+            self.acc + c * acc_share(q, r_max)
         } else {
             f64::NEG_INFINITY
         };
     }
 
-    /// Whether spring `i` may be skipped at relative pose `rel`: first the
-    /// cheap accumulated bound, then the direct bound from its anchor pose
-    /// (rebasing its expiry when that one still allows the skip).
+    /// Whether spring `i` may be skipped by the cheap accumulated bound.
     #[inline]
-    pub(crate) fn may_skip(&mut self, i: usize, rel: &Pose, r_max: f64) -> bool {
-        if self.acc < self.expiry[i] {
-            return true;
-        }
+    pub(crate) fn skip_by_acc(&self, i: usize) -> bool {
+        self.acc < self.expiry[i]
+    }
+
+    /// Whether spring `i`, now at target-frame point `q`, may be skipped by
+    /// its displacement from its anchor (distance to a set is 1-Lipschitz),
+    /// rebasing its expiry when it may.
+    #[inline]
+    pub(crate) fn skip_by_anchor(&mut self, i: usize, q: &Pt3, r_max: f64) -> bool {
         let c = self.clearance[i];
         if c <= 0.0 {
             return false;
         }
-        let direct = motion_bound(&self.anchor[i], rel, r_max);
-        if direct < c {
-            // Future motion adds to `direct` (triangle inequality).
-            self.expiry[i] = self.acc + (c - direct);
+        let moved = (q - self.anchor[i]).norm() * (1.0 + 1e-12) + 1e-18;
+        if moved < c {
+            // Future motion adds to `moved` (triangle inequality).
+            self.expiry[i] = self.acc + (c - moved) * acc_share(q, r_max);
             true
         } else {
             false

@@ -356,8 +356,8 @@ impl TargetMesh {
     ///   coming within max_pen of F. This one keeps springs beside the rim of
     ///   an open surface from being re-evaluated at every call.
     ///
-    /// Motion is bounded for target points within `max_radius` of the origin;
-    /// for a point farther out the bound is scaled down accordingly.
+    /// A distance in the target frame: how much of it a rigid motion of the
+    /// target uses up is the search state's business.
     pub fn clearance(&self, q: &Pt3, d: f64, t: u32, max_pen: f64) -> f64 {
         let pq = PVec::new(q.x, q.y, q.z);
         // rim[t] - d bounds the point's distance to the boundary from below.
@@ -395,10 +395,6 @@ impl TargetMesh {
                 best = best.min(term);
             }
             c = c.max(best);
-        }
-        let r = q.coords.norm();
-        if r > self.max_radius {
-            c *= self.max_radius / r;
         }
         c
     }
