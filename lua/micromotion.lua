@@ -16,7 +16,7 @@
 --   bone           "design" (each file's), foam or osteoporotic ("design")
 --   hamstrings_kg  hamstring weight, kg                      (9)
 --   height_mm      patellar height of every activity          (35)
---   chair_deg      flexed pose of the chair rise, degrees    (60)
+--   chair_deg      flexed pose of the chair rise, degrees    (95)
 
 local p = tkr.params {
   step_deg = 1,
@@ -25,7 +25,7 @@ local p = tkr.params {
   bone = "design",
   hamstrings_kg = 9,
   height_mm = 35,
-  chair_deg = 60,
+  chair_deg = 95,
 }
 
 local designs = {}
@@ -57,9 +57,8 @@ local gait = tkr.load_protocol("gait.lua", {
   hamstrings_kg = p.hamstrings_kg,
 }, "gait")
 
--- Chair rise: static poses, flexed and at full extension, with matched
--- quadriceps tension (MODEL_SPEC 5 says about 95 deg; the quasi-static rig
--- solves to about 60 deg with the hamstrings).
+-- Chair rise: static poses at about 95 deg and at full extension, with
+-- matched quadriceps tension (MODEL_SPEC 5), the 9 kg hamstrings hung.
 local chair = tkr.load_protocol("chair_rise.lua", {
   rig = p.rig,
   flexed_deg = p.chair_deg,

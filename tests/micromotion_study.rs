@@ -37,7 +37,14 @@ fn study_table_and_component_loads() {
     }
     assert!(model.pcl.is_some(), "the CR rig carries the PCL rope");
     let o = tkr::rig::protocol::run_rig(&model, chair).unwrap();
+    // MODEL_SPEC 5's chair rise: about 95 deg and full extension, with the
+    // 9 kg hamstrings hung, at one matched tension.
     let flexed = &o.result.samples[0].pose;
+    let extended = &o.result.samples[1].pose;
+    assert!((flexed.knee_flexion.to_degrees() - 95.0).abs() < 1e-9);
+    assert!(extended.knee_flexion.abs() < 1e-9);
+    assert_eq!(flexed.quadriceps_tension, extended.quadriceps_tension);
+    assert_eq!(chair.hamstring_mass, Some(9.0));
     assert!(
         flexed.pcl_tension > 50.0,
         "rope in the flexed chair-rise pose: {} N",

@@ -151,14 +151,16 @@ fn patella_rides_onto_the_condyles_in_deep_flexion() {
     );
 }
 
-/// On the CR rig the extended pose at the 95 deg pose's tension is out of
-/// reach: near extension the 7 deg quadriceps angle pulls the patella
-/// laterally by about 0.12 T while the groove's facets push back by at most
-/// about 0.36 of the small PF force (docs/rig.md, Limitations). The error
-/// names the pose and says where the patella was: far lateral, on a few
-/// springs.
+/// The micromotion study's chair rise on the CR rig (MODEL_SPEC 5: 9 kg of
+/// hamstrings, patellar height 35 mm): both poses hold at the matched
+/// tension. The flexed pose needs about twice the tension without the
+/// hamstrings (their cable pulls the tibia towards the pelvis, as more
+/// body weight would), and at full extension that tension stretches the
+/// doubled webbing by about 8 mm: the button stays in the groove (less
+/// than the 15 mm out-of-groove limit lateral), its lower half on the
+/// 53 mm flange (docs/rig.md, "Chair rise").
 #[test]
-fn cr_extended_pose_at_the_matched_tension_reports_the_patella_subluxing() {
+fn cr_chair_rise_with_hamstrings_holds_both_poses_in_the_groove() {
     let m = RigModel::load_with(
         &default_rig_path().with_file_name("oxford_rig_cr.toml"),
         ButtonDesign::Dome,
@@ -166,6 +168,57 @@ fn cr_extended_pose_at_the_matched_tension_reports_the_patella_subluxing() {
     .unwrap();
     let opts = SquatOptions {
         button: ButtonDesign::Dome,
+        hamstring_mass: Some(9.0),
+        patellar_height: Some(0.035),
+        ..Default::default()
+    };
+    let r = run_poses(&m, &opts, &[95f64.to_radians(), 0.0], true).unwrap();
+    let (flexed, extended) = (&r.samples[0].pose, &r.samples[1].pose);
+    assert!((flexed.knee_flexion.to_degrees() - 95.0).abs() < 1e-9);
+    assert!(extended.knee_flexion.abs() < 1e-9);
+    assert_eq!(flexed.quadriceps_tension, extended.quadriceps_tension);
+    let without = run_poses(
+        &m,
+        &SquatOptions {
+            hamstring_mass: Some(0.0),
+            ..opts.clone()
+        },
+        &[95f64.to_radians()],
+        true,
+    )
+    .unwrap();
+    let ratio = flexed.quadriceps_tension / without.samples[0].pose.quadriceps_tension;
+    assert!(ratio > 1.5 && ratio < 2.5, "{ratio}");
+    for pose in [flexed, extended] {
+        let shift = pose.patella_position[2];
+        assert!(shift.abs() < 0.015, "{} mm lateral", shift * 1e3);
+        assert!(pose.pf_engaged >= 4, "{} PF springs", pose.pf_engaged);
+    }
+    // Pressed into the groove, not resting on an edge.
+    let pf = extended.pf_force.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!(pf > 0.1 * extended.quadriceps_tension, "{pf} N");
+}
+
+/// With the quadriceps mount 60 mm anterior of the shaft (the PS rig's), the
+/// CR extended pose at the matched tension is out of reach: near extension
+/// the 7 deg quadriceps angle pulls the patella laterally by about 0.12 T
+/// while the groove's facets push back by at most about 0.36 of the small
+/// PF force (docs/rig.md, "Chair rise"). The error names the pose and says
+/// where the patella was: far lateral, on a few springs.
+#[test]
+fn cr_extended_pose_with_the_anterior_mount_reports_the_patella_subluxing() {
+    let path = default_rig_path().with_file_name("oxford_rig_cr.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("mount_ap"))
+        .expect("a mount_ap line");
+    let text = text.replace(line, "mount_ap = 0.060");
+    let m = RigModel::from_toml(&text, &path, ButtonDesign::Dome).unwrap();
+    let opts = SquatOptions {
+        button: ButtonDesign::Dome,
+        hamstring_mass: Some(9.0),
+        patellar_height: Some(0.035),
         ..Default::default()
     };
     let e = run_poses(&m, &opts, &[95f64.to_radians(), 0.0], true)
