@@ -18,7 +18,10 @@
 //!   penetration of a point behind the surface to the distance of its closest
 //!   point from the rim (the rim as a wall normal to the surface).
 //!
-//! `sep[t]` and the near lists are computed on first use and kept (a pure
+//! A third, `plane[t]`, lets the warm search skip a spring that slides along
+//! a convex patch ([`TargetMesh::plane_slack`]).
+//!
+//! `sep[t]`, `plane[t]` and the near lists are computed on first use and kept (a pure
 //! function of t, so the order of use cannot change an answer): a run
 //! touches a few thousand of the femoral component's 42k triangles, and
 //! building them all up front cost several times the AP drawer itself.
@@ -38,6 +41,11 @@ use crate::math::{Pt3, Vec3};
 
 /// Search radius (beyond max_penetration) of the face-plane clearance bound, m.
 const FRONT_SEARCH: f64 = 1e-3;
+
+/// Radius about a closest point within which [`TargetMesh::plane_slack`]
+/// checks the surface, m: the plane certificate holds for points within
+/// `PLANE_REACH - max_penetration` of it.
+pub const PLANE_REACH: f64 = 5e-3;
 
 /// Which feature of the mesh a closest point lies on, canonicalised so that
 /// the same point found from two neighbouring triangles is the same feature.
@@ -88,6 +96,8 @@ pub struct TargetMesh {
     sep_reach: f64,
     /// Triangles by the cells (two median radii) their bounding boxes touch.
     sep_grid: CellGrid,
+    /// f64 bits of `plane_slack(t)`, or `NOT_YET` before its first use.
+    plane: Vec<AtomicU64>,
     /// Per triangle t, every triangle s whose bounding spheres come closer
     /// than `near_reach` to t's: a superset of the triangles within
     /// `near_reach` of t. A point at distance a from t has its closest
@@ -254,6 +264,7 @@ impl TargetMesh {
             sep: (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect(),
             sep_reach: 3.0 * median,
             sep_grid,
+            plane: (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect(),
             near: (0..n_tris).map(|_| OnceLock::new()).collect(),
             near_reach,
             near_grid,
@@ -316,6 +327,79 @@ impl TargetMesh {
         }
         // Shrink slightly so rounding in the distances cannot overstate it.
         (best * (1.0 - 1e-9)).max(0.0)
+    }
+
+    /// Unit normal of triangle `t` (the gradient of the distance to a point
+    /// whose closest feature is t's interior).
+    #[inline]
+    pub fn normal(&self, t: u32) -> Vec3 {
+        self.tris[t as usize].n
+    }
+
+    /// The plane certificate of triangle `t`: `delta` (m, >= 0) such that
+    /// every contact point x (signed distance in (-max_pen, 0)) within
+    /// `PLANE_REACH - max_pen` of any point c of t lies below t's plane
+    /// lifted by `delta`: `n_t . (x - c) <= delta`. Infinite where t's
+    /// neighbourhood is not a patch facing `n_t` (a groove, a notch).
+    ///
+    /// Why it holds: x's closest point y lies within `PLANE_REACH` of c, on
+    /// a triangle s near t, and `x - y` is along `-n_s` (face), in the cone
+    /// of the two faces' `-n` (a concave edge; a convex edge has no contact
+    /// points in its region) or inside the star of a vertex (the
+    /// angle-weighted pseudo-normal gives the side exactly, Baerentzen and
+    /// Aanaes 2005). So when every triangle s whose bounding sphere comes
+    /// within `PLANE_REACH` of t's has `n_t . n_s > 0` (0.1 here) and its vertices at
+    /// most `delta` above t's plane, `n_t . (x - c) <= n_t . (y - c) <=
+    /// delta`. For a vertex y the star lies below the plane through y
+    /// normal to `x - y` (x is in the vertex's Voronoi region), and with
+    /// every star normal facing `n_t` a point above y along `n_t` with that
+    /// property is above the star, outside. A point whose closest feature
+    /// is on the rim is outside by definition. Then a spring point q with
+    /// `n_t . (q - c) > delta` and `|q - c| < PLANE_REACH - max_pen` is out
+    /// of contact, however far it slid along the patch: the bound the
+    /// 1-Lipschitz clearance cannot give (a spring 0.3 mm above a condyle
+    /// slides millimetres in a drawer while its height changes by a tenth
+    /// of that).
+    pub fn plane_slack(&self, t: u32) -> f64 {
+        let bits = self.plane[t as usize].load(Ordering::Relaxed);
+        if bits != NOT_YET {
+            return f64::from_bits(bits);
+        }
+        let v = self.compute_plane_slack(t as usize);
+        self.plane[t as usize].store(v.to_bits(), Ordering::Relaxed);
+        v
+    }
+
+    fn compute_plane_slack(&self, t: usize) -> f64 {
+        let tri = &self.tris[t];
+        let reach = PLANE_REACH + tri.radius;
+        let half = Vec3::repeat(reach + self.tri_radius_max);
+        let verts = self.mesh.vertices();
+        let idx = self.mesh.triangles();
+        let mut delta = 0.0f64;
+        let mut facing = true;
+        self.near_grid
+            .for_each_near(&(tri.centre - half), &(tri.centre + half), |s| {
+                let o = &self.tris[s as usize];
+                if !facing || (tri.centre - o.centre).norm() - o.radius >= reach {
+                    return;
+                }
+                // Well inside the hemisphere: the star of every vertex is
+                // then a graph over t's plane.
+                if tri.n.dot(&o.n) < 0.1 {
+                    facing = false;
+                    return;
+                }
+                for &v in &idx[s as usize] {
+                    delta = delta.max(tri.n.dot(&(verts[v as usize].coords - tri.a)));
+                }
+            });
+        if facing {
+            // Margin for rounding in the heights and in the closest point.
+            delta * (1.0 + 1e-9) + 1e-12
+        } else {
+            f64::INFINITY
+        }
     }
 
     /// The near list of triangle `t` (see the field), built on first use.

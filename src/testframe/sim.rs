@@ -84,6 +84,8 @@ pub struct ContactWork {
     pub lattice: u64,
     /// Lattice nodes evaluated.
     pub nodes: u64,
+    /// Springs certified out of contact by their plane certificate.
+    pub plane: u64,
 }
 
 impl<'f> FrameSim<'f> {
@@ -192,6 +194,7 @@ impl<'f> FrameSim<'f> {
         self.contact_work.skipped += st.skipped as u64;
         self.contact_work.lattice += st.lattice as u64;
         self.contact_work.nodes += st.nodes as u64;
+        self.contact_work.plane += st.plane as u64;
         self.tau.fill(0.0);
         let w = (self.axial)(t);
         if !w.is_finite() {
