@@ -220,3 +220,37 @@ fn regularised_friction_opposes_slip_with_mu_times_normal_force() {
         assert_eq!(out.force_on_base, -out.force_on_target);
     }
 }
+
+/// A search state or a result made for another spring layer is refused by
+/// name, not indexed out of bounds.
+#[test]
+fn state_and_result_of_another_layer_are_refused() {
+    let target = || sphere_cap(0.02, 0.45, 16).unwrap();
+    let a = pair(plate_layer(0.02, 10, 4e-6, None), target());
+    let b = pair(plate_layer(0.02, 20, 1e-6, None), target());
+    assert_ne!(a.layer().len(), b.layer().len());
+    let pose = Pose::new(Vec3::new(0.0, 0.0191, 0.0), Vec3::zeros());
+    let mut eval = |st: &mut tkr::contact::SearchState, out: &mut tkr::contact::ContactResult| {
+        a.evaluate(
+            st,
+            out,
+            &pose,
+            &Velocity::ZERO,
+            &Pose::identity(),
+            &Velocity::ZERO,
+            SearchMode::Warm,
+        )
+        .unwrap_err()
+        .to_string()
+    };
+    let e = eval(&mut b.new_state(), &mut a.new_result());
+    assert!(
+        e.contains("search state belongs to another spring layer"),
+        "{e}"
+    );
+    let e = eval(&mut a.new_state(), &mut b.new_result());
+    assert!(
+        e.contains("contact result belongs to another spring layer"),
+        "{e}"
+    );
+}

@@ -99,6 +99,10 @@ pub struct ContactResult {
     pub spring_force: Vec<f64>,
     /// Penetration of each spring, m (0 when not in contact).
     pub spring_penetration: Vec<f64>,
+    /// Springs whose entries above the last evaluation set: the next one
+    /// clears only those (clearing all 2 x 3000 every call was 9 % of a
+    /// quasi-static drawer).
+    touched: Vec<u32>,
     pub stats: SearchStats,
 }
 
@@ -155,6 +159,7 @@ impl ContactPair {
             engaged: 0,
             spring_force: vec![0.0; self.layer.len()],
             spring_penetration: vec![0.0; self.layer.len()],
+            touched: Vec::new(),
             stats: SearchStats::default(),
         }
     }
@@ -202,8 +207,18 @@ impl ContactPair {
         for r in &mut out.regions {
             r.clear();
         }
-        out.spring_force.fill(0.0);
-        out.spring_penetration.fill(0.0);
+        let n = self.layer.len();
+        if out.spring_force.len() != n || out.spring_penetration.len() != n {
+            return Err(Error::numerical(
+                "contact",
+                "contact result belongs to another spring layer",
+            ));
+        }
+        for &i in &out.touched {
+            out.spring_force[i as usize] = 0.0;
+            out.spring_penetration[i as usize] = 0.0;
+        }
+        out.touched.clear();
         let mu = self.params.friction;
         let max_pen = self.params.max_penetration;
         let v_eps2 = self.params.friction_velocity * self.params.friction_velocity;
@@ -279,6 +294,7 @@ impl ContactPair {
             let lambda = -(k * d + b * xdot);
             let area = layer.areas[i];
             out.spring_penetration[i] = -d;
+            out.touched.push(i as u32);
             if lambda <= 0.0 {
                 // Separating faster than the spring recovers: no tension.
                 out.regions[layer.region[i] as usize].add(&p, 0.0, &Vec3::zeros(), area);

@@ -381,7 +381,8 @@ impl TargetMesh {
         self.near_grid
             .for_each_near(&(tri.centre - half), &(tri.centre + half), |s| {
                 let o = &self.tris[s as usize];
-                if !facing || (tri.centre - o.centre).norm() - o.radius >= reach {
+                let far = reach + o.radius;
+                if !facing || (tri.centre - o.centre).norm_squared() >= far * far {
                     return;
                 }
                 // Well inside the hemisphere: the star of every vertex is
