@@ -230,7 +230,7 @@ fn state_and_result_of_another_layer_are_refused() {
     let b = pair(plate_layer(0.02, 20, 1e-6, None), target());
     assert_ne!(a.layer().len(), b.layer().len());
     let pose = Pose::new(Vec3::new(0.0, 0.0191, 0.0), Vec3::zeros());
-    let mut eval = |st: &mut tkr::contact::SearchState, out: &mut tkr::contact::ContactResult| {
+    let eval = |st: &mut tkr::contact::SearchState, out: &mut tkr::contact::ContactResult| {
         a.evaluate(
             st,
             out,
