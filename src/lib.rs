@@ -7,6 +7,7 @@ pub mod contact;
 pub mod cosim;
 pub mod error;
 pub mod geometry;
+pub mod hash;
 pub mod lab;
 pub mod ligament;
 pub mod lua;

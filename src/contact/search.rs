@@ -17,9 +17,7 @@
 //!   since a jump happens at the current distance, a spring farther than
 //!   `max_penetration` may also be skipped for `d - max_penetration`.
 
-use std::collections::HashMap;
-
-use crate::contact::target::CellHasher;
+use crate::hash::FastMap;
 use crate::math::{Pose, Pt3};
 
 /// Warm path (seeds + skip) or cold path (BVH query for every spring).
@@ -66,7 +64,7 @@ pub(crate) const LATTICE_SPACING: f64 = 1e-4;
 /// changes which springs are queried, never a result.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Lattice {
-    nodes: HashMap<(i64, i64, i64), f64, std::hash::BuildHasherDefault<CellHasher>>,
+    nodes: FastMap<(i64, i64, i64), f64>,
 }
 
 impl Lattice {

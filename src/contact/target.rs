@@ -26,7 +26,6 @@
 //! touches a few thousand of the femoral component's 42k triangles, and
 //! building them all up front cost several times the AP drawer itself.
 
-use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::OnceLock;
 
@@ -37,6 +36,7 @@ use parry3d_f64::shape::{CompositeShapeRef, Polyline, TriMesh};
 use crate::error::{Error, Result};
 use crate::geometry::closest::{closest_on_triangle, TriangleRegion};
 use crate::geometry::Mesh;
+use crate::hash::{FastMap, FastSet};
 use crate::math::{Pt3, Vec3};
 
 /// Search radius (beyond max_penetration) of the face-plane clearance bound, m.
@@ -176,7 +176,7 @@ impl TargetMesh {
         // Angle-weighted vertex pseudo-normals; edge pseudo-normals as the sum of
         // the two face normals (a boundary edge keeps its one face normal).
         let mut vertex_normals = vec![Vec3::zeros(); mesh.vertices().len()];
-        let mut edge_normals: HashMap<(u32, u32), Vec3> = HashMap::new();
+        let mut edge_normals: FastMap<(u32, u32), Vec3> = FastMap::default();
         for (t, tri) in mesh.triangles().iter().enumerate() {
             let n = mesh.face_normals()[t];
             for k in 0..3 {
@@ -213,7 +213,7 @@ impl TargetMesh {
         let n_tris = tris.len();
         let rim_line = rim_polyline(&mesh);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
-        let mut rim_edge = std::collections::HashSet::new();
+        let mut rim_edge = FastSet::default();
         let nb = mesh.edge_neighbors();
         for (t, tri) in mesh.triangles().iter().enumerate() {
             for k in 0..3 {
@@ -806,29 +806,7 @@ fn from_sort_key(k: u64) -> (f32, u32) {
     (f32::from_bits(b), k as u32)
 }
 
-/// Multiplicative hash of a cell index (the grids are hashed at every lazy
-/// certificate; SipHash's flood resistance buys nothing here).
-#[derive(Default)]
-pub(crate) struct CellHasher(u64);
-
-impl std::hash::Hasher for CellHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(u64::from(b));
-        }
-    }
-    fn write_i64(&mut self, i: i64) {
-        self.write_u64(i as u64);
-    }
-    fn write_u64(&mut self, i: u64) {
-        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x517c_c1b7_2722_0a95);
-    }
-}
-
-type Cells = HashMap<(i64, i64, i64), Vec<u32>, std::hash::BuildHasherDefault<CellHasher>>;
+type Cells = FastMap<(i64, i64, i64), Vec<u32>>;
 
 /// Triangles hashed into cubic cells.
 struct CellGrid {

@@ -3,9 +3,8 @@
 //! coordinates, valid indices, no zero-area triangles, consistent winding) and
 //! names the offending element in the error.
 
-use std::collections::HashMap;
-
 use crate::error::{Error, Result};
+use crate::hash::FastMap;
 use crate::math::{Pose, Pt3, Vec3};
 
 /// Sentinel for "no neighbour" in adjacency tables.
@@ -240,8 +239,8 @@ impl Mesh {
     /// (edge k joins corners k and k+1), or [`NONE`] on a boundary or
     /// non-manifold edge.
     pub fn edge_neighbors(&self) -> Vec<[u32; 3]> {
-        let mut edges: HashMap<(u32, u32), Vec<(u32, u8)>> =
-            HashMap::with_capacity(self.triangles.len() * 2);
+        let mut edges: FastMap<(u32, u32), Vec<(u32, u8)>> =
+            FastMap::with_capacity_and_hasher(self.triangles.len() * 2, Default::default());
         for (t, tri) in self.triangles.iter().enumerate() {
             for k in 0..3 {
                 let (a, b) = (tri[k], tri[(k + 1) % 3]);
@@ -295,8 +294,8 @@ impl Mesh {
     /// Every manifold edge must be traversed in opposite directions by its two
     /// triangles; otherwise normals (and the inside/outside sign) disagree.
     fn check_winding(&self) -> Result<()> {
-        let mut directed: HashMap<(u32, u32), u32> =
-            HashMap::with_capacity(self.triangles.len() * 3);
+        let mut directed: FastMap<(u32, u32), u32> =
+            FastMap::with_capacity_and_hasher(self.triangles.len() * 3, Default::default());
         for (t, tri) in self.triangles.iter().enumerate() {
             for k in 0..3 {
                 let e = (tri[k], tri[(k + 1) % 3]);
@@ -337,7 +336,8 @@ fn weld(soup: &[[Pt3; 3]], tol: f64) -> (Vec<Pt3>, Vec<[u32; 3]>) {
             )
         }
     };
-    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::with_capacity(soup.len() * 2);
+    let mut grid: FastMap<(i64, i64, i64), Vec<u32>> =
+        FastMap::with_capacity_and_hasher(soup.len() * 2, Default::default());
     let mut verts: Vec<Pt3> = Vec::with_capacity(soup.len() / 2 + 3);
     let mut tris = Vec::with_capacity(soup.len());
     for tri in soup {

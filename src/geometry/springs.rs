@@ -14,13 +14,12 @@
 //! MODEL_SPEC section 2):
 //!   p = (1 - nu) E d / ((1 + nu)(1 - 2 nu) h),  so  k = (1 - nu) E A / ((1 + nu)(1 - 2 nu) h).
 
-use std::collections::HashMap;
-
 use serde::Deserialize;
 
 use crate::error::{require_non_negative, require_positive, Error, Result};
 use crate::geometry::closest::closest_on_triangle;
 use crate::geometry::{Component, Mesh};
+use crate::hash::FastMap;
 use crate::math::{Pt3, Vec3};
 
 /// Elastic layer material for the elastic-foundation stiffness.
@@ -285,7 +284,7 @@ struct Acc {
 /// `min_area` into their largest neighbour. Sorted by cell key, so the
 /// result does not depend on hash order.
 fn cells_for(mesh: &Mesh, faces: &[usize], s: f64, min_area: f64) -> Vec<((i64, i64, i64), Acc)> {
-    let mut map: HashMap<(i64, i64, i64), Acc> = HashMap::new();
+    let mut map: FastMap<(i64, i64, i64), Acc> = FastMap::default();
     for &f in faces {
         let c = mesh.centroid(f);
         let key = (
@@ -304,7 +303,7 @@ fn cells_for(mesh: &Mesh, faces: &[usize], s: f64, min_area: f64) -> Vec<((i64, 
     cells.sort_by_key(|(k, _)| *k);
     // Merge small cells (ascending area) into the largest adjacent cell that
     // survives; cells without a neighbour stay as they are.
-    let index: HashMap<(i64, i64, i64), usize> = cells
+    let index: FastMap<(i64, i64, i64), usize> = cells
         .iter()
         .enumerate()
         .map(|(i, (k, _))| (*k, i))
