@@ -49,3 +49,35 @@ pub fn rot_y(a: f64) -> nalgebra::UnitQuaternion<f64> {
 pub fn rot_z(a: f64) -> nalgebra::UnitQuaternion<f64> {
     nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a)
 }
+
+/// A small deterministic generator (xorshift64*): the same sequence on every
+/// machine and thread count, for synthetic lab data and tests. Not for
+/// cryptography.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator from `seed` (0, which would stay 0, is taken as 1).
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed.max(1))
+    }
+
+    /// Uniform in the open interval (0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    /// Standard normal (Box-Muller).
+    pub fn normal(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+
+    /// A vector of three independent normals times `s`.
+    pub fn vec(&mut self, s: f64) -> Vec3 {
+        Vec3::new(self.normal(), self.normal(), self.normal()) * s
+    }
+}

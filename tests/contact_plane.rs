@@ -7,25 +7,16 @@
 //! sampled points are in contact: none of those may be certified.
 
 use tkr::contact::target::{Feature, PLANE_REACH};
-use tkr::math::{Pt3, Vec3};
+use tkr::math::{Pt3, Rng, Vec3};
 use tkr::model::implant::{resolve_implant, Implant};
 
-/// xorshift64*: a fixed sequence, so the test is the same on every run.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn unit(&mut self) -> Vec3 {
-        loop {
-            let v = Vec3::new(self.next(), self.next(), self.next()) * 2.0 - Vec3::repeat(1.0);
-            let n = v.norm();
-            if n > 0.1 && n <= 1.0 {
-                return v / n;
-            }
+/// A uniformly random unit vector (rejection from the cube).
+fn unit(rng: &mut Rng) -> Vec3 {
+    loop {
+        let v = Vec3::new(rng.uniform(), rng.uniform(), rng.uniform()) * 2.0 - Vec3::repeat(1.0);
+        let n = v.norm();
+        if n > 0.1 && n <= 1.0 {
+            return v / n;
         }
     }
 }
@@ -39,19 +30,19 @@ fn plane_certified_points_are_out_of_contact_by_the_cold_search() {
     let max_pen = pair.params().max_penetration;
     let reach = PLANE_REACH - max_pen;
     let mesh = target.mesh();
-    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    let mut rng = Rng::new(0x9E37_79B9_7F4A_7C15);
     let (mut anchors, mut unusable, mut certified, mut in_contact) = (0, 0, 0, 0);
     for _ in 0..4000 {
-        let t = (rng.next() * mesh.num_triangles() as f64) as usize;
+        let t = (rng.uniform() * mesh.num_triangles() as f64) as usize;
         let [a, b, c] = mesh.triangle(t);
-        let (u, v) = (rng.next(), rng.next());
+        let (u, v) = (rng.uniform(), rng.uniform());
         let (u, v) = if u + v > 1.0 {
             (1.0 - u, 1.0 - v)
         } else {
             (u, v)
         };
         let on = a + (b - a) * u + (c - a) * v;
-        let q = on + target.normal(t as u32) * (5e-5 + 2e-3 * rng.next());
+        let q = on + target.normal(t as u32) * (5e-5 + 2e-3 * rng.uniform());
         let at = target.closest_cold(&q);
         let f = match at.feature {
             Feature::Face(f) if at.distance > 0.0 => f,
@@ -66,7 +57,7 @@ fn plane_certified_points_are_out_of_contact_by_the_cold_search() {
         let n = target.normal(f);
         let foot: Pt3 = q - n * at.distance;
         for _ in 0..25 {
-            let p = foot + rng.unit() * (reach * rng.next().cbrt());
+            let p = foot + unit(&mut rng) * (reach * rng.uniform().cbrt());
             let d = target.closest_cold(&p).distance;
             let contact = d < 0.0 && d > -max_pen;
             if n.dot(&(p - foot)) > slack && (p - foot).norm() < reach {

@@ -10,25 +10,7 @@ use tkr::lab::jcs::{
 };
 use tkr::lab::rigid::{euler_zyx, fit_rigid, from_euler_zyx, track_cluster, Cluster};
 use tkr::lab::trc::MarkerData;
-use tkr::math::{rot_x, rot_y, rot_z, Pose, Pt3, Vec3};
-
-/// Deterministic normal samples (xorshift64* + Box-Muller): no rand crate.
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545F4914F6CDD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-    fn vec(&mut self, s: f64) -> Vec3 {
-        Vec3::new(self.normal(), self.normal(), self.normal()) * s
-    }
-}
+use tkr::math::{rot_x, rot_y, rot_z, Pose, Pt3, Rng, Vec3};
 
 fn cluster() -> Vec<Pt3> {
     // A 4-marker cluster about 60 mm across (not coplanar).
@@ -65,7 +47,7 @@ fn rigid_fit_recovers_a_known_transform_and_error_scales_with_noise() {
     assert!(!fit.reflection_corrected);
 
     // Mean error over trials at two noise levels: proportional to the noise.
-    let mut rng = Rng(0x1234_5678);
+    let mut rng = Rng::new(0x1234_5678);
     let mut mean = |sigma: f64| {
         let (mut sa, mut st) = (0.0, 0.0);
         for _ in 0..200 {

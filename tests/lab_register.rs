@@ -13,24 +13,7 @@ use tkr::lab::register::{
     WAND_COLLINEAR_TOL,
 };
 use tkr::lab::rigid::{fit_rigid, from_euler_zyx};
-use tkr::math::{Pose, Pt3, Vec3};
-
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545F4914F6CDD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-    fn vec(&mut self, s: f64) -> Vec3 {
-        Vec3::new(self.normal(), self.normal(), self.normal()) * s
-    }
-}
+use tkr::math::{Pose, Pt3, Rng, Vec3};
 
 fn femoral_mesh() -> Mesh {
     let p =
@@ -78,7 +61,7 @@ fn truth() -> Pose {
 
 #[test]
 fn horn_step_recovers_an_exact_transform() {
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     let p: Vec<Pt3> = (0..10).map(|_| Pt3::from(rng.vec(0.05))).collect();
     let t = truth();
     let q: Vec<Pt3> = p.iter().map(|x| t * x).collect();
@@ -91,7 +74,7 @@ fn horn_step_recovers_an_exact_transform() {
 fn icp_recovers_a_known_pose_of_the_real_femoral_mesh() {
     let mesh = femoral_mesh();
     let target = TargetMesh::new(mesh.clone()).unwrap();
-    let mut rng = Rng(42);
+    let mut rng = Rng::new(42);
     let sigma = 0.1e-3;
     let t = truth();
     let pts: Vec<Pt3> = sample_surface(&mesh, 400, &mut rng)
@@ -128,7 +111,7 @@ fn icp_recovers_a_known_pose_of_the_real_femoral_mesh() {
 fn icp_failure_is_an_error_not_a_panic() {
     let mesh = femoral_mesh();
     let target = TargetMesh::new(mesh.clone()).unwrap();
-    let mut rng = Rng(3);
+    let mut rng = Rng::new(3);
     let t = truth();
     let pts: Vec<Pt3> = sample_surface(&mesh, 200, &mut rng)
         .into_iter()
@@ -165,7 +148,7 @@ fn icp_failure_is_an_error_not_a_panic() {
 #[test]
 fn levenberg_marquardt_matches_the_closed_form_fiducial_fit() {
     let mesh = femoral_mesh();
-    let mut rng = Rng(11);
+    let mut rng = Rng::new(11);
     // Eight femoral fiducials (MODEL_SPEC 6) spread over the component.
     let n = mesh.vertices().len();
     let model: Vec<Pt3> = (0..8).map(|k| mesh.vertices()[k * n / 8]).collect();

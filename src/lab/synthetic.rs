@@ -17,7 +17,7 @@ use crate::lab::jcs::{
 };
 use crate::lab::trc::MarkerData;
 use crate::lab::trial::{MarkerSet, SegmentSpec};
-use crate::math::{rot_x, rot_y, Pose, Pt3, Vec3};
+use crate::math::{rot_x, rot_y, Pose, Pt3, Rng, Vec3};
 
 /// Known coordinates of one frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -59,20 +59,6 @@ pub fn example_kinematics(s: f64) -> (TibiofemoralAngles, PatellofemoralAngles) 
         superior: 0.02 - 0.035 * flex / d(90.0),
     };
     (tf, pf)
-}
-
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
 }
 
 type MarkerDef = (&'static str, [f64; 3]);
@@ -133,7 +119,7 @@ pub fn synthetic_trial(
 ) -> SyntheticTrial {
     let s = side.sign();
     let femur = Pose::from_parts(Vec3::new(0.4, 0.9, 0.2).into(), rot_y(0.3) * rot_x(0.1));
-    let mut rng = Rng(seed.max(1));
+    let mut rng = Rng::new(seed);
     let local = |def: &MarkerDef| Pt3::new(def.1[0], def.1[1], def.1[2] * s);
     let mut names = Vec::new();
     for d in FEMUR.iter().chain(&TIBIA).chain(&PATELLA) {
@@ -219,7 +205,7 @@ pub fn marker_set_toml(m: &MarkerSet) -> String {
 /// by area, uniform barycentric coordinates), each moved by Gaussian noise of
 /// standard deviation `noise` m per coordinate: a simulated wand digitisation.
 pub fn sample_surface(mesh: &crate::geometry::Mesh, n: usize, noise: f64, seed: u64) -> Vec<Pt3> {
-    let mut rng = Rng(seed.max(1));
+    let mut rng = Rng::new(seed);
     let areas = mesh.face_areas();
     let total: f64 = areas.iter().sum();
     let mut cum = Vec::with_capacity(areas.len());
