@@ -285,13 +285,9 @@ impl TargetMesh {
 
     /// Separation certificate of triangle `t` (see the module header), m.
     pub fn separation(&self, t: u32) -> f64 {
-        let bits = self.sep[t as usize].load(Ordering::Relaxed);
-        if bits != NOT_YET {
-            return f64::from_bits(bits);
-        }
-        let v = self.compute_separation(t as usize);
-        self.sep[t as usize].store(v.to_bits(), Ordering::Relaxed);
-        v
+        cached(&self.sep[t as usize], || {
+            self.compute_separation(t as usize)
+        })
     }
 
     /// `sep[t]` = min over triangles s outside ring(t) of the exact distance
@@ -361,13 +357,9 @@ impl TargetMesh {
     /// slides millimetres in a drawer while its height changes by a tenth
     /// of that).
     pub fn plane_slack(&self, t: u32) -> f64 {
-        let bits = self.plane[t as usize].load(Ordering::Relaxed);
-        if bits != NOT_YET {
-            return f64::from_bits(bits);
-        }
-        let v = self.compute_plane_slack(t as usize);
-        self.plane[t as usize].store(v.to_bits(), Ordering::Relaxed);
-        v
+        cached(&self.plane[t as usize], || {
+            self.compute_plane_slack(t as usize)
+        })
     }
 
     fn compute_plane_slack(&self, t: usize) -> f64 {
@@ -774,6 +766,19 @@ type NearList = Box<[(f32, u32)]>;
 
 /// `sep[t]` before its first use (no f64 has these bits: a NaN payload).
 const NOT_YET: u64 = u64::MAX;
+
+/// A per-triangle value computed on first use: a pure function of the
+/// triangle, so two threads computing it at once store the same bits.
+#[inline]
+fn cached(cell: &AtomicU64, compute: impl FnOnce() -> f64) -> f64 {
+    let bits = cell.load(Ordering::Relaxed);
+    if bits != NOT_YET {
+        return f64::from_bits(bits);
+    }
+    let v = compute();
+    cell.store(v.to_bits(), Ordering::Relaxed);
+    v
+}
 
 /// `x` as an f32 no larger than `x`, so a key is a lower bound.
 fn key_below(x: f64) -> f32 {
