@@ -99,9 +99,9 @@ pub struct ContactResult {
     pub spring_force: Vec<f64>,
     /// Penetration of each spring, m (0 when not in contact).
     pub spring_penetration: Vec<f64>,
-    /// Springs whose entries above the last evaluation set: the next one
-    /// clears only those (clearing all 2 x 3000 every call was 9 % of a
-    /// quasi-static drawer).
+    /// Springs whose entries in the two vectors above the last evaluation
+    /// set: the next one clears only those (clearing both vectors every call
+    /// was 9 % of a quasi-static drawer).
     touched: Vec<u32>,
     pub stats: SearchStats,
 }
