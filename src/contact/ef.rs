@@ -17,7 +17,7 @@ use serde::Deserialize;
 
 use crate::contact::search::{Lattice, SearchMode, SearchState, SearchStats, NO_SEED};
 use crate::contact::summary::RegionSummary;
-use crate::contact::target::{Closest, Feature, TargetMesh, PLANE_REACH};
+use crate::contact::target::{Closest, TargetMesh, PLANE_REACH};
 use crate::error::{require_non_negative, require_positive, Error, Result};
 use crate::geometry::springs::SpringLayer;
 use crate::math::{Mat6, Pose, Pt3, Vec3, Velocity};
@@ -236,7 +236,7 @@ impl ContactPair {
                 stats.skipped += 1;
                 continue;
             }
-            if mode == SearchMode::Warm && state.plane_tri[i] != NO_SEED {
+            if mode == SearchMode::Warm && state.plane_patch[i] != NO_SEED {
                 let c = self.plane_clearance(state, i, &q, max_pen);
                 if c > 0.0 {
                     state.record(i, &q, c, r_max);
@@ -267,12 +267,10 @@ impl ContactPair {
             };
             state.seed[i] = closest.triangle;
             let d = closest.distance;
-            state.plane_tri[i] = match closest.feature {
-                Feature::Face(t) if d > 0.0 => {
-                    state.plane_point[i] = q - self.target.normal(t) * d;
-                    t
-                }
-                _ => NO_SEED,
+            state.plane_patch[i] = if d > 0.0 {
+                self.target.patch_of(closest.triangle)
+            } else {
+                NO_SEED
             };
             state.record(i, &q, self.clearance_of(&q, &closest, max_pen), r_max);
             if d >= 0.0 || d <= -max_pen {
@@ -374,11 +372,10 @@ impl ContactPair {
     /// certificate holds (both 1-Lipschitz in q, so the usual skip carries
     /// it on). Not positive when the certificate does not cover q.
     fn plane_clearance(&self, state: &SearchState, i: usize, q: &Pt3, max_pen: f64) -> f64 {
-        let t = state.plane_tri[i];
-        let slack = self.target.plane_slack(t);
-        let c = state.plane_point[i];
-        let height = self.target.normal(t).dot(&(q - c)) - slack;
-        let room = (PLANE_REACH - max_pen) - (q - c).norm();
+        let cert = self.target.plane_cert(state.plane_patch[i]);
+        let r = q - cert.origin;
+        let height = cert.normal.dot(&r) - cert.slack;
+        let room = (PLANE_REACH - max_pen) - r.norm();
         // Shrunk slightly so rounding cannot overstate it.
         height.min(room) * (1.0 - 1e-9) - 1e-15
     }

@@ -108,11 +108,10 @@ pub struct SearchState {
     /// under a small rotation) may still allow the skip.
     pub(crate) anchor: Vec<Pt3>,
     pub(crate) clearance: Vec<f64>,
-    /// Plane certificate of spring i ([`crate::contact::TargetMesh::plane_slack`]):
-    /// the triangle whose interior held its closest point at its last exact
-    /// evaluation out of contact (`NO_SEED` when none) and that point.
-    pub(crate) plane_tri: Vec<u32>,
-    pub(crate) plane_point: Vec<Pt3>,
+    /// Plane certificate of spring i ([`crate::contact::target::PlaneCert`]):
+    /// the patch that held its closest point at its last exact evaluation
+    /// out of contact (`NO_SEED` when it was in contact or behind).
+    pub(crate) plane_patch: Vec<u32>,
     /// Accumulated motion bound since the state was created, m.
     pub(crate) acc: f64,
     pub(crate) lattice: Lattice,
@@ -153,8 +152,7 @@ impl SearchState {
             expiry: vec![f64::NEG_INFINITY; num_springs],
             anchor: vec![Pt3::origin(); num_springs],
             clearance: vec![0.0; num_springs],
-            plane_tri: vec![NO_SEED; num_springs],
-            plane_point: vec![Pt3::origin(); num_springs],
+            plane_patch: vec![NO_SEED; num_springs],
             acc: 0.0,
             lattice: Lattice::default(),
             last_rel: None,

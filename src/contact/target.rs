@@ -18,13 +18,14 @@
 //!   penetration of a point behind the surface to the distance of its closest
 //!   point from the rim (the rim as a wall normal to the surface).
 //!
-//! A third, `plane[t]`, lets the warm search skip a spring that slides along
-//! a convex patch ([`TargetMesh::plane_slack`]).
+//! A third, the plane certificate of a patch of triangles ([`PlaneCert`]),
+//! lets the warm search skip a spring that slides along a convex sheet.
 //!
-//! `sep[t]`, `plane[t]` and the near lists are computed on first use and kept (a pure
-//! function of t, so the order of use cannot change an answer): a run
-//! touches a few thousand of the femoral component's 42k triangles, and
-//! building them all up front cost several times the AP drawer itself.
+//! `sep[t]`, the plane certificates and the near lists are computed on
+//! first use and kept (pure functions of the mesh, so the order of use
+//! cannot change an answer): a run touches a few thousand of the femoral
+//! component's 42k triangles, and building them all up front cost several
+//! times the AP drawer itself.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::OnceLock;
@@ -42,10 +43,12 @@ use crate::math::{Pt3, Vec3};
 /// Search radius (beyond max_penetration) of the face-plane clearance bound, m.
 const FRONT_SEARCH: f64 = 1e-3;
 
-/// Radius about a closest point within which [`TargetMesh::plane_slack`]
-/// checks the surface, m: the plane certificate holds for points within
-/// `PLANE_REACH - max_penetration` of it.
-pub const PLANE_REACH: f64 = 5e-3;
+/// Radius about a patch's origin within which [`PlaneCert`] checks the
+/// surface, m: the certificate holds for points within `PLANE_REACH -
+/// max_penetration` of the origin. Chosen by measurement with
+/// [`PATCH_CELL`] (docs/benchmarks.md): a larger ball lets a spring slide
+/// farther on one certificate but meets more grooves and higher vertices.
+pub const PLANE_REACH: f64 = 9e-3;
 
 /// Which feature of the mesh a closest point lies on, canonicalised so that
 /// the same point found from two neighbouring triangles is the same feature.
@@ -67,6 +70,72 @@ pub struct Closest {
     pub distance: f64,
     /// Gradient of the signed distance at the query point (unit).
     pub gradient: Vec3,
+}
+
+/// The plane certificate of a patch: every contact point x (signed distance
+/// in (-max_pen, 0)) within `PLANE_REACH - max_pen` of `origin` lies below
+/// the patch plane lifted by `slack`: `normal . (x - origin) <= slack`.
+/// `slack` is infinite where the surface near the patch is not a sheet
+/// facing `normal` (a groove, a notch, the back of a fold).
+///
+/// Why it holds: x's closest point y lies within `PLANE_REACH` of the
+/// origin, on a triangle s whose bounding sphere comes that close, and
+/// `x - y` is along `-n_s` (face), in the cone of the two faces' `-n` (a
+/// concave edge; a convex edge has no contact points in its region) or
+/// inside the star of a vertex (the angle-weighted pseudo-normal gives the
+/// side exactly, Baerentzen and Aanaes 2005). So when every such s has
+/// `normal . n_s >= 0.1` and its vertices at most `slack` above the plane,
+/// `normal . (x - origin) <= normal . (y - origin) <= slack`. For a vertex
+/// y the star lies below the plane through y normal to `x - y` (x is in
+/// the vertex's Voronoi region), and with every star normal facing
+/// `normal` a point above y along `normal` with that property is above
+/// the star, outside. A point whose closest feature is on the rim is
+/// outside by definition. Then a spring point q with
+/// `normal . (q - origin) > slack` and `|q - origin| < PLANE_REACH -
+/// max_pen` is out of contact, however far it slid along the patch: the
+/// bound the 1-Lipschitz clearance cannot give (a spring 0.3 mm above a
+/// condyle slides millimetres in a drawer while its height changes by a
+/// tenth of that).
+#[derive(Clone, Copy, Debug)]
+pub struct PlaneCert {
+    /// The area-weighted mean of the patch's triangle centres.
+    pub origin: Pt3,
+    /// The area-weighted mean of their normals (unit).
+    pub normal: Vec3,
+    /// m, >= 0, or infinite.
+    pub slack: f64,
+}
+
+/// Edge of the cells whose triangles form one patch of the plane
+/// certificate, m: springs whose closest points fall in one cell share it.
+pub const PATCH_CELL: f64 = 3e-3;
+
+/// Triangles grouped by the `PATCH_CELL` cell of their centres, patches
+/// numbered in order of their first triangle: (patch of each triangle,
+/// compressed rows of each patch's triangles).
+fn patches(tris: &[Tri]) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
+    let mut id: FastMap<(i64, i64, i64), u32> = FastMap::default();
+    let tri_patch: Vec<u32> = tris
+        .iter()
+        .map(|t| {
+            let n = id.len() as u32;
+            *id.entry(cell_of(&t.centre, PATCH_CELL)).or_insert(n)
+        })
+        .collect();
+    let mut start = vec![0u32; id.len() + 1];
+    for &p in &tri_patch {
+        start[p as usize + 1] += 1;
+    }
+    for k in 1..start.len() {
+        start[k] += start[k - 1];
+    }
+    let mut fill = start.clone();
+    let mut list = vec![0u32; tris.len()];
+    for (t, &p) in tri_patch.iter().enumerate() {
+        list[fill[p as usize] as usize] = t as u32;
+        fill[p as usize] += 1;
+    }
+    (tri_patch, start, list)
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -96,8 +165,14 @@ pub struct TargetMesh {
     sep_reach: f64,
     /// Triangles by the cells (two median radii) their bounding boxes touch.
     sep_grid: CellGrid,
-    /// f64 bits of `plane_slack(t)`, or `NOT_YET` before its first use.
-    plane: Vec<AtomicU64>,
+    /// The triangles grouped by the cell (`PATCH_CELL`) of their centres:
+    /// triangle t belongs to patch `tri_patch[t]`, whose triangles are
+    /// `patch_tris[patch_start[p]..patch_start[p + 1]]`, and whose plane
+    /// certificate is built on first use.
+    tri_patch: Vec<u32>,
+    patch_start: Vec<u32>,
+    patch_tris: Vec<u32>,
+    patch_cert: Vec<OnceLock<PlaneCert>>,
     /// Per triangle t, every triangle s whose bounding spheres come closer
     /// than `near_reach` to t's: a superset of the triangles within
     /// `near_reach` of t. A point at distance a from t has its closest
@@ -212,6 +287,7 @@ impl TargetMesh {
         let near_grid = CellGrid::by_centre(&tris, near_reach);
         let n_tris = tris.len();
         let rim_line = rim_polyline(&mesh);
+        let (tri_patch, patch_start, patch_tris) = patches(&tris);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
         let mut rim_edge = FastSet::default();
         let nb = mesh.edge_neighbors();
@@ -264,7 +340,12 @@ impl TargetMesh {
             sep: (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect(),
             sep_reach: 3.0 * median,
             sep_grid,
-            plane: (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect(),
+            patch_cert: (0..patch_start.len() - 1)
+                .map(|_| OnceLock::new())
+                .collect(),
+            tri_patch,
+            patch_start,
+            patch_tris,
             near: (0..n_tris).map(|_| OnceLock::new()).collect(),
             near_reach,
             near_grid,
@@ -314,12 +395,17 @@ impl TargetMesh {
         cand.sort_unstable();
         cand.dedup();
         let mut best = reach;
+        let axes = separating_axes(tri);
         for &c in &cand {
             let (lb, s) = from_sort_key(c);
             if f64::from(lb) >= best {
                 break;
             }
-            best = best.min(tri_tri_distance(tri, &self.tris[s as usize]));
+            let o = &self.tris[s as usize];
+            // The exact distance only where the cheap bound leaves room.
+            if axis_gap(&axes, o) < best {
+                best = best.min(tri_tri_distance(tri, o));
+            }
         }
         // Shrink slightly so rounding in the distances cannot overstate it.
         (best * (1.0 - 1e-9)).max(0.0)
@@ -332,66 +418,69 @@ impl TargetMesh {
         self.tris[t as usize].n
     }
 
-    /// The plane certificate of triangle `t`: `delta` (m, >= 0) such that
-    /// every contact point x (signed distance in (-max_pen, 0)) within
-    /// `PLANE_REACH - max_pen` of any point c of t lies below t's plane
-    /// lifted by `delta`: `n_t . (x - c) <= delta`. Infinite where t's
-    /// neighbourhood is not a patch facing `n_t` (a groove, a notch).
-    ///
-    /// Why it holds: x's closest point y lies within `PLANE_REACH` of c, on
-    /// a triangle s near t, and `x - y` is along `-n_s` (face), in the cone
-    /// of the two faces' `-n` (a concave edge; a convex edge has no contact
-    /// points in its region) or inside the star of a vertex (the
-    /// angle-weighted pseudo-normal gives the side exactly, Baerentzen and
-    /// Aanaes 2005). So when every triangle s whose bounding sphere comes
-    /// within `PLANE_REACH` of t's has `n_t . n_s > 0` (0.1 here) and its vertices at
-    /// most `delta` above t's plane, `n_t . (x - c) <= n_t . (y - c) <=
-    /// delta`. For a vertex y the star lies below the plane through y
-    /// normal to `x - y` (x is in the vertex's Voronoi region), and with
-    /// every star normal facing `n_t` a point above y along `n_t` with that
-    /// property is above the star, outside. A point whose closest feature
-    /// is on the rim is outside by definition. Then a spring point q with
-    /// `n_t . (q - c) > delta` and `|q - c| < PLANE_REACH - max_pen` is out
-    /// of contact, however far it slid along the patch: the bound the
-    /// 1-Lipschitz clearance cannot give (a spring 0.3 mm above a condyle
-    /// slides millimetres in a drawer while its height changes by a tenth
-    /// of that).
-    pub fn plane_slack(&self, t: u32) -> f64 {
-        cached(&self.plane[t as usize], || {
-            self.compute_plane_slack(t as usize)
-        })
+    /// The patch (group of triangles) that triangle `t` belongs to.
+    #[inline]
+    pub fn patch_of(&self, t: u32) -> u32 {
+        self.tri_patch[t as usize]
     }
 
-    fn compute_plane_slack(&self, t: usize) -> f64 {
-        let tri = &self.tris[t];
-        let reach = PLANE_REACH + tri.radius;
+    /// The plane certificate of patch `p` ([`PlaneCert`]), built on first use.
+    pub fn plane_cert(&self, p: u32) -> &PlaneCert {
+        self.patch_cert[p as usize].get_or_init(|| self.compute_plane_cert(p as usize))
+    }
+
+    fn compute_plane_cert(&self, p: usize) -> PlaneCert {
+        let own = &self.patch_tris[self.patch_start[p] as usize..self.patch_start[p + 1] as usize];
+        // Area-weighted mean normal and centre of the patch's triangles.
+        let (mut n, mut o, mut area) = (Vec3::zeros(), Vec3::zeros(), 0.0);
+        for &t in own {
+            let tri = &self.tris[t as usize];
+            let a = 0.5 * tri.ab.cross(&tri.ac).norm();
+            n += tri.n * a;
+            o += tri.centre * a;
+            area += a;
+        }
+        let len = n.norm();
+        if !(area > 0.0 && len > 0.5 * area) {
+            // The patch folds over itself (a sharp edge inside the cell).
+            return PlaneCert {
+                origin: Pt3::from(self.tris[own[0] as usize].centre),
+                normal: self.tris[own[0] as usize].n,
+                slack: f64::INFINITY,
+            };
+        }
+        let (n, o) = (n / len, o / area);
+        let reach = PLANE_REACH;
         let half = Vec3::repeat(reach + self.tri_radius_max);
         let verts = self.mesh.vertices();
         let idx = self.mesh.triangles();
         let mut delta = 0.0f64;
         let mut facing = true;
-        self.near_grid
-            .for_each_near(&(tri.centre - half), &(tri.centre + half), |s| {
-                let o = &self.tris[s as usize];
-                let far = reach + o.radius;
-                if !facing || (tri.centre - o.centre).norm_squared() >= far * far {
-                    return;
-                }
-                // Well inside the hemisphere: the star of every vertex is
-                // then a graph over t's plane.
-                if tri.n.dot(&o.n) < 0.1 {
-                    facing = false;
-                    return;
-                }
-                for &v in &idx[s as usize] {
-                    delta = delta.max(tri.n.dot(&(verts[v as usize].coords - tri.a)));
-                }
-            });
-        if facing {
-            // Margin for rounding in the heights and in the closest point.
-            delta * (1.0 + 1e-9) + 1e-12
-        } else {
-            f64::INFINITY
+        self.near_grid.for_each_near(&(o - half), &(o + half), |s| {
+            let tri = &self.tris[s as usize];
+            let far = reach + tri.radius;
+            if !facing || (o - tri.centre).norm_squared() >= far * far {
+                return;
+            }
+            // Well inside the hemisphere: the star of every vertex is
+            // then a graph over the patch plane.
+            if n.dot(&tri.n) < 0.1 {
+                facing = false;
+                return;
+            }
+            for &v in &idx[s as usize] {
+                delta = delta.max(n.dot(&(verts[v as usize].coords - o)));
+            }
+        });
+        PlaneCert {
+            origin: Pt3::from(o),
+            normal: n,
+            // Margin for rounding in the heights.
+            slack: if facing {
+                delta * (1.0 + 1e-9) + 1e-12
+            } else {
+                f64::INFINITY
+            },
         }
     }
 
@@ -869,6 +958,46 @@ impl CellGrid {
 
 fn corners(t: &Tri) -> [Vec3; 3] {
     [t.a, t.a + t.ab, t.a + t.ac]
+}
+
+/// Unit directions with the largest extent of triangle `t` along each:
+/// its normal both ways and its three in-plane edge normals (outward).
+fn separating_axes(t: &Tri) -> [(Vec3, f64); 5] {
+    let c = corners(t);
+    let mut axes = [(t.n, 0.0), (-t.n, 0.0), (t.n, 0.0), (t.n, 0.0), (t.n, 0.0)];
+    for k in 0..3 {
+        let (a, b, opp) = (c[k], c[(k + 1) % 3], c[(k + 2) % 3]);
+        let mut m = t.n.cross(&(b - a));
+        let len = m.norm();
+        if len > 0.0 {
+            m /= len;
+        }
+        if m.dot(&(opp - a)) > 0.0 {
+            m = -m;
+        }
+        axes[2 + k].0 = m;
+    }
+    for ax in &mut axes {
+        ax.1 = c
+            .iter()
+            .map(|p| ax.0.dot(p))
+            .fold(f64::NEG_INFINITY, f64::max);
+    }
+    axes
+}
+
+/// A lower bound on the distance between the triangle of `axes`
+/// ([`separating_axes`]) and `s`: the widest gap between their extents
+/// along one of the axes (projection onto a unit direction is 1-Lipschitz).
+/// Rounded down so it never exceeds the exact distance.
+fn axis_gap(axes: &[(Vec3, f64); 5], s: &Tri) -> f64 {
+    let c = corners(s);
+    let mut gap = f64::NEG_INFINITY;
+    for (u, t_max) in axes {
+        let s_min = c.iter().map(|p| u.dot(p)).fold(f64::INFINITY, f64::min);
+        gap = gap.max(s_min - t_max);
+    }
+    gap * (1.0 - 1e-9) - 1e-15
 }
 
 /// Exact distance between two triangles: 0 if they intersect, otherwise the
