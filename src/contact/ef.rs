@@ -253,16 +253,28 @@ impl ContactPair {
                 }
             }
             let seed = state.seed[i];
-            let closest = if mode == SearchMode::Warm && seed != NO_SEED {
-                let (c, warm) = self.target.closest_warm(&q, seed);
+            let kept = mode == SearchMode::Warm
+                && seed != NO_SEED
+                && (q - state.keep_point[i]).norm() < state.keep_radius[i];
+            let closest = if kept {
+                stats.kept += 1;
+                self.target.closest_on(seed, &q)
+            } else if mode == SearchMode::Warm && seed != NO_SEED {
+                let (c, warm, keep) = self.target.closest_warm_kept(&q, seed);
                 if warm {
                     stats.warm += 1;
                 } else {
                     stats.cold += 1;
                 }
+                // A spring in contact is queried again at the next Newton
+                // iterate, micrometres away: keep its triangle while it is
+                // provably still the closest.
+                state.keep_radius[i] = keep;
+                state.keep_point[i] = q;
                 c
             } else {
                 stats.cold += 1;
+                state.keep_radius[i] = 0.0;
                 self.target.closest_cold(&q)
             };
             state.seed[i] = closest.triangle;

@@ -40,6 +40,9 @@ pub struct SearchStats {
     pub lattice: usize,
     /// Lattice nodes evaluated (one exact query each).
     pub nodes: usize,
+    /// Springs answered on their kept triangle
+    /// ([`crate::contact::TargetMesh::keep_radius`]): no search.
+    pub kept: usize,
     /// Springs skipped by their plane certificate (sliding along a convex
     /// patch, no query).
     pub plane: usize,
@@ -112,6 +115,11 @@ pub struct SearchState {
     /// the patch that held its closest point at its last exact evaluation
     /// out of contact (`NO_SEED` when it was in contact or behind).
     pub(crate) plane_patch: Vec<u32>,
+    /// Spring i's point (target frame) where its seed triangle was found
+    /// strictly closest, and how far it may move from there with that
+    /// triangle staying so (0: not kept).
+    pub(crate) keep_point: Vec<Pt3>,
+    pub(crate) keep_radius: Vec<f64>,
     /// Accumulated motion bound since the state was created, m.
     pub(crate) acc: f64,
     pub(crate) lattice: Lattice,
@@ -153,6 +161,8 @@ impl SearchState {
             anchor: vec![Pt3::origin(); num_springs],
             clearance: vec![0.0; num_springs],
             plane_patch: vec![NO_SEED; num_springs],
+            keep_point: vec![Pt3::origin(); num_springs],
+            keep_radius: vec![0.0; num_springs],
             acc: 0.0,
             lattice: Lattice::default(),
             last_rel: None,

@@ -138,6 +138,95 @@ fn patches(tris: &[Tri]) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
     (tri_patch, start, list)
 }
 
+/// What the plane certificate needs of each patch.
+#[derive(Clone, Copy, Debug)]
+struct PatchInfo {
+    /// Area-weighted mean of the triangle centres, and of the normals (unit).
+    origin: Pt3,
+    normal: Vec3,
+    /// Every triangle's bounding sphere lies within this of `origin`.
+    radius: f64,
+    /// The least `normal . n_s` over the patch's triangles; not positive
+    /// when the patch folds (its normals cancel, or one faces away).
+    cos_half: f64,
+}
+
+/// Per patch its [`PatchInfo`] and its vertices (compressed rows, each
+/// vertex once per patch).
+fn patch_summaries(
+    tris: &[Tri],
+    idx: &[[u32; 3]],
+    start: &[u32],
+    list: &[u32],
+) -> (Vec<PatchInfo>, Vec<u32>, Vec<u32>) {
+    let mut info = Vec::with_capacity(start.len() - 1);
+    let mut vstart = vec![0u32];
+    let mut verts: Vec<u32> = Vec::new();
+    for p in 0..start.len() - 1 {
+        let own = &list[start[p] as usize..start[p + 1] as usize];
+        let (mut n, mut o, mut area) = (Vec3::zeros(), Vec3::zeros(), 0.0);
+        for &t in own {
+            let tri = &tris[t as usize];
+            let a = 0.5 * tri.ab.cross(&tri.ac).norm();
+            n += tri.n * a;
+            o += tri.centre * a;
+            area += a;
+        }
+        let len = n.norm();
+        let folded = !(area > 0.0 && len > 0.5 * area);
+        let (n, o) = if folded {
+            (tris[own[0] as usize].n, tris[own[0] as usize].centre)
+        } else {
+            (n / len, o / area)
+        };
+        let mut radius = 0.0f64;
+        let mut cos_half = if folded { -1.0 } else { 1.0f64 };
+        for &t in own {
+            let tri = &tris[t as usize];
+            radius = radius.max((tri.centre - o).norm() + tri.radius);
+            cos_half = cos_half.min(n.dot(&tri.n));
+        }
+        info.push(PatchInfo {
+            origin: Pt3::from(o),
+            normal: n,
+            // Margin for rounding in the distances.
+            radius: radius * (1.0 + 1e-9) + 1e-12,
+            cos_half,
+        });
+        let first = verts.len();
+        for &t in own {
+            verts.extend_from_slice(&idx[t as usize]);
+        }
+        verts[first..].sort_unstable();
+        let mut k = first;
+        for j in first..verts.len() {
+            if j == first || verts[j] != verts[k - 1] {
+                verts[k] = verts[j];
+                k += 1;
+            }
+        }
+        verts.truncate(k);
+        vstart.push(verts.len() as u32);
+    }
+    (info, vstart, verts)
+}
+
+/// Whether every normal of patch `other` is sure to have `n . n_s >= 0.1`
+/// by its normal cone: the angle from `n` to any of them is at most the
+/// angle to the cone's axis plus the cone's half-angle.
+fn cone_faces(n: &Vec3, other: &PatchInfo) -> bool {
+    let (ca, cb) = (n.dot(&other.normal), other.cos_half);
+    if ca <= 0.0 || cb <= 0.0 {
+        return false;
+    }
+    let (sa, sb) = (
+        (1.0 - ca * ca).max(0.0).sqrt(),
+        (1.0 - cb * cb).max(0.0).sqrt(),
+    );
+    // cos(a + b), with a margin for rounding.
+    ca * cb - sa * sb >= 0.1 + 1e-9
+}
+
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Tri {
     a: Vec3,
@@ -163,7 +252,7 @@ pub struct TargetMesh {
     /// `sep[t]` is below it, so beyond it from its seed a point goes
     /// straight to the near list or the BVH.
     sep_reach: f64,
-    /// Triangles by the cells (two median radii) their bounding boxes touch.
+    /// Triangles by the cell (four median radii) of their centres.
     sep_grid: CellGrid,
     /// The triangles grouped by the cell (`PATCH_CELL`) of their centres:
     /// triangle t belongs to patch `tri_patch[t]`, whose triangles are
@@ -172,6 +261,11 @@ pub struct TargetMesh {
     tri_patch: Vec<u32>,
     patch_start: Vec<u32>,
     patch_tris: Vec<u32>,
+    /// Each patch's plane, bounding sphere and normal cone, and its
+    /// vertices (`patch_verts[patch_vstart[p]..patch_vstart[p + 1]]`).
+    patch_info: Vec<PatchInfo>,
+    patch_vstart: Vec<u32>,
+    patch_verts: Vec<u32>,
     patch_cert: Vec<OnceLock<PlaneCert>>,
     /// Per triangle t, every triangle s whose bounding spheres come closer
     /// than `near_reach` to t's: a superset of the triangles within
@@ -282,12 +376,14 @@ impl TargetMesh {
         radii.sort_by(f64::total_cmp);
         let median = radii[radii.len() / 2];
         let tri_radius_max = radii[radii.len() - 1];
-        let sep_grid = CellGrid::by_bounding_box(&tris, 2.0 * median);
+        let sep_grid = CellGrid::by_centre(&tris, 4.0 * median);
         let near_reach = 8.0 * median;
         let near_grid = CellGrid::by_centre(&tris, near_reach);
         let n_tris = tris.len();
         let rim_line = rim_polyline(&mesh);
         let (tri_patch, patch_start, patch_tris) = patches(&tris);
+        let (patch_info, patch_vstart, patch_verts) =
+            patch_summaries(&tris, mesh.triangles(), &patch_start, &patch_tris);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
         let mut rim_edge = FastSet::default();
         let nb = mesh.edge_neighbors();
@@ -346,6 +442,9 @@ impl TargetMesh {
             tri_patch,
             patch_start,
             patch_tris,
+            patch_info,
+            patch_vstart,
+            patch_verts,
             near: (0..n_tris).map(|_| OnceLock::new()).collect(),
             near_reach,
             near_grid,
@@ -378,22 +477,20 @@ impl TargetMesh {
         let tri = &self.tris[t];
         let own = &self.ring[self.ring_start[t] as usize..self.ring_start[t + 1] as usize];
         let reach = self.sep_reach;
-        let half = Vec3::repeat(tri.radius + reach);
+        // Triangles by centre: one within reach has its centre within
+        // this box.
+        let half = Vec3::repeat(tri.radius + reach + self.tri_radius_max);
         let mut cand: Vec<u64> = Vec::new();
         self.sep_grid
             .for_each_near(&(tri.centre - half), &(tri.centre + half), |s| {
-                if own.binary_search(&s).is_err() {
-                    let o = &self.tris[s as usize];
-                    let lb = (tri.centre - o.centre).norm() - tri.radius - o.radius;
-                    if lb < reach {
-                        cand.push(sort_key(key_below(lb), s));
-                    }
+                let o = &self.tris[s as usize];
+                let lb = (tri.centre - o.centre).norm() - tri.radius - o.radius;
+                if lb < reach && own.binary_search(&s).is_err() {
+                    cand.push(sort_key(key_below(lb), s));
                 }
             });
-        // Nearest first, so the bound prunes the rest; duplicates (a
-        // triangle in several cells) are then adjacent.
+        // Nearest first, so the bound prunes the rest.
         cand.sort_unstable();
-        cand.dedup();
         let mut best = reach;
         let axes = separating_axes(tri);
         for &c in &cand {
@@ -430,57 +527,61 @@ impl TargetMesh {
     }
 
     fn compute_plane_cert(&self, p: usize) -> PlaneCert {
-        let own = &self.patch_tris[self.patch_start[p] as usize..self.patch_start[p + 1] as usize];
-        // Area-weighted mean normal and centre of the patch's triangles.
-        let (mut n, mut o, mut area) = (Vec3::zeros(), Vec3::zeros(), 0.0);
-        for &t in own {
-            let tri = &self.tris[t as usize];
-            let a = 0.5 * tri.ab.cross(&tri.ac).norm();
-            n += tri.n * a;
-            o += tri.centre * a;
-            area += a;
-        }
-        let len = n.norm();
-        if !(area > 0.0 && len > 0.5 * area) {
+        let info = &self.patch_info[p];
+        let (n, o) = (info.normal, info.origin);
+        if info.cos_half <= 0.0 {
             // The patch folds over itself (a sharp edge inside the cell).
             return PlaneCert {
-                origin: Pt3::from(self.tris[own[0] as usize].centre),
-                normal: self.tris[own[0] as usize].n,
+                origin: o,
+                normal: n,
                 slack: f64::INFINITY,
             };
         }
-        let (n, o) = (n / len, o / area);
         let reach = PLANE_REACH;
-        let half = Vec3::repeat(reach + self.tri_radius_max);
+        // Every vertex of a triangle within reach is within this of o.
+        let vreach = reach + 2.0 * self.tri_radius_max;
         let verts = self.mesh.vertices();
-        let idx = self.mesh.triangles();
         let mut delta = 0.0f64;
-        let mut facing = true;
-        self.near_grid.for_each_near(&(o - half), &(o + half), |s| {
-            let tri = &self.tris[s as usize];
-            let far = reach + tri.radius;
-            if !facing || (o - tri.centre).norm_squared() >= far * far {
-                return;
+        for (q, other) in self.patch_info.iter().enumerate() {
+            // No triangle (nor vertex) of patch q comes closer to o than this.
+            let gap = (other.origin - o).norm() - other.radius;
+            if gap >= reach {
+                continue;
             }
-            // Well inside the hemisphere: the star of every vertex is
-            // then a graph over the patch plane.
-            if n.dot(&tri.n) < 0.1 {
-                facing = false;
-                return;
+            // Well inside the hemisphere: the star of every vertex is then
+            // a graph over the patch plane. Patch q's normal cone settles
+            // it for all of its triangles at once when it can.
+            if !cone_faces(&n, other) {
+                for &s in
+                    &self.patch_tris[self.patch_start[q] as usize..self.patch_start[q + 1] as usize]
+                {
+                    let tri = &self.tris[s as usize];
+                    let far = reach + tri.radius;
+                    if (o.coords - tri.centre).norm_squared() < far * far && n.dot(&tri.n) < 0.1 {
+                        return PlaneCert {
+                            origin: o,
+                            normal: n,
+                            slack: f64::INFINITY,
+                        };
+                    }
+                }
             }
-            for &v in &idx[s as usize] {
-                delta = delta.max(n.dot(&(verts[v as usize].coords - o)));
+            if gap < vreach {
+                let vs = &self.patch_verts
+                    [self.patch_vstart[q] as usize..self.patch_vstart[q + 1] as usize];
+                for &v in vs {
+                    let r = verts[v as usize] - o;
+                    if r.norm_squared() < vreach * vreach {
+                        delta = delta.max(n.dot(&r));
+                    }
+                }
             }
-        });
+        }
         PlaneCert {
-            origin: Pt3::from(o),
+            origin: o,
             normal: n,
             // Margin for rounding in the heights.
-            slack: if facing {
-                delta * (1.0 + 1e-9) + 1e-12
-            } else {
-                f64::INFINITY
-            },
+            slack: delta * (1.0 + 1e-9) + 1e-12,
         }
     }
 
@@ -619,29 +720,88 @@ impl TargetMesh {
     /// path answered.
     #[inline]
     pub fn closest_warm(&self, q: &Pt3, seed: u32) -> (Closest, bool) {
+        let (c, warm, _) = self.closest_warm_kept(q, seed);
+        (c, warm)
+    }
+
+    /// [`Self::closest_warm`], and how far `q` may move with the answer's
+    /// triangle staying strictly the closest (0 when the walk cannot show
+    /// it): half the gap between its distance `a` and a lower bound on
+    /// every other triangle's, from the ring's distances and `sep - a`
+    /// beyond the ring. Distances are 1-Lipschitz, so within half the gap
+    /// the triangle's distance stays below every other's, and every search
+    /// would answer with it.
+    #[inline]
+    pub fn closest_warm_kept(&self, q: &Pt3, seed: u32) -> (Closest, bool, f64) {
         let mut t = seed;
         // A point this far from its seed triangle cannot be certified by the
         // ring (that needs 2a < sep); go straight to the bounded query, whose
         // bound the seed's distance already gives.
         let a0 = sq_dist(&self.tris[t as usize], &q.coords).sqrt();
         if a0 > self.sep_reach {
-            return self.closest_near(q, t, a0);
+            let (c, warm) = self.closest_near(q, t, a0);
+            return (c, warm, 0.0);
         }
         let mut a = f64::MAX;
         for _ in 0..6 {
-            let (best, d2) = self.best_in_ring(t, q);
+            let (best, d2, runner) = self.best_in_ring_runner(t, q);
             a = d2.sqrt();
             if best == t {
+                let sep = self.separation(t);
                 // Margin for rounding in the bound itself.
-                if 2.0 * a * (1.0 + 1e-9) + 1e-15 < self.separation(t) {
-                    return (self.finish(t, q), true);
+                if 2.0 * a * (1.0 + 1e-9) + 1e-15 < sep {
+                    let gap = runner.min(sep - a) - a;
+                    // Shrunk so rounding in the distances cannot overstate it.
+                    let keep = (0.5 * gap * (1.0 - 1e-9) - 1e-15).max(0.0);
+                    return (self.finish(t, q), true, keep);
                 }
                 break;
             }
             t = best;
         }
         // The walk attained distance a (at t): the global answer lies within it.
-        self.closest_near(q, t, a)
+        let (c, warm) = self.closest_near(q, t, a);
+        (c, warm, 0.0)
+    }
+
+    /// [`Self::best_in_ring`], with a lower bound on the distance of every
+    /// other triangle of the ring (infinite when there is none).
+    #[inline]
+    fn best_in_ring_runner(&self, t: u32, q: &Pt3) -> (u32, f64, f64) {
+        let ring = &self.ring
+            [self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
+        let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
+        let mut b = best.1.sqrt();
+        let mut runner = f64::INFINITY;
+        for &s in ring {
+            if s == t {
+                continue;
+            }
+            let tri = &self.tris[s as usize];
+            // The same bounding-sphere prune as `improve`.
+            let reach = tri.radius + b;
+            let c2 = (q.coords - tri.centre).norm_squared();
+            if c2 > reach * reach {
+                runner = runner.min(c2.sqrt() - tri.radius);
+                continue;
+            }
+            let d2 = sq_dist(tri, &q.coords);
+            if d2 < best.1 || (d2 == best.1 && s < best.0) {
+                runner = runner.min(b);
+                best = (s, d2);
+                b = d2.sqrt();
+            } else {
+                runner = runner.min(d2.sqrt());
+            }
+        }
+        (best.0, best.1, runner)
+    }
+
+    /// The closest point of `q` when triangle `t` is known to be the
+    /// closest triangle (the answer every search would give then).
+    #[inline]
+    pub fn closest_on(&self, t: u32, q: &Pt3) -> Closest {
+        self.finish(t, q)
     }
 
     /// Best triangle (smallest distance; ties to the lower index) among the
@@ -909,25 +1069,6 @@ struct CellGrid {
 }
 
 impl CellGrid {
-    /// Each triangle in every cell its bounding box touches.
-    fn by_bounding_box(tris: &[Tri], cell: f64) -> CellGrid {
-        let mut cells = Cells::default();
-        for (i, t) in tris.iter().enumerate() {
-            let c = corners(t);
-            let lo = c[0].inf(&c[1]).inf(&c[2]);
-            let hi = c[0].sup(&c[1]).sup(&c[2]);
-            let (a, b) = (cell_of(&lo, cell), cell_of(&hi, cell));
-            for x in a.0..=b.0 {
-                for y in a.1..=b.1 {
-                    for z in a.2..=b.2 {
-                        cells.entry((x, y, z)).or_default().push(i as u32);
-                    }
-                }
-            }
-        }
-        CellGrid { cell, cells }
-    }
-
     /// Each triangle in the cell of its centre.
     fn by_centre(tris: &[Tri], cell: f64) -> CellGrid {
         let mut cells = Cells::default();

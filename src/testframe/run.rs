@@ -220,8 +220,8 @@ pub fn run_until_carry(
                 samples: written,
                 stopped,
                 work: format!(
-                    "{iterations} Newton iterations; {} contact evaluations ({} warm, {} BVH, {} skipped springs, {} plane-certified, {} lattice-certified from {} nodes)",
-                    w.evaluations, w.warm, w.cold, w.skipped, w.plane, w.lattice, w.nodes
+                    "{iterations} Newton iterations; {} contact evaluations ({} on a kept triangle, {} warm, {} BVH, {} skipped springs, {} plane-certified, {} lattice-certified from {} nodes)",
+                    w.evaluations, w.kept, w.warm, w.cold, w.skipped, w.plane, w.lattice, w.nodes
                 ),
             })
         }

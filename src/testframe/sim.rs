@@ -86,6 +86,8 @@ pub struct ContactWork {
     pub nodes: u64,
     /// Springs certified out of contact by their plane certificate.
     pub plane: u64,
+    /// Springs answered on their kept triangle (no search).
+    pub kept: u64,
 }
 
 impl<'f> FrameSim<'f> {
@@ -195,6 +197,7 @@ impl<'f> FrameSim<'f> {
         self.contact_work.lattice += st.lattice as u64;
         self.contact_work.nodes += st.nodes as u64;
         self.contact_work.plane += st.plane as u64;
+        self.contact_work.kept += st.kept as u64;
         self.tau.fill(0.0);
         let w = (self.axial)(t);
         if !w.is_finite() {
