@@ -89,8 +89,14 @@ pub struct ContactResult {
     /// K = -dW_target/dq_target (world frame, about the target origin; rows
     /// force then moment, columns translation then rotation), N/m, N, N m.
     pub stiffness: Mat6,
-    /// C = -dW_target/du_target, same layout, N s/m ...
+    /// C = -dW_target/du_target, same layout, N s/m ... (zero when
+    /// `damping_matrix` is off).
     pub damping: Mat6,
+    /// Whether evaluations fill `damping` (default on). A caller that keeps
+    /// the bodies at rest and never uses C (a quasi-static equilibrium)
+    /// turns it off: its 36 products per engaged spring were 2 % of a
+    /// quasi-static drawer.
+    pub damping_matrix: bool,
     /// Per region of the layer.
     pub regions: Vec<RegionSummary>,
     /// Springs in compression.
@@ -150,6 +156,7 @@ impl ContactPair {
             moment_on_base: Vec3::zeros(),
             stiffness: Mat6::zeros(),
             damping: Mat6::zeros(),
+            damping_matrix: true,
             regions: self
                 .layer
                 .region_names
@@ -219,6 +226,7 @@ impl ContactPair {
             out.spring_penetration[i as usize] = 0.0;
         }
         out.touched.clear();
+        let want_c = out.damping_matrix;
         let mu = self.params.friction;
         let max_pen = self.params.max_penetration;
         let v_eps2 = self.params.friction_velocity * self.params.friction_velocity;
@@ -328,7 +336,9 @@ impl ContactPair {
             let b6 = nalgebra::Vector6::new(g.x, g.y, g.z, rg.x, rg.y, rg.z);
             let ab = a6 * b6.transpose();
             k_acc -= ab * k;
-            c_acc -= ab * b;
+            if want_c {
+                c_acc -= ab * b;
+            }
         }
         for r in &mut out.regions {
             r.finish();
@@ -345,7 +355,11 @@ impl ContactPair {
         out.moment_on_base = -m_base_w;
         let rot6 = block_rotation(&rb.to_rotation_matrix().into_inner());
         out.stiffness = rot6 * k_acc * rot6.transpose();
-        out.damping = rot6 * c_acc * rot6.transpose();
+        out.damping = if want_c {
+            rot6 * c_acc * rot6.transpose()
+        } else {
+            Mat6::zeros()
+        };
         out.engaged = engaged;
         stats.nodes = state.lattice.len() - nodes_before;
         out.stats = stats;

@@ -180,6 +180,9 @@ impl<'f> FrameSim<'f> {
         } else {
             (self.data.body_vel[fb], self.data.body_vel[ib])
         };
+        // Only the dynamic Jacobian uses the contact damping matrix, and it
+        // evaluates the dynamics (not at rest) first.
+        self.contact.damping_matrix = !elastic_contact;
         pair.evaluate(
             &mut self.search,
             &mut self.contact,
