@@ -22,6 +22,18 @@ fn unit(rng: &mut Rng) -> Vec3 {
     }
 }
 
+/// A uniformly random point of triangle `t`.
+fn point_on(mesh: &Mesh, t: usize, rng: &mut Rng) -> Pt3 {
+    let [a, b, c] = mesh.triangle(t);
+    let (u, v) = (rng.uniform(), rng.uniform());
+    let (u, v) = if u + v > 1.0 {
+        (1.0 - u, 1.0 - v)
+    } else {
+        (u, v)
+    };
+    a + (b - a) * u + (c - a) * v
+}
+
 #[test]
 fn plane_certified_points_are_out_of_contact_by_the_cold_search() {
     let path = resolve_implant("ps_medium").unwrap();
@@ -52,14 +64,7 @@ fn plane_certified_points_are_out_of_contact_by_the_cold_search() {
     let mut shell = 0;
     for _ in 0..4000 {
         let t = (rng.uniform() * mesh.num_triangles() as f64) as usize;
-        let [a, b, c] = mesh.triangle(t);
-        let (u, v) = (rng.uniform(), rng.uniform());
-        let (u, v) = if u + v > 1.0 {
-            (1.0 - u, 1.0 - v)
-        } else {
-            (u, v)
-        };
-        let on = a + (b - a) * u + (c - a) * v;
+        let on = point_on(mesh, t, &mut rng);
         let q = on + target.normal(t as u32) * (5e-5 + 2e-3 * rng.uniform());
         let at = target.closest_cold(&q);
         if at.distance <= 0.0 {
@@ -102,15 +107,8 @@ fn plane_certified_points_are_out_of_contact_by_the_cold_search() {
         }
         for _ in 0..25 {
             let s = near[(rng.uniform() * near.len() as f64) as usize];
-            let [a, b, c] = mesh.triangle(s);
-            let (u, v) = (rng.uniform(), rng.uniform());
-            let (u, v) = if u + v > 1.0 {
-                (1.0 - u, 1.0 - v)
-            } else {
-                (u, v)
-            };
             let x =
-                a + (b - a) * u + (c - a) * v - target.normal(s as u32) * (max_pen * rng.uniform());
+                point_on(mesh, s, &mut rng) - target.normal(s as u32) * (max_pen * rng.uniform());
             let r = x - cert.origin;
             let d = target.closest_cold(&x).distance;
             if r.norm() < reach && d < 0.0 && d > -max_pen {
