@@ -248,7 +248,7 @@ pub struct TargetMesh {
     ring: Vec<u32>,
     /// f64 bits of `sep[t]`, or `NOT_YET` before its first use.
     sep: Vec<AtomicU64>,
-    /// The query radius of `sep` (three median triangle radii): every
+    /// The query radius of `sep` (two median triangle radii): every
     /// `sep[t]` is below it, so beyond it from its seed a point goes
     /// straight to the near list or the BVH.
     sep_reach: f64,
@@ -434,7 +434,7 @@ impl TargetMesh {
             ring_start,
             ring,
             sep: (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect(),
-            sep_reach: 3.0 * median,
+            sep_reach: 2.0 * median,
             sep_grid,
             patch_cert: (0..patch_start.len() - 1)
                 .map(|_| OnceLock::new())
