@@ -334,18 +334,10 @@ impl ContactPair {
             let rg = r.cross(&g);
             let a6 = nalgebra::Vector6::new(n.x, n.y, n.z, rn.x, rn.y, rn.z);
             let b6 = nalgebra::Vector6::new(g.x, g.y, g.z, rg.x, rg.y, rg.z);
+            let ab = a6 * b6.transpose();
+            k_acc -= ab * k;
             if want_c {
-                let ab = a6 * b6.transpose();
-                k_acc -= ab * k;
                 c_acc -= ab * b;
-            } else {
-                // The same products, in the same order, without the 6x6
-                // temporaries.
-                for c in 0..6 {
-                    for r in 0..6 {
-                        k_acc[(r, c)] -= (a6[r] * b6[c]) * k;
-                    }
-                }
             }
         }
         for r in &mut out.regions {

@@ -41,7 +41,7 @@ pub struct SearchStats {
     /// Lattice nodes evaluated (one exact query each).
     pub nodes: usize,
     /// Springs answered on their kept triangle
-    /// ([`crate::contact::TargetMesh::keep_radius`]): no search.
+    /// ([`crate::contact::TargetMesh::closest_warm_kept`]): no search.
     pub kept: usize,
     /// Springs skipped by their plane certificate (sliding along a convex
     /// patch, no query).

@@ -193,19 +193,10 @@ fn patch_summaries(
             radius: radius * (1.0 + 1e-9) + 1e-12,
             cos_half,
         });
-        let first = verts.len();
-        for &t in own {
-            verts.extend_from_slice(&idx[t as usize]);
-        }
-        verts[first..].sort_unstable();
-        let mut k = first;
-        for j in first..verts.len() {
-            if j == first || verts[j] != verts[k - 1] {
-                verts[k] = verts[j];
-                k += 1;
-            }
-        }
-        verts.truncate(k);
+        let mut own_verts: Vec<u32> = own.iter().flat_map(|&t| idx[t as usize]).collect();
+        own_verts.sort_unstable();
+        own_verts.dedup();
+        verts.extend_from_slice(&own_verts);
         vstart.push(verts.len() as u32);
     }
     (info, vstart, verts)
@@ -764,39 +755,6 @@ impl TargetMesh {
         (c, warm, 0.0)
     }
 
-    /// [`Self::best_in_ring`], with a lower bound on the distance of every
-    /// other triangle of the ring (infinite when there is none).
-    #[inline]
-    fn best_in_ring_runner(&self, t: u32, q: &Pt3) -> (u32, f64, f64) {
-        let ring = &self.ring
-            [self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
-        let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
-        let mut b = best.1.sqrt();
-        let mut runner = f64::INFINITY;
-        for &s in ring {
-            if s == t {
-                continue;
-            }
-            let tri = &self.tris[s as usize];
-            // The same bounding-sphere prune as `improve`.
-            let reach = tri.radius + b;
-            let c2 = (q.coords - tri.centre).norm_squared();
-            if c2 > reach * reach {
-                runner = runner.min(c2.sqrt() - tri.radius);
-                continue;
-            }
-            let d2 = sq_dist(tri, &q.coords);
-            if d2 < best.1 || (d2 == best.1 && s < best.0) {
-                runner = runner.min(b);
-                best = (s, d2);
-                b = d2.sqrt();
-            } else {
-                runner = runner.min(d2.sqrt());
-            }
-        }
-        (best.0, best.1, runner)
-    }
-
     /// The closest point of `q` when triangle `t` is known to be the
     /// closest triangle (the answer every search would give then).
     #[inline]
@@ -808,24 +766,31 @@ impl TargetMesh {
     /// ring of `t`, with its squared distance.
     #[inline]
     fn best_in_ring(&self, t: u32, q: &Pt3) -> (u32, f64) {
-        let ring = &self.ring
-            [self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
-        self.best_among(t, ring, q)
+        self.ring_best(t, q, None)
     }
 
-    /// Best triangle among `t` and `list` (smallest distance; ties to the
-    /// lower index), with its squared distance.
+    /// [`Self::best_in_ring`], with a lower bound on the distance of every
+    /// other triangle of the ring (infinite when there is none).
     #[inline]
-    fn best_among(&self, t: u32, list: &[u32], q: &Pt3) -> (u32, f64) {
+    fn best_in_ring_runner(&self, t: u32, q: &Pt3) -> (u32, f64, f64) {
+        let mut runner = f64::INFINITY;
+        let (best, d2) = self.ring_best(t, q, Some(&mut runner));
+        (best, d2, runner)
+    }
+
+    #[inline]
+    fn ring_best(&self, t: u32, q: &Pt3, mut runner: Option<&mut f64>) -> (u32, f64) {
+        let ring = &self.ring
+            [self.ring_start[t as usize] as usize..self.ring_start[t as usize + 1] as usize];
         let mut best = (t, sq_dist(&self.tris[t as usize], &q.coords));
         let mut b = best.1.sqrt();
-        for &s in list {
-            self.improve(&mut best, &mut b, s, q);
+        for &s in ring {
+            self.improve(&mut best, &mut b, s, q, runner.as_deref_mut());
         }
         best
     }
 
-    /// [`Self::best_among`] over a near list sorted by key: a triangle s is at
+    /// The best of `t` and a near list sorted by key: a triangle s is at
     /// least `key_s - |q - centre_t|` from q, so the scan stops at the first
     /// key past the best distance plus that offset (same answer, ties
     /// included, since the stop is strict).
@@ -839,7 +804,7 @@ impl TargetMesh {
             if f64::from(k) - e > b * (1.0 + 1e-9) + 1e-15 {
                 break;
             }
-            self.improve(&mut best, &mut b, s, q);
+            self.improve(&mut best, &mut b, s, q, None);
         }
         best
     }
@@ -847,20 +812,38 @@ impl TargetMesh {
     /// Replace `best` (triangle, squared distance; `b` its distance) by
     /// triangle `s` if `s` is closer to `q`, or as close with a lower index.
     #[inline]
-    fn improve(&self, best: &mut (u32, f64), b: &mut f64, s: u32, q: &Pt3) {
+    fn improve(
+        &self,
+        best: &mut (u32, f64),
+        b: &mut f64,
+        s: u32,
+        q: &Pt3,
+        runner: Option<&mut f64>,
+    ) {
         if s == best.0 {
             return;
         }
         let tri = &self.tris[s as usize];
         // Bounding-sphere prune, squared: |q - c| > r + b.
         let reach = tri.radius + *b;
-        if (q.coords - tri.centre).norm_squared() > reach * reach {
+        let c2 = (q.coords - tri.centre).norm_squared();
+        if c2 > reach * reach {
+            if let Some(r) = runner {
+                *r = r.min(c2.sqrt() - tri.radius);
+            }
             return;
         }
         let d2 = sq_dist(tri, &q.coords);
-        if d2 < best.1 || (d2 == best.1 && s < best.0) {
+        let loser = if d2 < best.1 || (d2 == best.1 && s < best.0) {
+            let old = *b;
             *best = (s, d2);
             *b = d2.sqrt();
+            old
+        } else {
+            d2.sqrt()
+        };
+        if let Some(r) = runner {
+            *r = r.min(loser);
         }
     }
 
