@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use serde::Deserialize;
 
-use crate::contact::search::{Lattice, SearchMode, SearchState, SearchStats, NO_SEED};
+use crate::contact::search::{Lattice, SearchMode, SearchState, SearchStats, NO_SEED, SKIP_BLOCK};
 use crate::contact::summary::RegionSummary;
 use crate::contact::target::{Closest, TargetMesh, PLANE_REACH};
 use crate::error::{require_non_negative, require_positive, Error, Result};
@@ -233,112 +233,125 @@ impl ContactPair {
 
         let layer = &self.layer;
         let nodes_before = state.lattice.len();
-        for i in 0..layer.len() {
-            if mode == SearchMode::Warm && state.skip_by_acc(i) {
-                stats.skipped += 1;
+        let warm_mode = mode == SearchMode::Warm;
+        for b in 0..state.block_expiry.len() {
+            let lo = b * SKIP_BLOCK;
+            let hi = (lo + SKIP_BLOCK).min(n);
+            if warm_mode && state.acc < state.block_expiry[b] {
+                stats.skipped += hi - lo;
                 continue;
             }
-            let p = layer.points[i];
-            let q = to_target * p;
-            if mode == SearchMode::Warm && state.skip_by_anchor(i, &q, r_max) {
-                stats.skipped += 1;
-                continue;
-            }
-            if mode == SearchMode::Warm && state.plane_patch[i] != NO_SEED {
-                let c = self.plane_clearance(state, i, &q, max_pen);
-                if c > 0.0 {
-                    state.record(i, &q, c, r_max);
-                    stats.plane += 1;
+            for i in lo..hi {
+                if mode == SearchMode::Warm && state.skip_by_acc(i) {
+                    stats.skipped += 1;
                     continue;
                 }
-            }
-            if mode == SearchMode::Warm && state.clearance[i] > 0.0 {
-                let c = self.lattice_clearance(state, i, &q, max_pen);
-                if c > 0.0 {
-                    state.record(i, &q, c, r_max);
-                    stats.lattice += 1;
+                let p = layer.points[i];
+                let q = to_target * p;
+                if mode == SearchMode::Warm && state.skip_by_anchor(i, &q, r_max) {
+                    stats.skipped += 1;
                     continue;
                 }
-            }
-            let seed = state.seed[i];
-            let kept = mode == SearchMode::Warm
-                && seed != NO_SEED
-                && (q - state.keep_point[i]).norm() < state.keep_radius[i];
-            let closest = if kept {
-                stats.kept += 1;
-                self.target.closest_on(seed, &q)
-            } else if mode == SearchMode::Warm && seed != NO_SEED {
-                let (c, warm, keep) = self.target.closest_warm_kept(&q, seed);
-                if warm {
-                    stats.warm += 1;
+                if mode == SearchMode::Warm && state.plane_patch[i] != NO_SEED {
+                    let c = self.plane_clearance(state, i, &q, max_pen);
+                    if c > 0.0 {
+                        state.record(i, &q, c, r_max);
+                        stats.plane += 1;
+                        continue;
+                    }
+                }
+                if mode == SearchMode::Warm && state.clearance[i] > 0.0 {
+                    let c = self.lattice_clearance(state, i, &q, max_pen);
+                    if c > 0.0 {
+                        state.record(i, &q, c, r_max);
+                        stats.lattice += 1;
+                        continue;
+                    }
+                }
+                let seed = state.seed[i];
+                let kept = mode == SearchMode::Warm
+                    && seed != NO_SEED
+                    && (q - state.keep_point[i]).norm() < state.keep_radius[i];
+                let closest = if kept {
+                    stats.kept += 1;
+                    self.target.closest_on(seed, &q)
+                } else if mode == SearchMode::Warm && seed != NO_SEED {
+                    let (c, warm, keep) = self.target.closest_warm_kept(&q, seed);
+                    if warm {
+                        stats.warm += 1;
+                    } else {
+                        stats.cold += 1;
+                    }
+                    // A spring in contact is queried again at the next Newton
+                    // iterate, micrometres away: keep its triangle while it is
+                    // provably still the closest.
+                    state.keep_radius[i] = keep;
+                    state.keep_point[i] = q;
+                    c
                 } else {
                     stats.cold += 1;
+                    state.keep_radius[i] = 0.0;
+                    self.target.closest_cold(&q)
+                };
+                state.seed[i] = closest.triangle;
+                let d = closest.distance;
+                state.plane_patch[i] = if d > 0.0 {
+                    self.target.patch_of(closest.triangle)
+                } else {
+                    NO_SEED
+                };
+                state.record(i, &q, self.clearance_of(&q, &closest, max_pen), r_max);
+                if d >= 0.0 || d <= -max_pen {
+                    continue;
                 }
-                // A spring in contact is queried again at the next Newton
-                // iterate, micrometres away: keep its triangle while it is
-                // provably still the closest.
-                state.keep_radius[i] = keep;
-                state.keep_point[i] = q;
-                c
-            } else {
-                stats.cold += 1;
-                state.keep_radius[i] = 0.0;
-                self.target.closest_cold(&q)
-            };
-            state.seed[i] = closest.triangle;
-            let d = closest.distance;
-            state.plane_patch[i] = if d > 0.0 {
-                self.target.patch_of(closest.triangle)
-            } else {
-                NO_SEED
-            };
-            state.record(i, &q, self.clearance_of(&q, &closest, max_pen), r_max);
-            if d >= 0.0 || d <= -max_pen {
-                continue;
-            }
-            engaged += 1;
-            // Near the open rim the depth is limited by the rim (a wall
-            // normal to the surface), so the force fades to zero there.
-            let (d, grad) = self.target.rim_limited(&q, &closest);
-            let n = layer.normals[i];
-            let g = rel.rotation * grad;
-            // Material velocities at p: base point minus target point.
-            let v_base_p = v_b + w_b.cross(&p.coords);
-            let v_targ_p = v_t + w_t.cross(&(p.coords - o_t));
-            let v_rel = v_base_p - v_targ_p;
-            let k = layer.stiffness[i];
-            let b = layer.damping[i];
-            let xdot = g.dot(&v_rel);
-            let lambda = -(k * d + b * xdot);
-            let area = layer.areas[i];
-            out.spring_penetration[i] = -d;
-            out.touched.push(i as u32);
-            if lambda <= 0.0 {
-                // Separating faster than the spring recovers: no tension.
-                out.regions[layer.region[i] as usize].add(&p, 0.0, &Vec3::zeros(), area);
-                continue;
-            }
-            let mut f = n * lambda;
-            if mu > 0.0 {
-                let slip = -v_rel;
-                let slip_t = slip - n * n.dot(&slip);
-                f -= slip_t * (mu * lambda / (slip_t.norm_squared() + v_eps2).sqrt());
-            }
-            out.spring_force[i] = lambda;
-            out.regions[layer.region[i] as usize].add(&p, lambda, &f, area);
-            f_sum += f;
-            m_sum += p.coords.cross(&f);
+                engaged += 1;
+                // Near the open rim the depth is limited by the rim (a wall
+                // normal to the surface), so the force fades to zero there.
+                let (d, grad) = self.target.rim_limited(&q, &closest);
+                let n = layer.normals[i];
+                let g = rel.rotation * grad;
+                // Material velocities at p: base point minus target point.
+                let v_base_p = v_b + w_b.cross(&p.coords);
+                let v_targ_p = v_t + w_t.cross(&(p.coords - o_t));
+                let v_rel = v_base_p - v_targ_p;
+                let k = layer.stiffness[i];
+                let b = layer.damping[i];
+                let xdot = g.dot(&v_rel);
+                let lambda = -(k * d + b * xdot);
+                let area = layer.areas[i];
+                out.spring_penetration[i] = -d;
+                out.touched.push(i as u32);
+                if lambda <= 0.0 {
+                    // Separating faster than the spring recovers: no tension.
+                    out.regions[layer.region[i] as usize].add(&p, 0.0, &Vec3::zeros(), area);
+                    continue;
+                }
+                let mut f = n * lambda;
+                if mu > 0.0 {
+                    let slip = -v_rel;
+                    let slip_t = slip - n * n.dot(&slip);
+                    f -= slip_t * (mu * lambda / (slip_t.norm_squared() + v_eps2).sqrt());
+                }
+                out.spring_force[i] = lambda;
+                out.regions[layer.region[i] as usize].add(&p, lambda, &f, area);
+                f_sum += f;
+                m_sum += p.coords.cross(&f);
 
-            let r = p.coords - o_t;
-            let rn = r.cross(&n);
-            let rg = r.cross(&g);
-            let a6 = nalgebra::Vector6::new(n.x, n.y, n.z, rn.x, rn.y, rn.z);
-            let b6 = nalgebra::Vector6::new(g.x, g.y, g.z, rg.x, rg.y, rg.z);
-            let ab = a6 * b6.transpose();
-            k_acc -= ab * k;
-            if want_c {
-                c_acc -= ab * b;
+                let r = p.coords - o_t;
+                let rn = r.cross(&n);
+                let rg = r.cross(&g);
+                let a6 = nalgebra::Vector6::new(n.x, n.y, n.z, rn.x, rn.y, rn.z);
+                let b6 = nalgebra::Vector6::new(g.x, g.y, g.z, rg.x, rg.y, rg.z);
+                let ab = a6 * b6.transpose();
+                k_acc -= ab * k;
+                if want_c {
+                    c_acc -= ab * b;
+                }
             }
+            state.block_expiry[b] = state.expiry[lo..hi]
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
         }
         for r in &mut out.regions {
             r.finish();

@@ -104,6 +104,9 @@ pub struct SearchState {
     pub(crate) seed: Vec<u32>,
     /// Skip spring i while `acc < expiry[i]`.
     pub(crate) expiry: Vec<f64>,
+    /// The smallest `expiry` of each block of `SKIP_BLOCK` consecutive
+    /// springs, so a block wholly covered is skipped at once.
+    pub(crate) block_expiry: Vec<f64>,
     /// Spring i's point in the target frame at its last exact evaluation,
     /// and the clearance found there: when the accumulated bound runs out,
     /// the point's own displacement in the target frame since then (which
@@ -128,6 +131,10 @@ pub struct SearchState {
 }
 
 pub(crate) const NO_SEED: u32 = u32::MAX;
+
+/// Springs per block of [`SearchState::block_expiry`]: 16 measured best on
+/// the quasi-static drawer (docs/contact.md, "Conservative skip").
+pub(crate) const SKIP_BLOCK: usize = 16;
 
 /// Largest displacement of any target point within `r_max` of the target
 /// origin between relative poses `a` and `b`: |dt| + 2 sin(theta/2) r_max,
@@ -158,6 +165,7 @@ impl SearchState {
         SearchState {
             seed: vec![NO_SEED; num_springs],
             expiry: vec![f64::NEG_INFINITY; num_springs],
+            block_expiry: vec![f64::NEG_INFINITY; num_springs.div_ceil(SKIP_BLOCK)],
             anchor: vec![Pt3::origin(); num_springs],
             clearance: vec![0.0; num_springs],
             plane_patch: vec![NO_SEED; num_springs],
