@@ -195,7 +195,7 @@ fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
         assert!(out.engaged > 10);
         assert_eq!(out.force_on_target, out_c.force_on_target);
         if k > 0 {
-            warm += out.stats.warm;
+            warm += out.stats.warm + out.stats.kept;
             skipped += out.stats.skipped;
             cold_n += out.stats.cold;
         }
@@ -208,7 +208,10 @@ fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
         skipped > 10 * (warm + cold_n),
         "warm {warm}, skipped {skipped}, cold {cold_n}"
     );
-    assert!(warm >= 199 * 8, "engaged springs answered warm: {warm}");
+    assert!(
+        warm >= 199 * 8,
+        "engaged springs answered warm or on their kept triangle: {warm}"
+    );
     assert!(
         cold_n < (warm + cold_n + skipped) / 20,
         "warm {warm}, skipped {skipped}, cold {cold_n}"
@@ -217,9 +220,9 @@ fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
 
 /// Point queries off the femoral surface of the default PS implant, 0-3 mm
 /// on either side (box walls, condyles, cam and rim), from seeds near the
-/// answer or anywhere: the warm query (ring walk, then the sorted near list
-/// or the BVH) must return the cold query's canonical feature, distance and
-/// gradient bit for bit. Covers the near-list scan and its early stop.
+/// answer or anywhere: the warm query (ring walk, then the BVH within the
+/// distance the walk attained) must return the cold query's canonical
+/// feature, distance and gradient bit for bit.
 #[test]
 fn warm_point_query_equals_cold_query_off_the_surface() {
     let path = tkr::model::implant::resolve_implant("ps_medium").unwrap();

@@ -21,7 +21,7 @@
 //! A third, the plane certificate of a patch of triangles ([`PlaneCert`]),
 //! lets the warm search skip a spring that slides along a convex sheet.
 //!
-//! `sep[t]`, the plane certificates and the near lists are computed on
+//! `sep[t]` and the plane certificates are computed on
 //! first use and kept (pure functions of the mesh, so the order of use
 //! cannot change an answer): a run touches a few thousand of the femoral
 //! component's 42k triangles, and building them all up front cost several
@@ -241,7 +241,7 @@ pub struct TargetMesh {
     sep: Vec<AtomicU64>,
     /// The query radius of `sep` (two median triangle radii): every
     /// `sep[t]` is below it, so beyond it from its seed a point goes
-    /// straight to the near list or the BVH.
+    /// straight to the BVH.
     sep_reach: f64,
     /// Triangles by the cell (four median radii) of their centres.
     sep_grid: CellGrid,
@@ -258,19 +258,6 @@ pub struct TargetMesh {
     patch_vstart: Vec<u32>,
     patch_verts: Vec<u32>,
     patch_cert: Vec<OnceLock<PlaneCert>>,
-    /// Per triangle t, every triangle s whose bounding spheres come closer
-    /// than `near_reach` to t's: a superset of the triangles within
-    /// `near_reach` of t. A point at distance a from t has its closest
-    /// triangle within 2a of t, so for 2a < near_reach that triangle is in
-    /// t's list: an exact answer without the BVH for the points the ring
-    /// cannot certify (springs 0.2-2 mm from the femur). Each list is sorted
-    /// by its key, the distance from t's centre to s's bounding sphere
-    /// rounded down to f32, so a scan can stop at the first entry that
-    /// cannot beat the best distance found so far.
-    near: Vec<OnceLock<NearList>>,
-    near_reach: f64,
-    /// Triangles by the cell (`near_reach`) of their centres.
-    near_grid: CellGrid,
     /// Largest triangle radius, m.
     tri_radius_max: f64,
     rim: Vec<f64>,
@@ -368,8 +355,6 @@ impl TargetMesh {
         let median = radii[radii.len() / 2];
         let tri_radius_max = radii[radii.len() - 1];
         let sep_grid = CellGrid::by_centre(&tris, 4.0 * median);
-        let near_reach = 8.0 * median;
-        let near_grid = CellGrid::by_centre(&tris, near_reach);
         let n_tris = tris.len();
         let rim_line = rim_polyline(&mesh);
         let (tri_patch, patch_start, patch_tris) = patches(&tris);
@@ -436,9 +421,6 @@ impl TargetMesh {
             patch_info,
             patch_vstart,
             patch_verts,
-            near: (0..n_tris).map(|_| OnceLock::new()).collect(),
-            near_reach,
-            near_grid,
             tri_radius_max,
             rim,
             rim_line,
@@ -576,26 +558,6 @@ impl TargetMesh {
         }
     }
 
-    /// The near list of triangle `t` (see the field), built on first use.
-    fn near_list(&self, t: u32) -> &[(f32, u32)] {
-        self.near[t as usize].get_or_init(|| {
-            let tri = &self.tris[t as usize];
-            let reach = self.near_reach;
-            let half = Vec3::repeat(tri.radius + reach + self.tri_radius_max);
-            let mut v = Vec::new();
-            self.near_grid
-                .for_each_near(&(tri.centre - half), &(tri.centre + half), |s| {
-                    let o = &self.tris[s as usize];
-                    let gap = (tri.centre - o.centre).norm() - o.radius;
-                    if gap - tri.radius < reach {
-                        v.push(sort_key(key_below(gap), s));
-                    }
-                });
-            v.sort_unstable();
-            v.into_iter().map(from_sort_key).collect()
-        })
-    }
-
     pub fn max_radius(&self) -> f64 {
         self.max_radius
     }
@@ -684,18 +646,11 @@ impl TargetMesh {
         self.finish(best, q)
     }
 
-    /// The exact closest point for a point at distance `a` from triangle
-    /// `t` (the warm walk's best): from t's near list when `2a` is inside its
-    /// reach, else from the BVH within `a`.
+    /// The exact closest point for a point at distance `a` from some
+    /// triangle (the warm walk's best): the BVH query within `a`.
     #[inline]
-    fn closest_near(&self, q: &Pt3, t: u32, a: f64) -> (Closest, bool) {
-        if 2.0 * a * (1.0 + 1e-9) + 1e-15 >= self.near_reach {
-            return (self.closest_within(q, a * (1.0 + 1e-9) + 1e-15), false);
-        }
-        let best = self.best_among_sorted(t, self.near_list(t), q);
-        // The same canonical choice among ties as the BVH path.
-        let (best, _) = self.best_in_ring(best.0, q);
-        (self.finish(best, q), true)
+    fn closest_near(&self, q: &Pt3, a: f64) -> Closest {
+        self.closest_within(q, a * (1.0 + 1e-9) + 1e-15)
     }
 
     /// parry3d's closest-triangle query within `max` of `p`.
@@ -730,8 +685,7 @@ impl TargetMesh {
         // bound the seed's distance already gives.
         let a0 = sq_dist(&self.tris[t as usize], &q.coords).sqrt();
         if a0 > self.sep_reach {
-            let (c, warm) = self.closest_near(q, t, a0);
-            return (c, warm, 0.0);
+            return (self.closest_near(q, a0), false, 0.0);
         }
         let mut a = f64::MAX;
         for _ in 0..6 {
@@ -751,8 +705,7 @@ impl TargetMesh {
             t = best;
         }
         // The walk attained distance a (at t): the global answer lies within it.
-        let (c, warm) = self.closest_near(q, t, a);
-        (c, warm, 0.0)
+        (self.closest_near(q, a), false, 0.0)
     }
 
     /// The closest point of `q` when triangle `t` is known to be the
@@ -786,25 +739,6 @@ impl TargetMesh {
         let mut b = best.1.sqrt();
         for &s in ring {
             self.improve(&mut best, &mut b, s, q, runner.as_deref_mut());
-        }
-        best
-    }
-
-    /// The best of `t` and a near list sorted by key: a triangle s is at
-    /// least `key_s - |q - centre_t|` from q, so the scan stops at the first
-    /// key past the best distance plus that offset (same answer, ties
-    /// included, since the stop is strict).
-    #[inline]
-    fn best_among_sorted(&self, t: u32, list: &[(f32, u32)], q: &Pt3) -> (u32, f64) {
-        let tt = &self.tris[t as usize];
-        let e = (q.coords - tt.centre).norm();
-        let mut best = (t, sq_dist(tt, &q.coords));
-        let mut b = best.1.sqrt();
-        for &(k, s) in list {
-            if f64::from(k) - e > b * (1.0 + 1e-9) + 1e-15 {
-                break;
-            }
-            self.improve(&mut best, &mut b, s, q, None);
         }
         best
     }
@@ -992,9 +926,6 @@ fn cell_of(p: &Vec3, cell: f64) -> (i64, i64, i64) {
         (p.z / cell).floor() as i64,
     )
 }
-
-/// One near list: `(key, s)` by ascending key.
-type NearList = Box<[(f32, u32)]>;
 
 /// `sep[t]` before its first use (no f64 has these bits: a NaN payload).
 const NOT_YET: u64 = u64::MAX;
