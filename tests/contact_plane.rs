@@ -183,3 +183,49 @@ fn a_sheet_facing_away_voids_the_certificate() {
         cert.slack
     );
 }
+
+/// Every patch's slack is at least the height above its plane of every
+/// vertex of the mesh within the certificate's ball: the brute-force scan
+/// over all vertices that the built certificate skips most of (by a grid
+/// of patches and a height bound per patch). A skip that dropped a higher
+/// vertex fails here.
+#[test]
+fn plane_slack_covers_every_vertex_in_reach() {
+    let path = resolve_implant("ps_medium").unwrap();
+    let implant = Implant::from_toml(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+    let target = implant.tibiofemoral.target();
+    let mesh = target.mesh();
+    let mut patches: Vec<u32> = (0..mesh.num_triangles() as u32)
+        .map(|t| target.patch_of(t))
+        .collect();
+    patches.sort_unstable();
+    patches.dedup();
+    let (mut finite, mut checked) = (0, 0);
+    for &p in &patches {
+        let cert = target.plane_cert(p);
+        if !cert.slack.is_finite() {
+            continue;
+        }
+        finite += 1;
+        for v in mesh.vertices() {
+            let r = v - cert.origin;
+            if r.norm() < PLANE_REACH {
+                checked += 1;
+                let h = cert.normal.dot(&r);
+                assert!(
+                    h <= cert.slack,
+                    "vertex {v:?} is {h} above the plane of the patch at {:?}, slack {}",
+                    cert.origin,
+                    cert.slack
+                );
+            }
+        }
+    }
+    // Non-vacuity: most patches face a sheet, each with many vertices near.
+    assert!(
+        finite > patches.len() / 2,
+        "{finite} of {} patches certified",
+        patches.len()
+    );
+    assert!(checked > 100 * finite, "{checked} vertex checks");
+}

@@ -149,12 +149,18 @@ struct PatchInfo {
     /// The least `normal . n_s` over the patch's triangles; not positive
     /// when the patch folds (its normals cancel, or one faces away).
     cos_half: f64,
+    /// Its vertices' extent about `origin`: the largest distance across
+    /// `normal`, and the lowest and highest height along it.
+    across: f64,
+    below: f64,
+    above: f64,
 }
 
 /// Per patch its [`PatchInfo`] and its vertices (compressed rows, each
 /// vertex once per patch).
 fn patch_summaries(
     tris: &[Tri],
+    vertices: &[Pt3],
     idx: &[[u32; 3]],
     start: &[u32],
     list: &[u32],
@@ -186,20 +192,42 @@ fn patch_summaries(
             radius = radius.max((tri.centre - o).norm() + tri.radius);
             cos_half = cos_half.min(n.dot(&tri.n));
         }
+        let mut own_verts: Vec<u32> = own.iter().flat_map(|&t| idx[t as usize]).collect();
+        own_verts.sort_unstable();
+        own_verts.dedup();
+        let (mut across, mut below, mut above) = (0.0f64, 0.0f64, 0.0f64);
+        for &v in &own_verts {
+            let r = vertices[v as usize].coords - o;
+            let h = n.dot(&r);
+            across = across.max((r - n * h).norm());
+            below = below.min(h);
+            above = above.max(h);
+        }
         info.push(PatchInfo {
             origin: Pt3::from(o),
             normal: n,
             // Margin for rounding in the distances.
             radius: radius * (1.0 + 1e-9) + 1e-12,
             cos_half,
+            across,
+            below,
+            above,
         });
-        let mut own_verts: Vec<u32> = own.iter().flat_map(|&t| idx[t as usize]).collect();
-        own_verts.sort_unstable();
-        own_verts.dedup();
         verts.extend_from_slice(&own_verts);
         vstart.push(verts.len() as u32);
     }
     (info, vstart, verts)
+}
+
+/// An upper bound on `n . (v - o)` over the vertices v of patch `other`,
+/// from their extent about its origin (across its normal, along it), with
+/// a margin for rounding: below the running maximum, the patch cannot
+/// raise it.
+fn height_bound(n: &Vec3, o: &Pt3, other: &PatchInfo) -> f64 {
+    let c = n.dot(&other.normal);
+    let sin = (1.0 - c * c).max(0.0).sqrt();
+    let along = (other.below * c).max(other.above * c);
+    n.dot(&(other.origin - o)) + sin * other.across + along + 1e-12
 }
 
 /// Whether every normal of patch `other` is sure to have `n . n_s >= 0.1`
@@ -255,6 +283,10 @@ pub struct TargetMesh {
     /// Each patch's plane, bounding sphere and normal cone, and its
     /// vertices (`patch_verts[patch_vstart[p]..patch_vstart[p + 1]]`).
     patch_info: Vec<PatchInfo>,
+    /// Patches by the cell (`PLANE_REACH`) of their origins, and the
+    /// largest patch radius.
+    patch_grid: CellGrid,
+    patch_radius_max: f64,
     patch_vstart: Vec<u32>,
     patch_verts: Vec<u32>,
     patch_cert: Vec<OnceLock<PlaneCert>>,
@@ -358,8 +390,16 @@ impl TargetMesh {
         let n_tris = tris.len();
         let rim_line = rim_polyline(&mesh);
         let (tri_patch, patch_start, patch_tris) = patches(&tris);
-        let (patch_info, patch_vstart, patch_verts) =
-            patch_summaries(&tris, mesh.triangles(), &patch_start, &patch_tris);
+        let (patch_info, patch_vstart, patch_verts) = patch_summaries(
+            &tris,
+            mesh.vertices(),
+            mesh.triangles(),
+            &patch_start,
+            &patch_tris,
+        );
+        let patch_radius_max = patch_info.iter().map(|p| p.radius).fold(0.0, f64::max);
+        let patch_grid =
+            CellGrid::of_points(patch_info.iter().map(|p| p.origin.coords), PLANE_REACH);
         let mut rim_vertex = vec![false; mesh.vertices().len()];
         let mut rim_edge = FastSet::default();
         let nb = mesh.edge_neighbors();
@@ -419,6 +459,8 @@ impl TargetMesh {
             patch_start,
             patch_tris,
             patch_info,
+            patch_grid,
+            patch_radius_max,
             patch_vstart,
             patch_verts,
             tri_radius_max,
@@ -514,8 +556,21 @@ impl TargetMesh {
         // Every vertex of a triangle within reach is within this of o.
         let vreach = reach + 2.0 * self.tri_radius_max;
         let verts = self.mesh.vertices();
+        // The patches that can come within reach, this one first: its
+        // vertices are the highest in most places, and set the bound that
+        // lets the others' be skipped.
+        let mut near = vec![p as u32];
+        let half = Vec3::repeat(reach + self.patch_radius_max);
+        self.patch_grid
+            .for_each_near(&(o.coords - half), &(o.coords + half), |q| {
+                if q as usize != p {
+                    near.push(q);
+                }
+            });
         let mut delta = 0.0f64;
-        for (q, other) in self.patch_info.iter().enumerate() {
+        for &q in &near {
+            let q = q as usize;
+            let other = &self.patch_info[q];
             // No triangle (nor vertex) of patch q comes closer to o than this.
             let gap = (other.origin - o).norm() - other.radius;
             if gap >= reach {
@@ -539,7 +594,7 @@ impl TargetMesh {
                     }
                 }
             }
-            if gap < vreach {
+            if gap < vreach && height_bound(&n, &o, other) >= delta {
                 let vs = &self.patch_verts
                     [self.patch_vstart[q] as usize..self.patch_vstart[q + 1] as usize];
                 for &v in vs {
@@ -985,12 +1040,14 @@ struct CellGrid {
 impl CellGrid {
     /// Each triangle in the cell of its centre.
     fn by_centre(tris: &[Tri], cell: f64) -> CellGrid {
+        CellGrid::of_points(tris.iter().map(|t| t.centre), cell)
+    }
+
+    /// Each point (by its index) in its cell.
+    fn of_points(points: impl Iterator<Item = Vec3>, cell: f64) -> CellGrid {
         let mut cells = Cells::default();
-        for (i, t) in tris.iter().enumerate() {
-            cells
-                .entry(cell_of(&t.centre, cell))
-                .or_default()
-                .push(i as u32);
+        for (i, p) in points.enumerate() {
+            cells.entry(cell_of(&p, cell)).or_default().push(i as u32);
         }
         CellGrid { cell, cells }
     }
