@@ -221,6 +221,10 @@ fn plane_slack_covers_every_vertex_in_reach() {
             }
         }
     }
+    eprintln!(
+        "{finite} of {} patches certified, {checked} vertex checks",
+        patches.len()
+    );
     // Non-vacuity: most patches face a sheet, each with many vertices near.
     assert!(
         finite > patches.len() / 2,
