@@ -17,7 +17,7 @@ use serde::Deserialize;
 
 use crate::contact::search::{Lattice, SearchMode, SearchState, SearchStats, NO_SEED, SKIP_BLOCK};
 use crate::contact::summary::RegionSummary;
-use crate::contact::target::{Closest, TargetMesh, PLANE_REACH};
+use crate::contact::target::{Closest, Reach, TargetMesh, PLANE_REACH};
 use crate::error::{require_non_negative, require_positive, Error, Result};
 use crate::geometry::springs::SpringLayer;
 use crate::math::{Mat6, Pose, Pt3, Vec3, Velocity};
@@ -279,7 +279,14 @@ impl ContactPair {
                     stats.kept += 1;
                     self.target.closest_on(seed, &q)
                 } else if mode == SearchMode::Warm && seed != NO_SEED {
-                    let (c, warm, keep) = self.target.closest_warm_kept(&q, seed);
+                    // A spring last found behind the surface (no plane
+                    // patch) may be deep in it: the wider certificate.
+                    let reach = if state.plane_patch[i] == NO_SEED {
+                        Reach::Deep
+                    } else {
+                        Reach::Near
+                    };
+                    let (c, warm, keep) = self.target.closest_warm_kept(&q, seed, reach);
                     if warm {
                         stats.warm += 1;
                     } else {

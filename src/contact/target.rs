@@ -106,6 +106,19 @@ pub struct PlaneCert {
     pub slack: f64,
 }
 
+/// The cap of a separation certificate ([`TargetMesh::separation`]): a
+/// larger one certifies a point farther from the surface but is built from
+/// more candidates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reach {
+    /// Half a median triangle radius: for points near the surface (springs
+    /// out of contact, clearance lattice nodes).
+    Near = 0,
+    /// Two median triangle radii: for springs last found behind the
+    /// surface, whose penetration may be deep under a high load.
+    Deep = 1,
+}
+
 /// Edge of the cells whose triangles form one patch of the plane
 /// certificate, m: springs whose closest points fall in one cell share it.
 pub const PATCH_CELL: f64 = 3e-3;
@@ -265,12 +278,16 @@ pub struct TargetMesh {
     /// included), compressed rows.
     ring_start: Vec<u32>,
     ring: Vec<u32>,
-    /// f64 bits of `sep[t]`, or `NOT_YET` before its first use.
-    sep: Vec<AtomicU64>,
-    /// The query radius of `sep` (two median triangle radii): every
-    /// `sep[t]` is below it, so beyond it from its seed a point goes
-    /// straight to the BVH.
-    sep_reach: f64,
+    /// f64 bits of `sep[t]`, or `NOT_YET` before its first use, at two
+    /// caps ([`Reach`]).
+    sep: [Vec<AtomicU64>; 2],
+    /// The caps of `sep` (half and two median triangle radii, measured in
+    /// docs/contact.md): every `sep[t]` is below its cap, so beyond it from
+    /// its seed a point goes straight to the BVH.
+    sep_reach: [f64; 2],
+    /// The value of a `sep` that reached its cap (the cap, shrunk as every
+    /// value is).
+    sep_capped: [f64; 2],
     /// Triangles by the cell (four median radii) of their centres.
     sep_grid: CellGrid,
     /// The triangles grouped by the cell (`PATCH_CELL`) of their centres:
@@ -449,8 +466,9 @@ impl TargetMesh {
             tris,
             ring_start,
             ring,
-            sep: (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect(),
-            sep_reach: 2.0 * median,
+            sep: std::array::from_fn(|_| (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect()),
+            sep_reach: [0.5 * median, 2.0 * median],
+            sep_capped: [0.5 * median, 2.0 * median].map(shrink_sep),
             sep_grid,
             patch_cert: (0..patch_start.len() - 1)
                 .map(|_| OnceLock::new())
@@ -478,20 +496,20 @@ impl TargetMesh {
         &self.mesh
     }
 
-    /// Separation certificate of triangle `t` (see the module header), m.
-    pub fn separation(&self, t: u32) -> f64 {
-        cached(&self.sep[t as usize], || {
-            self.compute_separation(t as usize)
+    /// Separation certificate of triangle `t` (see the module header) at
+    /// the cap `reach`, m.
+    pub fn separation(&self, t: u32, reach: Reach) -> f64 {
+        cached(&self.sep[reach as usize][t as usize], || {
+            self.compute_separation(t as usize, self.sep_reach[reach as usize])
         })
     }
 
     /// `sep[t]` = min over triangles s outside ring(t) of the exact distance
-    /// between the two triangles, capped at `sep_reach`: any triangle not in
+    /// between the two triangles, capped at `reach`: any triangle not in
     /// the cells near t is farther than that from it.
-    fn compute_separation(&self, t: usize) -> f64 {
+    fn compute_separation(&self, t: usize, reach: f64) -> f64 {
         let tri = &self.tris[t];
         let own = &self.ring[self.ring_start[t] as usize..self.ring_start[t + 1] as usize];
-        let reach = self.sep_reach;
         // Triangles by centre: one within reach has its centre within
         // this box.
         let half = Vec3::repeat(tri.radius + reach + self.tri_radius_max);
@@ -519,8 +537,7 @@ impl TargetMesh {
                 best = best.min(tri_tri_distance(tri, o));
             }
         }
-        // Shrink slightly so rounding in the distances cannot overstate it.
-        (best * (1.0 - 1e-9)).max(0.0)
+        shrink_sep(best)
     }
 
     /// Unit normal of triangle `t` (the gradient of the distance to a point
@@ -721,7 +738,7 @@ impl TargetMesh {
     /// path answered.
     #[inline]
     pub fn closest_warm(&self, q: &Pt3, seed: u32) -> (Closest, bool) {
-        let (c, warm, _) = self.closest_warm_kept(q, seed);
+        let (c, warm, _) = self.closest_warm_kept(q, seed, Reach::Near);
         (c, warm)
     }
 
@@ -733,13 +750,13 @@ impl TargetMesh {
     /// the triangle's distance stays below every other's, and every search
     /// would answer with it.
     #[inline]
-    pub fn closest_warm_kept(&self, q: &Pt3, seed: u32) -> (Closest, bool, f64) {
+    pub fn closest_warm_kept(&self, q: &Pt3, seed: u32, reach: Reach) -> (Closest, bool, f64) {
         let mut t = seed;
         // A point this far from its seed triangle cannot be certified by the
         // ring (that needs 2a < sep); go straight to the bounded query, whose
         // bound the seed's distance already gives.
         let a0 = sq_dist(&self.tris[t as usize], &q.coords).sqrt();
-        if a0 > self.sep_reach {
+        if a0 > self.sep_reach[reach as usize] {
             return (self.closest_near(q, a0), false, 0.0);
         }
         let mut a = f64::MAX;
@@ -747,9 +764,15 @@ impl TargetMesh {
             let (best, d2, runner) = self.best_in_ring_runner(t, q);
             a = d2.sqrt();
             if best == t {
-                let sep = self.separation(t);
                 // Margin for rounding in the bound itself.
-                if 2.0 * a * (1.0 + 1e-9) + 1e-15 < sep {
+                let need = 2.0 * a * (1.0 + 1e-9) + 1e-15;
+                let mut sep = self.separation(t, Reach::Near);
+                // The near certificate falls short only by its cap: the
+                // wider one, when asked for.
+                if need >= sep && reach == Reach::Deep && sep >= self.sep_capped[0] {
+                    sep = self.separation(t, Reach::Deep);
+                }
+                if need < sep {
                     let gap = runner.min(sep - a) - a;
                     // Shrunk so rounding in the distances cannot overstate it.
                     let keep = (0.5 * gap * (1.0 - 1e-9) - 1e-15).max(0.0);
@@ -970,6 +993,12 @@ fn signed(r: Vec3, pseudo: Vec3, on_rim: bool) -> (f64, Vec3) {
 
 /// Squared distance from `p` to the triangle.
 #[inline]
+/// A separation distance shrunk slightly so that rounding in the distances
+/// cannot overstate it.
+fn shrink_sep(d: f64) -> f64 {
+    (d * (1.0 - 1e-9)).max(0.0)
+}
+
 fn sq_dist(t: &Tri, p: &Vec3) -> f64 {
     (p - closest_on_triangle(&t.a, &t.ab, &t.ac, &t.n, p).1).norm_squared()
 }
