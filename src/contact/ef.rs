@@ -194,9 +194,6 @@ impl ContactPair {
         // Work in the base frame, where the springs are fixed.
         let rel = base_pose.inverse() * target_pose;
         let to_target = rel.inverse();
-        // A rotation matrix applies in fewer operations than the quaternion.
-        let to_target_rot = to_target.rotation.to_rotation_matrix();
-        let to_target_t = to_target.translation.vector;
         let r_max = self.target.max_radius();
         state.advance(&rel, r_max);
         let rb = base_pose.rotation;
@@ -250,7 +247,7 @@ impl ContactPair {
                     continue;
                 }
                 let p = layer.points[i];
-                let q = to_target_rot * p + to_target_t;
+                let q = to_target * p;
                 if mode == SearchMode::Warm && state.skip_by_anchor(i, &q, r_max) {
                     stats.skipped += 1;
                     continue;

@@ -673,10 +673,11 @@ impl TargetMesh {
             let lim = d.min(FRONT_SEARCH);
             let reach = lim + max_pen;
             let mut best = lim;
+            let reach2 = reach * reach;
             for f in self
                 .bvh
                 .bvh()
-                .leaves(|node| node.aabb().distance_to_local_point(pq, true) <= reach)
+                .leaves(|node| box_gap2(node.mins(), node.maxs(), pq) <= reach2)
             {
                 let tri = &self.tris[f as usize];
                 let front = (q.coords - tri.a).dot(&tri.n);
@@ -725,11 +726,25 @@ impl TargetMesh {
         self.closest_within(q, a * (1.0 + 1e-9) + 1e-15)
     }
 
-    /// parry3d's closest-triangle query within `max` of `p`.
+    /// A closest triangle within `max` of `p`, by a best-first search of
+    /// parry3d's BVH on squared distances: the boxes' and our triangles'
+    /// own (parry's point projection would also locate the point on each
+    /// triangle it visits, which the canonical `finish` does once).
     fn project(&self, p: PVec, max: f64) -> Option<u32> {
-        CompositeShapeRef(&self.bvh)
-            .project_local_point_and_get_location(p, max, false)
-            .map(|(id, _, _)| id)
+        let q = Vec3::new(p.x, p.y, p.z);
+        let max2 = if max < 1e150 {
+            max * max
+        } else {
+            f64::INFINITY
+        };
+        self.bvh
+            .bvh()
+            .find_best(
+                max2,
+                |node, _| box_gap2(node.mins(), node.maxs(), p),
+                |s, _| Some(sq_dist(&self.tris[s as usize], &q)),
+            )
+            .map(|(id, _)| id)
     }
 
     /// Warm query from a seed triangle: walk over vertex rings to a local
@@ -991,14 +1006,20 @@ fn signed(r: Vec3, pseudo: Vec3, on_rim: bool) -> (f64, Vec3) {
     }
 }
 
-/// Squared distance from `p` to the triangle.
+/// Squared distance from `p` to the box `[mins, maxs]` (0 inside).
 #[inline]
+fn box_gap2(mins: PVec, maxs: PVec, p: PVec) -> f64 {
+    (mins - p).max(p - maxs).max(PVec::ZERO).length_squared()
+}
+
 /// A separation distance shrunk slightly so that rounding in the distances
 /// cannot overstate it.
 fn shrink_sep(d: f64) -> f64 {
     (d * (1.0 - 1e-9)).max(0.0)
 }
 
+/// Squared distance from `p` to the triangle.
+#[inline]
 fn sq_dist(t: &Tri, p: &Vec3) -> f64 {
     (p - closest_on_triangle(&t.a, &t.ab, &t.ac, &t.n, p).1).norm_squared()
 }
