@@ -242,17 +242,17 @@ impl ContactPair {
                 continue;
             }
             for i in lo..hi {
-                if mode == SearchMode::Warm && state.skip_by_acc(i) {
+                if warm_mode && state.skip_by_acc(i) {
                     stats.skipped += 1;
                     continue;
                 }
                 let p = layer.points[i];
                 let q = to_target * p;
-                if mode == SearchMode::Warm && state.skip_by_anchor(i, &q, r_max) {
+                if warm_mode && state.skip_by_anchor(i, &q, r_max) {
                     stats.skipped += 1;
                     continue;
                 }
-                if mode == SearchMode::Warm && state.plane_patch[i] != NO_SEED {
+                if warm_mode && state.plane_patch[i] != NO_SEED {
                     let c = self.plane_clearance(state, i, &q, max_pen);
                     if c > 0.0 {
                         state.record(i, &q, c, r_max);
@@ -260,7 +260,7 @@ impl ContactPair {
                         continue;
                     }
                 }
-                if mode == SearchMode::Warm && state.clearance[i] > 0.0 {
+                if warm_mode && state.clearance[i] > 0.0 {
                     let c = self.lattice_clearance(state, i, &q, max_pen);
                     if c > 0.0 {
                         state.record(i, &q, c, r_max);
@@ -269,13 +269,13 @@ impl ContactPair {
                     }
                 }
                 let seed = state.seed[i];
-                let kept = mode == SearchMode::Warm
+                let kept = warm_mode
                     && seed != NO_SEED
                     && (q - state.keep_point[i]).norm() < state.keep_radius[i];
                 let closest = if kept {
                     stats.kept += 1;
                     self.target.closest_on(seed, &q)
-                } else if mode == SearchMode::Warm && seed != NO_SEED {
+                } else if warm_mode && seed != NO_SEED {
                     // A spring last found behind the surface (no plane
                     // patch) may be deep in it: the wider certificate.
                     let reach = if state.plane_patch[i] == NO_SEED {
