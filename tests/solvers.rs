@@ -641,3 +641,55 @@ fn velocity_atol_weighs_only_the_declared_velocities() {
         Ok(_) => panic!("a negative velocity_atol must be refused"),
     }
 }
+
+/// y' = -y, whose model rejects (a non-finite right-hand side, as the rig's
+/// massless patella does where it finds no equilibrium) every state above
+/// the last accepted one. The finite-difference Jacobian is taken at the
+/// accepted state, so its forward difference always lands in the rejected
+/// region: it must fall back to the backward difference, and the solution
+/// must still match e^-t.
+struct RejectsAbove {
+    last: f64,
+    rejected: usize,
+}
+
+impl OdeSystem for RejectsAbove {
+    fn dim(&self) -> usize {
+        1
+    }
+    fn rhs(&mut self, _t: f64, y: &DVector<f64>, dy: &mut DVector<f64>) -> Result<()> {
+        if y[0] > self.last {
+            self.rejected += 1;
+            dy[0] = f64::NAN;
+        } else {
+            dy[0] = -y[0];
+        }
+        Ok(())
+    }
+    fn accepted_step(&mut self, _t: f64, y: &DVector<f64>) -> Result<Control> {
+        self.last = y[0];
+        Ok(Control::Continue)
+    }
+}
+
+#[test]
+fn fd_jacobian_falls_back_to_the_backward_difference_where_the_model_rejects_the_forward_state() {
+    let mut s = RejectsAbove {
+        last: 1.0,
+        rejected: 0,
+    };
+    let opt = SolverOptions::with_tolerances(1e-6, 1e-9);
+    let solver = run(SolverKind::TrBdf2, opt, &mut s, &[1.0], 0.1, 2.0, |t, y| {
+        assert!(
+            (y[0] - (-t).exp()).abs() < 1e-5,
+            "t = {t}: {} against {}",
+            y[0],
+            (-t).exp()
+        );
+    });
+    assert!(solver.stats().fd_jacobians > 0);
+    assert!(
+        s.rejected > 0,
+        "the forward differences met the rejected region"
+    );
+}

@@ -472,8 +472,16 @@ pub(crate) fn fd_jacobian(
         let d = sqrt_eps * yj.abs().max(1e-5);
         scratch_y[j] = yj + d;
         // The exact increment after rounding.
-        let d = scratch_y[j] - yj;
+        let mut d = scratch_y[j] - yj;
         eval_rhs(sys, stats, t, scratch_y, scratch_f)?;
+        if !scratch_f.iter().all(|x| x.is_finite()) {
+            // The forward state is one the model rejects (a non-finite
+            // right-hand side, e.g. a massless part with no equilibrium
+            // there): the backward difference instead.
+            scratch_y[j] = yj - d;
+            d = scratch_y[j] - yj;
+            eval_rhs(sys, stats, t, scratch_y, scratch_f)?;
+        }
         for i in 0..y.len() {
             jac[(i, j)] = (scratch_f[i] - f0[i]) / d;
         }
