@@ -89,14 +89,9 @@ pub struct ContactResult {
     /// K = -dW_target/dq_target (world frame, about the target origin; rows
     /// force then moment, columns translation then rotation), N/m, N, N m.
     pub stiffness: Mat6,
-    /// C = -dW_target/du_target, same layout, N s/m ... (zero when
-    /// `damping_matrix` is off).
+    /// C = -dW_target/du_target, same layout, N s/m ... (zero from an
+    /// evaluation that did not ask for it, [`ContactPair::evaluate_with`]).
     pub damping: Mat6,
-    /// Whether evaluations fill `damping` (default on). A caller that keeps
-    /// the bodies at rest and never uses C (a quasi-static equilibrium)
-    /// turns it off: its 36 products per engaged spring were 2 % of a
-    /// quasi-static drawer.
-    pub damping_matrix: bool,
     /// Per region of the layer.
     pub regions: Vec<RegionSummary>,
     /// Springs in compression.
@@ -156,7 +151,6 @@ impl ContactPair {
             moment_on_base: Vec3::zeros(),
             stiffness: Mat6::zeros(),
             damping: Mat6::zeros(),
-            damping_matrix: true,
             regions: self
                 .layer
                 .region_names
@@ -182,6 +176,34 @@ impl ContactPair {
         base_pose: &Pose,
         base_vel: &Velocity,
         mode: SearchMode,
+    ) -> Result<()> {
+        self.evaluate_with(
+            state,
+            out,
+            target_pose,
+            target_vel,
+            base_pose,
+            base_vel,
+            mode,
+            true,
+        )
+    }
+
+    /// [`Self::evaluate`], filling the damping matrix only when
+    /// `damping_matrix`: a caller that holds the bodies at rest and never
+    /// uses C (a quasi-static equilibrium) saves its 36 products per
+    /// engaged spring, 2 % of a quasi-static drawer.
+    #[allow(clippy::too_many_arguments)]
+    pub fn evaluate_with(
+        &self,
+        state: &mut SearchState,
+        out: &mut ContactResult,
+        target_pose: &Pose,
+        target_vel: &Velocity,
+        base_pose: &Pose,
+        base_vel: &Velocity,
+        mode: SearchMode,
+        damping_matrix: bool,
     ) -> Result<()> {
         check_finite("target pose", target_pose, target_vel)?;
         check_finite("base pose", base_pose, base_vel)?;
@@ -226,7 +248,7 @@ impl ContactPair {
             out.spring_penetration[i as usize] = 0.0;
         }
         out.touched.clear();
-        let want_c = out.damping_matrix;
+        let want_c = damping_matrix;
         let mu = self.params.friction;
         let max_pen = self.params.max_penetration;
         let v_eps2 = self.params.friction_velocity * self.params.friction_velocity;

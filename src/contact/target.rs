@@ -722,7 +722,7 @@ impl TargetMesh {
     /// The exact closest point for a point at distance `a` from some
     /// triangle (the warm walk's best): the BVH query within `a`.
     #[inline]
-    fn closest_near(&self, q: &Pt3, a: f64) -> Closest {
+    fn closest_attained(&self, q: &Pt3, a: f64) -> Closest {
         self.closest_within(q, a * (1.0 + 1e-9) + 1e-15)
     }
 
@@ -732,15 +732,11 @@ impl TargetMesh {
     /// triangle it visits, which the canonical `finish` does once).
     fn project(&self, p: PVec, max: f64) -> Option<u32> {
         let q = Vec3::new(p.x, p.y, p.z);
-        let max2 = if max < 1e150 {
-            max * max
-        } else {
-            f64::INFINITY
-        };
+        // f64::MAX squared is infinite: no bound.
         self.bvh
             .bvh()
             .find_best(
-                max2,
+                max * max,
                 |node, _| box_gap2(node.mins(), node.maxs(), p),
                 |s, _| Some(sq_dist(&self.tris[s as usize], &q)),
             )
@@ -772,7 +768,7 @@ impl TargetMesh {
         // bound the seed's distance already gives.
         let a0 = sq_dist(&self.tris[t as usize], &q.coords).sqrt();
         if a0 > self.sep_reach[reach as usize] {
-            return (self.closest_near(q, a0), false, 0.0);
+            return (self.closest_attained(q, a0), false, 0.0);
         }
         let mut a = f64::MAX;
         for _ in 0..6 {
@@ -798,7 +794,7 @@ impl TargetMesh {
             t = best;
         }
         // The walk attained distance a (at t): the global answer lies within it.
-        (self.closest_near(q, a), false, 0.0)
+        (self.closest_attained(q, a), false, 0.0)
     }
 
     /// The closest point of `q` when triangle `t` is known to be the

@@ -182,8 +182,7 @@ impl<'f> FrameSim<'f> {
         };
         // Only the dynamic Jacobian uses the contact damping matrix, and it
         // evaluates the dynamics (not at rest) first.
-        self.contact.damping_matrix = !elastic_contact;
-        pair.evaluate(
+        pair.evaluate_with(
             &mut self.search,
             &mut self.contact,
             &self.data.body_pose[fb],
@@ -191,6 +190,7 @@ impl<'f> FrameSim<'f> {
             &self.data.body_pose[ib],
             &vi,
             SearchMode::Warm,
+            !elastic_contact,
         )?;
         let st = self.contact.stats;
         self.contact_work.evaluations += 1;
