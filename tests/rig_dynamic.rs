@@ -321,6 +321,15 @@ fn full_dynamic_squat_reaches_extension_and_the_carriage_damper_settles_it() {
         "ended at {:.2} deg",
         last.pose.knee_flexion.to_degrees()
     );
+    // The quasi-static squat finds the patella's equilibrium down to full
+    // extension, so the dynamic one must too: it runs through the motor's
+    // stop and the settle instead of ending on an unsolved patella
+    // (`extended_at`).
+    assert!(
+        d.result.end_reason.starts_with("motor stopped"),
+        "{}",
+        d.result.end_reason
+    );
     // The start (from rest, through the motor's ramp) rings the carriage's
     // 4-5 Hz mode; the damper takes it out (an exponential decay), and the
     // tension then follows the quasi-static curve.

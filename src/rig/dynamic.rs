@@ -79,6 +79,18 @@ const PAT_ITER: usize = 200;
 /// the rims of the open patellofemoral target patches (seen: 0.012 N).
 const PATELLA_FLOOR: f64 = 0.05;
 
+/// Increments of the central differences of the massless patella's Newton
+/// matrix: rad for its rotations, m for its translations. Small, because
+/// the matrix must be the tangent of its soft tilt mode: with 1e-4 rad and
+/// 1e-6 m the secant missed it near extension, where a full Newton step
+/// from a freshly built matrix took only 7 % off the residual (measured), the
+/// solves ran out of steps just above `PATELLA_TOL` and the dynamic squat
+/// ended on them before its settle. At these increments the residual's
+/// rounding (forces up to 1e3 N and moments up to 10 N m, summed over a
+/// few hundred springs) is worth at most about 1e-3 N/m and 1e-7 N m/rad.
+const PAT_FD_ROT: f64 = 1e-6;
+const PAT_FD_LIN: f64 = 1e-8;
+
 pub struct RigOde<'s, 'm, 'f> {
     pub sim: &'s mut RigSim<'m>,
     patella: PatellaModel,
@@ -280,9 +292,9 @@ impl<'s, 'm, 'f> RigOde<'s, 'm, 'f> {
                 let mut jm = DMatrix::zeros(np, np);
                 for (b, &j) in self.pat.iter().enumerate() {
                     let h = if m.mb.coord_is_rotational(CoordId(j as u32)) {
-                        1e-4
+                        PAT_FD_ROT
                     } else {
-                        1e-6
+                        PAT_FD_LIN
                     };
                     let mut col = [DVector::zeros(np), DVector::zeros(np)];
                     for (k, sgn) in [1.0, -1.0].into_iter().enumerate() {
