@@ -216,6 +216,10 @@ impl ContactPair {
         // Work in the base frame, where the springs are fixed.
         let rel = base_pose.inverse() * target_pose;
         let to_target = rel.inverse();
+        // A rotation matrix applies in fewer operations than the quaternion
+        // (15 against about 30 per spring).
+        let to_target_rot = to_target.rotation.to_rotation_matrix();
+        let to_target_t = to_target.translation.vector;
         let r_max = self.target.max_radius();
         state.advance(&rel, r_max);
         let rb = base_pose.rotation;
@@ -269,7 +273,7 @@ impl ContactPair {
                     continue;
                 }
                 let p = layer.points[i];
-                let q = to_target * p;
+                let q = to_target_rot * p + to_target_t;
                 if warm_mode && state.skip_by_anchor(i, &q, r_max) {
                     stats.skipped += 1;
                     continue;
