@@ -693,3 +693,46 @@ fn fd_jacobian_falls_back_to_the_backward_difference_where_the_model_rejects_the
         "the forward differences met the rejected region"
     );
 }
+
+/// A model that rejects every state but the one it last accepted: no
+/// finite-difference column exists at the start, forward or backward. The
+/// solver must stop with an error that says so (the component and that
+/// the model rejects both sides), not report a non-finite stiffness.
+struct RejectsAllButLast {
+    last: f64,
+}
+
+impl OdeSystem for RejectsAllButLast {
+    fn dim(&self) -> usize {
+        1
+    }
+    fn rhs(&mut self, _t: f64, y: &DVector<f64>, dy: &mut DVector<f64>) -> Result<()> {
+        dy[0] = if y[0] == self.last { -y[0] } else { f64::NAN };
+        Ok(())
+    }
+    fn accepted_step(&mut self, _t: f64, y: &DVector<f64>) -> Result<Control> {
+        self.last = y[0];
+        Ok(Control::Continue)
+    }
+}
+
+#[test]
+fn fd_jacobian_rejected_on_both_sides_is_an_error_naming_the_component() {
+    let mut s = RejectsAllButLast { last: 1.0 };
+    let mut solver = build(
+        SolverKind::TrBdf2,
+        1,
+        SolverOptions::with_tolerances(1e-6, 1e-9),
+    );
+    solver
+        .set_state(0.0, &DVector::from_column_slice(&[1.0]))
+        .unwrap();
+    let e = solver
+        .advance_to(&mut s, 0.1)
+        .expect_err("no step can be taken")
+        .to_string();
+    assert!(
+        e.contains("trbdf2") && e.contains("component 0") && e.contains("rejects"),
+        "{e}"
+    );
+}

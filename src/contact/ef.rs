@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use serde::Deserialize;
 
-use crate::contact::search::{Lattice, SearchMode, SearchState, SearchStats, NO_SEED, SKIP_BLOCK};
+use crate::contact::search::{Lattice, SearchMode, SearchState, SearchStats, NO_SEED};
 use crate::contact::summary::RegionSummary;
 use crate::contact::target::{Closest, Reach, TargetMesh, PLANE_REACH};
 use crate::error::{require_non_negative, require_positive, Error, Result};
@@ -261,13 +261,11 @@ impl ContactPair {
         let nodes_before = state.lattice.len();
         let warm_mode = mode == SearchMode::Warm;
         for b in 0..state.block_expiry.len() {
-            let lo = b * SKIP_BLOCK;
-            let hi = (lo + SKIP_BLOCK).min(n);
-            if warm_mode && state.acc < state.block_expiry[b] {
-                stats.skipped += hi - lo;
+            if warm_mode && state.skip_block(b) {
+                stats.skipped += state.block(b).len();
                 continue;
             }
-            for i in lo..hi {
+            for i in state.block(b) {
                 if warm_mode && state.skip_by_acc(i) {
                     stats.skipped += 1;
                     continue;
@@ -381,10 +379,7 @@ impl ContactPair {
                     c_acc -= ab * b;
                 }
             }
-            state.block_expiry[b] = state.expiry[lo..hi]
-                .iter()
-                .copied()
-                .fold(f64::INFINITY, f64::min);
+            state.close_block(b);
         }
         for r in &mut out.regions {
             r.finish();

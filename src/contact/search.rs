@@ -213,6 +213,28 @@ impl SearchState {
         self.acc < self.expiry[i]
     }
 
+    /// The springs of block `b` (`SKIP_BLOCK` consecutive indices).
+    #[inline]
+    pub(crate) fn block(&self, b: usize) -> std::ops::Range<usize> {
+        let lo = b * SKIP_BLOCK;
+        lo..(lo + SKIP_BLOCK).min(self.expiry.len())
+    }
+
+    /// Whether every spring of block `b` may be skipped by the accumulated
+    /// bound (`skip_by_acc` for each at once).
+    #[inline]
+    pub(crate) fn skip_block(&self, b: usize) -> bool {
+        self.acc < self.block_expiry[b]
+    }
+
+    /// Block `b`'s springs have their expiries for this evaluation: its
+    /// smallest becomes the block's.
+    #[inline]
+    pub(crate) fn close_block(&mut self, b: usize) {
+        let r = self.block(b);
+        self.block_expiry[b] = self.expiry[r].iter().copied().fold(f64::INFINITY, f64::min);
+    }
+
     /// Whether spring `i`, now at target-frame point `q`, may be skipped by
     /// its displacement from its anchor (distance to a set is 1-Lipschitz),
     /// rebasing its expiry when it may.

@@ -285,9 +285,6 @@ pub struct TargetMesh {
     /// docs/contact.md): every `sep[t]` is below its cap, so beyond it from
     /// its seed a point goes straight to the BVH.
     sep_reach: [f64; 2],
-    /// The value of a near `sep` that reached its cap (the cap, shrunk as
-    /// every value is).
-    sep_near_capped: f64,
     /// Triangles by the cell (four median radii) of their centres.
     sep_grid: CellGrid,
     /// The triangles grouped by the cell (`PATCH_CELL`) of their centres:
@@ -468,7 +465,6 @@ impl TargetMesh {
             ring,
             sep: std::array::from_fn(|_| (0..n_tris).map(|_| AtomicU64::new(NOT_YET)).collect()),
             sep_reach: [0.5 * median, 2.0 * median],
-            sep_near_capped: shrink_sep(0.5 * median),
             sep_grid,
             patch_cert: (0..patch_start.len() - 1)
                 .map(|_| OnceLock::new())
@@ -502,6 +498,13 @@ impl TargetMesh {
         cached(&self.sep[reach as usize][t as usize], || {
             self.compute_separation(t as usize, self.sep_reach[reach as usize])
         })
+    }
+
+    /// The value of a `sep` at cap `reach` that reached it (the cap, shrunk
+    /// as every value is).
+    #[inline]
+    fn sep_capped(&self, reach: Reach) -> f64 {
+        shrink_sep(self.sep_reach[reach as usize])
     }
 
     /// `sep[t]` = min over triangles s outside ring(t) of the exact distance
@@ -780,7 +783,7 @@ impl TargetMesh {
                 let mut sep = self.separation(t, Reach::Near);
                 // The near certificate falls short only by its cap: the
                 // wider one, when asked for.
-                if need >= sep && reach == Reach::Deep && sep >= self.sep_near_capped {
+                if need >= sep && reach == Reach::Deep && sep >= self.sep_capped(Reach::Near) {
                     sep = self.separation(t, Reach::Deep);
                 }
                 if need < sep {

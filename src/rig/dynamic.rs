@@ -51,8 +51,6 @@ use crate::solver::{Advance, Control, OdeSystem, SolverKind, SolverOptions, Solv
 /// (`Drive::Force`, N).
 pub type MotorFn<'a> = dyn Fn(f64) -> Drive + 'a;
 
-/// The rig as an ODE in the independent coordinates and their velocities
-/// (state `[q_ind; u_ind]`).
 /// How the patella moves in the dynamic rig (module header).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PatellaModel {
@@ -91,6 +89,8 @@ const PATELLA_FLOOR: f64 = 0.05;
 const PAT_FD_ROT: f64 = 1e-6;
 const PAT_FD_LIN: f64 = 1e-8;
 
+/// The rig as an ODE in the independent coordinates and their velocities
+/// (state `[q_ind; u_ind]`).
 pub struct RigOde<'s, 'm, 'f> {
     pub sim: &'s mut RigSim<'m>,
     patella: PatellaModel,

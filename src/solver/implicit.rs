@@ -147,6 +147,7 @@ impl TrBdf2 {
             // difference increments would amplify.
             eval_rhs(sys, &mut self.stats, self.t, &self.y, &mut self.f_jac)?;
             fd_jacobian(
+                NAME,
                 sys,
                 &mut self.stats,
                 self.t,

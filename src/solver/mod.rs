@@ -453,9 +453,12 @@ pub(crate) fn initial_step(
 }
 
 /// Forward-difference Jacobian `J[:, j] = (f(y + d_j e_j) - f0) / d_j` with
-/// `d_j = sqrt(eps) max(|y_j|, 1e-5)`.
+/// `d_j = sqrt(eps) max(|y_j|, 1e-5)`; the backward difference for a column
+/// whose forward state the model rejects, and an error (naming `name`, the
+/// solver) when it rejects both.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn fd_jacobian(
+    name: &str,
     sys: &mut dyn OdeSystem,
     stats: &mut SolverStats,
     t: f64,
@@ -474,13 +477,22 @@ pub(crate) fn fd_jacobian(
         // The exact increment after rounding.
         let mut d = scratch_y[j] - yj;
         eval_rhs(sys, stats, t, scratch_y, scratch_f)?;
-        if !scratch_f.iter().all(|x| x.is_finite()) {
+        if first_non_finite(scratch_f).is_some() {
             // The forward state is one the model rejects (a non-finite
             // right-hand side, e.g. a massless part with no equilibrium
             // there): the backward difference instead.
             scratch_y[j] = yj - d;
             d = scratch_y[j] - yj;
             eval_rhs(sys, stats, t, scratch_y, scratch_f)?;
+            if let Some(i) = first_non_finite(scratch_f) {
+                return Err(Error::numerical(
+                    format!("solver {name}"),
+                    format!(
+                        "at t = {t}: the model rejects the state moved by +-{:e} in component {j} (right-hand side component {i} not finite both ways), so no finite-difference Jacobian exists here: the accepted state lies at the edge of where the model has a solution",
+                        d.abs()
+                    ),
+                ));
+            }
         }
         for i in 0..y.len() {
             jac[(i, j)] = (scratch_f[i] - f0[i]) / d;
