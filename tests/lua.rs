@@ -461,6 +461,7 @@ fn runaway_scripts_hit_the_instruction_budget_and_memory_limit() {
     let small = Limits {
         memory: 16 << 20,
         instructions: 5_000_000,
+        ..Limits::default()
     };
     let e = load_src("while true do end", &[], small)
         .err()
@@ -473,7 +474,12 @@ fn runaway_scripts_hit_the_instruction_budget_and_memory_limit() {
     let e = load_src(
         "local t = {} for i = 1, 1e9 do t[i] = string.rep('x', 1024) .. i end",
         &[],
-        small,
+        // string.rep is charged by its count: a budget that lets the
+        // allocation run into the memory limit.
+        Limits {
+            instructions: 1 << 40,
+            ..small
+        },
     )
     .err()
     .unwrap()

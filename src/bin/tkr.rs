@@ -14,8 +14,17 @@ use tkr::report;
 #[derive(Parser)]
 #[command(name = "tkr", version, about)]
 struct Cli {
+    /// Wall-clock limit, in seconds, of each entry into a Lua protocol
+    /// script (running it, or one hook call); default 5. Also read from
+    /// TKR_LUA_TIME_LIMIT.
+    #[arg(long, global = true, value_name = "SECONDS", value_parser = lua_time_limit, allow_hyphen_values = true)]
+    lua_time_limit: Option<String>,
     #[command(subcommand)]
     command: Command,
+}
+
+fn lua_time_limit(s: &str) -> std::result::Result<String, String> {
+    tkr::lua::sandbox::parse_time_limit(s).map(|_| s.to_string())
 }
 
 #[derive(Subcommand)]
@@ -380,6 +389,11 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    if let Some(s) = &cli.lua_time_limit {
+        // Read by every interpreter the run makes (sweeps, studies, nested
+        // loads); set before any thread starts.
+        std::env::set_var(tkr::lua::sandbox::TIME_LIMIT_ENV, s);
+    }
     match cli.command {
         Command::Contact {
             implant,

@@ -747,7 +747,11 @@ fn load_protocol(
     }
     LOAD_DEPTH.with(|d| d.set(depth + 1));
     let models = st.borrow().models.clone();
-    let loaded = super::Script::load_built_in(&path, &sets, super::Limits::default(), &models);
+    let guard = lua
+        .app_data_ref::<std::sync::Arc<super::sandbox::Guard>>()
+        .map(|g| g.clone())
+        .ok_or_else(|| err(lua, format!("{ctx}: no sandbox guard (internal error)")))?;
+    let loaded = super::Script::load_nested(&path, &sets, guard, &models);
     LOAD_DEPTH.with(|d| d.set(depth));
     let (_, built) = loaded.map_err(|e| err(lua, format!("{ctx}: {e}")))?;
     let plan = match built {

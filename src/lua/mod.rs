@@ -6,20 +6,18 @@
 //! never calls into Lua except for an explicit hook. API reference:
 //! `docs/protocol-api.md`.
 //!
-//! Safety: scripts are user input. Only the `table`, `string`, `math` and
-//! `utf8` libraries and a safe subset of the base library are loaded (no
-//! `os`, `io`, `debug`, `package`/`require`, `dofile`, `loadfile`, `load`);
-//! a memory limit and an instruction budget (per entry into Lua) stop
-//! runaway scripts with a clear message.
+//! Safety: scripts are user input; [`sandbox`] says what they get and the
+//! limits (memory, an instruction budget and a wall-clock limit per entry
+//! into Lua) that stop a runaway or hostile script with a clear message.
 
 mod api;
+pub mod sandbox;
 
 use crate::protocol::sweep::{SweepOptions, SweepProgress};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use mlua::{Function, HookTriggers, Lua, LuaOptions, StdLib, Table, Value, VmState};
+use mlua::{Function, Lua, Table, Value};
 
 use crate::error::{Error, Result};
 use crate::protocol::exec::Hook;
@@ -33,33 +31,14 @@ pub enum ParamValue {
     Text(String),
 }
 
-/// Resource limits of a script.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Limits {
-    /// Bytes the interpreter may allocate.
-    pub memory: usize,
-    /// Lua VM instructions per entry (running the script, or one hook call).
-    pub instructions: u64,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Limits {
-            memory: 64 << 20,
-            instructions: 200_000_000,
-        }
-    }
-}
-
-/// Granularity of the instruction budget check.
-const BUDGET_STEP: u32 = 10_000;
+use sandbox::Guard;
+pub use sandbox::Limits;
 
 /// A loaded script: its interpreter (kept for the hooks) and what it built.
 pub struct Script {
     lua: Lua,
     name: String,
-    budget: Arc<AtomicU64>,
-    limits: Limits,
+    guard: Arc<Guard>,
     hooks: Vec<Function>,
     params: Vec<(String, ParamValue)>,
     /// The reusable channel table handed to hooks.
@@ -141,10 +120,31 @@ impl Script {
         limits: Limits,
         models: PathBuf,
     ) -> Result<(Script, Built)> {
+        Script::built_under(source, path, sets, Guard::new(limits), models)
+    }
+
+    /// Load the script at `path` as a nested `tkr.load_protocol` of a
+    /// script running under `guard`: the same budget and deadline, so a
+    /// chain of loads cannot multiply its parent's limits.
+    pub(crate) fn load_nested(
+        path: &Path,
+        sets: &[(String, String)],
+        guard: Arc<Guard>,
+        models: &Path,
+    ) -> Result<(Script, Built)> {
+        let source = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Script::built_under(&source, path, sets, guard, models.to_path_buf())
+    }
+
+    fn built_under(
+        source: &str,
+        path: &Path,
+        sets: &[(String, String)],
+        guard: Arc<Guard>,
+        models: PathBuf,
+    ) -> Result<(Script, Built)> {
         let name = path.display().to_string();
-        let lua = sandbox(&name, limits).map_err(|e| Error::script(&name, e.to_string()))?;
-        let budget = Arc::new(AtomicU64::new(0));
-        install_budget(&lua, budget.clone(), limits.instructions)
+        let lua = sandbox::new_lua(&name, guard.clone())
             .map_err(|e| Error::script(&name, e.to_string()))?;
         let base_dir = path
             .parent()
@@ -156,22 +156,24 @@ impl Script {
             .unwrap_or_else(|| "protocol".into());
         let state = api::install(&lua, &name, &stem, base_dir, models, sets)
             .map_err(|e| Error::script(&name, e.to_string()))?;
-        budget.store(0, Ordering::Relaxed);
         let value: Value = lua
             .load(source)
             .set_name(format!("@{name}"))
             .set_mode(mlua::ChunkMode::Text)
             .eval()
-            .map_err(|e| script_error(&name, &e, limits))?;
-        let plan = api::finish(&lua, &state, value).map_err(|e| script_error(&name, &e, limits))?;
+            .map_err(|e| script_error(&name, &e, &guard))?;
+        let plan = api::finish(&lua, &state, value).map_err(|e| script_error(&name, &e, &guard))?;
+        if guard.tripped().is_some() {
+            let e = mlua::Error::RuntimeError(String::new());
+            return Err(script_error(&name, &e, &guard));
+        }
         let hooks = state.borrow().hooks.clone();
         let params = state.borrow().declared.clone();
         Ok((
             Script {
                 lua,
                 name,
-                budget,
-                limits,
+                guard,
                 hooks,
                 params,
                 channels: None,
@@ -205,8 +207,9 @@ impl Hook for Script {
         row: &[f64],
     ) -> Result<Vec<(String, f64)>> {
         let name = self.name.clone();
-        let ctx = move |e: mlua::Error, limits| {
-            let m = lua_message(&e, limits);
+        let guard = self.guard.clone();
+        let ctx = move |e: mlua::Error| {
+            let m = lua_message(&e, &guard);
             Error::script(&name, format!("{name}: phase '{phase}' hook: {m}"))
         };
         let f = self.hooks.get(hook).cloned().ok_or_else(|| {
@@ -216,21 +219,24 @@ impl Hook for Script {
             )
         })?;
         if self.channels.is_none() {
-            self.channels = Some(self.lua.create_table().map_err(|e| ctx(e, self.limits))?);
+            self.channels = Some(self.lua.create_table().map_err(&ctx)?);
         }
         let t = self.channels.clone().expect("created above");
         for (n, v) in names.iter().zip(row) {
-            t.raw_set(n.as_str(), *v).map_err(|e| ctx(e, self.limits))?;
+            t.raw_set(n.as_str(), *v).map_err(&ctx)?;
         }
-        self.budget.store(0, Ordering::Relaxed);
+        self.guard.begin();
         let time = row.first().copied().unwrap_or(0.0);
-        let r: Value = f.call((time, t, phase)).map_err(|e| ctx(e, self.limits))?;
+        let r: Value = f.call((time, t, phase)).map_err(&ctx)?;
+        if self.guard.tripped().is_some() {
+            return Err(ctx(mlua::Error::RuntimeError(String::new())));
+        }
         let mut out = Vec::new();
         match r {
             Value::Nil => {}
             Value::Table(tab) => {
                 for pair in tab.pairs::<Value, Value>() {
-                    let (k, v) = pair.map_err(|e| ctx(e, self.limits))?;
+                    let (k, v) = pair.map_err(&ctx)?;
                     let key = match k {
                         Value::String(s) => s.to_string_lossy().to_string(),
                         other => {
@@ -278,69 +284,37 @@ impl Hook for Script {
     }
 }
 
-fn sandbox(name: &str, limits: Limits) -> mlua::Result<Lua> {
-    let lua = Lua::new_with(
-        StdLib::TABLE | StdLib::STRING | StdLib::MATH | StdLib::UTF8,
-        LuaOptions::default(),
-    )?;
-    lua.set_memory_limit(limits.memory)?;
-    let g = lua.globals();
-    for f in ["dofile", "loadfile", "load", "require", "collectgarbage"] {
-        g.raw_set(f, Value::Nil)?;
-    }
-    let script = name.to_string();
-    // print goes to stderr, tagged: results leave only through the API.
-    let print = lua.create_function(move |_, args: mlua::Variadic<Value>| {
-        let parts: Vec<String> = args
-            .iter()
-            .map(|v| match v {
-                Value::String(s) => s.to_string_lossy().to_string(),
-                other => format!("{other:?}"),
-            })
-            .collect();
-        eprintln!("[{script}] {}", parts.join("\t"));
-        Ok(())
-    })?;
-    g.raw_set("print", print)?;
-    Ok(lua)
-}
-
-fn install_budget(lua: &Lua, budget: Arc<AtomicU64>, limit: u64) -> mlua::Result<()> {
-    lua.set_hook(
-        HookTriggers::new().every_nth_instruction(BUDGET_STEP),
-        move |_, _| {
-            let used = budget.fetch_add(BUDGET_STEP as u64, Ordering::Relaxed) + BUDGET_STEP as u64;
-            if used > limit {
-                Err(mlua::Error::RuntimeError(format!(
-                    "instruction budget of {limit} exceeded (an endless loop?)"
-                )))
-            } else {
-                Ok(VmState::Continue)
-            }
-        },
-    )
-}
-
 /// The message of a Lua error, without mlua's wrapping and tracebacks.
-fn lua_message(e: &mlua::Error, limits: Limits) -> String {
+fn lua_message(e: &mlua::Error, guard: &Guard) -> String {
+    // A tripped limit is the error, whatever the script made of it on the
+    // way out (an error object, an error in its error handler).
+    if let Some(why) = guard.tripped() {
+        return why.to_string();
+    }
+    let limits = guard.limits();
     match e {
         mlua::Error::SyntaxError { message, .. } => format!("syntax error: {message}"),
-        mlua::Error::RuntimeError(m) => m.clone(),
+        // Lua's traceback after the message repeats what the message says
+        // (script and line) for every level of a deep recursion.
+        mlua::Error::RuntimeError(m) => m
+            .split_once("\nstack traceback:")
+            .map_or(m.as_str(), |(head, _)| head)
+            .to_string(),
         mlua::Error::MemoryError(_) => format!(
             "memory limit of {} MiB exceeded (a runaway allocation?)",
             limits.memory >> 20
         ),
-        mlua::Error::CallbackError { cause, .. } => lua_message(cause, limits),
+        mlua::Error::CallbackError { cause, .. } => lua_message(cause, guard),
         mlua::Error::WithContext { context, cause } => {
-            format!("{context}: {}", lua_message(cause, limits))
+            format!("{context}: {}", lua_message(cause, guard))
         }
         mlua::Error::ExternalError(x) => x.to_string(),
         other => other.to_string(),
     }
 }
 
-fn script_error(name: &str, e: &mlua::Error, limits: Limits) -> Error {
-    let m = lua_message(e, limits);
+fn script_error(name: &str, e: &mlua::Error, guard: &Guard) -> Error {
+    let m = lua_message(e, guard);
     if m.starts_with(name) {
         Error::script(name, m)
     } else {
