@@ -10,7 +10,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {}", path.display(), io_message(source))]
     Io {
         path: PathBuf,
         #[source]
@@ -66,6 +66,17 @@ pub enum Error {
         #[source]
         source: Box<Error>,
     },
+}
+
+/// An I/O error in words a user acts on: "file not found" rather than the
+/// OS's "No such file or directory (os error 2)".
+fn io_message(e: &std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::NotFound => "file not found".to_string(),
+        std::io::ErrorKind::PermissionDenied => "permission denied".to_string(),
+        std::io::ErrorKind::IsADirectory => "is a folder, not a file".to_string(),
+        _ => e.to_string(),
+    }
 }
 
 impl Error {

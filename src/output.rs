@@ -92,7 +92,7 @@ impl ChannelSet {
             return Ok(ChannelId(i));
         }
         let expected = match closest(name, self.channels.iter().map(|c| c.name.as_str())) {
-            Some(s) => format!("a registered channel; did you mean `{s}`?"),
+            Some(s) => format!("a registered channel (did you mean '{s}'?)"),
             None => format!(
                 "a registered channel (one of: {})",
                 self.channels
@@ -182,6 +182,44 @@ pub fn closest<'a>(name: &str, candidates: impl IntoIterator<Item = &'a str>) ->
         _ if name.chars().count() >= 3 => candidates.into_iter().find(|c| c.starts_with(name)),
         _ => None,
     }
+}
+
+/// The "did you mean" hint for `name` among `candidates`, in the one form
+/// every message uses: " (did you mean 'x'?)", or "" when nothing is close.
+pub fn did_you_mean<'a>(name: &str, candidates: impl IntoIterator<Item = &'a str>) -> String {
+    closest(name, candidates)
+        .map(|c| format!(" (did you mean '{c}'?)"))
+        .unwrap_or_default()
+}
+
+/// "one of a, b, c", or "'a'" when there is only one, or "nothing" when
+/// there is none: what an unknown name should have been.
+pub fn one_of(valid: &[&str]) -> String {
+    match valid {
+        [] => "nothing (none is defined)".to_string(),
+        [only] => format!("'{only}'"),
+        _ => format!("one of {}", valid.join(", ")),
+    }
+}
+
+/// A type or thing's name with its article, for messages: "an integer",
+/// "a table"; "nil" stands alone.
+pub fn with_article(word: &str) -> String {
+    match word {
+        "nil" => "nil".to_string(),
+        w if w.starts_with(['a', 'e', 'i', 'o', 'u']) => format!("an {w}"),
+        w => format!("a {w}"),
+    }
+}
+
+/// A number for a message: rounded to 10 significant digits and written
+/// shortest, so 29.999999999999996 (a degree value back from radians) reads
+/// 30.
+pub fn short(x: f64) -> String {
+    if !x.is_finite() {
+        return x.to_string();
+    }
+    format!("{x:.9e}").parse::<f64>().unwrap_or(x).to_string()
 }
 
 /// Levenshtein distance (insertions, deletions, substitutions) over chars.

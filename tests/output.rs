@@ -65,9 +65,9 @@ fn registry_ids_are_columns_and_names_unique() {
 fn unknown_names_suggest_the_closest_channel() {
     let set = channels();
     let e = set.id("ap_forse").unwrap_err().to_string();
-    assert!(e.contains("did you mean `ap_force`?"), "{e}");
+    assert!(e.contains("did you mean 'ap_force'?"), "{e}");
     let e = set.id("engaged_springs_medal").unwrap_err().to_string();
-    assert!(e.contains("did you mean `engaged_springs_medial`?"), "{e}");
+    assert!(e.contains("did you mean 'engaged_springs_medial'?"), "{e}");
     // Nothing close: list the channels instead.
     let e = set.id("vv_angle").unwrap_err().to_string();
     assert!(!e.contains("did you mean"), "{e}");
@@ -178,7 +178,7 @@ fn recording_columns_and_unknown_column() {
     assert!(rec.push(vec![0.2]).is_err());
     assert_eq!(rec.column("ap_displacement").unwrap(), [1.0, 1.5]);
     let e = rec.column("ap_displacment").unwrap_err().to_string();
-    assert!(e.contains("did you mean `ap_displacement`?"), "{e}");
+    assert!(e.contains("did you mean 'ap_displacement'?"), "{e}");
 }
 
 #[test]

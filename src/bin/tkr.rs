@@ -864,9 +864,10 @@ fn sweep(grid: &std::path::Path, out: Option<PathBuf>, opts: SweepOptions) -> Re
     let g = tkr::protocol::grid::Grid::load(grid)?;
     let out = out.unwrap_or_else(|| PathBuf::from("results").join(&g.name));
     eprintln!(
-        "sweep '{}': {} runs of {} into {} ...",
+        "sweep '{}': {} run{} of {} into {} ...",
         g.name,
         g.runs.len(),
+        if g.runs.len() == 1 { "" } else { "s" },
         g.script.display(),
         out.display()
     );

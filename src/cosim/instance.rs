@@ -302,15 +302,13 @@ impl Instance {
                 })
                 .unwrap_or_default();
             known.sort();
-            let hint = crate::output::closest(proto, known.iter().map(String::as_str))
-                .map(|c| format!("did you mean '{c}'? "))
-                .unwrap_or_default();
+            let hint = crate::output::did_you_mean(proto, known.iter().map(String::as_str));
             return Err(Error::parameter(
                 "protocol",
                 "script",
-                format!("'{proto}' ({})", path.display()),
+                format!("'{proto}' (file not found: {})", path.display()),
                 format!(
-                    "{hint}a script in the FMU's resources/lua ({}) or a path",
+                    "a script in the FMU's resources/lua ({}) or a path to one{hint}",
                     known.join(", ")
                 ),
             ));

@@ -10,7 +10,6 @@ use std::rc::Rc;
 
 use mlua::{AnyUserData, Function, Lua, Table, UserData, Value};
 
-use crate::output::closest;
 use crate::protocol::profile::Profile;
 use crate::protocol::spec::{
     method_from_name, Compare, Driver, ModelSpec, Phase, Plan, Protocol, Reduce, StopAction,
@@ -115,9 +114,7 @@ fn check_keys(lua: &Lua, t: &Table, allowed: &[&str], ctx: &str) -> mlua::Result
             Value::String(s) => {
                 let key = s.to_string_lossy().to_string();
                 if !allowed.contains(&key.as_str()) {
-                    let hint = closest(&key, allowed.iter().copied())
-                        .map(|c| format!(" (did you mean '{c}'?)"))
-                        .unwrap_or_default();
+                    let hint = crate::output::did_you_mean(&key, allowed.iter().copied());
                     return Err(err(
                         lua,
                         format!(
@@ -348,9 +345,7 @@ pub(super) fn install(
             s.declared.sort_by(|a, b| a.0.cmp(&b.0));
             for (key, text) in &s.sets {
                 if !keys.contains(key) {
-                    let hint = closest(key, keys.iter().map(String::as_str))
-                        .map(|c| format!(" (did you mean '{c}'?)"))
-                        .unwrap_or_default();
+                    let hint = crate::output::did_you_mean(key, keys.iter().map(String::as_str));
                     return Err(err(
                         lua,
                         format!(
@@ -712,8 +707,8 @@ fn load_protocol(
                 return Err(err(
                     lua,
                     format!(
-                        "{ctx}: params is a table name = value, got a {} key",
-                        type_of(&k)
+                        "{ctx}: params is a table name = value, got {} key",
+                        crate::output::with_article(&type_of(&k))
                     ),
                 ));
             };
@@ -890,8 +885,8 @@ fn ligament(lua: &Lua, v: Value) -> mlua::Result<Option<LigamentSpec>> {
                 return Err(err(
                     lua,
                     format!(
-                        "{ctx}: `stiffness` is a table bundle = value, got a {} key",
-                        type_of(&key)
+                        "{ctx}: `stiffness` is a table bundle = value, got {} key",
+                        crate::output::with_article(&type_of(&key))
                     ),
                 ));
             };

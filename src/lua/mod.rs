@@ -243,9 +243,9 @@ impl Hook for Script {
                             return Err(Error::script(
                                 &self.name,
                                 format!(
-                                    "{}: phase '{phase}' hook: returned a table with a {} key; expected coordinate names",
+                                    "{}: phase '{phase}' hook: returned a table with {} key; expected coordinate names",
                                     self.name,
-                                    other.type_name()
+                                    crate::output::with_article(other.type_name())
                                 ),
                             ))
                         }
@@ -257,9 +257,9 @@ impl Hook for Script {
                             return Err(Error::script(
                                 &self.name,
                                 format!(
-                                    "{}: phase '{phase}' hook: value for '{key}' is a {}; expected a number (N or N m)",
+                                    "{}: phase '{phase}' hook: value for '{key}' is {}; expected a number (N or N m)",
                                     self.name,
-                                    other.type_name()
+                                    crate::output::with_article(other.type_name())
                                 ),
                             ))
                         }
@@ -273,9 +273,9 @@ impl Hook for Script {
                 return Err(Error::script(
                     &self.name,
                     format!(
-                        "{}: phase '{phase}' hook: returned a {}; expected nil or a table {{coordinate = load}}",
+                        "{}: phase '{phase}' hook: returned {}; expected nil or a table {{coordinate = load}}",
                         self.name,
-                        other.type_name()
+                        crate::output::with_article(other.type_name())
                     ),
                 ))
             }

@@ -7,7 +7,6 @@
 //! owns it supplies it at run time).
 
 use crate::error::{Error, Result};
-use crate::output::closest;
 use crate::protocol::profile::Profile;
 use crate::testframe::run::Method;
 use crate::testframe::FrameOptions;
@@ -242,14 +241,12 @@ pub fn method_from_name(
 
 /// "unknown `what` 'name' (did you mean 'x'?); expected one of ...".
 pub fn unknown(context: &str, what: &str, name: &str, valid: &[&str]) -> Error {
-    let hint = closest(name, valid.iter().copied())
-        .map(|c| format!("did you mean '{c}'? "))
-        .unwrap_or_default();
+    let hint = crate::output::did_you_mean(name, valid.iter().copied());
     Error::parameter(
         context,
         what,
         format!("'{name}'"),
-        format!("{hint}one of {}", valid.join(", ")),
+        format!("{}{hint}", crate::output::one_of(valid)),
     )
 }
 

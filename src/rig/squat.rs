@@ -847,7 +847,7 @@ pub fn run_squat(model: &RigModel, opts: &SquatOptions) -> Result<SquatResult> {
     let mut samples: Vec<SquatSample> = Vec::with_capacity(n + 1);
     let mut motor_limited = false;
     let mut prev: Option<DVector<f64>> = None;
-    let mut end_reason = format!("end angle {b} deg reached");
+    let mut end_reason = format!("end angle {} deg reached", crate::output::short(b));
     let mut route_note: Option<String> = None;
     for k in 0..=n {
         let deg = a + (b - a) * k as f64 / n as f64;

@@ -629,7 +629,10 @@ impl<'m> RigStepper<'m> {
         let dir = if end >= f0 { 1.0 } else { -1.0 };
         let reach = (end - f0).abs();
         if reach < 1e-12 {
-            self.state.finished = Some(format!("end angle {} deg reached", o.end_flexion_deg));
+            self.state.finished = Some(format!(
+                "end angle {} deg reached",
+                crate::output::short(o.end_flexion_deg)
+            ));
             return Ok(());
         }
         let mut f1 = f0 + dir * (rate * h).min(reach);
@@ -694,7 +697,10 @@ impl<'m> RigStepper<'m> {
         }
         self.record(t1, e1, (e1 - e0) / h)?;
         if (end - f1).abs() < 1e-12 {
-            self.state.finished = Some(format!("end angle {} deg reached", o.end_flexion_deg));
+            self.state.finished = Some(format!(
+                "end angle {} deg reached",
+                crate::output::short(o.end_flexion_deg)
+            ));
         }
         Ok(())
     }

@@ -120,9 +120,7 @@ fn rig_path(lua: &Lua, st: &Shared, name: &str) -> mlua::Result<PathBuf> {
         return Ok(p);
     }
     let known = crate::model::implant::list_models_in(&models, "rigs");
-    let hint = crate::output::closest(name, known.iter().map(|s| s.as_str()))
-        .map(|c| format!(" (did you mean '{c}'?)"))
-        .unwrap_or_default();
+    let hint = crate::output::did_you_mean(name, known.iter().map(|s| s.as_str()));
     Err(err(
         lua,
         format!(
