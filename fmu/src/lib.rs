@@ -4,8 +4,14 @@
 //! catches panics (nothing unwinds into the host), maps errors to
 //! `fmi2Status`, logs through the host's logger with the declared
 //! categories, and moves the instance to the Error state when a step or
-//! initialisation fails. All state lives in the instance (no globals), so
-//! many instances run side by side on several threads.
+//! initialisation fails. All state lives in the instance (no globals, not
+//! even caches: a host may unload the library after fmi2FreeInstance, and a
+//! static is never freed), so many instances run side by side on several
+//! threads and a library loaded again starts from nothing.
+//!
+//! Test hook: `TKR_FMU_PANIC=<fmi2 function>` in the environment when an
+//! instance is created makes that function panic inside its guard (see
+//! [`PANIC_HOOK`]); the tests use it to reach the panic-catching path.
 
 // The exported functions take host pointers by definition of the C ABI; each
 // null-checks them before use.
@@ -50,6 +56,46 @@ pub struct Comp {
     logging_on: bool,
     /// Strings handed out by fmi2GetString, valid until the next call.
     strings: Vec<CString>,
+    /// The fmi2 function that panics on purpose ([`PANIC_HOOK`]), if any.
+    panic_in: Option<String>,
+}
+
+/// The fault-injection test hook: an environment variable naming one fmi2
+/// function (`fmi2DoStep`, `fmi2ExitInitializationMode`, `fmi2Reset`,
+/// `fmi2FreeInstance`, `fmi2Instantiate`, ...). Read once by
+/// fmi2Instantiate, so a call costs one comparison of an `Option` when it is
+/// unset; when set, every call of that function on the instances created
+/// meanwhile panics inside its guard, before the engine runs, which is what
+/// a bug in the engine would do. Nothing in the engine panics on purpose,
+/// so without it no test could reach the panic path (docs/fmu.md).
+pub const PANIC_HOOK: &str = "TKR_FMU_PANIC";
+
+fn panic_hook() -> Option<String> {
+    std::env::var(PANIC_HOOK).ok().filter(|f| !f.is_empty())
+}
+
+/// Panic if the test hook names `func`.
+fn injected(panic_in: &Option<String>, func: &str) {
+    if panic_in.as_deref() == Some(func) {
+        panic!("{PANIC_HOOK}={func}: a panic injected by the test hook");
+    }
+}
+
+/// What a caught panic said.
+fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".into())
+}
+
+/// `func: msg` with the function named once: engine errors raised for one
+/// fmi2 call often start with its name already.
+fn message(func: &str, msg: &str) -> String {
+    match msg.strip_prefix(func).and_then(|r| r.strip_prefix(": ")) {
+        Some(_) => msg.to_string(),
+        None => format!("{func}: {msg}"),
+    }
 }
 
 fn log_raw(
@@ -107,7 +153,10 @@ fn guard(
             return ERROR;
         }
     }
-    match catch_unwind(AssertUnwindSafe(|| f(&mut *comp))) {
+    match catch_unwind(AssertUnwindSafe(|| {
+        injected(&comp.panic_in, func);
+        f(&mut *comp)
+    })) {
         Ok(Ok(s)) => {
             if comp.logging_on {
                 comp.log(OK, "logAll", &format!("{func}: status {s}"));
@@ -115,18 +164,19 @@ fn guard(
             s
         }
         Ok(Err(e)) => {
-            comp.log(ERROR, "logStatusError", &format!("{func}: {e}"));
+            comp.log(ERROR, "logStatusError", &message(func, &e.to_string()));
             if fail_state {
                 comp.inst.machine = Machine::Error;
             }
             ERROR
         }
-        Err(_) => {
+        Err(p) => {
             comp.log(
                 ERROR,
                 "logStatusError",
                 &format!(
-                    "{func}: internal error (panic caught); the instance is in the Error state"
+                    "{func}: internal error (panic caught: {}); the instance is in the Error state (fmi2Reset or fmi2FreeInstance)",
+                    panic_text(p.as_ref())
                 ),
             );
             comp.inst.machine = Machine::Error;
@@ -135,20 +185,21 @@ fn guard(
     }
 }
 
-fn cstr(p: *const c_char, what: &str) -> Result<String> {
+/// The host's string argument `what` of `func`.
+fn cstr(p: *const c_char, func: &str, what: &str) -> Result<String> {
     if p.is_null() {
-        return Err(Error::parameter("fmi2", what, "NULL", "a string"));
+        return Err(Error::parameter(func, what, "NULL", "a string"));
     }
     Ok(unsafe { CStr::from_ptr(p) }.to_string_lossy().to_string())
 }
 
-fn slice<'a, T>(p: *const T, n: usize, what: &str) -> Result<&'a [T]> {
+fn slice<'a, T>(p: *const T, n: usize, func: &str, what: &str) -> Result<&'a [T]> {
     if n == 0 {
         return Ok(&[]);
     }
     if p.is_null() {
         return Err(Error::parameter(
-            "fmi2",
+            func,
             what,
             "NULL",
             format!("an array of {n}"),
@@ -157,13 +208,13 @@ fn slice<'a, T>(p: *const T, n: usize, what: &str) -> Result<&'a [T]> {
     Ok(unsafe { std::slice::from_raw_parts(p, n) })
 }
 
-fn slice_mut<'a, T>(p: *mut T, n: usize, what: &str) -> Result<&'a mut [T]> {
+fn slice_mut<'a, T>(p: *mut T, n: usize, func: &str, what: &str) -> Result<&'a mut [T]> {
     if n == 0 {
         return Ok(&mut []);
     }
     if p.is_null() {
         return Err(Error::parameter(
-            "fmi2",
+            func,
             what,
             "NULL",
             format!("an array of {n}"),
@@ -182,6 +233,72 @@ pub extern "C" fn fmi2GetVersion() -> *const c_char {
     c"2.0".as_ptr()
 }
 
+/// The host's logger and environment from fmi2CallbackFunctions.
+fn host(cb: *const Callbacks) -> (Option<Logger>, *mut c_void) {
+    if cb.is_null() {
+        (None, std::ptr::null_mut())
+    } else {
+        let cb = unsafe { &*cb };
+        (cb.logger, cb.component_environment)
+    }
+}
+
+/// The `guid` attribute of a modelDescription.xml.
+fn model_guid(xml: &str) -> Option<&str> {
+    let at = xml.find(" guid=\"")? + " guid=\"".len();
+    xml[at..].split('"').next()
+}
+
+/// fmuGUID against the unpacked FMU's modelDescription.xml (next to the
+/// resources folder): always checked; an unreadable file, a NULL GUID or
+/// another FMU's GUID is an error.
+fn check_guid(guid: *const c_char, resources: &std::path::Path) -> Result<()> {
+    let md = resources
+        .parent()
+        .unwrap_or(resources)
+        .join("modelDescription.xml");
+    let text = std::fs::read_to_string(&md).map_err(|e| {
+        Error::parameter(
+            "fmi2Instantiate",
+            "fmuGUID",
+            "unchecked",
+            format!(
+                "the guid of {}, which cannot be read ({e}): fmuResourceLocation must be the resources folder of the unpacked FMU",
+                md.display()
+            ),
+        )
+    })?;
+    let want = model_guid(&text).ok_or_else(|| {
+        Error::parameter(
+            "fmi2Instantiate",
+            "fmuGUID",
+            "unchecked",
+            format!("the guid attribute of {} (it has none)", md.display()),
+        )
+    })?;
+    if guid.is_null() {
+        return Err(Error::parameter(
+            "fmi2Instantiate",
+            "fmuGUID",
+            "NULL",
+            format!("{want} (the guid of {})", md.display()),
+        ));
+    }
+    let g = unsafe { CStr::from_ptr(guid) }.to_string_lossy();
+    if g != want {
+        return Err(Error::parameter(
+            "fmi2Instantiate",
+            "fmuGUID",
+            &g,
+            format!(
+                "{want} (the guid of {}): the host loaded another build of tkr.fmu",
+                md.display()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn instantiate(
     name: *const c_char,
     kind: c_int,
@@ -189,56 +306,31 @@ fn instantiate(
     resources: *const c_char,
     cb: *const Callbacks,
     logging_on: c_int,
-) -> *mut c_void {
-    let (logger, env) = if cb.is_null() {
-        (None, std::ptr::null_mut())
-    } else {
-        let cb = unsafe { &*cb };
-        (cb.logger, cb.component_environment)
-    };
-    let name_s = cstr(name, "instanceName").unwrap_or_else(|_| "tkr".into());
-    let cname = CString::new(name_s.clone()).unwrap_or_default();
-    let fail = |msg: String| {
-        log_raw(
-            logger,
-            env,
-            &cname,
-            ERROR,
-            "logStatusError",
-            &format!("fmi2Instantiate: {msg}"),
-        );
-        std::ptr::null_mut()
-    };
+) -> std::result::Result<*mut c_void, String> {
+    let panic_in = panic_hook();
+    injected(&panic_in, "fmi2Instantiate");
+    let name_s = cstr(name, "fmi2Instantiate", "instanceName").unwrap_or_else(|_| "tkr".into());
+    let (logger, env) = host(cb);
     if kind != 1 {
-        return fail("only fmi2CoSimulation (1) is supported".into());
+        return Err(format!(
+            "parameter `fmuType` = {kind}: expected 1 (fmi2CoSimulation; tkr.fmu has no Model Exchange)"
+        ));
     }
-    let res = match cstr(resources, "fmuResourceLocation")
+    let res = cstr(resources, "fmi2Instantiate", "fmuResourceLocation")
         .and_then(|r| tkr::cosim::package::resource_path(&r))
-    {
-        Ok(p) => p,
-        Err(e) => return fail(e.to_string()),
-    };
-    if let Ok(g) = cstr(guid, "fmuGUID") {
-        let md = res.parent().map(|p| p.join("modelDescription.xml"));
-        if let Some(text) = md.and_then(|m| std::fs::read_to_string(m).ok()) {
-            if !text.contains(&format!("guid=\"{g}\"")) {
-                return fail(format!(
-                    "fmuGUID {g} does not match this FMU's modelDescription.xml"
-                ));
-            }
-        }
-    }
-    match Instance::new(&name_s, &res) {
-        Ok(inst) => Box::into_raw(Box::new(Comp {
-            inst,
-            name: CString::new(name_s.clone()).unwrap_or_default(),
-            logger,
-            env,
-            logging_on: logging_on != 0,
-            strings: Vec::new(),
-        })) as *mut c_void,
-        Err(e) => fail(e.to_string()),
-    }
+        .map_err(|e| e.to_string())?;
+    // The resources folder first (its error names it), then the GUID.
+    let inst = Instance::new(&name_s, &res).map_err(|e| e.to_string())?;
+    check_guid(guid, &res).map_err(|e| e.to_string())?;
+    Ok(Box::into_raw(Box::new(Comp {
+        inst,
+        name: CString::new(name_s.replace('\0', " ")).unwrap_or_default(),
+        logger,
+        env,
+        logging_on: logging_on != 0,
+        strings: Vec::new(),
+        panic_in,
+    })) as *mut c_void)
 }
 
 #[no_mangle]
@@ -251,14 +343,52 @@ pub extern "C" fn fmi2Instantiate(
     _visible: c_int,
     logging_on: c_int,
 ) -> *mut c_void {
-    catch_unwind(|| instantiate(name, kind, guid, resources, cb, logging_on))
-        .unwrap_or(std::ptr::null_mut())
+    let msg = match catch_unwind(|| instantiate(name, kind, guid, resources, cb, logging_on)) {
+        Ok(Ok(c)) => return c,
+        Ok(Err(e)) => message("fmi2Instantiate", &e),
+        Err(p) => format!(
+            "fmi2Instantiate: internal error (panic caught: {}); no instance",
+            panic_text(p.as_ref())
+        ),
+    };
+    // Logged under the instance's name when it is readable.
+    let _ = catch_unwind(|| {
+        let (logger, env) = host(cb);
+        let cname = if name.is_null() {
+            c"tkr".to_owned()
+        } else {
+            unsafe { CStr::from_ptr(name) }.to_owned()
+        };
+        log_raw(logger, env, &cname, ERROR, "logStatusError", &msg);
+    });
+    std::ptr::null_mut()
 }
 
 #[no_mangle]
 pub extern "C" fn fmi2FreeInstance(c: *mut c_void) {
-    if !c.is_null() {
-        let _ = catch_unwind(|| drop(unsafe { Box::from_raw(c as *mut Comp) }));
+    if c.is_null() {
+        return;
+    }
+    let comp = unsafe { Box::from_raw(c as *mut Comp) };
+    let (logger, env, name) = (comp.logger, comp.env, comp.name.clone());
+    // A panic drops the instance while unwinding: freed all the same.
+    if let Err(p) = catch_unwind(AssertUnwindSafe(move || {
+        injected(&comp.panic_in, "fmi2FreeInstance");
+        drop(comp)
+    })) {
+        let _ = catch_unwind(AssertUnwindSafe(|| {
+            log_raw(
+                logger,
+                env,
+                &name,
+                ERROR,
+                "logStatusError",
+                &format!(
+                    "fmi2FreeInstance: internal error (panic caught: {}); the instance is freed",
+                    panic_text(p.as_ref())
+                ),
+            )
+        }));
     }
 }
 
@@ -346,8 +476,8 @@ fn get_all<T: Copy>(
     conv: fn(Value) -> Option<T>,
 ) -> Fmi2Status {
     guard(c, func, Some(Call::Get), false, |x| {
-        let vr = slice(vr, n, "vr")?;
-        let out = slice_mut(out, n, "value")?;
+        let vr = slice(vr, n, func, "vr")?;
+        let out = slice_mut(out, n, func, "value")?;
         for (k, r) in vr.iter().enumerate() {
             let v = x.inst.get(*r)?;
             out[k] = conv(v.clone()).ok_or_else(|| {
@@ -413,9 +543,10 @@ pub extern "C" fn fmi2GetString(
     n: usize,
     v: *mut *const c_char,
 ) -> Fmi2Status {
-    guard(c, "fmi2GetString", Some(Call::Get), false, |x| {
-        let vr = slice(vr, n, "vr")?;
-        let out = slice_mut(v, n, "value")?;
+    let func = "fmi2GetString";
+    guard(c, func, Some(Call::Get), false, |x| {
+        let vr = slice(vr, n, func, "vr")?;
+        let out = slice_mut(v, n, func, "value")?;
         x.strings.clear();
         for r in vr {
             match x.inst.get(*r)? {
@@ -445,21 +576,11 @@ fn set_all<T: Copy>(
     v: *const T,
     conv: fn(T) -> Value,
 ) -> Fmi2Status {
-    // The state check is per variable (parameters and inputs differ).
-    guard(c, func, None, false, |x| {
-        if matches!(
-            x.inst.machine,
-            Machine::Error | Machine::Terminated | Machine::StepFailed
-        ) {
-            return Err(Error::parameter(
-                func,
-                "state",
-                format!("{:?}", x.inst.machine),
-                "a state where variables can be set",
-            ));
-        }
-        let vr = slice(vr, n, "vr")?;
-        let v = slice(v, n, "value")?;
+    // The state table for the call, then per variable (a fixed parameter
+    // only before the end of initialisation, an input also between steps).
+    guard(c, func, Some(Call::Set), false, |x| {
+        let vr = slice(vr, n, func, "vr")?;
+        let v = slice(v, n, func, "value")?;
         for (r, val) in vr.iter().zip(v) {
             x.inst.set(*r, conv(*val))?;
         }
@@ -504,11 +625,12 @@ pub extern "C" fn fmi2SetString(
     n: usize,
     v: *const *const c_char,
 ) -> Fmi2Status {
-    guard(c, "fmi2SetString", None, false, |x| {
-        let vr = slice(vr, n, "vr")?;
-        let v = slice(v, n, "value")?;
+    let func = "fmi2SetString";
+    guard(c, func, Some(Call::Set), false, |x| {
+        let vr = slice(vr, n, func, "vr")?;
+        let v = slice(v, n, func, "value")?;
         for (r, p) in vr.iter().zip(v) {
-            x.inst.set(*r, Value::String(cstr(*p, "value")?))?;
+            x.inst.set(*r, Value::String(cstr(*p, func, "value")?))?;
         }
         Ok(OK)
     })
@@ -716,7 +838,12 @@ pub extern "C" fn fmi2SerializeFMUstate(
                     format!("{} (fmi2SerializedFMUstateSize)", b.len()),
                 ));
             }
-            let out = slice_mut(bytes as *mut u8, size, "serializedState")?;
+            let out = slice_mut(
+                bytes as *mut u8,
+                size,
+                "fmi2SerializeFMUstate",
+                "serializedState",
+            )?;
             out.copy_from_slice(&b);
             Ok(OK)
         },
@@ -744,8 +871,12 @@ pub extern "C" fn fmi2DeSerializeFMUstate(
                     "a pointer to a state handle",
                 ));
             }
-            let st =
-                InstanceState::from_bytes(slice(bytes as *const u8, size, "serializedState")?)?;
+            let st = InstanceState::from_bytes(slice(
+                bytes as *const u8,
+                size,
+                "fmi2DeSerializeFMUstate",
+                "serializedState",
+            )?)?;
             unsafe {
                 if (*s).is_null() {
                     *s = Box::into_raw(Box::new(st)) as *mut c_void;

@@ -101,6 +101,11 @@ type Instantiate = unsafe extern "C" fn(
 ) -> Comp;
 
 fn instantiate_at(resources: &str, guid: &str) -> Inst {
+    instantiate_raw(resources, Some(guid))
+}
+
+/// fmi2Instantiate with `guid` NULL when None.
+fn instantiate_raw(resources: &str, guid: Option<&str>) -> Inst {
     let log = Box::new(Mutex::new(Vec::new()));
     // The FMI logger is variadic; on x86-64 System V a variadic call passes
     // these six pointer/integer arguments exactly as a plain call does, so a
@@ -122,10 +127,11 @@ fn instantiate_at(resources: &str, guid: &str) -> Inst {
         env: &*log as *const Mutex<Vec<String>> as *mut c_void,
     });
     let name = CString::new("t").unwrap();
-    let g = CString::new(guid).unwrap();
+    let g = guid.map(|g| CString::new(g).unwrap());
     let r = CString::new(resources).unwrap();
     let inst = sym!(b"fmi2Instantiate", Instantiate);
-    let c = unsafe { inst(name.as_ptr(), 1, g.as_ptr(), r.as_ptr(), &*cb, 0, 0) };
+    let gp = g.as_ref().map_or(std::ptr::null(), |g| g.as_ptr());
+    let c = unsafe { inst(name.as_ptr(), 1, gp, r.as_ptr(), &*cb, 0, 0) };
     Inst { c, log, _cb: cb }
 }
 
@@ -459,11 +465,133 @@ fn bad_input_is_an_error_naming_the_variable_or_file() {
         "{:?}",
         i.log()
     );
-    // A wrong GUID.
+}
+
+/// The GUID is always checked: a wrong one, a NULL one, and one that cannot
+/// be checked because modelDescription.xml is not where the resources
+/// folder says the FMU is unpacked: no instance, a logged error naming
+/// fmuGUID and what was expected.
+#[test]
+fn the_guid_is_always_checked() {
     let uri = format!("file://{}", fmu().dir.join("resources").display());
-    let i = instantiate_at(&uri, "{00000000-0000-0000-0000-000000000000}");
+    let wrong = "{00000000-0000-0000-0000-000000000000}";
+    let i = instantiate_at(&uri, wrong);
     assert!(i.c.is_null());
-    assert!(i.last_log().contains("GUID"), "{:?}", i.log());
+    let m = i.last_log();
+    assert!(
+        m.contains("fmuGUID") && m.contains(wrong) && m.contains(&fmu().guid),
+        "{m}"
+    );
+    let i = instantiate_raw(&uri, None);
+    assert!(i.c.is_null(), "a NULL fmuGUID is refused");
+    let m = i.last_log();
+    assert!(
+        m.contains("fmuGUID") && m.contains("NULL") && m.contains(&fmu().guid),
+        "{m}"
+    );
+    // The resources folder (a link to the real one) in a folder without
+    // modelDescription.xml.
+    let bare = fmu().dir.parent().unwrap().join("no-model-description");
+    let _ = std::fs::remove_dir_all(&bare);
+    std::fs::create_dir_all(&bare).unwrap();
+    std::os::unix::fs::symlink(fmu().dir.join("resources"), bare.join("resources")).unwrap();
+    let bare_uri = format!("file://{}", bare.join("resources").display());
+    let i = instantiate_at(&bare_uri, &fmu().guid);
+    assert!(
+        i.c.is_null(),
+        "an unreadable modelDescription.xml is refused"
+    );
+    let m = i.last_log();
+    assert!(
+        m.contains("fmuGUID")
+            && m.contains("cannot be read")
+            && m.contains(&bare.join("modelDescription.xml").display().to_string()),
+        "{m}"
+    );
+    // With the file there, the same call makes an instance.
+    std::fs::copy(
+        fmu().dir.join("modelDescription.xml"),
+        bare.join("modelDescription.xml"),
+    )
+    .unwrap();
+    let i = instantiate_at(&bare_uri, &fmu().guid);
+    assert!(!i.c.is_null(), "{:?}", i.log());
+    let i = instantiate_raw(&bare_uri, None);
+    assert!(i.c.is_null(), "NULL is refused with the file there too");
+}
+
+/// `msg` (a logged "[status category] text") is an error whose text names
+/// `func` once, first.
+fn assert_named_once(msg: &str, func: &str) {
+    let text = msg.split_once("] ").map_or(msg, |(_, t)| t);
+    assert!(
+        msg.starts_with("[3 logStatusError] ") && text.starts_with(&format!("{func}: ")),
+        "{msg}"
+    );
+    assert_eq!(text.matches(func).count(), 1, "{func} named once: {msg}");
+}
+
+/// Every error names the function it came from once (fmi2DoStep's errors
+/// used to read "fmi2DoStep: fmi2DoStep: parameter ...").
+#[test]
+fn errors_name_their_function_once() {
+    let i = instantiate();
+    short(&i, 300.0);
+    let setup = sym!(
+        b"fmi2SetupExperiment",
+        unsafe extern "C" fn(Comp, c_int, f64, f64, c_int, f64) -> c_int
+    );
+    assert_eq!(unsafe { setup(i.c, 0, 0.0, f64::NAN, 0, 0.0) }, ERROR);
+    assert_named_once(&i.last_log(), "fmi2SetupExperiment");
+    assert!(i.last_log().contains("startTime"), "{}", i.last_log());
+    assert_eq!(i.init(), OK, "{:?}", i.log());
+    assert_eq!(i.step(0.0, -1.0), ERROR);
+    let m = i.last_log();
+    assert_named_once(&m, "fmi2DoStep");
+    assert!(
+        m.ends_with(
+            "fmi2DoStep: parameter `communicationStepSize` = -1: expected a finite step > 0"
+        ),
+        "{m}"
+    );
+    assert_eq!(i.call(b"fmi2Reset"), OK);
+    short(&i, 300.0);
+    assert_eq!(i.init(), OK);
+    assert_eq!(i.step(0.4, 0.2), ERROR);
+    assert_named_once(&i.last_log(), "fmi2DoStep");
+    assert!(
+        i.last_log().contains("currentCommunicationPoint"),
+        "{}",
+        i.last_log()
+    );
+    // A NULL array, a NULL state, a bad state image, a call in the wrong state.
+    let get = sym!(
+        b"fmi2GetReal",
+        unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int
+    );
+    let mut v = [0.0; 2];
+    assert_eq!(
+        unsafe { get(i.c, std::ptr::null(), 2, v.as_mut_ptr()) },
+        ERROR
+    );
+    assert_named_once(&i.last_log(), "fmi2GetReal");
+    let (_, set, _) = state_fns();
+    assert_eq!(unsafe { set(i.c, std::ptr::null_mut()) }, ERROR);
+    assert_named_once(&i.last_log(), "fmi2SetFMUstate");
+    let de = sym!(
+        b"fmi2DeSerializeFMUstate",
+        unsafe extern "C" fn(Comp, *const c_char, usize, *mut *mut c_void) -> c_int
+    );
+    let junk = [7 as c_char; 40];
+    let mut st: *mut c_void = std::ptr::null_mut();
+    assert_eq!(unsafe { de(i.c, junk.as_ptr(), 40, &mut st) }, ERROR);
+    assert_named_once(&i.last_log(), "fmi2DeSerializeFMUstate");
+    assert!(i.last_log().contains("byte 0"), "{}", i.last_log());
+    assert_eq!(i.call(b"fmi2EnterInitializationMode"), ERROR);
+    assert_named_once(&i.last_log(), "fmi2EnterInitializationMode");
+    // fmi2Instantiate's own errors too.
+    let i = instantiate_at("file:///no/such/dir/resources", &fmu().guid);
+    assert_named_once(&i.last_log(), "fmi2Instantiate");
 }
 
 /// Another packaged protocol through the FMU: `pcl_laxity.lua` (the CR

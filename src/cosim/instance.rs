@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use crate::cosim::variables::{read_table, InputVar, Role, VarType, Variable};
 use crate::error::{Error, Result};
 use crate::lua::{Built, Limits, Script};
-use crate::protocol::exec::{build_frame, load_implant};
+use crate::protocol::exec::{build_frame, ImplantCache};
 use crate::protocol::spec::Plan;
 use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, Reader, StepState};
 use crate::rig::stepper::{OwnedRigStepper, QuadInput, RigStepState};
@@ -36,6 +36,8 @@ pub enum Call {
     Terminate,
     Reset,
     Get,
+    /// Any fmi2SetXXX (then each variable is checked: a parameter or an input).
+    Set,
     SetParameter,
     SetInput,
     DoStep,
@@ -45,14 +47,22 @@ pub enum Call {
     Status,
 }
 
-/// FMI 2.0 Co-Simulation state table (spec section 4.2.4, "calling sequence").
+/// FMI 2.0 Co-Simulation state table (spec section 4.2.4, "calling
+/// sequence"). The instance is never in stepInProgress (fmi2DoStep is
+/// synchronous) or stepCanceled, so those columns are absent. fmi2SetXXX
+/// is [`Call::Set`] for the call, then per variable: a fixed parameter
+/// ([`Call::SetParameter`]) only before fmi2ExitInitializationMode, an input
+/// ([`Call::SetInput`]) also between steps.
 pub fn allowed(call: Call, m: Machine) -> bool {
     use Machine::*;
     match call {
         Call::SetDebugLogging | Call::Reset | Call::GetFmuState | Call::SetFmuState => true,
         Call::SetupExperiment | Call::EnterInitializationMode => m == Instantiated,
         Call::ExitInitializationMode => m == InitializationMode,
-        Call::Terminate => matches!(m, StepComplete | StepFailed | Error),
+        // Not in Error: from there only fmi2Reset or fmi2FreeInstance (and
+        // the getters, logging and FMU states) lead on.
+        Call::Terminate => matches!(m, StepComplete | StepFailed),
+        Call::Set => matches!(m, Instantiated | InitializationMode | StepComplete),
         Call::Get => matches!(
             m,
             InitializationMode | StepComplete | StepFailed | Terminated | Error
@@ -171,6 +181,10 @@ pub struct Instance {
     time: f64,
     start: f64,
     terminated: bool,
+    /// The implants this instance built, kept across fmi2Reset and
+    /// parameter changes and freed with the instance (no static: the host
+    /// may unload the library after fmi2FreeInstance).
+    implants: ImplantCache,
 }
 
 fn start_value(v: &Variable) -> Value {
@@ -222,6 +236,7 @@ impl Instance {
             time: 0.0,
             start: 0.0,
             terminated: false,
+            implants: ImplantCache::new(),
         })
     }
 
@@ -345,7 +360,7 @@ impl Instance {
         let engine = match built {
             Built::Frame(Plan::Single(mut p)) => {
                 crate::protocol::exec::resolve_models_in(&mut p, &models)?;
-                let frame = build_frame(&p, load_implant(&p)?)?;
+                let frame = build_frame(&p, self.implants.load(&p)?)?;
                 Engine::Frame {
                     stepper: Box::new(OwnedStepper::new(p, frame)?),
                     script: Box::new(script),
@@ -593,12 +608,44 @@ impl Instance {
     }
 
     pub fn set_state(&mut self, s: &InstanceState) -> Result<()> {
-        if s.values.len() != self.values.len() {
+        if s.values.len() != self.values.len() || s.set_by_master.len() != self.values.len() {
             return Err(Error::parameter(
                 "fmi2SetFMUstate",
                 "state",
-                "from another FMU",
-                "a state of this FMU",
+                format!("from another FMU ({} variables)", s.values.len()),
+                format!("a state of this FMU ({} variables)", self.values.len()),
+            ));
+        }
+        // A state read back by fmi2DeSerializeFMUstate carries its own
+        // values: each must have its variable's type and be a value that
+        // fmi2SetXXX would have taken.
+        for (v, x) in self.vars.iter().zip(&s.values) {
+            let ok = match (x, v.ty) {
+                (Value::Real(r), VarType::Real) => r.is_finite(),
+                (Value::Integer(m), VarType::Integer) => match v.role {
+                    Role::Input(InputVar::ApMode | InputVar::IeMode | InputVar::QuadMode) => {
+                        (0..=2).contains(m)
+                    }
+                    _ => true,
+                },
+                (Value::Boolean(_), VarType::Boolean) | (Value::String(_), VarType::String) => true,
+                _ => false,
+            };
+            if !ok {
+                return Err(Error::parameter(
+                    "fmi2SetFMUstate",
+                    format!("variable '{}' (vr {})", v.name, v.vr),
+                    format!("{x:?}"),
+                    format!("a {} it can take (a state of this FMU)", v.ty.xml()),
+                ));
+            }
+        }
+        if !(s.time.is_finite() && s.start.is_finite()) {
+            return Err(Error::parameter(
+                "fmi2SetFMUstate",
+                "time",
+                format!("{} (start {})", s.time, s.start),
+                "a finite time",
             ));
         }
         let params_same = self
@@ -674,61 +721,74 @@ impl InstanceState {
         b
     }
 
+    /// Inverse of [`InstanceState::to_bytes`]: anything else (another
+    /// FMU's state, truncated or altered bytes) is an error naming what is
+    /// wrong and at which byte.
     pub fn from_bytes(bytes: &[u8]) -> Result<InstanceState> {
-        let bad = || {
+        let bad = |what: &str, at: usize| {
             Error::parameter(
                 "fmi2DeSerializeFMUstate",
                 "serializedState",
                 format!("{} bytes", bytes.len()),
-                "bytes written by fmi2SerializeFMUstate of this FMU",
+                format!("bytes written by fmi2SerializeFMUstate of this FMU ({what} at byte {at})"),
             )
         };
+        let end = || bad("the image ends early", bytes.len());
         let mut r = Reader { b: bytes, i: 0 };
-        if r.take(5).ok_or_else(bad)? != b"TKRF1" {
-            return Err(bad());
+        if r.take(5).ok_or_else(end)? != b"TKRF1" {
+            return Err(bad("no TKRF1 signature", 0));
         }
-        let machine = match r.u8().ok_or_else(bad)? {
+        let machine = match r.u8().ok_or_else(end)? {
             0 => Machine::Instantiated,
             1 => Machine::InitializationMode,
             2 => Machine::StepComplete,
             3 => Machine::StepFailed,
             4 => Machine::Terminated,
             5 => Machine::Error,
-            _ => return Err(bad()),
+            m => return Err(bad(&format!("unknown instance state {m}"), r.i - 1)),
         };
-        let time = r.f().ok_or_else(bad)?;
-        let start = r.f().ok_or_else(bad)?;
-        let terminated = r.u8().ok_or_else(bad)? != 0;
-        let n = r.n().ok_or_else(bad)?;
+        let time = r.f().ok_or_else(end)?;
+        let start = r.f().ok_or_else(end)?;
+        let terminated = r.u8().ok_or_else(end)? != 0;
+        let n = r.n().ok_or_else(end)?;
         if n > bytes.len() {
-            return Err(bad());
+            return Err(bad(&format!("a count of {n} variables"), r.i - 8));
         }
         let mut values = Vec::with_capacity(n);
         let mut set_by_master = Vec::with_capacity(n);
         for _ in 0..n {
-            set_by_master.push(r.u8().ok_or_else(bad)? != 0);
-            values.push(match r.u8().ok_or_else(bad)? {
-                0 => Value::Real(r.f().ok_or_else(bad)?),
+            set_by_master.push(r.u8().ok_or_else(end)? != 0);
+            values.push(match r.u8().ok_or_else(end)? {
+                0 => Value::Real(r.f().ok_or_else(end)?),
                 1 => {
-                    let s = r.take(4).ok_or_else(bad)?;
-                    Value::Integer(i32::from_le_bytes(s.try_into().map_err(|_| bad())?))
+                    let s = r.take(4).ok_or_else(end)?;
+                    Value::Integer(i32::from_le_bytes([s[0], s[1], s[2], s[3]]))
                 }
-                2 => Value::Boolean(r.u8().ok_or_else(bad)? != 0),
+                2 => Value::Boolean(r.u8().ok_or_else(end)? != 0),
                 3 => {
-                    let len = r.n().ok_or_else(bad)?;
-                    Value::String(String::from_utf8_lossy(r.take(len).ok_or_else(bad)?).to_string())
+                    let len = r.n().ok_or_else(end)?;
+                    let at = r.i;
+                    let text = r.take(len).ok_or_else(end)?;
+                    Value::String(
+                        String::from_utf8(text.to_vec())
+                            .map_err(|_| bad("a string that is not UTF-8", at))?,
+                    )
                 }
-                _ => return Err(bad()),
+                t => return Err(bad(&format!("unknown value type {t}"), r.i - 1)),
             });
         }
-        let step = match r.u8().ok_or_else(bad)? {
+        let at = r.i;
+        let step = match r.u8().ok_or_else(end)? {
             0 => None,
             1 => Some(EngineState::Frame(StepState::from_bytes(&bytes[r.i..])?)),
             2 => Some(EngineState::Rig(RigStepState::from_bytes(&bytes[r.i..])?)),
-            _ => return Err(bad()),
+            k => return Err(bad(&format!("unknown engine kind {k}"), at)),
         };
         if step.is_none() && r.i != bytes.len() {
-            return Err(bad());
+            return Err(bad(
+                &format!("{} bytes after the end of the image", bytes.len() - r.i),
+                r.i,
+            ));
         }
         Ok(InstanceState {
             machine,

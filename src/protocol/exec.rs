@@ -98,33 +98,79 @@ pub fn build_frame(p: &Protocol, implant: Arc<Implant>) -> Result<TestFrame> {
         .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))
 }
 
-/// Load the protocol's implant. Built implants are kept for the process,
-/// by model file and its modification time: a study's sweeps, or an FMU
-/// reset between runs (fmpy's and the Dask sweep's pattern), build each
-/// implant once instead of at every run (seconds of mesh and spring-layer
-/// work). Building is deterministic, so a kept implant is the one a fresh
-/// build would give.
-pub fn load_implant(p: &Protocol) -> Result<Arc<Implant>> {
-    type Cache = Vec<(PathBuf, Option<std::time::SystemTime>, Arc<Implant>)>;
-    static CACHE: std::sync::OnceLock<std::sync::Mutex<Cache>> = std::sync::OnceLock::new();
-    let path = resolve_implant(&p.model.implant)
-        .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))?;
-    let stamp = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
-    let cache = CACHE.get_or_init(|| std::sync::Mutex::new(Vec::new()));
-    let hit = cache
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .iter()
-        .find(|(q, t, _)| *q == path && *t == stamp)
-        .map(|(_, _, i)| i.clone());
-    if let Some(i) = hit {
-        return Ok(i);
+/// Built implants, by model file and its modification time, owned by
+/// whoever runs protocols one after another: an FMU instance (kept across
+/// fmi2Reset, fmpy's and the Dask sweep's pattern), a study's sweeps. Each
+/// implant is built once instead of at every run (seconds of mesh and
+/// spring-layer work). Building is deterministic, so a kept implant is the
+/// one a fresh build would give. Dropping the cache frees what it holds
+/// (once no frame uses it): unlike a static, whose value is never dropped
+/// and which a library unloaded and loaded again (fmpy dlcloses tkr.so
+/// after fmi2FreeInstance) starts afresh, leaking the old one.
+#[derive(Default)]
+pub struct ImplantCache {
+    entries: std::sync::Mutex<Vec<CachedImplant>>,
+}
+
+struct CachedImplant {
+    path: PathBuf,
+    stamp: Option<std::time::SystemTime>,
+    implant: Arc<Implant>,
+}
+
+impl ImplantCache {
+    pub fn new() -> ImplantCache {
+        ImplantCache::default()
     }
-    let implant = Arc::new(Implant::load(&path)?);
-    let mut c = cache.lock().unwrap_or_else(|e| e.into_inner());
-    c.retain(|(q, _, _)| *q != path);
-    c.push((path, stamp, implant.clone()));
-    Ok(implant)
+
+    /// The protocol's implant: the kept one if its file is unchanged,
+    /// otherwise built (and kept in place of an older build of that file).
+    pub fn load(&self, p: &Protocol) -> Result<Arc<Implant>> {
+        let path = resolve_implant(&p.model.implant)
+            .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))?;
+        let stamp = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
+        let hit = self
+            .lock()
+            .iter()
+            .find(|c| c.path == path && c.stamp == stamp)
+            .map(|c| c.implant.clone());
+        if let Some(i) = hit {
+            return Ok(i);
+        }
+        // Built outside the lock: another thread may use the cache meanwhile.
+        let implant = Arc::new(Implant::load(&path)?);
+        let mut c = self.lock();
+        c.retain(|c| c.path != path);
+        c.push(CachedImplant {
+            path,
+            stamp,
+            implant: implant.clone(),
+        });
+        Ok(implant)
+    }
+
+    /// How many implants are kept.
+    pub fn len(&self) -> usize {
+        self.lock().len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<CachedImplant>> {
+        // A panic while building leaves the list as it was: usable.
+        self.entries.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// Load the protocol's implant through the cache of the process
+/// ([`ImplantCache`] in a static): for the command line, a process that
+/// runs and exits. It is never freed, so code in a library that may be
+/// unloaded (the FMU) owns an [`ImplantCache`] instead.
+pub fn load_implant(p: &Protocol) -> Result<Arc<Implant>> {
+    static PROCESS: std::sync::OnceLock<ImplantCache> = std::sync::OnceLock::new();
+    PROCESS.get_or_init(ImplantCache::new).load(p)
 }
 
 /// The channels of `p` on `frame`; unknown names in `record` or in stop

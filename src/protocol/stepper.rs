@@ -247,12 +247,46 @@ impl<'f> Stepper<'f> {
 
     /// Continue from a saved state (of this protocol on this frame).
     pub fn restore(&mut self, s: &StepState) -> Result<()> {
-        if s.q.len() != self.state.q.len() || s.act.len() != self.state.act.len() {
+        if s.q.len() != self.state.q.len()
+            || s.u.len() != self.state.u.len()
+            || s.row.len() != self.state.row.len()
+            || s.act.len() != self.state.act.len()
+        {
             return Err(Error::parameter(
                 "FMU state",
                 "state",
                 "from another model",
                 "a state saved from this protocol and model",
+            ));
+        }
+        // A state image read back from bytes (fmi2DeSerializeFMUstate) may
+        // be corrupt: phase numbers index the protocol's phases, and the
+        // coordinates feed the solver.
+        let phases = self.p.phases.len();
+        let phase_ok = |k: usize| k < phases;
+        let acts_ok = s.act.iter().all(|a| match *a {
+            Act::Free => true,
+            Act::Lock(v) | Act::Controlled(v) => v.is_finite(),
+            Act::Prescribe { phase, t0, off } => {
+                phase_ok(phase) && t0.is_finite() && off.is_finite()
+            }
+            Act::Load { phase, t0 } => phase_ok(phase) && t0.is_finite(),
+        });
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !(phase_ok(s.phase)
+            && phase_ok(s.axial.0)
+            && acts_ok
+            && s.t.is_finite()
+            && s.phase_start.is_finite()
+            && s.axial.1.is_finite()
+            && finite(&s.q)
+            && finite(&s.u))
+        {
+            return Err(Error::parameter(
+                "FMU state",
+                "state",
+                "with a phase number out of range or a non-finite time or coordinate",
+                format!("a state saved from this protocol ({phases} phases)"),
             ));
         }
         self.state = s.clone();
@@ -597,10 +631,10 @@ impl StepState {
     pub fn from_bytes(bytes: &[u8]) -> Result<StepState> {
         let bad = || {
             Error::parameter(
-                "FMU state",
-                "serialized state",
-                format!("{} bytes", bytes.len()),
-                "bytes written by fmi2SerializeFMUstate of this FMU",
+                "fmi2DeSerializeFMUstate",
+                "serializedState",
+                format!("{} bytes of its test-frame part", bytes.len()),
+                "bytes written by fmi2SerializeFMUstate of this FMU (a test-frame state)",
             )
         };
         let mut r = Reader { b: bytes, i: 0 };

@@ -262,6 +262,23 @@ impl<'m> RigStepper<'m> {
                 "a state saved from this protocol and rig",
             ));
         }
+        // A state read back from bytes may be corrupt: the solver starts
+        // from these numbers.
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !(finite(&s.q)
+            && finite(&s.u)
+            && finite(&s.ankle_force)
+            && finite(&[s.t, s.quad_tension, s.flexion, s.excursion, s.rate])
+            && s.h_next.is_finite()
+            && s.h_next >= 0.0)
+        {
+            return Err(Error::parameter(
+                "FMU state",
+                "state",
+                "with a non-finite time, coordinate or force",
+                "a state saved from this protocol and rig",
+            ));
+        }
         self.state = s.clone();
         Ok(())
     }
@@ -884,7 +901,7 @@ impl RigStepState {
             Error::parameter(
                 "fmi2DeSerializeFMUstate",
                 "serializedState",
-                format!("{} bytes", bytes.len()),
+                format!("{} bytes of its knee-rig part", bytes.len()),
                 "bytes written by fmi2SerializeFMUstate of this FMU (a knee-rig state)",
             )
         };

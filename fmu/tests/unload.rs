@@ -1,0 +1,178 @@
+//! tkr.so loaded, used and unloaded again and again, as fmpy does
+//! (`simulate_fmu` dlopens the library, instantiates, runs, frees the
+//! instance and dlcloses it): every cycle instantiates the default protocol
+//! (ap_drawer.lua), initialises it (script, implant, settling to neutral),
+//! takes a few steps and frees it, and the library is really unmapped
+//! between cycles (checked in /proc/self/maps). The process's resident
+//! memory must stay bounded: a library that keeps anything in a static
+//! (never dropped, and a fresh copy after every dlopen) grows by an implant
+//! per cycle. Its own test binary, so no other test holds the library open.
+
+use std::ffi::{c_char, c_int, c_void, CString};
+use std::path::Path;
+use std::time::Instant;
+
+use libloading::Library;
+
+mod common;
+
+const OK: c_int = 0;
+
+#[repr(C)]
+struct Callbacks {
+    logger: *const c_void,
+    allocate: *const c_void,
+    free: *const c_void,
+    step_finished: *const c_void,
+    env: *mut c_void,
+}
+
+type Comp = *mut c_void;
+
+/// Resident set size of this process in MiB (/proc/self/statm: pages).
+fn rss_mib() -> f64 {
+    let statm = std::fs::read_to_string("/proc/self/statm").expect("/proc/self/statm");
+    let pages: f64 = statm
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .expect("resident pages in /proc/self/statm");
+    // Linux x86-64 pages are 4 KiB.
+    pages * 4096.0 / (1024.0 * 1024.0)
+}
+
+fn mapped(lib: &Path) -> bool {
+    let maps = std::fs::read_to_string("/proc/self/maps").expect("/proc/self/maps");
+    maps.contains(lib.to_str().expect("a UTF-8 path"))
+}
+
+fn vr(dir: &Path, name: &str) -> u32 {
+    let text = std::fs::read_to_string(dir.join("resources/variables.tsv")).unwrap();
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find(|l| l.split('\t').nth(1) == Some(name))
+        .unwrap_or_else(|| panic!("no variable {name}"))
+        .split('\t')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+/// One host cycle: dlopen, instantiate, initialise, `steps` steps of 0.2 s,
+/// terminate, free, dlclose. Returns the last AP force (a sanity check that
+/// the run really ran).
+fn cycle(so: &Path, dir: &Path, guid: &str, steps: usize) -> f64 {
+    let lib = unsafe { Library::new(so) }.expect("dlopen tkr.so");
+    unsafe {
+        let inst: libloading::Symbol<
+            unsafe extern "C" fn(
+                *const c_char,
+                c_int,
+                *const c_char,
+                *const c_char,
+                *const Callbacks,
+                c_int,
+                c_int,
+            ) -> Comp,
+        > = lib.get(b"fmi2Instantiate").unwrap();
+        let set_real: libloading::Symbol<
+            unsafe extern "C" fn(Comp, *const u32, usize, *const f64) -> c_int,
+        > = lib.get(b"fmi2SetReal").unwrap();
+        let get_real: libloading::Symbol<
+            unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int,
+        > = lib.get(b"fmi2GetReal").unwrap();
+        let setup: libloading::Symbol<
+            unsafe extern "C" fn(Comp, c_int, f64, f64, c_int, f64) -> c_int,
+        > = lib.get(b"fmi2SetupExperiment").unwrap();
+        let enter: libloading::Symbol<unsafe extern "C" fn(Comp) -> c_int> =
+            lib.get(b"fmi2EnterInitializationMode").unwrap();
+        let exit: libloading::Symbol<unsafe extern "C" fn(Comp) -> c_int> =
+            lib.get(b"fmi2ExitInitializationMode").unwrap();
+        let terminate: libloading::Symbol<unsafe extern "C" fn(Comp) -> c_int> =
+            lib.get(b"fmi2Terminate").unwrap();
+        let step: libloading::Symbol<unsafe extern "C" fn(Comp, f64, f64, c_int) -> c_int> =
+            lib.get(b"fmi2DoStep").unwrap();
+        let free: libloading::Symbol<unsafe extern "C" fn(Comp)> =
+            lib.get(b"fmi2FreeInstance").unwrap();
+        let cb = Callbacks {
+            logger: std::ptr::null(),
+            allocate: std::ptr::null(),
+            free: std::ptr::null(),
+            step_finished: std::ptr::null(),
+            env: std::ptr::null_mut(),
+        };
+        let name = CString::new("cycle").unwrap();
+        let g = CString::new(guid).unwrap();
+        let r = CString::new(format!("file://{}", dir.join("resources").display())).unwrap();
+        let c = inst(name.as_ptr(), 1, g.as_ptr(), r.as_ptr(), &cb, 0, 0);
+        assert!(!c.is_null(), "fmi2Instantiate");
+        for (n, v) in [("cycles", 0.5), ("dt", 0.2)] {
+            assert_eq!(set_real(c, &vr(dir, n), 1, &v), OK, "{n}");
+        }
+        assert_eq!(setup(c, 0, 0.0, 0.0, 0, 0.0), OK);
+        assert_eq!(enter(c), OK);
+        assert_eq!(exit(c), OK, "fmi2ExitInitializationMode");
+        let mut t = 0.0;
+        for _ in 0..steps {
+            assert_eq!(step(c, t, 0.2, 1), OK, "fmi2DoStep at {t}");
+            t += 0.2;
+        }
+        let mut f = f64::NAN;
+        assert_eq!(get_real(c, &vr(dir, "ap_force"), 1, &mut f), OK);
+        assert_eq!(terminate(c), OK);
+        free(c);
+        f
+    }
+}
+
+#[test]
+fn a_hundred_load_run_unload_cycles_keep_memory_bounded() {
+    let p = common::packed("fmu-unload");
+    let so = p.dir.join("binaries/linux64/tkr.so");
+    let cycles = 100;
+    let warm = 3;
+    let mut rss = vec![rss_mib()];
+    let started = Instant::now();
+    let mut force = Vec::new();
+    for k in 0..cycles {
+        force.push(cycle(&so, &p.dir, &p.guid, 3));
+        assert!(
+            !mapped(&so),
+            "cycle {}: tkr.so is still mapped after dlclose (the test must really unload it)",
+            k + 1
+        );
+        rss.push(rss_mib());
+        eprintln!(
+            "cycle {:3}: RSS {:7.1} MiB ({:.1} s)",
+            k + 1,
+            rss[k + 1],
+            started.elapsed().as_secs_f64()
+        );
+    }
+    // The same numbers every cycle: a fresh library computes what the first did.
+    assert!(force[0].is_finite());
+    assert!(
+        force.iter().all(|f| f.to_bits() == force[0].to_bits()),
+        "{force:?}"
+    );
+    let first = rss[1];
+    let after_warm = rss[warm];
+    let last = rss[cycles];
+    let peak = rss.iter().cloned().fold(0.0, f64::max);
+    eprintln!(
+        "{cycles} cycles: RSS before {:.1} MiB, after cycle 1 {first:.1}, after cycle {warm} {after_warm:.1}, after cycle {cycles} {last:.1}, peak {peak:.1} MiB",
+        rss[0]
+    );
+    // One cycle's implant and run are about 30 MiB (first - rss[0]); a
+    // static implant cache, never freed and new after every dlopen, added
+    // that at every cycle (29.7 MiB a cycle, measured). After the warm-up
+    // the allocator's heap grows in a few steps (4.3 MiB over 97 cycles,
+    // measured); a leak of more than about 170 KiB a cycle exceeds this.
+    let bound = 16.0;
+    assert!(
+        peak - after_warm < bound,
+        "RSS grew by {:.1} MiB from cycle {warm} to the peak over {cycles} load/run/unload cycles (bound {bound} MiB): something outlives dlclose",
+        peak - after_warm
+    );
+}
