@@ -64,3 +64,6 @@ pub fn packed(tag: &str) -> Packed {
         .to_string();
     Packed { fmu, dir, guid }
 }
+
+/// A minimal host over the packed FMU (faults.rs, fuzz.rs).
+pub mod host;
