@@ -25,8 +25,9 @@ fn short(i: &Inst) {
 fn assert_caught(i: &Inst, func: &str) {
     let m = i.last_log();
     assert!(
-        m.starts_with(&format!("[3 logStatusError] {func}: internal error (panic caught: "))
-            && m.contains("TKR_FMU_PANIC"),
+        m.starts_with(&format!(
+            "[3 logStatusError] {func}: internal error (panic caught: "
+        )) && m.contains("TKR_FMU_PANIC"),
         "{func}: {m}"
     );
 }
@@ -47,7 +48,11 @@ fn a_panic_inside_a_call_is_an_fmi2_error_and_the_instance_survives() {
     assert_eq!(s, OK, "fmi2GetReal in the Error state: {:?}", i.log());
     assert_eq!(f1.to_bits(), f0.to_bits(), "the state before the step");
     assert_eq!(i.step(0.0, 0.2), ERROR);
-    assert!(i.last_log().contains("not allowed in state Error"), "{}", i.last_log());
+    assert!(
+        i.last_log().contains("not allowed in state Error"),
+        "{}",
+        i.last_log()
+    );
     assert_eq!(i.call("fmi2Terminate"), ERROR);
     assert_eq!(i.call("fmi2Reset"), OK, "{:?}", i.log());
     short(&i);

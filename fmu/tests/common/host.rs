@@ -90,8 +90,8 @@ pub fn vr(name: &str) -> u32 {
 
 /// A symbol of tkr.so.
 pub fn sym<T: Copy>(name: &str) -> T {
-    let s: libloading::Symbol<T> = unsafe { fmu().lib.get(name.as_bytes()) }
-        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    let s: libloading::Symbol<T> =
+        unsafe { fmu().lib.get(name.as_bytes()) }.unwrap_or_else(|e| panic!("{name}: {e}"));
     *s
 }
 
@@ -211,9 +211,8 @@ impl Inst {
     }
 
     pub fn get_real(&self, vr: u32) -> (c_int, f64) {
-        let f = sym::<unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int>(
-            "fmi2GetReal",
-        );
+        let f =
+            sym::<unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int>("fmi2GetReal");
         let mut v = f64::NAN;
         let s = unsafe { f(self.c, &vr, 1, &mut v) };
         (s, v)
@@ -304,7 +303,14 @@ impl Inst {
             "fmi2DeSerializeFMUstate",
         );
         let mut st: *mut c_void = std::ptr::null_mut();
-        let s = unsafe { de(self.c, bytes.as_ptr() as *const c_char, bytes.len(), &mut st) };
+        let s = unsafe {
+            de(
+                self.c,
+                bytes.as_ptr() as *const c_char,
+                bytes.len(),
+                &mut st,
+            )
+        };
         (s, st)
     }
 
