@@ -249,51 +249,64 @@ fn model_guid(xml: &str) -> Option<&str> {
     xml[at..].split('"').next()
 }
 
-/// fmuGUID against the unpacked FMU's modelDescription.xml (next to the
-/// resources folder): always checked; an unreadable file, a NULL GUID or
-/// another FMU's GUID is an error.
+/// fmuGUID against the FMU's GUID, always: from `resources/guid` (written
+/// by the packager; every host unpacks resources/) and from
+/// modelDescription.xml next to the resources folder when the host
+/// unpacked it (fmpy's simulate_fmu does not). Neither readable, the two
+/// disagreeing, a NULL GUID or another GUID is an error.
 fn check_guid(guid: *const c_char, resources: &std::path::Path) -> Result<()> {
+    let bad = |value: &str, expected: String| {
+        Error::parameter("fmi2Instantiate", "fmuGUID", value, expected)
+    };
+    let file = resources.join("guid");
     let md = resources
         .parent()
         .unwrap_or(resources)
         .join("modelDescription.xml");
-    let text = std::fs::read_to_string(&md).map_err(|e| {
-        Error::parameter(
-            "fmi2Instantiate",
-            "fmuGUID",
-            "unchecked",
-            format!(
-                "the guid of {}, which cannot be read ({e}): fmuResourceLocation must be the resources folder of the unpacked FMU",
-                md.display()
-            ),
-        )
-    })?;
-    let want = model_guid(&text).ok_or_else(|| {
-        Error::parameter(
-            "fmi2Instantiate",
-            "fmuGUID",
-            "unchecked",
-            format!("the guid attribute of {} (it has none)", md.display()),
-        )
-    })?;
+    let from_file = std::fs::read_to_string(&file).map(|t| t.trim().to_string());
+    let from_md = std::fs::read_to_string(&md);
+    let want = match (&from_file, &from_md) {
+        (Err(e1), Err(e2)) => {
+            return Err(bad(
+                "unchecked",
+                format!(
+                    "the FMU's GUID, in {} or {}, neither of which can be read ({e1}; {e2}): fmuResourceLocation must be the resources folder of the unpacked FMU",
+                    file.display(),
+                    md.display()
+                ),
+            ))
+        }
+        (Ok(g), Err(_)) => g.clone(),
+        (_, Ok(text)) => {
+            let g = model_guid(text).ok_or_else(|| {
+                bad(
+                    "unchecked",
+                    format!("the guid attribute of {} (it has none)", md.display()),
+                )
+            })?;
+            if let Ok(f) = &from_file {
+                if f != g {
+                    return Err(bad(
+                        "unchecked",
+                        format!(
+                            "one GUID in {} ({f}) and {} ({g}): parts of two builds of tkr.fmu are unpacked together",
+                            file.display(),
+                            md.display()
+                        ),
+                    ));
+                }
+            }
+            g.to_string()
+        }
+    };
     if guid.is_null() {
-        return Err(Error::parameter(
-            "fmi2Instantiate",
-            "fmuGUID",
-            "NULL",
-            format!("{want} (the guid of {})", md.display()),
-        ));
+        return Err(bad("NULL", format!("{want} (the FMU's GUID)")));
     }
     let g = unsafe { CStr::from_ptr(guid) }.to_string_lossy();
     if g != want {
-        return Err(Error::parameter(
-            "fmi2Instantiate",
-            "fmuGUID",
+        return Err(bad(
             &g,
-            format!(
-                "{want} (the guid of {}): the host loaded another build of tkr.fmu",
-                md.display()
-            ),
+            format!("{want} (the FMU's GUID): the host loaded another build of tkr.fmu"),
         ));
     }
     Ok(())

@@ -467,57 +467,80 @@ fn bad_input_is_an_error_naming_the_variable_or_file() {
     );
 }
 
-/// The GUID is always checked: a wrong one, a NULL one, and one that cannot
-/// be checked because modelDescription.xml is not where the resources
-/// folder says the FMU is unpacked: no instance, a logged error naming
-/// fmuGUID and what was expected.
+/// The GUID is always checked: a wrong one or a NULL one is refused, with
+/// modelDescription.xml unpacked next to the resources or not (fmpy's
+/// simulate_fmu unpacks only binaries/ and resources/; the GUID is in
+/// resources/guid too); with neither file readable, or the two
+/// disagreeing, no instance either. Each a logged error naming fmuGUID and
+/// what was expected.
 #[test]
 fn the_guid_is_always_checked() {
-    let uri = format!("file://{}", fmu().dir.join("resources").display());
     let wrong = "{00000000-0000-0000-0000-000000000000}";
-    let i = instantiate_at(&uri, wrong);
-    assert!(i.c.is_null());
-    let m = i.last_log();
-    assert!(
-        m.contains("fmuGUID") && m.contains(wrong) && m.contains(&fmu().guid),
-        "{m}"
-    );
-    let i = instantiate_raw(&uri, None);
-    assert!(i.c.is_null(), "a NULL fmuGUID is refused");
-    let m = i.last_log();
-    assert!(
-        m.contains("fmuGUID") && m.contains("NULL") && m.contains(&fmu().guid),
-        "{m}"
-    );
-    // The resources folder (a link to the real one) in a folder without
+    let refuses = |uri: &str, files: &str| {
+        let i = instantiate_at(uri, wrong);
+        assert!(i.c.is_null(), "{files}: a wrong GUID");
+        let m = i.last_log();
+        assert!(
+            m.contains("fmuGUID") && m.contains(wrong) && m.contains(&fmu().guid),
+            "{files}: {m}"
+        );
+        let i = instantiate_raw(uri, None);
+        assert!(i.c.is_null(), "{files}: a NULL GUID");
+        let m = i.last_log();
+        assert!(
+            m.contains("fmuGUID") && m.contains("NULL") && m.contains(&fmu().guid),
+            "{files}: {m}"
+        );
+        let i = instantiate_at(uri, &fmu().guid);
+        assert!(!i.c.is_null(), "{files}: the right GUID: {:?}", i.log());
+    };
+    let real = fmu().dir.join("resources");
+    refuses(&format!("file://{}", real.display()), "both files");
+    let base = fmu().dir.parent().unwrap().join("guid-check");
+    let _ = std::fs::remove_dir_all(&base);
+    // fmpy's layout: the resources (a link to the real ones), no
     // modelDescription.xml.
-    let bare = fmu().dir.parent().unwrap().join("no-model-description");
-    let _ = std::fs::remove_dir_all(&bare);
-    std::fs::create_dir_all(&bare).unwrap();
-    std::os::unix::fs::symlink(fmu().dir.join("resources"), bare.join("resources")).unwrap();
-    let bare_uri = format!("file://{}", bare.join("resources").display());
-    let i = instantiate_at(&bare_uri, &fmu().guid);
-    assert!(
-        i.c.is_null(),
-        "an unreadable modelDescription.xml is refused"
-    );
+    let only_res = base.join("only-resources");
+    std::fs::create_dir_all(&only_res).unwrap();
+    std::os::unix::fs::symlink(&real, only_res.join("resources")).unwrap();
+    let only_res_uri = format!("file://{}", only_res.join("resources").display());
+    refuses(&only_res_uri, "resources/guid only");
+    // Resources without the guid file (links to the rest), and no
+    // modelDescription.xml: nothing to check against.
+    let none = base.join("neither");
+    std::fs::create_dir_all(none.join("resources")).unwrap();
+    for f in ["variables.tsv", "lua", "models"] {
+        std::os::unix::fs::symlink(real.join(f), none.join("resources").join(f)).unwrap();
+    }
+    let none_uri = format!("file://{}", none.join("resources").display());
+    let i = instantiate_at(&none_uri, &fmu().guid);
+    assert!(i.c.is_null(), "no GUID to check against");
     let m = i.last_log();
     assert!(
         m.contains("fmuGUID")
-            && m.contains("cannot be read")
-            && m.contains(&bare.join("modelDescription.xml").display().to_string()),
+            && m.contains("neither of which can be read")
+            && m.contains(&none.join("modelDescription.xml").display().to_string())
+            && m.contains(&none.join("resources/guid").display().to_string()),
         "{m}"
     );
-    // With the file there, the same call makes an instance.
+    // modelDescription.xml there: checked against it.
     std::fs::copy(
         fmu().dir.join("modelDescription.xml"),
-        bare.join("modelDescription.xml"),
+        none.join("modelDescription.xml"),
     )
     .unwrap();
-    let i = instantiate_at(&bare_uri, &fmu().guid);
-    assert!(!i.c.is_null(), "{:?}", i.log());
-    let i = instantiate_raw(&bare_uri, None);
-    assert!(i.c.is_null(), "NULL is refused with the file there too");
+    refuses(&none_uri, "modelDescription.xml only");
+    // Parts of two builds: the files disagree.
+    let md = std::fs::read_to_string(fmu().dir.join("modelDescription.xml")).unwrap();
+    std::fs::write(
+        only_res.join("modelDescription.xml"),
+        md.replace(&fmu().guid, wrong),
+    )
+    .unwrap();
+    let i = instantiate_at(&only_res_uri, &fmu().guid);
+    assert!(i.c.is_null(), "two GUIDs");
+    let m = i.last_log();
+    assert!(m.contains("two builds") && m.contains(wrong), "{m}");
 }
 
 /// `msg` (a logged "[status category] text") is an error whose text names

@@ -63,6 +63,9 @@ fn header(src: &str) -> String {
         .join("\n")
 }
 
+/// The FMU's GUID (one line), in the resources folder every host unpacks.
+pub const GUID_FILE: &str = "resources/guid";
+
 /// Write `out` (e.g. dist/tkr.fmu) from the built shared library `so` and
 /// the source tree `root` (its `lua/` and `models/`).
 pub fn package(so: &Path, root: &Path, out: &Path) -> Result<PathBuf> {
@@ -75,7 +78,8 @@ pub fn package(so: &Path, root: &Path, out: &Path) -> Result<PathBuf> {
         &models,
     )?;
     let lib = std::fs::read(so).map_err(|e| Error::io(so, e))?;
-    let md = model_description(&vars, &guid(&lib), &ex);
+    let id = guid(&lib);
+    let md = model_description(&vars, &id, &ex);
     let mut scripts = Vec::new();
     let mut lua_files = Vec::new();
     files_under(&lua, &mut lua_files)?;
@@ -111,6 +115,10 @@ pub fn package(so: &Path, root: &Path, out: &Path) -> Result<PathBuf> {
         "resources/variables.tsv",
         write_table(&vars).as_bytes(),
     )?;
+    // The GUID in the resources too: fmi2Instantiate checks fmuGUID
+    // against it, as hosts need not unpack modelDescription.xml (fmpy's
+    // simulate_fmu extracts only binaries/ and resources/).
+    add(&mut z, GUID_FILE, format!("{id}\n").as_bytes())?;
     add(&mut z, "documentation/index.html", doc.as_bytes())?;
     for (base, name) in [(&lua, "lua"), (&models, "models")] {
         let mut files = Vec::new();
