@@ -244,6 +244,11 @@ impl Instance {
         &self.vars
     }
 
+    /// The implants this instance built and keeps.
+    pub fn implants(&self) -> &ImplantCache {
+        &self.implants
+    }
+
     fn var(&self, vr: u32) -> Result<usize> {
         self.by_vr.get(&vr).copied().ok_or_else(|| {
             Error::parameter(

@@ -110,6 +110,8 @@ pub fn build_frame(p: &Protocol, implant: Arc<Implant>) -> Result<TestFrame> {
 #[derive(Default)]
 pub struct ImplantCache {
     entries: std::sync::Mutex<Vec<CachedImplant>>,
+    /// Implants built (not found kept), for tests of the reuse.
+    builds: AtomicU64,
 }
 
 struct CachedImplant {
@@ -139,6 +141,7 @@ impl ImplantCache {
         }
         // Built outside the lock: another thread may use the cache meanwhile.
         let implant = Arc::new(Implant::load(&path)?);
+        self.builds.fetch_add(1, Ordering::Relaxed);
         let mut c = self.lock();
         c.retain(|c| c.path != path);
         c.push(CachedImplant {
@@ -147,6 +150,11 @@ impl ImplantCache {
             implant: implant.clone(),
         });
         Ok(implant)
+    }
+
+    /// How many implants this cache has built.
+    pub fn builds(&self) -> u64 {
+        self.builds.load(Ordering::Relaxed)
     }
 
     /// How many implants are kept.
