@@ -58,6 +58,17 @@ impl Mesh {
             hi = hi.sup(&v.coords);
         }
         let diag = (hi - lo).norm();
+        if !vertices.is_empty() && !diag.is_finite() {
+            return Err(Error::mesh(
+                &name,
+                "mesh",
+                format!(
+                    "bounding box ({:e}, {:e}, {:e}) to ({:e}, {:e}, {:e}) has a diagonal that \
+                     overflows; expected coordinates well below 1e150 in magnitude",
+                    lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
+                ),
+            ));
+        }
         // Relative threshold: a triangle this small carries no area a spring
         // or a closest-point query can use, and its normal is noise.
         let min_area = 1e-14 * diag * diag;
@@ -77,6 +88,17 @@ impl Mesh {
             let [a, b, c] = tri.map(|i| vertices[i as usize]);
             let cr = (b - a).cross(&(c - a));
             let area = 0.5 * cr.norm();
+            if !area.is_finite() {
+                return Err(Error::mesh(
+                    &name,
+                    format!("triangle {t}"),
+                    format!(
+                        "area overflows ({area:e} m^2, vertices {:?}): coordinates too large; \
+                         expected coordinates well below 1e150 in magnitude",
+                        tri
+                    ),
+                ));
+            }
             if area.is_nan()
                 || area <= min_area
                 || tri[0] == tri[1]
@@ -347,7 +369,15 @@ fn weld(soup: &[[Pt3; 3]], tol: f64) -> (Vec<Pt3>, Vec<[u32; 3]>) {
                 for dx in -1..=1 {
                     for dy in -1..=1 {
                         for dz in -1..=1 {
-                            if let Some(list) = grid.get(&(k.0 + dx, k.1 + dy, k.2 + dz)) {
+                            // Wrapping: a coordinate beyond i64::MAX cells
+                            // saturates the key, and its neighbour keys must
+                            // not overflow (the distance test below decides).
+                            let n = (
+                                k.0.wrapping_add(dx),
+                                k.1.wrapping_add(dy),
+                                k.2.wrapping_add(dz),
+                            );
+                            if let Some(list) = grid.get(&n) {
                                 for &i in list {
                                     if (verts[i as usize] - p).norm() <= tol {
                                         return i;

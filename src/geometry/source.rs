@@ -66,8 +66,11 @@ impl MeshSource {
     ) -> Result<Component> {
         let pose = self.placement(context)?;
         let path = base_dir.join(&self.mesh);
-        let raw = load_mesh(&path)?;
-        let mesh = place(&raw, self.scale, &pose, self.flip_normals)?;
+        // The model file and table in front: a bad mesh file is then traced
+        // to the model that names it.
+        let raw = load_mesh(&path).map_err(|e| e.context(context))?;
+        let mesh =
+            place(&raw, self.scale, &pose, self.flip_normals).map_err(|e| e.context(context))?;
         let regions = if self.regions.is_empty() {
             RegionMap::single(default_region, mesh.num_triangles())
         } else {

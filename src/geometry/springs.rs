@@ -241,6 +241,16 @@ impl StiffnessLaw {
         if let Some(m) = &spec.material {
             m.validate(&format!("{ctx}: material"))?;
             law.k_p = m.pressure_stiffness();
+            // Each constant can be finite while E / h overflows (a huge
+            // modulus over a thin layer).
+            if !law.k_p.is_finite() {
+                return Err(Error::parameter(
+                    format!("{ctx}: material"),
+                    "modulus / thickness",
+                    format!("{:e} Pa / {:e} m", m.modulus, m.thickness),
+                    "a foundation modulus (1 - nu) E / ((1 + nu)(1 - 2 nu) h) that is finite",
+                ));
+            }
         }
         match (spec.damping, spec.pressure_damping) {
             (Some(_), Some(_)) => {

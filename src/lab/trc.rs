@@ -14,7 +14,11 @@
 //! ```
 //!
 //! A missing marker is three empty fields (or `NaN`); it is read as `None`,
-//! never as zero. A marker with only some coordinates present is an error.
+//! never as zero. A marker with only some coordinates present is an error,
+//! and so is an infinite coordinate, a non-finite time or rate, and a
+//! fractional count. In `.mot` files every value must be finite; in analog
+//! CSV tables an empty cell (or `NaN`) is a missing sample and an infinite
+//! one an error.
 //! Coordinates are converted to metres on read (Units `mm`, `cm` or `m`) and
 //! written back in the units asked for. Every error names the file, the line
 //! and, for fields, the column (1-based, counting tab-separated fields).
@@ -234,12 +238,29 @@ pub fn parse_trc(text: &str, file: &str) -> Result<MarkerData> {
     let camera_rate = match key_col("CameraRate") {
         Ok(_) => {
             let (c, v) = val("CameraRate")?;
-            parse_num(file, 3, c, "CameraRate", v)?
+            let r = parse_num(file, 3, c, "CameraRate", v)?;
+            if !(r.is_finite() && r > 0.0) {
+                return Err(fmt_err(
+                    file,
+                    3,
+                    Some(c),
+                    format!("CameraRate {r} must be positive (Hz)"),
+                ));
+            }
+            r
         }
         Err(_) => rate,
     };
     let (c, v) = val("NumFrames")?;
     let num_frames = parse_num(file, 3, c, "NumFrames", v)?;
+    if !(num_frames.fract() == 0.0 && num_frames >= 0.0) {
+        return Err(fmt_err(
+            file,
+            3,
+            Some(c),
+            format!("NumFrames {num_frames} is not a count"),
+        ));
+    }
     let (c, v) = val("NumMarkers")?;
     let num_markers = parse_num(file, 3, c, "NumMarkers", v)?;
     let (cu, units) = val("Units")?;
@@ -351,6 +372,14 @@ pub fn parse_trc(text: &str, file: &str) -> Result<MarkerData> {
             ));
         }
         let t = parse_num(file, ln, 2, "time", fields[1])?;
+        if !t.is_finite() {
+            return Err(fmt_err(
+                file,
+                ln,
+                Some(2),
+                format!("time {t} s is not a finite number"),
+            ));
+        }
         if let Some(&prev) = time.last() {
             if t <= prev {
                 return Err(fmt_err(
@@ -379,6 +408,19 @@ pub fn parse_trc(text: &str, file: &str) -> Result<MarkerData> {
                     &format!("{} {}", name, ["X", "Y", "Z"][k]),
                     s,
                 )?;
+                if v.is_infinite() {
+                    return Err(fmt_err(
+                        file,
+                        ln,
+                        Some(col),
+                        format!(
+                            "{} {} `{s}` is infinite; expected a number, or an empty field or \
+                             NaN for a missing marker",
+                            name,
+                            ["X", "Y", "Z"][k]
+                        ),
+                    ));
+                }
                 xyz[k] = v;
                 if v.is_finite() {
                     present += 1;
@@ -559,10 +601,8 @@ pub fn parse_mot(text: &str, file: &str) -> Result<MotionTable> {
         if let Some((k, v)) = l.split_once('=') {
             let (k, v) = (k.trim(), v.trim());
             match k {
-                "nRows" | "datarows" => n_rows = Some(parse_num(file, i + 1, 1, k, v)? as usize),
-                "nColumns" | "datacolumns" => {
-                    n_cols = Some(parse_num(file, i + 1, 1, k, v)? as usize)
-                }
+                "nRows" | "datarows" => n_rows = Some(parse_count(file, i + 1, k, v)?),
+                "nColumns" | "datacolumns" => n_cols = Some(parse_count(file, i + 1, k, v)?),
                 "inDegrees" => in_degrees = v == "yes",
                 _ => {}
             }
@@ -592,7 +632,16 @@ pub fn parse_mot(text: &str, file: &str) -> Result<MotionTable> {
         }
         let mut row = Vec::with_capacity(labels.len());
         for (c, f) in l.split_whitespace().enumerate() {
-            row.push(parse_num(file, i + 1, c + 1, "value", f)?);
+            let v = parse_num(file, i + 1, c + 1, "value", f)?;
+            if !v.is_finite() {
+                return Err(fmt_err(
+                    file,
+                    i + 1,
+                    Some(c + 1),
+                    format!("value `{f}` is not a finite number"),
+                ));
+            }
+            row.push(v);
         }
         if row.len() != labels.len() {
             return Err(fmt_err(
@@ -622,6 +671,21 @@ pub fn parse_mot(text: &str, file: &str) -> Result<MotionTable> {
     })
 }
 
+/// A header count (`nRows=12`): a non-negative integer.
+fn parse_count(file: &str, line: usize, key: &str, s: &str) -> Result<usize> {
+    let v = parse_num(file, line, 1, key, s)?;
+    if v.fract() == 0.0 && (0.0..=u32::MAX as f64).contains(&v) {
+        Ok(v as usize)
+    } else {
+        Err(fmt_err(
+            file,
+            line,
+            Some(1),
+            format!("{key} `{}` is not a count", s.trim()),
+        ))
+    }
+}
+
 /// Read an OpenSim `.mot` / `.sto` file.
 pub fn read_mot(path: &Path) -> Result<MotionTable> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
@@ -636,7 +700,8 @@ pub struct AnalogData {
     pub names: Vec<String>,
     /// Unit of each channel as written in the header (`None` if absent).
     pub units: Vec<Option<String>>,
-    /// `columns[channel][row]`; an empty cell is NaN (missing), never zero.
+    /// `columns[channel][row]`; an empty cell is NaN (missing), never zero;
+    /// every other value is finite.
     pub columns: Vec<Vec<f64>>,
 }
 
@@ -699,6 +764,18 @@ pub fn parse_analog_csv(reader: impl std::io::Read, file: &str) -> Result<Analog
             } else {
                 parse_num(file, line, c + 1, &format!("`{}`", names[c]), cell)?
             };
+            if v.is_infinite() {
+                return Err(fmt_err(
+                    file,
+                    line,
+                    Some(c + 1),
+                    format!(
+                        "`{}` value `{cell}` is infinite; expected a number, or an empty cell \
+                         for a missing sample",
+                        names[c]
+                    ),
+                ));
+            }
             columns[c].push(v);
         }
     }

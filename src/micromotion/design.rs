@@ -348,11 +348,18 @@ fn bone_of(b: &BoneSpec, ctx: &str) -> Result<Bone> {
             "a Poisson's ratio in (-1, 0.5)",
         ));
     }
-    let ultimate_stress = require_positive(
-        ctx,
-        "ultimate_stress",
-        b.ultimate_stress.or(pu).unwrap_or(f64::INFINITY).min(1e12),
-    )?;
+    // Absent (or infinite): no limit, stored as 1e12 Pa. NaN is checked
+    // first because `min` would turn it into the cap.
+    let ultimate = b.ultimate_stress.or(pu).unwrap_or(f64::INFINITY);
+    if ultimate.is_nan() {
+        return Err(Error::parameter(
+            ctx,
+            "ultimate_stress",
+            ultimate,
+            "a stress > 0 in Pa",
+        ));
+    }
+    let ultimate_stress = require_positive(ctx, "ultimate_stress", ultimate.min(1e12))?;
     Ok(Bone {
         modulus,
         poisson: b.poisson,
@@ -485,6 +492,19 @@ fn box_planes(c: &BoxSpec, ctx: &str) -> Result<Vec<CutPlaneGeom>> {
             to,
             z: [nw, cw],
         });
+    }
+    // Each value can be finite and in order while the planes they span are
+    // not (a length of 1e308 m squares to infinity): the spring grid and
+    // the interface stiffness need finite areas.
+    for p in &planes {
+        if !(p.area().is_finite() && p.area() > 0.0) {
+            return Err(Error::parameter(
+                ctx,
+                format!("{} plane", p.name),
+                format!("{} m x {} m", p.length(), p.width()),
+                "a cut plane of finite, non-zero area (box positions in metres)",
+            ));
+        }
     }
     Ok(planes)
 }

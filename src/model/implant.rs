@@ -132,22 +132,26 @@ impl Implant {
                 None,
             ),
             FemoralSpec::Parametric(p) => (
-                p.generate(&format!("{}/femoral", spec.name))?,
+                p.generate(&format!("{}/femoral", spec.name))
+                    .map_err(|e| e.context(ctx("femoral")))?,
                 Some(p.flexion_axis()),
             ),
         };
         let insert = match &spec.insert {
             InsertSpec::Mesh(m) => m.build_with_default(base, &ctx("insert"), "insert")?,
-            InsertSpec::Parametric(p) => p.generate(&format!("{}/insert", spec.name))?,
+            InsertSpec::Parametric(p) => p
+                .generate(&format!("{}/insert", spec.name))
+                .map_err(|e| e.context(ctx("insert")))?,
         };
         let patella = match &spec.patella {
             None => None,
             Some(PatellaSpec::Mesh(m)) => {
                 Some(m.build_with_default(base, &ctx("patella"), "button")?)
             }
-            Some(PatellaSpec::Parametric(p)) => {
-                Some(p.generate(&format!("{}/patella", spec.name))?)
-            }
+            Some(PatellaSpec::Parametric(p)) => Some(
+                p.generate(&format!("{}/patella", spec.name))
+                    .map_err(|e| e.context(ctx("patella")))?,
+            ),
         };
         let flexion_axis = match (&spec.flexion_axis, axis) {
             (Some(a), _) => {

@@ -26,6 +26,12 @@
 //!
 //! Run names are `<key>-<value>` pairs joined by `_` (grid and run keys
 //! only), e.g. `flexion_deg-45_pcl-tight`.
+//!
+//! A file is checked before any run is built: float values must be finite
+//! (a script parameter is a finite number), the summary's `scale` and
+//! `level` too, and the grid may hold at most [`MAX_RUNS`] runs (its
+//! product is counted first, so a file of many long lists is an error, not
+//! an endless build).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -45,7 +51,25 @@ enum GridValue {
     Text(String),
 }
 
+/// Most runs a sweep file may define (grid product plus explicit runs). Each
+/// run is a simulation of seconds or more: more than this is a mistake in
+/// the file, and building their parameter lists would exhaust memory first.
+pub const MAX_RUNS: usize = 100_000;
+
 impl GridValue {
+    /// A float must be finite: no script parameter takes NaN or infinity.
+    fn check(&self, context: &str, key: &str) -> Result<()> {
+        match self {
+            GridValue::Float(x) if !x.is_finite() => Err(Error::parameter(
+                context,
+                key,
+                x,
+                "a finite number (script parameters are finite)",
+            )),
+            _ => Ok(()),
+        }
+    }
+
     fn text(&self) -> String {
         match self {
             GridValue::Int(i) => i.to_string(),
@@ -127,6 +151,34 @@ impl Grid {
             message: e.to_string().trim_end().to_string(),
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
+        for (k, v) in &g.set {
+            v.check(&format!("{file}: set"), k)?;
+        }
+        let mut product: usize = 1;
+        for (k, values) in &g.grid {
+            for v in values {
+                v.check(&format!("{file}: grid"), k)?;
+            }
+            product = product.saturating_mul(values.len());
+        }
+        for (i, r) in g.run.iter().enumerate() {
+            for (k, v) in r {
+                v.check(&format!("{file}: run[{}]", i + 1), k)?;
+            }
+        }
+        let total = if g.grid.is_empty() { 0 } else { product }.saturating_add(g.run.len());
+        if total > MAX_RUNS {
+            return Err(Error::parameter(
+                format!("{file}: grid"),
+                "runs",
+                if total == usize::MAX {
+                    "more than addressable".to_string()
+                } else {
+                    total.to_string()
+                },
+                format!("at most {MAX_RUNS} runs (the product of the [grid] lists plus the [[run]] tables)"),
+            ));
+        }
         let fixed: Vec<(String, String)> =
             g.set.iter().map(|(k, v)| (k.clone(), v.text())).collect();
         let mut combos: Vec<Vec<(String, String)>> = Vec::new();
@@ -199,6 +251,11 @@ impl Grid {
                 ChannelList::Many(v) => v.clone(),
             };
             let reduce = c.reduce.clone().unwrap_or_else(|| "max".into());
+            for (name, v) in [("scale", c.scale), ("level", c.level)] {
+                if let Some(x) = v.filter(|x| !x.is_finite()) {
+                    return Err(Error::parameter(&ctx, name, x, "a finite number"));
+                }
+            }
             summary.push(SummaryColumn {
                 title: c
                     .title

@@ -285,6 +285,27 @@ pub fn require_range(context: &str, name: &str, value: f64, lo: f64, hi: f64) ->
     }
 }
 
+/// Largest length a parametric part may have, m. A knee component fits in
+/// a 0.2 m box; the cap is there because the mesh has about
+/// `(length / element_size)^2` vertices, so a length given in mm as if in
+/// metres (0.006 -> 6) or a huge one would exhaust memory instead of failing.
+pub const MAX_DIMENSION: f64 = 0.5;
+
+/// Check a length parameter (metres): finite, positive, at most
+/// [`MAX_DIMENSION`].
+pub fn require_dimension(context: &str, name: &str, value: f64) -> Result<f64> {
+    if value.is_finite() && value > 0.0 && value <= MAX_DIMENSION {
+        Ok(value)
+    } else {
+        Err(Error::parameter(
+            context,
+            name,
+            value,
+            format!("a length in (0, {MAX_DIMENSION}] m"),
+        ))
+    }
+}
+
 /// Check a mesh resolution (metres): between 0.05 mm and 5 mm.
 pub fn require_element_size(context: &str, value: f64) -> Result<f64> {
     if value.is_finite() && (5e-5..=5e-3).contains(&value) {

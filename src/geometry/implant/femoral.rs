@@ -20,10 +20,10 @@
 use serde::Deserialize;
 
 use super::build::{
-    arc_normal, check_source, require_element_size, require_range, spaced, Profile, Segment,
-    SurfaceBuilder, P2,
+    arc_normal, check_source, require_dimension, require_element_size, require_range, spaced,
+    Profile, Segment, SurfaceBuilder, P2,
 };
-use crate::error::{require_non_negative, require_positive, Error, Result};
+use crate::error::{require_non_negative, Error, Result};
 use crate::geometry::Component;
 use crate::math::{Pt3, Vec3};
 
@@ -267,11 +267,14 @@ impl FemoralParams {
             ("trochlea_width", self.trochlea_width),
             ("groove_radius", self.groove_radius),
         ] {
-            require_positive(context, name, v)?;
+            require_dimension(context, name, v)?;
         }
         require_element_size(context, self.element_size)?;
         require_non_negative(context, "notch_edge_radius", self.notch_edge_radius)?;
         require_non_negative(context, "groove_end_radius", self.groove_end_radius)?;
+        if self.groove_end_radius > 0.0 {
+            require_dimension(context, "groove_end_radius", self.groove_end_radius)?;
+        }
         if self.notch_edge_radius > 0.0 {
             let room = (0.5 * self.condyle_width).min(self.coronal_radius);
             if self.notch_edge_radius >= room {
@@ -400,8 +403,8 @@ impl FemoralParams {
             ));
         }
         if let Some(cam) = &self.cam {
-            require_positive(context, "cam.radius", cam.radius)?;
-            require_positive(context, "cam.width", cam.width)?;
+            require_dimension(context, "cam.radius", cam.radius)?;
+            require_dimension(context, "cam.width", cam.width)?;
             if !(cam.centre_x.is_finite() && cam.centre_y.is_finite()) {
                 return Err(Error::parameter(
                     context,

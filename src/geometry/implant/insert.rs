@@ -16,10 +16,10 @@
 use serde::Deserialize;
 
 use super::build::{
-    check_source, require_element_size, require_range, spaced, Profile, Segment, SurfaceBuilder,
-    P2, UNLABELLED,
+    check_source, require_dimension, require_element_size, require_range, spaced, Profile, Segment,
+    SurfaceBuilder, P2, UNLABELLED,
 };
-use crate::error::{require_positive, Error, Result};
+use crate::error::{Error, Result};
 use crate::geometry::Component;
 use crate::math::{rot_z, Pt3, Vec3};
 
@@ -162,7 +162,7 @@ impl InsertParams {
             ("ml_width", self.ml_width),
             ("eminence_width", self.eminence_width),
         ] {
-            require_positive(context, name, v)?;
+            require_dimension(context, name, v)?;
         }
         require_element_size(context, self.element_size)?;
         require_range(
@@ -218,9 +218,9 @@ impl InsertParams {
             ));
         }
         if let Some(sp) = &self.spine {
-            require_positive(context, "spine.height", sp.height)?;
-            require_positive(context, "spine.top_radius", sp.top_radius)?;
-            require_positive(context, "spine.width", sp.width)?;
+            require_dimension(context, "spine.height", sp.height)?;
+            require_dimension(context, "spine.top_radius", sp.top_radius)?;
+            require_dimension(context, "spine.width", sp.width)?;
             require_range(
                 context,
                 "spine.anterior_angle_deg",

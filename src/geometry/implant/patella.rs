@@ -15,8 +15,8 @@
 
 use serde::Deserialize;
 
-use super::build::{check_source, require_element_size, SurfaceBuilder};
-use crate::error::{require_positive, Error, Result};
+use super::build::{check_source, require_dimension, require_element_size, SurfaceBuilder};
+use crate::error::{Error, Result};
 use crate::geometry::Component;
 use crate::math::{Pt3, Vec3};
 
@@ -115,8 +115,8 @@ impl PatellaParams {
     /// Check every parameter; `context` names the model file and table.
     pub fn validate(&self, context: &str) -> Result<()> {
         check_source(context, &self.source)?;
-        require_positive(context, "diameter", self.diameter)?;
-        require_positive(context, "thickness", self.thickness)?;
+        require_dimension(context, "diameter", self.diameter)?;
+        require_dimension(context, "thickness", self.thickness)?;
         crate::error::require_non_negative(context, "skirt_height", self.skirt_height)?;
         require_element_size(context, self.element_size)?;
         if self.skirt_height >= self.thickness {
