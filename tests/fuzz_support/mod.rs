@@ -431,14 +431,14 @@ pub fn mutate_toml(doc: &mut toml::Value, op: u8, p: &mut Pick) {
     match op % 8 {
         0 | 1 if !numeric.is_empty() => {
             let path = (*p.choose(&numeric)).clone();
-            let bad = parse_value(*p.choose(BAD_TOML_VALUES));
+            let bad = parse_value(p.choose::<&str>(BAD_TOML_VALUES));
             if let Some(v) = get_mut(doc, &path) {
                 *v = bad;
             }
         }
         0..=2 => {
             let path = p.choose(&paths).clone();
-            let bad = parse_value(*p.choose(BAD_TOML_VALUES));
+            let bad = parse_value(p.choose::<&str>(BAD_TOML_VALUES));
             if let Some(v) = get_mut(doc, &path) {
                 *v = bad;
             }
