@@ -173,7 +173,11 @@ fn mutated_binary_stl() {
                 0 => {
                     // A facet count that disagrees with the size.
                     let n = *p.choose(&[0u32, 1, 199, 201, 1 << 20, u32::MAX / 50, u32::MAX / 50 + 1, u32::MAX]);
-                    b[80..84].copy_from_slice(&n.to_le_bytes());
+                    // (After a truncation into the header there is no
+                    // count field left to set.)
+                    if b.len() >= 84 {
+                        b[80..84].copy_from_slice(&n.to_le_bytes());
+                    }
                 }
                 1 => {
                     let k = p.below(b.len() + 1);

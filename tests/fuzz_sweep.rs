@@ -25,7 +25,7 @@ use fuzz_support::{assert_names, config, mutate_toml_text, scaled, within};
 const CASES_MUTATED: u32 = 300;
 const CASES_SHAPES: u32 = 200;
 /// Run lists up to this size are also built into sweeps (one Lua load each).
-const BUILD_UP_TO: usize = 6;
+const BUILD_UP_TO: usize = 8;
 
 const SEED: &str = r#"# PCL laxity grid (as in tests/pcl.rs)
 name = "lax"
@@ -65,10 +65,9 @@ fn grid_path() -> PathBuf {
         .join("fuzz_grid.toml")
 }
 
-static BUILT: AtomicUsize = AtomicUsize::new(0);
-
 /// Parse (and for small run lists build) one sweep file; true if it parsed.
-fn run(label: &str, text: String) -> bool {
+/// `built` counts the files built into sweeps.
+fn run(label: &str, text: String, built: &'static AtomicUsize) -> bool {
     let l = label.to_string();
     let r = within(label, move || {
         let g = Grid::from_toml(&text, &grid_path())?;
@@ -87,7 +86,7 @@ fn run(label: &str, text: String) -> bool {
             );
         }
         if g.runs.len() <= BUILD_UP_TO {
-            BUILT.fetch_add(1, Ordering::Relaxed);
+            built.fetch_add(1, Ordering::Relaxed);
             match g.to_sweep() {
                 Ok(s) => assert_eq!(s.runs.len(), g.runs.len(), "{l}"),
                 Err(e) => {
@@ -111,26 +110,28 @@ fn run(label: &str, text: String) -> bool {
 }
 
 static MUTATED: AtomicUsize = AtomicUsize::new(0);
+static MUTATED_BUILT: AtomicUsize = AtomicUsize::new(0);
+static SHAPES_BUILT: AtomicUsize = AtomicUsize::new(0);
 
 #[test]
 fn mutated_sweep_files() {
-    assert!(run("seed", SEED.to_string()));
+    assert!(run("seed", SEED.to_string(), &MUTATED_BUILT));
     let ok = AtomicUsize::new(0);
     let ops = prop::collection::vec(
         (prop_oneof![3 => 0u8..16, 1 => 16u8..26], any::<u64>()),
         1..4,
     );
     proptest!(config(CASES_MUTATED), |(ops in ops)| {
-        if run(&format!("sweep ops {ops:?}"), mutate_toml_text(SEED, &ops)) {
+        if run(&format!("sweep ops {ops:?}"), mutate_toml_text(SEED, &ops), &MUTATED_BUILT) {
             ok.fetch_add(1, Ordering::Relaxed);
         }
         MUTATED.fetch_add(1, Ordering::Relaxed);
     });
     let n = MUTATED.load(Ordering::Relaxed);
     println!(
-        "fuzz_sweep mutated files: {n} cases (config.cases = {CASES_MUTATED}), {} parsed, {} built into sweeps (both tests)",
+        "fuzz_sweep mutated files: {n} cases (config.cases = {CASES_MUTATED}), {} parsed, {} built into sweeps",
         ok.load(Ordering::Relaxed),
-        BUILT.load(Ordering::Relaxed)
+        MUTATED_BUILT.load(Ordering::Relaxed) - 1
     );
     assert!(n >= scaled(CASES_MUTATED));
 }
@@ -153,7 +154,7 @@ fn grids_of_random_shape() {
         }
         let product: u128 = sizes.iter().map(|&n| n as u128).product();
         let total = if sizes.is_empty() { 0 } else { product } + runs as u128;
-        let parsed = run(&format!("grid shape {sizes:?} + {runs} runs"), t);
+        let parsed = run(&format!("grid shape {sizes:?} + {runs} runs"), t, &SHAPES_BUILT);
         assert_eq!(parsed, total >= 1 && total <= MAX_RUNS as u128, "shape {sizes:?} + {runs}: {total} runs");
         if total > MAX_RUNS as u128 {
             refused.fetch_add(1, Ordering::Relaxed);
@@ -161,7 +162,7 @@ fn grids_of_random_shape() {
         SHAPES.fetch_add(1, Ordering::Relaxed);
     });
     let n = SHAPES.load(Ordering::Relaxed);
-    println!("fuzz_sweep grid shapes: {n} cases (config.cases = {CASES_SHAPES}), {} over {MAX_RUNS} runs refused", refused.load(Ordering::Relaxed));
+    println!("fuzz_sweep grid shapes: {n} cases (config.cases = {CASES_SHAPES}), {} over {MAX_RUNS} runs refused, {} built into sweeps", refused.load(Ordering::Relaxed), SHAPES_BUILT.load(Ordering::Relaxed));
     assert!(n >= scaled(CASES_SHAPES));
 }
 

@@ -94,7 +94,7 @@ impl Mesh {
                     format!("triangle {t}"),
                     format!(
                         "area overflows ({area:e} m^2, vertices {:?}): coordinates too large; \
-                         expected coordinates well below 1e150 in magnitude",
+                         expected coordinates well below 1e75 in magnitude",
                         tri
                     ),
                 ));

@@ -700,8 +700,8 @@ pub struct AnalogData {
     pub names: Vec<String>,
     /// Unit of each channel as written in the header (`None` if absent).
     pub units: Vec<Option<String>>,
-    /// `columns[channel][row]`; an empty cell is NaN (missing), never zero;
-    /// every other value is finite.
+    /// `columns[channel][row]`; an empty (or `NaN`) cell is NaN (missing),
+    /// never zero; every other value is finite.
     pub columns: Vec<Vec<f64>>,
 }
 
