@@ -91,11 +91,8 @@ fn run_implant(rel: &'static str, text: String, label: String) -> bool {
     match r {
         Ok(()) => true,
         Err(e) => {
-            let msg = e.to_string();
-            // A mesh file that cannot be read is named by its own path.
-            if !matches!(e.root(), tkr::error::Error::Io { .. }) {
-                assert_names(&label, &msg, &file, &[]);
-            }
+            // Mesh-file errors too: they carry the model file and table.
+            assert_names(&label, &e.to_string(), &file, &[]);
             false
         }
     }
