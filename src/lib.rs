@@ -18,6 +18,7 @@ pub mod multibody;
 pub mod output;
 pub mod plot;
 pub mod protocol;
+pub mod provenance;
 pub mod report;
 pub mod rig;
 pub mod solver;
@@ -25,3 +26,5 @@ pub mod study;
 pub mod testframe;
 // Replays and the 3D viewer (issue 10).
 pub mod view;
+
+pub use provenance::build_id;

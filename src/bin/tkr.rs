@@ -12,7 +12,7 @@ use tkr::report;
 
 /// Simulator of total-knee-replacement bench tests.
 #[derive(Parser)]
-#[command(name = "tkr", version, about)]
+#[command(name = "tkr", version = tkr::provenance::version_text(), about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -765,6 +765,24 @@ fn report_sweep(
         summaries.len(),
         summary.display()
     );
+    // Runs that had a record but ran again, grouped by why.
+    let mut why: Vec<(&str, Vec<&str>)> = Vec::new();
+    for s in summaries {
+        if let Some(r) = &s.rerun {
+            match why.iter_mut().find(|(w, _)| w == r) {
+                Some((_, names)) => names.push(&s.name),
+                None => why.push((r, vec![&s.name])),
+            }
+        }
+    }
+    for (w, names) in &why {
+        let shown = names.iter().take(8).copied().collect::<Vec<_>>().join(", ");
+        let more = match names.len() {
+            n if n > 8 => format!(" and {} more", n - 8),
+            _ => String::new(),
+        };
+        println!("  rerun ({w}): {shown}{more}");
+    }
     for s in summaries.iter().filter(|s| s.error.is_some()) {
         let params: Vec<String> = s.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
         println!(

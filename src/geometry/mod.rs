@@ -25,15 +25,27 @@ use crate::error::{Error, Result};
 /// Load a mesh file, choosing the reader by extension (`.stl` binary or
 /// ASCII, `.obj`; case-insensitive).
 pub fn load_mesh(path: &Path) -> Result<Mesh> {
+    load_mesh_traced(path, &mut Vec::new())
+}
+
+/// [`load_mesh`], recording the file read in `inputs`.
+pub fn load_mesh_traced(
+    path: &Path,
+    inputs: &mut Vec<crate::provenance::InputFile>,
+) -> Result<Mesh> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase);
+    let name = path.display().to_string();
     match ext.as_deref() {
-        Some("stl") => stl::read_stl(path),
-        Some("obj") => obj::read_obj(path),
+        Some("stl") => stl::parse_stl(&crate::provenance::read_input(path, inputs)?, &name),
+        Some("obj") => obj::parse_obj(
+            &String::from_utf8_lossy(&crate::provenance::read_input(path, inputs)?),
+            &name,
+        ),
         other => Err(Error::format(
-            path.display().to_string(),
+            name,
             "file name",
             format!(
                 "unknown mesh file extension {}; expected `.stl` or `.obj`",

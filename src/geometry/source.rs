@@ -14,7 +14,7 @@ use serde::Deserialize;
 
 use crate::error::{Error, Result};
 use crate::geometry::regions::RegionSpec;
-use crate::geometry::{load_mesh, Component, Mesh, RegionMap};
+use crate::geometry::{load_mesh_traced, Component, Mesh, RegionMap};
 use crate::math::{rot_x, rot_y, rot_z, Pose, Pt3, Vec3};
 
 /// Region name given to every triangle when a part lists no regions and
@@ -64,9 +64,21 @@ impl MeshSource {
         context: &str,
         default_region: &str,
     ) -> Result<Component> {
+        self.build_traced(base_dir, context, default_region, &mut Vec::new())
+    }
+
+    /// As [`MeshSource::build_with_default`], recording the mesh file read
+    /// in `inputs`.
+    pub fn build_traced(
+        &self,
+        base_dir: &Path,
+        context: &str,
+        default_region: &str,
+        inputs: &mut Vec<crate::provenance::InputFile>,
+    ) -> Result<Component> {
         let pose = self.placement(context)?;
         let path = base_dir.join(&self.mesh);
-        let raw = load_mesh(&path)?;
+        let raw = load_mesh_traced(&path, inputs)?;
         let mesh = place(&raw, self.scale, &pose, self.flip_normals)?;
         let regions = if self.regions.is_empty() {
             RegionMap::single(default_region, mesh.num_triangles())

@@ -100,18 +100,33 @@ pub struct Implant {
     pub tibiofemoral: ContactPair,
     /// Patellar-button springs against the femoral component.
     pub patellofemoral: Option<ContactPair>,
+    /// Every file it was compiled from (its model file, then the meshes it
+    /// names), with the digests of the bytes read: what a result on this
+    /// implant depends on besides the engine (sweep records).
+    pub inputs: Vec<crate::provenance::InputFile>,
 }
 
 impl Implant {
     /// Load and compile a model file.
     pub fn load(path: &Path) -> Result<Implant> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        Implant::from_toml(&text, path)
+        let mut inputs = Vec::new();
+        let text = crate::provenance::read_input_text(path, &mut inputs)?;
+        Implant::compile(&text, path, inputs)
     }
 
     /// Compile a model from TOML text; `path` names it in errors and anchors
-    /// relative mesh paths.
+    /// relative mesh paths. Its `inputs` are the mesh files it reads.
     pub fn from_toml(text: &str, path: &Path) -> Result<Implant> {
+        Implant::compile(text, path, Vec::new())
+    }
+
+    /// [`Implant::from_toml`], with `inputs` the files read so far (the
+    /// model file); the meshes are added as they are read.
+    fn compile(
+        text: &str,
+        path: &Path,
+        mut inputs: Vec<crate::provenance::InputFile>,
+    ) -> Result<Implant> {
         let file = path.display().to_string();
         let spec: ImplantFile = toml::from_str(text).map_err(|e| Error::Model {
             file: file.clone(),
@@ -128,7 +143,7 @@ impl Implant {
         let ctx = |part: &str| format!("{file}: [{part}]");
         let (femoral, axis) = match &spec.femoral {
             FemoralSpec::Mesh(m) => (
-                m.build_with_default(base, &ctx("femoral"), "femoral")?,
+                m.build_traced(base, &ctx("femoral"), "femoral", &mut inputs)?,
                 None,
             ),
             FemoralSpec::Parametric(p) => (
@@ -137,13 +152,13 @@ impl Implant {
             ),
         };
         let insert = match &spec.insert {
-            InsertSpec::Mesh(m) => m.build_with_default(base, &ctx("insert"), "insert")?,
+            InsertSpec::Mesh(m) => m.build_traced(base, &ctx("insert"), "insert", &mut inputs)?,
             InsertSpec::Parametric(p) => p.generate(&format!("{}/insert", spec.name))?,
         };
         let patella = match &spec.patella {
             None => None,
             Some(PatellaSpec::Mesh(m)) => {
-                Some(m.build_with_default(base, &ctx("patella"), "button")?)
+                Some(m.build_traced(base, &ctx("patella"), "button", &mut inputs)?)
             }
             Some(PatellaSpec::Parametric(p)) => {
                 Some(p.generate(&format!("{}/patella", spec.name))?)
@@ -206,6 +221,7 @@ impl Implant {
             flexion_axis,
             tibiofemoral,
             patellofemoral,
+            inputs,
         })
     }
 }

@@ -522,12 +522,25 @@ pub fn run_to_csv_with(
     record: bool,
 ) -> Result<(Result<Outcome>, Channels, PathBuf)> {
     let frame = build_frame(p, implant)?;
-    let ch = channels_of(p, &frame)?;
+    run_frame_to_csv(p, &frame, dir, hook, progress, record)
+}
+
+/// [`run_to_csv_with`] on a frame already built (the sweep keeps it to
+/// record the files it was built from).
+pub fn run_frame_to_csv(
+    p: &Protocol,
+    frame: &TestFrame,
+    dir: &Path,
+    hook: Option<&mut dyn Hook>,
+    progress: &mut dyn FnMut(&[f64]),
+    record: bool,
+) -> Result<(Result<Outcome>, Channels, PathBuf)> {
+    let ch = channels_of(p, frame)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut sink = CsvSink::create(&dir.join(format!("{}.csv", p.name)), &ch.recorded_set()?)?;
     let mut recorder = if record {
         Some(crate::view::record::FrameRecorder::for_protocol(
-            p, &frame, &ch, dir,
+            p, frame, &ch, dir,
         )?)
     } else {
         None
@@ -538,7 +551,7 @@ pub fn run_to_csv_with(
     };
     let r = run_on_observed(
         p,
-        &frame,
+        frame,
         hook,
         &mut |row| {
             sink.write_row(row)?;

@@ -3,11 +3,21 @@
 //! `<dir>/<name>.csv`, with a summary table (`summary.csv`, `summary.md`)
 //! reduced from every run's channels. A failed run is a row with its error
 //! and the sweep goes on. Every finished run leaves a record in
-//! `<dir>/.runs/<name>.toml` (its protocol's fingerprint and summary row),
-//! written after its CSV is complete, so a sweep that was stopped half way
-//! resumes from its folder: runs whose record matches their protocol are
-//! not run again. Used by `tkr run <sweep script>`, `tkr sweep` and the
-//! studies.
+//! `<dir>/.runs/<name>.toml`, written after its CSV is complete, so a sweep
+//! that was stopped half way (even by SIGKILL) resumes from its folder.
+//!
+//! A record is keyed on everything the run's result depends on: the engine
+//! build ([`crate::build_id`]), the protocol as built (its full data: every
+//! phase, profile and table value, the model and frame settings, the
+//! parameters) with the summary columns, and the SHA-256 of every file the
+//! run read: the script that defined the protocol and the files the model
+//! loaders report (implant model file, its meshes, the ligament file;
+//! `crate::provenance`). A run is taken from its record only when all of
+//! these match; otherwise it runs again and its summary row says why
+//! (`RunSummary::rerun`, listed under the table in `summary.md`), e.g.
+//! "models/implants/ps_medium.toml changed". An implant kept in memory from
+//! an earlier load is checked against its files too and built again if one
+//! changed. Used by `tkr run <sweep script>`, `tkr sweep` and the studies.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -18,8 +28,9 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::model::implant::Implant;
 use crate::output::markdown_table;
-use crate::protocol::exec::{load_implant, run_to_csv, Channels};
+use crate::protocol::exec::{build_frame, load_implant, run_frame_to_csv, Channels};
 use crate::protocol::spec::{Protocol, Reduce, SummaryColumn, Sweep};
+use crate::provenance::{digest_parts, first_change, InputFile};
 use crate::study::laxity::{laxity, CubicSpline, Laxity};
 
 /// One row of a sweep's summary.
@@ -38,6 +49,9 @@ pub struct RunSummary {
     pub error: Option<String>,
     /// Taken from the folder's record of an earlier run of the same protocol.
     pub reused: bool,
+    /// Why it ran again although the folder had a record of it (an input
+    /// that changed, another engine build), if it did.
+    pub rerun: Option<String>,
 }
 
 impl RunSummary {
@@ -84,34 +98,109 @@ pub struct SweepProgress<'a> {
 /// The record of one finished run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct Record {
-    fingerprint: String,
+    /// SHA-256 over `build`, `settings` and every input's path and digest:
+    /// the run's key (the parts are kept to say what changed).
+    key: String,
+    /// The engine build that ran it.
+    build: String,
+    /// SHA-256 of the protocol as built and the summary columns.
+    settings: String,
     samples: usize,
     values: Vec<f64>,
     notes: Vec<String>,
     stopped: Option<String>,
     error: Option<String>,
+    /// The files it read, with their digests; None when it failed before
+    /// its model was read (such a record is never reused).
+    inputs: Option<Vec<InputFile>>,
 }
 
-/// A stable 64-bit FNV-1a hash of the run's protocol and the summary it is
-/// reduced to (and the tkr version): what a record must match to be reused.
-fn fingerprint(p: &Protocol, summary: &[SummaryColumn]) -> String {
-    let text = format!("{}\n{p:?}\n{summary:?}", env!("CARGO_PKG_VERSION"));
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in text.bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
+/// Record format: bumped when the key's definition changes.
+const RECORD_FORMAT: &str = "tkr sweep record 2";
+
+/// The digest of what the run is asked to do: the protocol as built (its
+/// Debug text is complete and exact: every f64 prints as its shortest
+/// round-trip form) and the summary it is reduced to.
+fn settings_digest(p: &Protocol, summary: &[SummaryColumn]) -> String {
+    digest_parts([
+        RECORD_FORMAT.as_bytes(),
+        format!("{p:?}").as_bytes(),
+        format!("{summary:?}").as_bytes(),
+    ])
+}
+
+fn run_key(build: &str, settings: &str, inputs: Option<&[InputFile]>) -> String {
+    let mut parts: Vec<&[u8]> = vec![
+        RECORD_FORMAT.as_bytes(),
+        build.as_bytes(),
+        settings.as_bytes(),
+    ];
+    for f in inputs.unwrap_or_default() {
+        parts.push(f.path.as_bytes());
+        parts.push(f.sha256.as_bytes());
     }
-    format!("{h:016x}")
+    digest_parts(parts)
+}
+
+/// The script that defined the protocol (its origin, `path:line`), when
+/// that names a readable file: its text is an input of the run like the
+/// model files (the protocol built from it is in the settings too; Lua
+/// shortens long chunk names with "...", and those are not files).
+fn script_input(p: &Protocol) -> Option<InputFile> {
+    let (path, line) = p.origin.rsplit_once(':')?;
+    line.parse::<u64>().ok()?;
+    let path = Path::new(path);
+    let bytes = std::fs::read(path).ok()?;
+    Some(InputFile::of(path, &bytes))
 }
 
 fn record_path(dir: &Path, name: &str) -> PathBuf {
     dir.join(".runs").join(format!("{name}.toml"))
 }
 
-fn read_record(dir: &Path, name: &str, fp: &str, columns: usize) -> Option<Record> {
-    let text = std::fs::read_to_string(record_path(dir, name)).ok()?;
-    let r: Record = toml::from_str(&text).ok()?;
-    (r.fingerprint == fp && r.values.len() == columns && r.notes.len() == columns).then_some(r)
+/// What a sweep does with one run: take its record, or run it (and why,
+/// when there was a record).
+enum Prior {
+    Reuse(Record),
+    Run(Option<String>),
+}
+
+fn check_record(dir: &Path, p: &Protocol, settings: &str, columns: usize) -> Prior {
+    let path = record_path(dir, &p.name);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Prior::Run(None);
+    };
+    if !dir.join(format!("{}.csv", p.name)).exists() {
+        return Prior::Run(Some(format!("{}.csv is missing", p.name)));
+    }
+    let r: Record = match toml::from_str(&text) {
+        Ok(r) => r,
+        Err(_) => return Prior::Run(Some("its record is unreadable or from an older tkr".into())),
+    };
+    let build = crate::build_id();
+    if r.build != build {
+        return Prior::Run(Some(format!(
+            "engine build changed ({} -> {build})",
+            r.build
+        )));
+    }
+    if r.settings != settings || r.values.len() != columns || r.notes.len() != columns {
+        return Prior::Run(Some(
+            "its protocol, settings or summary columns changed".into(),
+        ));
+    }
+    let Some(inputs) = &r.inputs else {
+        return Prior::Run(Some(
+            "its earlier attempt failed before its model files were read".into(),
+        ));
+    };
+    if let Some(why) = first_change(inputs) {
+        return Prior::Run(Some(why));
+    }
+    if r.key != run_key(&r.build, &r.settings, Some(inputs)) {
+        return Prior::Run(Some("its record's key does not match its parts".into()));
+    }
+    Prior::Reuse(r)
 }
 
 fn write_record(dir: &Path, name: &str, r: &Record) -> Result<()> {
@@ -231,7 +320,13 @@ fn summarise(
     Ok((values, notes))
 }
 
-fn run_one(sweep: &Sweep, p: &Protocol, implant: Arc<Implant>, dir: &Path) -> (RunSummary, Record) {
+fn run_one(
+    sweep: &Sweep,
+    p: &Protocol,
+    implant: Arc<Implant>,
+    dir: &Path,
+    rerun: Option<String>,
+) -> (RunSummary, Record) {
     let n = sweep.summary.len();
     let mut rows: Vec<Vec<f64>> = Vec::new();
     let mut s = RunSummary {
@@ -243,8 +338,18 @@ fn run_one(sweep: &Sweep, p: &Protocol, implant: Arc<Implant>, dir: &Path) -> (R
         stopped: None,
         error: None,
         reused: false,
+        rerun,
     };
-    match run_to_csv(p, implant, dir, None, &mut |r| rows.push(r.to_vec())) {
+    let mut inputs: Vec<InputFile> = script_input(p).into_iter().collect();
+    let mut known = false;
+    let ran = build_frame(p, implant).and_then(|frame| {
+        for f in frame.inputs() {
+            crate::provenance::push(&mut inputs, f);
+        }
+        known = true;
+        run_frame_to_csv(p, &frame, dir, None, &mut |r| rows.push(r.to_vec()), false)
+    });
+    match ran {
         Ok((r, ch, _)) => {
             s.samples = rows.len();
             match r {
@@ -262,13 +367,19 @@ fn run_one(sweep: &Sweep, p: &Protocol, implant: Arc<Implant>, dir: &Path) -> (R
         }
         Err(e) => s.error = Some(e.to_string()),
     }
+    let build = crate::build_id().to_string();
+    let settings = settings_digest(p, &sweep.summary);
+    let inputs = known.then_some(inputs);
     let rec = Record {
-        fingerprint: fingerprint(p, &sweep.summary),
+        key: run_key(&build, &settings, inputs.as_deref()),
+        build,
+        settings,
         samples: s.samples,
         values: s.values.clone(),
         notes: s.notes.clone(),
         stopped: s.stopped.clone(),
         error: s.error.clone(),
+        inputs,
     };
     (s, rec)
 }
@@ -294,26 +405,39 @@ pub fn run_sweep(
     std::fs::create_dir_all(dir.join(".runs")).map_err(|e| Error::io(dir, e))?;
     let n = sweep.summary.len();
     // Reuse what an earlier, interrupted or finished, sweep left.
-    let prior: Vec<Option<Record>> = sweep
+    let prior: Vec<Prior> = sweep
         .runs
         .iter()
-        .map(|p| {
-            (opts.resume && dir.join(format!("{}.csv", p.name)).exists())
-                .then(|| read_record(dir, &p.name, &fingerprint(p, &sweep.summary), n))
-                .flatten()
+        .map(|p| match opts.resume {
+            true => check_record(dir, p, &settings_digest(p, &sweep.summary), n),
+            false => Prior::Run(None),
         })
         .collect();
     // Each implant once (in parallel: building one is seconds of work).
     let mut needed: Vec<&Protocol> = Vec::new();
     for (r, prior) in sweep.runs.iter().zip(&prior) {
-        if prior.is_none() && !needed.iter().any(|n| n.model.implant == r.model.implant) {
+        if matches!(prior, Prior::Run(_))
+            && !needed.iter().any(|n| n.model.implant == r.model.implant)
+        {
             needed.push(r);
         }
     }
     let load = || -> Result<Vec<(String, Arc<Implant>)>> {
         needed
             .par_iter()
-            .map(|r| Ok((r.model.implant.clone(), load_implant(r)?)))
+            .map(|r| {
+                let kept = load_implant(r)?;
+                // An implant kept in memory is the build of its files as
+                // they were then: build it again if one has changed since.
+                let implant =
+                    match first_change(&kept.inputs) {
+                        None => kept,
+                        Some(_) => Arc::new(Implant::load(&kept.source).map_err(|e| {
+                            e.context(format!("protocol '{}' ({})", r.name, r.origin))
+                        })?),
+                    };
+                Ok((r.model.implant.clone(), implant))
+            })
             .collect()
     };
     let pool = match opts.threads {
@@ -351,26 +475,30 @@ pub fn run_sweep(
             .par_iter()
             .zip(prior.par_iter())
             .map(|(p, prior)| {
-                if let Some(r) = prior {
-                    let s = RunSummary {
-                        name: p.name.clone(),
-                        params: p.params.clone(),
-                        samples: r.samples,
-                        values: r.values.clone(),
-                        notes: r.notes.clone(),
-                        stopped: r.stopped.clone(),
-                        error: r.error.clone(),
-                        reused: true,
-                    };
-                    report(&s);
-                    return s;
-                }
+                let rerun = match prior {
+                    Prior::Reuse(r) => {
+                        let s = RunSummary {
+                            name: p.name.clone(),
+                            params: p.params.clone(),
+                            samples: r.samples,
+                            values: r.values.clone(),
+                            notes: r.notes.clone(),
+                            stopped: r.stopped.clone(),
+                            error: r.error.clone(),
+                            reused: true,
+                            rerun: None,
+                        };
+                        report(&s);
+                        return s;
+                    }
+                    Prior::Run(why) => why.clone(),
+                };
                 let implant = implants
                     .iter()
                     .find(|(n, _)| n == &p.model.implant)
                     .map(|(_, i)| i.clone())
                     .expect("implant loaded above");
-                let (s, rec) = run_one(sweep, p, implant, dir);
+                let (s, rec) = run_one(sweep, p, implant, dir, rerun);
                 if let Err(e) = write_record(dir, &p.name, &rec) {
                     record_error
                         .lock()
@@ -450,15 +578,20 @@ fn write_summary(sweep: &Sweep, dir: &Path, summaries: &[RunSummary]) -> Result<
     };
     let md = dir.join("summary.md");
     let pretty: Vec<Vec<String>> = summaries.iter().map(|s| row(s, Some(4))).collect();
-    std::fs::write(
-        &md,
-        format!(
-            "# Sweep {}\n\n{}",
-            sweep.name,
-            markdown_table(&header, &pretty)
-        ),
-    )
-    .map_err(|e| Error::io(&md, e))?;
+    let mut text = format!(
+        "# Sweep {}\n\n{}",
+        sweep.name,
+        markdown_table(&header, &pretty)
+    );
+    let reruns: Vec<String> = summaries
+        .iter()
+        .filter_map(|s| Some(format!("- {}: {}\n", s.name, s.rerun.as_ref()?)))
+        .collect();
+    if !reruns.is_empty() {
+        text.push_str("\nRun again although recorded:\n\n");
+        text.push_str(&reruns.concat());
+    }
+    std::fs::write(&md, text).map_err(|e| Error::io(&md, e))?;
     let sp = dir.join("summary.csv");
     let io = |e: csv::Error| Error::format(sp.display().to_string(), "summary", e.to_string());
     let mut w = csv::Writer::from_path(&sp).map_err(io)?;

@@ -165,6 +165,8 @@ pub struct FrameLigament {
     /// Tibia pose in the insert body's frame: `X_tibia = X_insert * offset`
     /// (the inverse of the extra slope rotation; identity without slope).
     pub tibia_offset: Pose,
+    /// The data file it was built from, with its digest (sweep records).
+    pub inputs: Vec<crate::provenance::InputFile>,
 }
 
 impl FrameLigament {
@@ -178,7 +180,9 @@ impl FrameLigament {
         tibia_offset: Pose,
     ) -> Result<FrameLigament> {
         let path = resolve_ligament_in(&crate::model::implant::models_dir(), &spec.file)?;
-        let data = LigamentData::load(&path)?;
+        let mut inputs = Vec::new();
+        let text = crate::provenance::read_input_text(&path, &mut inputs)?;
+        let data = LigamentData::from_toml(&text, &path)?;
         let ctx = format!("ligament {}", path.display());
         let slack = match spec.slack {
             SlackMode::TableNormal => Slack::TableNormal,
@@ -236,6 +240,7 @@ impl FrameLigament {
         Ok(FrameLigament {
             ligament: lig,
             tibia_offset,
+            inputs,
         })
     }
 

@@ -91,6 +91,17 @@ pub struct TestFrame {
 }
 
 impl TestFrame {
+    /// Every file the frame was built from: the implant's model file and
+    /// meshes, then the ligament's data file (the frame model itself is
+    /// compiled in, part of the engine build).
+    pub fn inputs(&self) -> Vec<crate::provenance::InputFile> {
+        let mut v = self.implant.inputs.clone();
+        for f in self.ligament.iter().flat_map(|l| l.inputs.iter()) {
+            crate::provenance::push(&mut v, f.clone());
+        }
+        v
+    }
+
     /// Build the frame of `models/frames/astm_f1223.toml` with the FE pin and
     /// the femoral placement on the implant's flexion axis. The frame runs
     /// without gravity: the axial actuator's load cell is tared, so the
