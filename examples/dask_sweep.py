@@ -24,8 +24,15 @@ Progress is printed as runs finish. A run that fails is retried once (on
 any worker): a task that raises by Dask, a run that fails part-way by the
 client; a run still failing is a row with its error, its parameters and the
 rows it recorded, and the sweep goes on; a worker that dies mid-run has its
-run rescheduled elsewhere. Finished runs leave `.runs/<name>.dask.json`; a rerun
-into the same folder skips them (--fresh runs all). Unknown grid parameters,
+run rescheduled elsewhere. Finished runs leave `.runs/<name>.dask.json` with
+their key: the FMU's `engine_build` (the build of its binary, as the binary
+reports it) and `resources_digest` (SHA-256 of its binary and every packed
+script and model file, computed by tkr when packing), the protocol, the
+run's settings and the summary columns. A rerun into the same folder skips
+the runs whose key matches (--fresh runs all) and reruns the others, saying
+why ("engine build changed", "the FMU's binary, scripts or models
+changed", ...); a run whose settings name a file by path (outside the FMU,
+so not in its digest) always runs again. Unknown grid parameters,
 an FMU that is not tkr's and an unreachable scheduler are errors before any
 task is submitted.
 
@@ -233,6 +240,89 @@ def _instance(fmu_path):
     return _FMU[fmu_path]
 
 
+def fmu_identity(fmu_path):
+    """The FMU's own `engine_build` and `resources_digest` (constant String
+    outputs, read through fmpy's lower-level API after
+    fmi2EnterInitializationMode): what a run depends on besides its
+    settings. The digests are tkr's; nothing is hashed here."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(fmu_path)
+    by_name = {v.name: v for v in md.modelVariables}
+    for n in ("engine_build", "resources_digest"):
+        if n not in by_name:
+            raise SweepError(f"{fmu_path}: no `{n}` output (packed by a tkr older than its run records)")
+    unzipdir = extract(fmu_path)
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=unzipdir,
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName="tkr-dask-identity",
+    )
+    fmu.instantiate(loggingOn=False)
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        build, digest = fmu.getString(
+            [by_name["engine_build"].valueReference, by_name["resources_digest"].valueReference]
+        )
+    finally:
+        fmu.freeInstance()
+        fmu.freeLibrary()
+    text = lambda x: x.decode() if isinstance(x, bytes) else x
+    build, digest = text(build), text(digest)
+    packed = by_name["engine_build"].start
+    if packed != build:
+        print(
+            f"warning: {fmu_path}: its binary is engine build {build}, its modelDescription.xml "
+            f"was written by {packed}",
+            file=sys.stderr,
+        )
+    return {"engine_build": build, "resources_digest": digest}
+
+
+def run_key(identity, protocol, sets, summary):
+    """A run's record key: everything its result depends on."""
+    return {
+        "engine_build": identity["engine_build"],
+        "resources_digest": identity["resources_digest"],
+        "protocol": protocol,
+        "sets": [list(s) for s in sets],
+        "summary": summary,
+    }
+
+
+FILE_SUFFIXES = (".toml", ".stl", ".obj", ".csv", ".lua", ".trc", ".mot")
+
+
+def names_a_file(sets):
+    """A setting that names a file by path: its content is outside the FMU
+    and so outside the key."""
+    for _, v in sets:
+        if "/" in v or "\\" in v or v.lower().endswith(FILE_SUFFIXES):
+            return v
+    return None
+
+
+def rerun_reason(old, key, sets):
+    """Why a run with a record runs again (None: it does not)."""
+    path = names_a_file(sets)
+    if path is not None:
+        return f"its settings name a file outside the FMU ({path}), whose content the key cannot see"
+    if not isinstance(old, dict):
+        return "its record is from an older tkr"
+    if old.get("engine_build") != key["engine_build"]:
+        return f"engine build changed ({old.get('engine_build')} -> {key['engine_build']})"
+    if old.get("resources_digest") != key["resources_digest"]:
+        return "the FMU's binary, scripts or models changed"
+    if old.get("protocol") != key["protocol"] or old.get("sets") != key["sets"]:
+        return "its protocol or settings changed"
+    if old.get("summary") != key["summary"]:
+        return "the summary columns changed"
+    return None
+
+
 def run_one(fmu_path, protocol, sets, out_dir, name, crash_once=None):
     """One run on this worker's instance: reset, parameters, step to the end.
     Returns (header, rows, error) of time and every Real output; a run that
@@ -245,7 +335,8 @@ def run_one(fmu_path, protocol, sets, out_dir, name, crash_once=None):
     inst = _instance(fmu_path)
     inst["log"].clear()
     try:
-        return _run(inst, protocol, sets)
+        header, rows, failed = _run(inst, protocol, sets)
+        return header, rows, failed, inst["engine_build"]
     except Exception as e:
         why = inst["log"][-1].strip().splitlines()[0] if inst["log"] and inst["log"][-1].strip() else ""
         raise RuntimeError(f"{e}{': ' + why if why else ''}") from None
@@ -285,6 +376,8 @@ def _run(inst, protocol, sets):
     header = ["time [s]"] + [f"{v.name} [{v.unit or '1'}]" for v in outputs]
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
+    build = fmu.getString([by_name["engine_build"].valueReference])[0]
+    inst["engine_build"] = build.decode() if isinstance(build, bytes) else build
     fmu.exitInitializationMode()
     rows = [[0.0] + list(fmu.getReal(vrs))]
     t, k = 0.0, 0
@@ -356,8 +449,12 @@ def write_tables(grid, out, results):
         cells += [summary_value(v, precision) for v in r["values"]]
         return cells + ["", r.get("stopped") or "", r.get("error") or ""]
 
+    md = f"# Sweep {grid['name']}\n\n" + markdown_table(header, [row(r, 4) for r in results])
+    reruns = [f"- {r['name']}: {r['rerun']}\n" for r in results if r.get("rerun")]
+    if reruns:
+        md += "\nRun again although recorded:\n\n" + "".join(reruns)
     with open(os.path.join(out, "summary.md"), "w") as f:
-        f.write(f"# Sweep {grid['name']}\n\n" + markdown_table(header, [row(r, 4) for r in results]))
+        f.write(md)
     with open(os.path.join(out, "summary.csv"), "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(header)
@@ -443,17 +540,27 @@ def record_path(out, name):
 def sweep(grid, fmu, protocol, out, a):
     from dask.distributed import Client, LocalCluster, as_completed
 
+    identity = fmu_identity(fmu)
     results = {}
     todo = []
+    why = {}
     for name, sets in grid["runs"]:
         rec = record_path(out, name)
         if not a.fresh and os.path.exists(rec):
-            with open(rec) as f:
-                r = json.load(f)
-            if r.get("sets") == [list(s) for s in sets] and r.get("fmu") == os.path.getsize(fmu):
+            try:
+                with open(rec) as f:
+                    r = json.load(f)
+            except (OSError, ValueError):
+                r = {}
+            key = run_key(identity, protocol, sets, grid["summary"])
+            reason = rerun_reason(r.get("key"), key, sets)
+            if reason is None:
                 r["reused"] = True
+                r.pop("rerun", None)
                 results[name] = r
                 continue
+            why[name] = reason
+            print(f"  rerun {name}: {reason}", file=sys.stderr)
         todo.append((name, sets))
     cluster = None
     try:
@@ -480,9 +587,15 @@ def sweep(grid, fmu, protocol, out, a):
         retried = set()
         for f in pending:
             name, sets = futures[f]
-            r = {"name": name, "params": [list(s) for s in sets], "sets": [list(s) for s in sets], "fmu": os.path.getsize(fmu)}
+            r = {"name": name, "params": [list(s) for s in sets]}
+            r["key"] = run_key(identity, protocol, sets, grid["summary"])
+            if name in why:
+                r["rerun"] = why[name]
             try:
-                header, rows, failed = f.result()
+                header, rows, failed, build = f.result()
+                # Keyed on the build that ran it, as that worker's binary
+                # reported it.
+                r["key"] = run_key(dict(identity, engine_build=build), protocol, sets, grid["summary"])
                 if failed and name not in retried:
                     # A run that failed part-way is tried once more (on
                     # whichever worker is free) before it is recorded.

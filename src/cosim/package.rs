@@ -69,13 +69,41 @@ pub fn package(so: &Path, root: &Path, out: &Path) -> Result<PathBuf> {
     let lua = root.join("lua");
     let models = root.join("models");
     // Outputs: the default protocol's channels plus the PCL's.
-    let (vars, ex) = build_table(
+    let (mut vars, ex) = build_table(
         &lua.join("ap_drawer.lua"),
         &[lua.join("pcl_laxity.lua")],
         &models,
     )?;
     let lib = std::fs::read(so).map_err(|e| Error::io(so, e))?;
-    let md = model_description(&vars, &guid(&lib), &ex);
+    // The binary, then every script and model file under its entry name.
+    let mut entries: Vec<(String, Vec<u8>)> = vec![("binaries/linux64/tkr.so".into(), lib)];
+    for (base, name) in [(&lua, "lua"), (&models, "models")] {
+        let mut files = Vec::new();
+        files_under(base, &mut files)?;
+        for f in files {
+            let rel = f.strip_prefix(base).unwrap_or(&f);
+            let data = std::fs::read(&f).map_err(|e| Error::io(&f, e))?;
+            let entry = format!(
+                "resources/{name}/{}",
+                rel.components()
+                    .map(|c| c.as_os_str().to_string_lossy().to_string())
+                    .collect::<Vec<_>>()
+                    .join("/")
+            );
+            entries.push((entry, data));
+        }
+    }
+    let digest = crate::provenance::digest_parts(
+        entries
+            .iter()
+            .flat_map(|(n, d)| [n.as_bytes(), d.as_slice()]),
+    );
+    for v in &mut vars {
+        if v.role == crate::cosim::variables::Role::ResourcesDigest {
+            v.start = Some(digest.clone());
+        }
+    }
+    let md = model_description(&vars, &guid(&entries[0].1), &ex);
     let mut scripts = Vec::new();
     let mut lua_files = Vec::new();
     files_under(&lua, &mut lua_files)?;
@@ -105,28 +133,15 @@ pub fn package(so: &Path, root: &Path, out: &Path) -> Result<PathBuf> {
         z.write_all(data).map_err(|e| Error::io(out, e))
     };
     add(&mut z, "modelDescription.xml", md.as_bytes())?;
-    add(&mut z, "binaries/linux64/tkr.so", &lib)?;
+    add(&mut z, &entries[0].0, &entries[0].1)?;
     add(
         &mut z,
         "resources/variables.tsv",
         write_table(&vars).as_bytes(),
     )?;
     add(&mut z, "documentation/index.html", doc.as_bytes())?;
-    for (base, name) in [(&lua, "lua"), (&models, "models")] {
-        let mut files = Vec::new();
-        files_under(base, &mut files)?;
-        for f in files {
-            let rel = f.strip_prefix(base).unwrap_or(&f);
-            let data = std::fs::read(&f).map_err(|e| Error::io(&f, e))?;
-            let entry = format!(
-                "resources/{name}/{}",
-                rel.components()
-                    .map(|c| c.as_os_str().to_string_lossy().to_string())
-                    .collect::<Vec<_>>()
-                    .join("/")
-            );
-            add(&mut z, &entry, &data)?;
-        }
+    for (entry, data) in &entries[1..] {
+        add(&mut z, entry, data)?;
     }
     z.finish().map_err(zerr)?;
     Ok(out.to_path_buf())

@@ -46,6 +46,13 @@ pub enum Role {
     Input(InputVar),
     /// Boolean output: the protocol has ended.
     Finished,
+    /// Constant String output: the engine build of the running library
+    /// ([`crate::build_id`]; the packed text is replaced by the library's
+    /// own when an instance reads the table).
+    EngineBuild,
+    /// Constant String output: SHA-256 of the FMU's binary and of every
+    /// packed script and model file (written when packing).
+    ResourcesDigest,
     /// A channel output, by channel name.
     Channel(String),
 }
@@ -262,6 +269,30 @@ pub fn build_table(
         description: "the protocol has ended (complete, a stop rule or dislocation)".into(),
         role: Role::Finished,
     });
+    // What a result depends on besides the parameters (the Dask sweep's
+    // record key): the engine and the packed scripts and models.
+    v.push(Variable {
+        vr: 21,
+        name: "engine_build".into(),
+        ty: VarType::String,
+        causality: "output",
+        variability: "constant",
+        start: Some(crate::build_id().to_string()),
+        unit: String::new(),
+        description: "the engine build of the FMU's binary (version and a digest of its sources, as tkr --version)".into(),
+        role: Role::EngineBuild,
+    });
+    v.push(Variable {
+        vr: 22,
+        name: "resources_digest".into(),
+        ty: VarType::String,
+        causality: "output",
+        variability: "constant",
+        start: Some(String::new()),
+        unit: String::new(),
+        description: "SHA-256 of the FMU's binary and of every packed script and model file".into(),
+        role: Role::ResourcesDigest,
+    });
     for (k, (name, default)) in s.params().iter().enumerate() {
         let (ty, start) = match default {
             ParamValue::Number(x) => (VarType::Real, format!("{x}")),
@@ -406,7 +437,10 @@ pub fn model_description(vars: &[Variable], guid: &str, ex: &DefaultExperiment) 
     );
     let _ = writeln!(x, "  <ModelVariables>");
     for v in vars {
-        let initial = match (v.causality, &v.start) {
+        let initial = match (v.causality, v.variability) {
+            // A constant output has its value as its start (FMI 2.0 table
+            // of causality, variability and initial).
+            ("output", "constant") => r#" initial="exact""#,
             ("output", _) => r#" initial="calculated""#,
             ("parameter", _) => r#" initial="exact""#,
             _ => "",
@@ -446,8 +480,12 @@ pub fn model_description(vars: &[Variable], guid: &str, ex: &DefaultExperiment) 
         let _ = writeln!(x, r#"      <Unknown index="{i}"/>"#);
     }
     let _ = writeln!(x, "    </Outputs>");
+    // InitialUnknowns are the calculated outputs (not the constants).
     let _ = writeln!(x, "    <InitialUnknowns>");
-    for i in &outputs {
+    for i in outputs
+        .iter()
+        .filter(|&&i| vars[i - 1].variability != "constant")
+    {
         let _ = writeln!(x, r#"      <Unknown index="{i}"/>"#);
     }
     let _ = writeln!(x, "    </InitialUnknowns>");
@@ -470,6 +508,8 @@ fn role_text(r: &Role) -> String {
                 .unwrap_or("")
         ),
         Role::Finished => "finished".into(),
+        Role::EngineBuild => "engine_build".into(),
+        Role::ResourcesDigest => "resources_digest".into(),
         Role::Channel(n) => format!("channel:{n}"),
     }
 }
@@ -521,6 +561,7 @@ pub fn read_table(text: &str, file: &str) -> Result<Vec<Variable>> {
                 "fixed",
                 "discrete",
                 "continuous",
+                "constant",
             ]
             .into_iter()
             .find(|x| *x == s)
@@ -542,8 +583,16 @@ pub fn read_table(text: &str, file: &str) -> Result<Vec<Variable>> {
                 "protocol" => Role::Protocol,
                 "settings" => Role::Settings,
                 "finished" => Role::Finished,
+                "engine_build" => Role::EngineBuild,
+                "resources_digest" => Role::ResourcesDigest,
                 _ => return Err(bad("unknown role")),
             }
+        };
+        // The engine build reported is the running library's, whatever
+        // build packed the table: a binary swapped into an FMU says so.
+        let start = match role {
+            Role::EngineBuild => Some(crate::build_id().to_string()),
+            _ => f[5].strip_prefix('=').map(str::to_string),
         };
         out.push(Variable {
             vr: f[0]
@@ -553,7 +602,7 @@ pub fn read_table(text: &str, file: &str) -> Result<Vec<Variable>> {
             ty,
             causality: stat(f[3]).ok_or_else(|| bad("unknown causality"))?,
             variability: stat(f[4]).ok_or_else(|| bad("unknown variability"))?,
-            start: f[5].strip_prefix('=').map(str::to_string),
+            start,
             unit: f[6].into(),
             description: String::new(),
             role,
