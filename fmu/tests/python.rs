@@ -290,6 +290,46 @@ reduce = "last"
     let again = ok(&dask(&d, &[]), "dask rerun");
     assert!(again.contains("8 taken from earlier runs"), "{again}");
     same(&d);
+    // Records are keyed on what the FMU reports: a record made by another
+    // engine build, or by an FMU with other scripts, models or binary, is
+    // run again, and the sweep says why (stderr and summary.md).
+    let rec = |name: &str| d.join(format!(".runs/{name}.dask.json"));
+    let ml = std::fs::read_to_string(rec("free-ml")).unwrap();
+    let build = format!("\"engine_build\": \"{}\"", tkr::build_id());
+    assert!(ml.contains(&build), "{ml}");
+    std::fs::write(
+        rec("free-ml"),
+        ml.replace(&build, "\"engine_build\": \"0.0.1+old\""),
+    )
+    .unwrap();
+    let ie = std::fs::read_to_string(rec("free-ie")).unwrap();
+    let at = ie.find("\"resources_digest\": \"").unwrap() + 21;
+    let forged = format!("{}{}{}", &ie[..at], "0".repeat(64), &ie[at + 64..]);
+    std::fs::write(rec("free-ie"), forged).unwrap();
+    let o = dask(&d, &[]);
+    let said = ok(&o, "dask rerun after stale records");
+    assert!(said.contains("6 taken from earlier runs"), "{said}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    let why_ml = format!(
+        "free-ml: engine build changed (0.0.1+old -> {})",
+        tkr::build_id()
+    );
+    let why_ie = "free-ie: the FMU's binary, scripts or models changed";
+    for w in [&why_ml, why_ie] {
+        assert!(err.contains(&format!("rerun {w}")), "{err}");
+    }
+    let md = std::fs::read_to_string(d.join("summary.md")).unwrap();
+    assert!(
+        md.contains(&format!("- {why_ml}\n")) && md.contains(&format!("- {why_ie}\n")),
+        "{md}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(d.join("summary.csv")).unwrap(),
+        std::fs::read_to_string(local.join("summary.csv")).unwrap()
+    );
+    let again = ok(&dask(&d, &[]), "dask rerun after the reruns");
+    assert!(again.contains("8 taken from earlier runs"), "{again}");
+    same(&d);
     // A worker process dies in the middle of one run: Dask runs it again on
     // a worker that lives, and the tables are the same.
     let c = dir.join("crash");

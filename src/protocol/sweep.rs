@@ -121,11 +121,30 @@ const RECORD_FORMAT: &str = "tkr sweep record 2";
 /// The digest of what the run is asked to do: the protocol as built (its
 /// Debug text is complete and exact: every f64 prints as its shortest
 /// round-trip form) and the summary it is reduced to.
+/// With the files its model names as they resolve now (absolute): a name
+/// like `ps_medium` or a relative path can mean another file under another
+/// `TKR_MODELS` or working folder, whose digest the record does not have.
 fn settings_digest(p: &Protocol, summary: &[SummaryColumn]) -> String {
+    let absolute = |r: Result<PathBuf>| match r {
+        Ok(path) => std::fs::canonicalize(&path)
+            .unwrap_or(path)
+            .display()
+            .to_string(),
+        Err(e) => e.to_string(),
+    };
+    let implant = absolute(crate::model::implant::resolve_implant(&p.model.implant));
+    let ligament = p.model.frame.ligament.as_ref().map(|l| {
+        absolute(crate::testframe::ligament::resolve_ligament_in(
+            &crate::model::implant::models_dir(),
+            &l.file,
+        ))
+    });
     digest_parts([
         RECORD_FORMAT.as_bytes(),
         format!("{p:?}").as_bytes(),
         format!("{summary:?}").as_bytes(),
+        implant.as_bytes(),
+        ligament.unwrap_or_default().as_bytes(),
     ])
 }
 
