@@ -123,6 +123,10 @@ fn reruns(rows: &[RunSummary]) -> Vec<(String, String)> {
         .collect()
 }
 
+/// A file changed between sweeps: its name, the change, the runs that must
+/// run again, and the run whose numbers it must change.
+type Step<'a> = (&'a str, Box<dyn Fn() + 'a>, Vec<&'a str>, Option<&'a str>);
+
 fn values(rows: &[RunSummary], name: &str) -> Vec<u64> {
     let r = rows.iter().find(|r| r.name == name).unwrap();
     assert!(r.error.is_none(), "{name}: {:?}", r.error);
@@ -148,7 +152,7 @@ fn a_changed_input_file_reruns_exactly_the_runs_that_read_it() {
     // must change (checked against a fresh sweep: a rerun on a stale, kept
     // implant would give the old numbers).
     let d = |f: &str| dir.join(f).display().to_string();
-    let steps: Vec<(&str, Box<dyn Fn()>, Vec<&str>, Option<&str>)> = vec![
+    let steps: Vec<Step> = vec![
         (
             "cond.toml",
             Box::new(|| {
