@@ -116,7 +116,6 @@ pub struct ImplantCache {
 
 struct CachedImplant {
     path: PathBuf,
-    stamp: Option<std::time::SystemTime>,
     implant: Arc<Implant>,
 }
 
@@ -125,19 +124,23 @@ impl ImplantCache {
         ImplantCache::default()
     }
 
-    /// The protocol's implant: the kept one if its file is unchanged,
+    /// The protocol's implant: the kept one if every file it was built
+    /// from (the model file and its meshes) still has the content it had,
     /// otherwise built (and kept in place of an older build of that file).
+    /// Content, not modification time: an edited mesh, or a file replaced
+    /// within the clock's resolution, is seen.
     pub fn load(&self, p: &Protocol) -> Result<Arc<Implant>> {
         let path = resolve_implant(&p.model.implant)
             .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))?;
-        let stamp = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
-        let hit = self
+        let kept = self
             .lock()
             .iter()
-            .find(|c| c.path == path && c.stamp == stamp)
+            .find(|c| c.path == path)
             .map(|c| c.implant.clone());
-        if let Some(i) = hit {
-            return Ok(i);
+        if let Some(i) = kept {
+            if crate::provenance::first_change(&i.inputs).is_none() {
+                return Ok(i);
+            }
         }
         // Built outside the lock: another thread may use the cache meanwhile.
         let implant = Arc::new(Implant::load(&path)?);
@@ -146,7 +149,6 @@ impl ImplantCache {
         c.retain(|c| c.path != path);
         c.push(CachedImplant {
             path,
-            stamp,
             implant: implant.clone(),
         });
         Ok(implant)

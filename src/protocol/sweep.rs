@@ -445,16 +445,8 @@ pub fn run_sweep(
         needed
             .par_iter()
             .map(|r| {
-                let kept = load_implant(r)?;
-                // An implant kept in memory is the build of its files as
-                // they were then: build it again if one has changed since.
-                let implant =
-                    match first_change(&kept.inputs) {
-                        None => kept,
-                        Some(_) => Arc::new(Implant::load(&kept.source).map_err(|e| {
-                            e.context(format!("protocol '{}' ({})", r.name, r.origin))
-                        })?),
-                    };
+                // The cache rebuilds an implant whose files changed since.
+                let implant = load_implant(r)?;
                 Ok((r.model.implant.clone(), implant))
             })
             .collect()
