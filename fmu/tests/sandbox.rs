@@ -2,8 +2,8 @@
 //! fmi2Error with the limit named in the log, whether it runs when the
 //! script loads (fmi2ExitInitializationMode) or in a per-sample hook
 //! (fmi2DoStep); the instance then takes fmi2Reset, runs the default
-//! protocol, and frees. (The same attacks under `tkr run` and `tkr sweep`:
-//! tests/lua_sandbox.rs.)
+//! protocol, and frees. The attacks are tests/hostile/mod.rs, the ones
+//! tests/lua_sandbox.rs runs under `tkr run` and `tkr sweep`.
 
 use std::time::{Duration, Instant};
 
@@ -12,39 +12,9 @@ use common::host::{fmu, vr, Inst, ERROR, OK};
 
 const BOUND: Duration = Duration::from_secs(2);
 
-/// (what, script body, the limit its error must name).
-const ATTACKS: [(&str, &str, &str); 6] = [
-    (
-        "pcall loop",
-        "while true do pcall(function() while true do end end) end",
-        "instruction budget",
-    ),
-    (
-        "xpcall handler that never returns",
-        "while true do xpcall(function() error('x') end, function() while true do end end) end",
-        "instruction budget",
-    ),
-    (
-        "finalizer",
-        "setmetatable({}, { __gc = function() while true do end end })",
-        "finalizers (__gc) are not allowed",
-    ),
-    (
-        "backtracking pattern",
-        r#"local a = string.find(string.rep("a", 300), string.rep(".-", 10) .. "b")"#,
-        "matching steps",
-    ),
-    (
-        "string.rep of the empty string",
-        r#"local s = string.rep("", 1e15)"#,
-        "instruction budget",
-    ),
-    (
-        "error object whose __tostring never returns",
-        "error(setmetatable({}, { __tostring = function() while true do end end }))",
-        "instruction budget",
-    ),
-];
+#[path = "../../tests/hostile/mod.rs"]
+mod hostile;
+use hostile::{attacks, hook_protocol};
 
 fn dir() -> std::path::PathBuf {
     let d = fmu().dir.parent().unwrap().join("hostile");
@@ -61,7 +31,7 @@ fn still_usable(i: &Inst, what: &str) {
 
 #[test]
 fn an_attack_when_the_script_loads_is_an_fmi2error_naming_the_limit() {
-    for (k, (what, body, limit)) in ATTACKS.iter().enumerate() {
+    for (k, (what, body, limit)) in attacks().into_iter().enumerate() {
         let script = dir().join(format!("load{k}.lua"));
         std::fs::write(&script, body).unwrap();
         let i = Inst::new();
@@ -84,25 +54,9 @@ fn an_attack_when_the_script_loads_is_an_fmi2error_naming_the_limit() {
 
 #[test]
 fn an_attack_in_a_hook_is_an_fmi2error_naming_the_limit() {
-    for (k, (what, body, limit)) in ATTACKS.iter().enumerate() {
+    for (k, (what, body, limit)) in attacks().into_iter().enumerate() {
         let script = dir().join(format!("hook{k}.lua"));
-        std::fs::write(
-            &script,
-            format!(
-                r#"
-                return tkr.protocol{{
-                  name = "hostile", axial = 300, sample_interval = 0.25,
-                  phases = {{{{
-                    duration = 1, drive = {{ ap = tkr.controlled(0) }},
-                    hook = function(t, ch, phase)
-                      do {body} end
-                      return {{ ap = 0 }}
-                    end,
-                  }}}},
-                }}"#
-            ),
-        )
-        .unwrap();
+        std::fs::write(&script, hook_protocol(body)).unwrap();
         let i = Inst::new();
         assert_eq!(i.set_string(vr("protocol"), script.to_str().unwrap()), OK);
         assert_eq!(i.init(), OK, "{what}: {:?}", i.log());
