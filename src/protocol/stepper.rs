@@ -1,28 +1,175 @@
-//! A protocol advanced one communication step at a time, for co-simulation
-//! (the FMU): settle to neutral on creation, then `step_to(t)` runs the
-//! phases up to `t` (switching phases at their ends and on stop rules) with
-//! outside inputs that can take a coordinate over from the script. The whole
-//! state that determines the continuation is a plain value ([`StepState`]):
-//! it can be saved, restored and serialised, and a restored state continues
-//! bit for bit (the warm contact search only changes speed, never values).
+//! The one engine of a test-frame protocol: settle to neutral, then phase by
+//! phase set the coordinate drivers and the axial load, advance sample by
+//! sample on the protocol's grid (`phase start + k * sample_interval`) with
+//! its method, call the phase's hook and check the stop rules at every
+//! sample. `tkr run`, sweeps, studies, the replay recorder
+//! ([`Stepper::run`] with an observer) and the FMU ([`Stepper::step_to`])
+//! all drive it, so they give the same numbers.
 //!
-//! Each step starts the time integrator afresh from the current state (the
-//! communication point is where inputs may jump); the quasi-static Newton
-//! continues within a phase with the same linear predictor as one long run
-//! (`QsCarry`), so a quasi-static protocol stepped at its sample interval
-//! gives `tkr run`'s numbers bit for bit; a dynamic one matches to the
-//! integrator's tolerance.
+//! A communication point of the FMU that falls on the grid (within 1e-9
+//! relative, so `k * h`, `t += h` and mixed step sizes all land there) is
+//! reached by the very samples `tkr run` takes: bit for bit the same, for
+//! any master time pattern. A point between grid samples gets its own
+//! evaluation from the last sample (an equilibrium there, or the integrator
+//! run on to it) without moving the grid state, so the samples after it
+//! are unchanged too.
+//!
+//! The state that determines the continuation is a plain value
+//! ([`StepState`]): it can be saved, restored and serialised. A dynamic
+//! method keeps its integrator (step size, Jacobian) across the samples of
+//! a phase, as one long integration; it starts afresh at a phase change,
+//! when an outside input changes, and after a restore (so a restored
+//! dynamic state continues to the integrator's tolerance; quasi-static bit
+//! for bit).
 
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::multibody::CoordMode;
-use crate::protocol::exec::{channels_of, coord_of, offset_of, settle, Channels, Hook};
+use crate::multibody::{CoordId, CoordMode};
+use crate::output::ChannelSet;
 use crate::protocol::profile::Profile;
-use crate::protocol::spec::{Compare, Driver, Protocol, StopAction, DRIVABLE};
-use crate::testframe::protocols::{row, Neutral};
-use crate::testframe::run::{prescribed, run_until_carry, Flow, QsCarry};
-use crate::testframe::{FrameSim, TestFrame};
+use crate::protocol::spec::{unknown, Compare, Driver, Protocol, StopAction, DRIVABLE};
+use crate::solver::{Advance, Solver};
+use crate::testframe::protocols::{channels, row, ChannelDef, Neutral};
+use crate::testframe::run::{find_neutral, prescribed, sample_times, Method, QsCarry};
+use crate::testframe::sim::FrameOde;
+use crate::testframe::{FrameSim, Sample, TestFrame};
+
+/// A per-sample callback of a phase (e.g. a force controller written in
+/// Lua): gets the full channel row after each sample and returns new
+/// values for the phase's [`Driver::Controlled`] coordinates.
+pub trait Hook {
+    fn call(
+        &mut self,
+        hook: usize,
+        phase: &str,
+        names: &[String],
+        row: &[f64],
+    ) -> Result<Vec<(String, f64)>>;
+}
+
+/// The channels of a protocol run: every channel of the frame plus `phase`,
+/// and which of them are recorded (indices into `all`, time first).
+#[derive(Clone, Debug)]
+pub struct Channels {
+    pub all: Vec<ChannelDef>,
+    pub recorded: Vec<usize>,
+}
+
+impl Channels {
+    pub fn names(&self) -> Vec<String> {
+        self.all.iter().map(|c| c.0.clone()).collect()
+    }
+
+    /// The recorded channels as a [`ChannelSet`] (CSV header, FMU outputs).
+    pub fn recorded_set(&self) -> Result<ChannelSet> {
+        let mut set = ChannelSet::new();
+        for &i in &self.recorded {
+            let (n, u, d) = &self.all[i];
+            set.add(n, u, d)?;
+        }
+        Ok(set)
+    }
+
+    /// Index of `name` in `all`, or an error with the closest valid name.
+    pub fn index(&self, context: &str, name: &str) -> Result<usize> {
+        self.all.iter().position(|c| c.0 == name).ok_or_else(|| {
+            let names: Vec<&str> = self.all.iter().map(|c| c.0.as_str()).collect();
+            unknown(context, "channel", name, &names)
+        })
+    }
+}
+
+/// The channels of `p` on `frame`; unknown names in `record` or in stop
+/// rules are errors naming the phase and the closest valid channel.
+pub fn channels_of(p: &Protocol, frame: &TestFrame) -> Result<Channels> {
+    let mut all = channels(frame);
+    all.push((
+        "phase".to_string(),
+        "1",
+        "protocol phase number (1 = first)".to_string(),
+    ));
+    let mut ch = Channels {
+        all,
+        recorded: Vec::new(),
+    };
+    let ctx = format!("protocol '{}' ({})", p.name, p.origin);
+    ch.recorded = match &p.record {
+        None => (0..ch.all.len()).collect(),
+        Some(names) => {
+            let mut v = vec![0];
+            for n in names {
+                let i = ch.index(&format!("{ctx}: record"), n)?;
+                if !v.contains(&i) {
+                    v.push(i);
+                }
+            }
+            v
+        }
+    };
+    for (k, ph) in p.phases.iter().enumerate() {
+        for s in &ph.stops {
+            ch.index(
+                &format!("{ctx}, phase {} ('{}'): stop", k + 1, ph.name),
+                &s.channel,
+            )?;
+        }
+    }
+    Ok(ch)
+}
+
+/// How a protocol run ended.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub samples: usize,
+    /// Why it ended before its last phase finished, if something went
+    /// wrong (dislocation, lift-off).
+    pub stopped: Option<String>,
+    /// The stop rule with `End` that ended it as designed, if one did.
+    pub ended: Option<String>,
+    /// Solver work per phase.
+    pub work: Vec<String>,
+    pub neutral: Neutral,
+}
+
+/// Settle a fresh `sim` to the neutral position under the protocol's
+/// settling load, IE held at 0 (MODEL_SPEC 1.3).
+pub(crate) fn settle(p: &Protocol, sim: &mut FrameSim) -> Result<Neutral> {
+    let frame = sim.frame;
+    sim.set_mode(frame.c.ie, CoordMode::Locked(0.0));
+    let (ap, ml) = find_neutral(sim, p.settle_load, 1e-6).map_err(|e| {
+        e.context(format!(
+            "protocol '{}' ({}), settling to neutral",
+            p.name, p.origin
+        ))
+    })?;
+    Ok(Neutral {
+        ap,
+        ml,
+        si: sim.data.q[frame.c.si.index()],
+    })
+}
+
+pub(crate) fn coord_of(frame: &TestFrame, name: &str) -> CoordId {
+    let c = frame.c;
+    match name {
+        "ap" => c.ap,
+        "ml" => c.ml,
+        "si" => c.si,
+        "ie" => c.ie,
+        "vv" => c.vv,
+        _ => c.arm,
+    }
+}
+
+pub(crate) fn offset_of(n: &Neutral, name: &str) -> f64 {
+    match name {
+        "ap" => n.ap,
+        "ml" => n.ml,
+        "si" => n.si,
+        _ => 0.0,
+    }
+}
 
 /// How an outside input drives a coordinate.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -36,7 +183,7 @@ pub enum InputMode {
     Force(f64),
 }
 
-/// Outside inputs (FMU inputs), applied from the next step on.
+/// Outside inputs (FMU inputs), applied from the next sample on.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Inputs {
     pub ap: InputMode,
@@ -67,10 +214,24 @@ enum Act {
     Controlled(f64),
 }
 
+/// How a protocol ended.
+#[derive(Clone, Debug, PartialEq)]
+enum End {
+    /// Its last phase finished.
+    Complete,
+    /// A stop rule with `End` ended it as designed.
+    Rule(String),
+    /// It lost equilibrium or contact (the test's outcome, not an error).
+    Lost(String),
+}
+
 /// Everything that determines how a stepped protocol continues.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepState {
-    pub t: f64,
+    /// Time of the last grid sample, s.
+    t: f64,
+    /// Its index on the current phase's grid.
+    sample: usize,
     q: Vec<f64>,
     u: Vec<f64>,
     act: Vec<Act>,
@@ -78,32 +239,30 @@ pub struct StepState {
     axial: (usize, f64),
     phase: usize,
     phase_start: f64,
-    /// Set when the protocol has ended (why).
-    pub finished: Option<String>,
+    end: Option<End>,
     pub inputs: Inputs,
-    /// The channel row at `t` (all channels).
+    /// The channel row (all channels) at [`Stepper::time`].
     row: Vec<f64>,
-    /// The quasi-static continuation within the current phase.
+    /// A time between grid samples that `row` shows (an FMU communication
+    /// point off the grid), if the last step ended at one.
+    between: Option<f64>,
+    /// The quasi-static continuation within the current phase; `settled`
+    /// false means the next sample first brings the state to equilibrium
+    /// at its start (a new phase's drivers, or a dynamic phase's start).
     carry: QsCarry,
-}
-
-/// A protocol being stepped on a frame.
-pub struct Stepper<'f> {
-    p: Protocol,
-    frame: &'f TestFrame,
-    sim: FrameSim<'f>,
-    channels: Channels,
-    resolved: Resolved,
-    neutral: Neutral,
-    state: StepState,
+    /// The first sample (t = 0) has not yet had its hook and stop rules.
+    first: bool,
 }
 
 /// What the step loop looks up, resolved once: each phase's driver profiles
-/// by coordinate (shared, not cloned per step), its axial profile, the stop
-/// rules' channel indices and the channel names for hooks.
+/// by coordinate (shared, not cloned per sample), its axial profile, its
+/// sample grid, the stop rules' channel indices and the channel names for
+/// hooks.
 struct Resolved {
     profiles: Vec<Vec<Option<Arc<Profile>>>>,
     axial: Vec<Option<Arc<Profile>>>,
+    /// Sample times of each phase from its start (first 0, last its duration).
+    grid: Vec<Vec<f64>>,
     stop_idx: Vec<Vec<usize>>,
     names: Vec<String>,
 }
@@ -136,6 +295,11 @@ impl Resolved {
             .iter()
             .map(|ph| ph.axial.clone().map(Arc::new))
             .collect();
+        let grid = p
+            .phases
+            .iter()
+            .map(|ph| sample_times(ph.duration, p.sample_interval))
+            .collect::<Result<Vec<_>>>()?;
         let stop_idx = p
             .phases
             .iter()
@@ -149,19 +313,60 @@ impl Resolved {
         Ok(Resolved {
             profiles,
             axial,
+            grid,
             stop_idx,
             names: ch.names(),
         })
     }
 }
 
+/// The integrator of a dynamic phase, kept from sample to sample while the
+/// phase and the outside inputs stay as they were when it started.
+struct Live {
+    solver: Box<dyn Solver>,
+    phase: usize,
+    inputs: Inputs,
+}
+
+/// A callback that sees every grid sample with its full channel row (every
+/// channel of [`channels_of`]`.all`): the CSV writer, the replay recorder.
+pub type Observer<'a> = &'a mut dyn FnMut(&Sample, &[f64]) -> Result<()>;
+
+/// A protocol being stepped on a frame.
+pub struct Stepper<'f> {
+    p: Protocol,
+    frame: &'f TestFrame,
+    sim: FrameSim<'f>,
+    channels: Channels,
+    resolved: Resolved,
+    neutral: Neutral,
+    state: StepState,
+    live: Option<Live>,
+    /// The last grid sample (for observers).
+    sample: Sample,
+    /// Newton iterations of the current phase (quasi-static work).
+    iterations: usize,
+    /// Solver work of each phase finished so far.
+    work: Vec<String>,
+}
+
+/// What one grid sample ended in.
+enum Advanced {
+    /// A sample at the next grid time.
+    Sample(Sample),
+    /// Equilibrium or contact lost before it (the reason).
+    Lost(String),
+    /// The integrator stopped early (lift-off) with a last sample there.
+    StoppedAt(Sample, String),
+}
+
 impl<'f> Stepper<'f> {
     /// Check the protocol, settle to neutral and enter the first phase; the
-    /// state is then the equilibrium at t = 0.
+    /// state is then the equilibrium at t = 0 (the first sample).
     pub fn new(p: Protocol, frame: &'f TestFrame) -> Result<Stepper<'f>> {
         p.validate()?;
         let channels = channels_of(&p, frame)?;
-        let ctx = format!("protocol '{}' ({})", p.name, p.origin);
+        let resolved = Resolved::new(&p, &channels)?;
         let mut sim = FrameSim::new(frame);
         let neutral = settle(&p, &mut sim)?;
         let act = DRIVABLE
@@ -174,18 +379,21 @@ impl<'f> Stepper<'f> {
             .collect();
         let state = StepState {
             t: 0.0,
+            sample: 0,
             q: sim.data.q.iter().copied().collect(),
             u: vec![0.0; sim.data.u.len()],
             act,
             axial: (0, 0.0),
             phase: 0,
             phase_start: 0.0,
-            finished: None,
+            end: None,
             inputs: Inputs::default(),
             row: Vec::new(),
+            between: None,
+            first: true,
             carry: QsCarry::default(),
         };
-        let resolved = Resolved::new(&p, &channels)?;
+        let sample = sim.sample_current(0.0, false);
         let mut s = Stepper {
             p,
             frame,
@@ -194,20 +402,16 @@ impl<'f> Stepper<'f> {
             resolved,
             neutral,
             state,
+            live: None,
+            sample,
+            iterations: 0,
+            work: Vec::new(),
         };
-        s.enter_phase(0, 0.0);
+        s.enter_phase(0, 0.0)?;
         s.apply();
-        let method = s.p.method.clone();
-        let mut first = None;
-        let mut carry = QsCarry::default();
-        run_until_carry(&mut s.sim, &[0.0], &method, &mut carry, &mut |smp| {
-            first = Some(smp.clone());
-            Ok(Flow::Continue)
-        })
-        .map_err(|e| e.context(format!("{ctx}, phase 1 ('{}')", s.p.phases[0].name)))?;
-        s.state.carry = carry;
-        let smp = first.ok_or_else(|| Error::numerical(&ctx, "no initial sample"))?;
+        let smp = s.settle_phase_start().map_err(|e| e.context(s.phase_context()))?;
         s.state.row = s.make_row(&smp);
+        s.sample = smp;
         s.save_q();
         Ok(s)
     }
@@ -229,12 +433,19 @@ impl<'f> Stepper<'f> {
         &self.state.row
     }
 
+    /// The time the state shows: the last grid sample's, or the point
+    /// between samples the last step ended at.
     pub fn time(&self) -> f64 {
-        self.state.t
+        self.state.between.unwrap_or(self.state.t)
     }
 
+    /// Why the protocol has ended, once it has: "protocol complete", the
+    /// stop rule that ended it, or the lost equilibrium.
     pub fn finished(&self) -> Option<&str> {
-        self.state.finished.as_deref()
+        self.state.end.as_ref().map(|e| match e {
+            End::Complete => "protocol complete",
+            End::Rule(r) | End::Lost(r) => r.as_str(),
+        })
     }
 
     pub fn inputs_mut(&mut self) -> &mut Inputs {
@@ -260,8 +471,8 @@ impl<'f> Stepper<'f> {
             ));
         }
         // A state image read back from bytes (fmi2DeSerializeFMUstate) may
-        // be corrupt: phase numbers index the protocol's phases, and the
-        // coordinates feed the solver.
+        // be corrupt: phase numbers index the protocol's phases, sample
+        // numbers their grids, and the coordinates feed the solver.
         let phases = self.p.phases.len();
         let phase_ok = |k: usize| k < phases;
         let acts_ok = s.act.iter().all(|a| match *a {
@@ -275,8 +486,10 @@ impl<'f> Stepper<'f> {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         if !(phase_ok(s.phase)
             && phase_ok(s.axial.0)
+            && s.sample < self.resolved.grid[s.phase].len()
             && acts_ok
             && s.t.is_finite()
+            && s.between.is_none_or(|t| t.is_finite())
             && s.phase_start.is_finite()
             && s.axial.1.is_finite()
             && finite(&s.q)
@@ -285,15 +498,27 @@ impl<'f> Stepper<'f> {
             return Err(Error::parameter(
                 "FMU state",
                 "state",
-                "with a phase number out of range or a non-finite time or coordinate",
+                "with a phase or sample number out of range or a non-finite time or coordinate",
                 format!("a state saved from this protocol ({phases} phases)"),
             ));
         }
         self.state = s.clone();
+        self.live = None;
         Ok(())
     }
 
-    fn make_row(&self, smp: &crate::testframe::Sample) -> Vec<f64> {
+    fn phase_context(&self) -> String {
+        let k = self.state.phase;
+        format!(
+            "protocol '{}' ({}), phase {} ('{}')",
+            self.p.name,
+            self.p.origin,
+            k + 1,
+            self.p.phases[k].name
+        )
+    }
+
+    fn make_row(&self, smp: &Sample) -> Vec<f64> {
         let mut r = row(self.frame, &self.neutral, smp);
         r.push((self.state.phase + 1) as f64);
         r
@@ -304,11 +529,22 @@ impl<'f> Stepper<'f> {
         self.state.u = self.sim.data.u.iter().copied().collect();
     }
 
-    fn enter_phase(&mut self, k: usize, t0: f64) {
+    /// Time of sample `j` of the current phase.
+    fn grid_time(&self, j: usize) -> f64 {
+        self.state.phase_start + self.resolved.grid[self.state.phase][j]
+    }
+
+    /// Phase `k`'s drivers from `t0` on; its profiles must be finite at its
+    /// sample times.
+    fn enter_phase(&mut self, k: usize, t0: f64) -> Result<()> {
         self.state.phase = k;
         self.state.phase_start = t0;
-        // New drivers: the next step starts with an equilibrium under them.
+        self.state.sample = 0;
+        self.state.t = t0;
+        // New drivers: the next sample starts with an equilibrium under them.
         self.state.carry = QsCarry::default();
+        self.live = None;
+        self.iterations = 0;
         let ph = &self.p.phases[k];
         if ph.axial.is_some() {
             self.state.axial = (k, t0);
@@ -331,6 +567,42 @@ impl<'f> Stepper<'f> {
                 Driver::Controlled(v) => Act::Controlled(*v),
             };
         }
+        self.check_finite()
+    }
+
+    /// Every profile driving the phase must be finite at its sample times (a
+    /// polynomial that overflows, a Fourier series with huge terms):
+    /// otherwise the state would silently turn NaN.
+    fn check_finite(&self) -> Result<()> {
+        let k = self.state.phase;
+        let mut profiles: Vec<(&str, Arc<Profile>, f64)> = Vec::new();
+        let (ka, ta) = self.state.axial;
+        if let Some(p) = &self.resolved.axial[ka] {
+            profiles.push(("axial", p.clone(), ta));
+        }
+        for (i, name) in DRIVABLE.iter().enumerate() {
+            match self.state.act[i] {
+                Act::Prescribe { phase, t0, .. } | Act::Load { phase, t0 } => {
+                    profiles.push((name, self.profile(phase, i), t0))
+                }
+                _ => {}
+            }
+        }
+        for (name, p, t0) in profiles {
+            for &rel in &self.resolved.grid[k] {
+                let t = self.state.phase_start + rel;
+                let (v, d, dd) = p.eval(t - t0);
+                if !(v.is_finite() && d.is_finite() && dd.is_finite()) {
+                    return Err(Error::numerical(
+                        self.phase_context(),
+                        format!(
+                            "the {name} profile is not finite at t = {t} s (value {v}, rate {d}, second derivative {dd}); check its coefficients"
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Modes, loads and the axial load from the drivers and the inputs;
@@ -406,161 +678,411 @@ impl<'f> Stepper<'f> {
             .unwrap_or_else(|| Arc::new(Profile::Constant(0.0)))
     }
 
-    /// Enter the phase after the current one at `t`; false (and finished)
-    /// after the last.
-    fn next_phase(&mut self, t: f64) -> bool {
-        let k = self.state.phase;
-        if k + 1 >= self.p.phases.len() {
-            self.state.finished = Some("protocol complete".into());
-            false
-        } else {
-            self.enter_phase(k + 1, t);
-            true
+    fn qs_tol(&self) -> f64 {
+        match self.p.method {
+            Method::QuasiStatic { tol } => tol,
+            // Positions of a dynamic phase start from equilibrium.
+            Method::Dynamic { .. } => 1e-6,
         }
     }
 
-    /// Advance to `t1` (> the current time). Phases switch at their ends
-    /// and on stop rules; `hook` is called after the step if the phase has
-    /// one. Returns false (and leaves the state) when the protocol has
-    /// already ended; after a step that ends it, [`Stepper::finished`] says
-    /// why. On error the state stays at the last good step.
-    pub fn step_to(&mut self, t1: f64, mut hook: Option<&mut dyn Hook>) -> Result<bool> {
-        if self.state.finished.is_some() {
+    /// The equilibrium at the current time under the drivers just applied
+    /// (a phase's start), as its sample: the quasi-static chain starts
+    /// there, a dynamic phase integrates from it.
+    fn settle_phase_start(&mut self) -> Result<Sample> {
+        if self.sim.free().is_empty() {
+            return Err(Error::parameter(
+                "run",
+                "coordinate modes",
+                "all locked or prescribed",
+                "at least one free coordinate (e.g. SI) to carry the axial load",
+            ));
+        }
+        let t = self.state.t;
+        self.sim.equilibrium(t, self.qs_tol())?;
+        self.state.carry = QsCarry {
+            settled: true,
+            prev: None,
+        };
+        match self.p.method {
+            Method::QuasiStatic { .. } => Ok(self.sim.sample_current(t, false)),
+            Method::Dynamic { .. } => self.sim.sample(t, true),
+        }
+    }
+
+    /// Advance from the state (applied to the simulation) to `t1` by the
+    /// protocol's method; `keep` keeps a dynamic integrator for the next
+    /// sample (grid samples; an evaluation between them does not).
+    fn advance(&mut self, t1: f64, keep: bool) -> Result<Advanced> {
+        if !self.state.carry.settled {
+            self.settle_phase_start()?;
+        }
+        match self.p.method.clone() {
+            Method::QuasiStatic { tol } => {
+                let free = self.sim.free().to_vec();
+                let now: Vec<f64> = free.iter().map(|&i| self.sim.data.q[i]).collect();
+                // Linear predictor from the last two equilibria: Newton
+                // starts near the answer when the drive is smooth.
+                if let Some(p) = self.state.carry.prev.as_ref().filter(|p| p.len() == now.len()) {
+                    for (j, &i) in free.iter().enumerate() {
+                        self.sim.data.q[i] = 2.0 * now[j] - p[j];
+                    }
+                }
+                self.state.carry.prev = Some(now);
+                match self.sim.equilibrium(t1, tol) {
+                    Ok(n) => self.iterations += n,
+                    // Losing equilibrium under the drive is the test's
+                    // outcome (dislocation or lift-off), not a failure.
+                    Err(Error::Numerical { message, .. }) if message.contains("no equilibrium") => {
+                        return Ok(Advanced::Lost(format!("stopped at t = {t1} s: {message}")));
+                    }
+                    Err(e) => return Err(e),
+                }
+                // equilibrium() returns with the stages evaluated at its answer.
+                Ok(Advanced::Sample(self.sim.sample_current(t1, false)))
+            }
+            Method::Dynamic { kind, options } => {
+                let current = keep
+                    && self
+                        .live
+                        .as_ref()
+                        .is_some_and(|l| l.phase == self.state.phase && l.inputs == self.state.inputs);
+                let kept = if keep { self.live.take() } else { None };
+                let mut live = match kept {
+                    Some(l) if current => l,
+                    _ => {
+                        let mut options = options.clone();
+                        if options.velocity_atol.is_none() {
+                            // A velocity error weighs as the position error
+                            // it makes over one sample interval
+                            // (docs/solvers.md, "Velocity tolerance").
+                            let dt = self.grid_time(1) - self.grid_time(0);
+                            if dt > 0.0 {
+                                options.velocity_atol = Some(options.atol / dt);
+                            }
+                        }
+                        let y0 = self.sim.state();
+                        let mut solver = kind.build(y0.len(), options)?;
+                        solver.set_state(self.state.t, &y0)?;
+                        Live {
+                            solver,
+                            phase: self.state.phase,
+                            inputs: self.state.inputs,
+                        }
+                    }
+                };
+                let mut ode = FrameOde {
+                    sim: &mut self.sim,
+                    stop_on_liftoff: true,
+                };
+                let stopped = match live.solver.advance_to(&mut ode, t1)? {
+                    Advance::Reached => None,
+                    Advance::Stopped { reason, .. } => Some(reason),
+                };
+                let y = live.solver.y().clone();
+                let nf = self.sim.free().len();
+                for (k, &i) in self.sim.free().to_vec().iter().enumerate() {
+                    self.sim.data.q[i] = y[k];
+                    self.sim.data.u[i] = y[nf + k];
+                }
+                let smp = self.sim.sample(live.solver.t(), true)?;
+                if keep {
+                    self.live = Some(live);
+                }
+                Ok(match stopped {
+                    None => Advanced::Sample(smp),
+                    Some(reason) => Advanced::StoppedAt(smp, reason),
+                })
+            }
+        }
+    }
+
+    /// The solver work of the current phase, as `tkr run` reports it.
+    fn phase_work(&self) -> String {
+        let name = &self.p.phases[self.state.phase].name;
+        match (&self.p.method, &self.live) {
+            (Method::QuasiStatic { .. }, _) => {
+                let w = self.sim.contact_work;
+                format!(
+                    "{name}: {} Newton iterations; {} contact evaluations ({} on a kept triangle, {} warm, {} BVH, {} skipped springs, {} plane-certified, {} lattice-certified from {} nodes)",
+                    self.iterations, w.evaluations, w.kept, w.warm, w.cold, w.skipped, w.plane, w.lattice, w.nodes
+                )
+            }
+            (Method::Dynamic { .. }, Some(l)) => format!("{name}: {}", l.solver.stats()),
+            (Method::Dynamic { .. }, None) => format!("{name}: no integration"),
+        }
+    }
+
+    /// Enter the phase after the current one at `t`, or end the protocol
+    /// after the last.
+    fn next_phase(&mut self, t: f64) -> Result<()> {
+        self.work.push(self.phase_work());
+        let k = self.state.phase;
+        if k + 1 >= self.p.phases.len() {
+            self.state.end = Some(End::Complete);
+            Ok(())
+        } else {
+            self.enter_phase(k + 1, t)
+        }
+    }
+
+    /// Advance one sample on the grid: `observe` sees it, then the hook
+    /// (if the phase has one), the stop rules and the phase's end decide
+    /// what comes next. False (nothing done) once the protocol has ended.
+    /// On error the simulation may be part-way: [`Stepper::step_to`]
+    /// restores the state.
+    pub fn advance_sample(
+        &mut self,
+        hook: &mut Option<&mut dyn Hook>,
+        observe: &mut Option<Observer>,
+    ) -> Result<bool> {
+        if self.state.end.is_some() {
             return Ok(false);
         }
-        if !(t1.is_finite() && t1 > self.state.t) {
+        if self.state.first {
+            self.state.first = false;
+            self.after_sample(hook, None)?;
+            if self.state.end.is_some() {
+                return Ok(true);
+            }
+        }
+        let k = self.state.phase;
+        let j = self.state.sample + 1;
+        let t1 = self.grid_time(j);
+        self.apply();
+        let advanced = self
+            .advance(t1, true)
+            .map_err(|e| e.context(self.phase_context()))?;
+        let (smp, lost) = match advanced {
+            Advanced::Sample(s) => (s, None),
+            Advanced::StoppedAt(s, why) => (s, Some(why)),
+            Advanced::Lost(why) => {
+                // The protocol ends where it last held.
+                self.lose(k, &why);
+                return Ok(true);
+            }
+        };
+        self.state.t = smp.t;
+        self.state.sample = j;
+        self.state.between = None;
+        self.state.row = self.make_row(&smp);
+        self.save_q();
+        if let Some(obs) = observe.as_deref_mut() {
+            obs(&smp, &self.state.row)?;
+        }
+        self.sample = smp;
+        self.after_sample(hook, lost)?;
+        Ok(true)
+    }
+
+    /// End the protocol in phase `k` on a lost equilibrium or contact.
+    fn lose(&mut self, k: usize, why: &str) {
+        self.work.push(self.phase_work());
+        self.state.end = Some(End::Lost(format!(
+            "phase {} ('{}'): {why}",
+            k + 1,
+            self.p.phases[k].name
+        )));
+        self.state.between = None;
+    }
+
+    /// After a grid sample: the phase's hook, its stop rules, its end.
+    /// `lost`: the integrator stopped at this sample (lift-off).
+    fn after_sample(&mut self, hook: &mut Option<&mut dyn Hook>, lost: Option<String>) -> Result<()> {
+        let k = self.state.phase;
+        let pctx = self.phase_context();
+        if let (Some(h), Some(hid)) = (hook.as_deref_mut(), self.p.phases[k].hook) {
+            let updates = h.call(
+                hid,
+                &self.p.phases[k].name,
+                &self.resolved.names,
+                &self.state.row,
+            )?;
+            for (name, v) in updates {
+                self.set_controlled(&pctx, &name, v)?;
+            }
+        }
+        let mut fired = None;
+        for (rule, &i) in self.p.phases[k]
+            .stops
+            .iter()
+            .zip(&self.resolved.stop_idx[k])
+        {
+            let v = self.state.row[i];
+            let hit = match rule.compare {
+                Compare::Above => v > rule.value,
+                Compare::Below => v < rule.value,
+            };
+            if hit {
+                let reason = format!(
+                    "phase {} ('{}') stopped at t = {} s: {} = {} is {} {}",
+                    k + 1,
+                    self.p.phases[k].name,
+                    self.state.t,
+                    rule.channel,
+                    v,
+                    if rule.compare == Compare::Above {
+                        "above"
+                    } else {
+                        "below"
+                    },
+                    rule.value
+                );
+                fired = Some((rule.action, reason));
+                break;
+            }
+        }
+        match (fired, lost) {
+            (Some((StopAction::End, reason)), _) => {
+                self.work.push(self.phase_work());
+                self.state.end = Some(End::Rule(reason));
+            }
+            (Some((StopAction::NextPhase, _)), _) => self.next_phase(self.state.t)?,
+            (None, Some(why)) => self.lose(k, &why),
+            (None, None) if self.state.sample + 1 == self.resolved.grid[k].len() => {
+                self.next_phase(self.state.t)?
+            }
+            (None, None) => {}
+        }
+        Ok(())
+    }
+
+    /// A hook's new value for a controlled coordinate of the phase.
+    fn set_controlled(&mut self, pctx: &str, name: &str, v: f64) -> Result<()> {
+        let controlled: Vec<&str> = DRIVABLE
+            .iter()
+            .zip(&self.state.act)
+            .filter(|(_, a)| matches!(a, Act::Controlled(_)))
+            .map(|(n, _)| *n)
+            .collect();
+        let Some(i) = DRIVABLE
+            .iter()
+            .position(|n| *n == name)
+            .filter(|&i| matches!(self.state.act[i], Act::Controlled(_)))
+        else {
+            return Err(unknown(
+                &format!("{pctx}: hook result"),
+                "controlled coordinate",
+                name,
+                &controlled,
+            ));
+        };
+        if !v.is_finite() {
+            return Err(Error::parameter(
+                format!("{pctx}: hook result at t = {} s", self.state.t),
+                name,
+                v,
+                "a finite load",
+            ));
+        }
+        self.state.act[i] = Act::Controlled(v);
+        Ok(())
+    }
+
+    /// Run to the end on the grid, `observe` seeing every sample (the
+    /// first, at t = 0, included). Samples already observed stay so when a
+    /// later one fails; the error names the protocol and phase.
+    pub fn run(
+        &mut self,
+        mut hook: Option<&mut dyn Hook>,
+        mut observe: Option<Observer>,
+    ) -> Result<Outcome> {
+        let mut samples = 0usize;
+        let mut counted = |s: &Sample, r: &[f64]| -> Result<()> {
+            samples += 1;
+            match observe.as_deref_mut() {
+                Some(o) => o(s, r),
+                None => Ok(()),
+            }
+        };
+        if self.state.first {
+            counted(&self.sample, &self.state.row)?;
+        }
+        let mut obs: Option<Observer> = Some(&mut counted);
+        while self.advance_sample(&mut hook, &mut obs)? {}
+        Ok(Outcome {
+            samples,
+            stopped: match &self.state.end {
+                Some(End::Lost(r)) => Some(r.clone()),
+                _ => None,
+            },
+            ended: match &self.state.end {
+                Some(End::Rule(r)) => Some(r.clone()),
+                _ => None,
+            },
+            work: self.work.clone(),
+            neutral: self.neutral,
+        })
+    }
+
+    /// Advance to `t1` (> the current time): every grid sample up to it
+    /// (within 1e-9 relative), then, if `t1` lies between two samples, an
+    /// evaluation at `t1` that the row shows. Phases switch at their ends
+    /// and on stop rules; `hook` is called at each grid sample of a phase
+    /// that has one. Returns false (and leaves the state) when the protocol
+    /// has already ended; after a step that ends it, [`Stepper::finished`]
+    /// says why. On error the state stays at the last good step.
+    pub fn step_to(&mut self, t1: f64, mut hook: Option<&mut dyn Hook>) -> Result<bool> {
+        if self.state.end.is_some() {
+            return Ok(false);
+        }
+        if !(t1.is_finite() && t1 > self.time()) {
             return Err(Error::parameter(
                 "step",
                 "end time",
                 t1,
-                format!("a finite time after the current {} s", self.state.t),
+                format!("a finite time after the current {} s", self.time()),
             ));
         }
         let saved = self.state.clone();
         let r = self.step_inner(t1, &mut hook);
         if r.is_err() {
             self.state = saved;
+            self.live = None;
         }
         r.map(|_| true)
     }
 
     fn step_inner(&mut self, t1: f64, hook: &mut Option<&mut dyn Hook>) -> Result<()> {
         let eps = 1e-9 * t1.abs().max(1.0);
-        loop {
-            let k = self.state.phase;
-            let ph_end = self.state.phase_start + self.p.phases[k].duration;
-            let target = if t1 > ph_end + eps { ph_end } else { t1 };
-            let pctx = format!(
-                "protocol '{}' ({}), phase {} ('{}')",
-                self.p.name,
-                self.p.origin,
-                k + 1,
-                self.p.phases[k].name
-            );
-            self.apply();
-            let method = self.p.method.clone();
-            let t0 = self.state.t;
-            let mut last = None;
-            let mut carry = std::mem::take(&mut self.state.carry);
-            let ran = run_until_carry(
-                &mut self.sim,
-                &[t0, target],
-                &method,
-                &mut carry,
-                &mut |smp| {
-                    last = Some(smp.clone());
-                    Ok(Flow::Continue)
-                },
-            );
-            self.state.carry = carry;
-            let out = ran.map_err(|e| e.context(pctx.clone()))?;
-            let smp = last.ok_or_else(|| Error::numerical(&pctx, "no sample"))?;
-            if let Some(reason) = out.stopped {
-                if smp.t < target {
-                    // Lost equilibrium: the protocol ends where it last held.
-                    self.state.finished = Some(format!(
-                        "phase {} ('{}'): {reason}",
-                        k + 1,
-                        self.p.phases[k].name
-                    ));
-                    return Ok(());
-                }
-            }
-            self.state.t = smp.t;
-            self.state.row = self.make_row(&smp);
-            self.save_q();
-            if let (Some(h), Some(hid)) = (hook.as_deref_mut(), self.p.phases[k].hook) {
-                let updates = h.call(
-                    hid,
-                    &self.p.phases[k].name,
-                    &self.resolved.names,
-                    &self.state.row,
-                )?;
-                for (name, v) in updates {
-                    let i = DRIVABLE.iter().position(|n| *n == name);
-                    match i.map(|i| (i, self.state.act[i])) {
-                        Some((i, Act::Controlled(_))) if v.is_finite() => {
-                            self.state.act[i] = Act::Controlled(v)
-                        }
-                        _ => {
-                            return Err(Error::parameter(
-                                format!("{pctx}: hook result"),
-                                name,
-                                v,
-                                "a finite load for a tkr.controlled coordinate",
-                            ))
-                        }
-                    }
-                }
-            }
-            let mut next = None;
-            for (rule, &i) in self.p.phases[k]
-                .stops
-                .iter()
-                .zip(&self.resolved.stop_idx[k])
-            {
-                let v = self.state.row[i];
-                let hit = match rule.compare {
-                    Compare::Above => v > rule.value,
-                    Compare::Below => v < rule.value,
-                };
-                if hit {
-                    next = Some((
-                        rule.action,
-                        format!(
-                            "phase {} ('{}') stopped at t = {} s: {} = {v}",
-                            k + 1,
-                            self.p.phases[k].name,
-                            smp.t,
-                            rule.channel
-                        ),
-                    ));
-                    break;
-                }
-            }
-            let at_end = (smp.t - ph_end).abs() <= eps;
-            match next {
-                Some((StopAction::End, reason)) => {
-                    self.state.finished = Some(reason);
-                    return Ok(());
-                }
-                Some((StopAction::NextPhase, _)) if !self.next_phase(smp.t) => return Ok(()),
-                Some((StopAction::NextPhase, _)) => {}
-                None if at_end && !self.next_phase(smp.t) => return Ok(()),
-                None => {}
-            }
-            if self.state.t >= t1 - eps {
-                return Ok(());
-            }
+        let mut none: Option<Observer> = None;
+        while self.state.end.is_none() && self.grid_time(self.state.sample + 1) <= t1 + eps {
+            self.advance_sample(hook, &mut none)?;
         }
+        if self.state.end.is_some() || t1 <= self.state.t + eps {
+            return Ok(());
+        }
+        // Between two grid samples: evaluate there from the last sample,
+        // leaving the grid state (and the quasi-static chain) as it was.
+        self.apply();
+        let carry = self.state.carry.clone();
+        let iterations = self.iterations;
+        let r = self
+            .advance(t1, false)
+            .map_err(|e| e.context(self.phase_context()));
+        self.state.carry = carry;
+        self.iterations = iterations;
+        match r? {
+            Advanced::Sample(s) | Advanced::StoppedAt(s, _) => {
+                self.state.row = self.make_row(&s);
+                self.state.between = Some(s.t);
+            }
+            // The next grid sample meets it again; the row stays at the last.
+            Advanced::Lost(_) => {}
+        }
+        Ok(())
     }
 }
+
+/// The first bytes of a test-frame state image, with its layout's version.
+const MAGIC: &[u8] = b"TKRS2";
 
 impl StepState {
     /// A self-describing byte image (FMU state serialisation).
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut w = Writer::new(b"TKRS1");
+        let mut w = Writer::new(MAGIC);
         w.f(self.t);
+        w.n(self.sample);
         for v in [&self.q, &self.u, &self.row] {
             w.floats(v);
         }
@@ -593,7 +1115,26 @@ impl StepState {
         w.f(self.axial.1);
         w.n(self.phase);
         w.f(self.phase_start);
-        w.text(self.finished.as_deref());
+        match &self.end {
+            None => w.u8(0),
+            Some(End::Complete) => w.u8(1),
+            Some(End::Rule(r)) => {
+                w.u8(2);
+                w.text(Some(r))
+            }
+            Some(End::Lost(r)) => {
+                w.u8(3);
+                w.text(Some(r))
+            }
+        }
+        match self.between {
+            None => w.u8(0),
+            Some(t) => {
+                w.u8(1);
+                w.f(t)
+            }
+        }
+        w.u8(self.first as u8);
         for m in [self.inputs.ap, self.inputs.ie] {
             match m {
                 InputMode::Script => w.u8(0),
@@ -638,10 +1179,11 @@ impl StepState {
             )
         };
         let mut r = Reader { b: bytes, i: 0 };
-        if r.take(5).ok_or_else(bad)? != b"TKRS1" {
+        if r.take(MAGIC.len()).ok_or_else(bad)? != MAGIC {
             return Err(bad());
         }
         let t = r.f().ok_or_else(bad)?;
+        let sample = r.n().ok_or_else(bad)?;
         let mut vecs = Vec::new();
         for _ in 0..3 {
             vecs.push(r.floats().ok_or_else(bad)?);
@@ -671,7 +1213,23 @@ impl StepState {
         let axial = (r.n().ok_or_else(bad)?, r.f().ok_or_else(bad)?);
         let phase = r.n().ok_or_else(bad)?;
         let phase_start = r.f().ok_or_else(bad)?;
-        let finished = r.text().ok_or_else(bad)?;
+        let end = match r.u8().ok_or_else(bad)? {
+            0 => None,
+            1 => Some(End::Complete),
+            2 => Some(End::Rule(r.text().flatten().ok_or_else(bad)?)),
+            3 => Some(End::Lost(r.text().flatten().ok_or_else(bad)?)),
+            _ => return Err(bad()),
+        };
+        let between = match r.u8().ok_or_else(bad)? {
+            0 => None,
+            1 => Some(r.f().ok_or_else(bad)?),
+            _ => return Err(bad()),
+        };
+        let first = match r.u8().ok_or_else(bad)? {
+            0 => false,
+            1 => true,
+            _ => return Err(bad()),
+        };
         let mut modes = Vec::new();
         for _ in 0..2 {
             modes.push(match r.u8().ok_or_else(bad)? {
@@ -707,13 +1265,14 @@ impl StepState {
         let q = vecs.pop().unwrap_or_default();
         Ok(StepState {
             t,
+            sample,
             q,
             u,
             act,
             axial,
             phase,
             phase_start,
-            finished,
+            end,
             inputs: Inputs {
                 ap: modes[0],
                 ie: modes[1],
@@ -721,7 +1280,9 @@ impl StepState {
                 flexion: opts[1],
             },
             row,
+            between,
             carry: QsCarry { settled, prev },
+            first,
         })
     }
 }
