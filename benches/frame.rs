@@ -20,8 +20,9 @@
 use std::time::Instant;
 
 use tkr::model::implant::{resolve_implant, Implant};
+use tkr::protocol::builtin::run_test;
 use tkr::solver::{SolverKind, SolverOptions};
-use tkr::testframe::protocols::{channels, run_test, TestSpec};
+use tkr::testframe::protocols::{channels, TestSpec};
 use tkr::testframe::run::Method;
 use tkr::testframe::{FrameOptions, TestFrame};
 

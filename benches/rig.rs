@@ -148,7 +148,7 @@ fn study() {
     let t0 = Instant::now();
     let c0 = cpu_seconds();
     let w0 = work::now();
-    let ran = tkr::lua::run_script(
+    let ran = tkr::study::script::run_script(
         &script,
         &[],
         &out,
@@ -159,7 +159,7 @@ fn study() {
     let secs = t0.elapsed().as_secs_f64();
     let w = work::now().since(&w0);
     let cpu = c0.zip(cpu_seconds()).map(|(a, b)| b - a);
-    let tkr::lua::ScriptRun::RigStudy(rep) = ran else {
+    let tkr::study::script::ScriptRun::RigStudy(rep) = ran else {
         panic!("a rig study");
     };
     let failed = rep.runs.iter().filter(|r| r.outcome.is_err()).count();

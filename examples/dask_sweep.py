@@ -67,7 +67,7 @@ class SweepError(Exception):
 
 
 # --------------------------------------------------------------------------
-# The sweep definition (the same expansion as tkr::protocol::grid).
+# The sweep definition (the same expansion as tkr::lua::grid).
 
 
 def value_text(v):

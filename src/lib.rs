@@ -3,6 +3,7 @@
 //! The library owns all physics; the CLI (`src/bin/tkr.rs`), the Lua layer and
 //! the FMU are thin front ends over it. SI units throughout (m, kg, s, N, rad).
 
+pub mod codec;
 pub mod contact;
 pub mod cosim;
 pub mod error;
@@ -17,6 +18,7 @@ pub mod model;
 pub mod multibody;
 pub mod output;
 pub mod plot;
+pub mod profile;
 pub mod protocol;
 pub mod provenance;
 pub mod report;

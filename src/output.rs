@@ -184,6 +184,17 @@ pub fn closest<'a>(name: &str, candidates: impl IntoIterator<Item = &'a str>) ->
     }
 }
 
+/// "unknown `what` 'name' (did you mean 'x'?); expected one of ...".
+pub fn unknown(context: &str, what: &str, name: &str, valid: &[&str]) -> crate::error::Error {
+    let hint = did_you_mean(name, valid.iter().copied());
+    crate::error::Error::parameter(
+        context,
+        what,
+        format!("'{name}'"),
+        format!("{}{hint}", one_of(valid)),
+    )
+}
+
 /// The "did you mean" hint for `name` among `candidates`, in the one form
 /// every message uses: " (did you mean 'x'?)", or "" when nothing is close.
 pub fn did_you_mean<'a>(name: &str, candidates: impl IntoIterator<Item = &'a str>) -> String {

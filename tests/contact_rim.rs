@@ -177,7 +177,8 @@ fn stiffness_near_the_rim_matches_finite_differences() {
 #[test]
 fn ps_ie_rotation_at_300_n_runs_to_20_deg() {
     use tkr::model::implant::{resolve_implant, Implant};
-    use tkr::testframe::protocols::{run_test, TestSpec};
+    use tkr::protocol::builtin::run_test;
+    use tkr::testframe::protocols::TestSpec;
     use tkr::testframe::run::Method;
     use tkr::testframe::{FrameOptions, TestFrame};
     let imp = Arc::new(Implant::load(&resolve_implant("ps_medium").unwrap()).unwrap());

@@ -1,5 +1,5 @@
 //! Fuzzed sweep files (issue 25, "Fuzzed inputs"): `tkr sweep FILE.toml`
-//! definitions (src/protocol/grid.rs) mutated structure-aware from a real
+//! definitions (src/lua/grid.rs) mutated structure-aware from a real
 //! grid over lua/pcl_laxity.lua — values swapped for NaN, infinities, huge
 //! numbers or the wrong type, keys dropped, unknown or duplicated, lists
 //! emptied or lengthened, the text truncated or a byte flipped — and grids
@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use proptest::prelude::*;
-use tkr::protocol::grid::{Grid, MAX_RUNS};
+use tkr::lua::grid::{Grid, MAX_RUNS};
 
 use fuzz_support::{assert_names, config, mutate_toml_text, scaled, within};
 

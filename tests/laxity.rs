@@ -3,7 +3,7 @@
 //! match the analytic inverse of a known force-displacement law, and a
 //! threshold that is never reached is reported with its reason.
 
-use tkr::study::laxity::{laxity, CubicSpline, Laxity};
+use tkr::testframe::laxity::{laxity, CubicSpline, Laxity};
 
 #[test]
 fn the_natural_spline_interpolates_and_converges() {

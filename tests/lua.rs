@@ -6,11 +6,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use tkr::lua::{run_script, Limits, Script, ScriptRun};
+use tkr::lua::{Limits, Script};
 use tkr::output::Recording;
 use tkr::protocol::exec::{run_to_csv, Hook};
 use tkr::protocol::spec::{Plan, Protocol};
 use tkr::protocol::sweep::SweepOptions;
+use tkr::study::script::{run_script, ScriptRun};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -225,7 +226,8 @@ fn ap_drawer_is_bit_identical_from_the_cli_the_rust_api_and_testspec() {
     );
 
     // TestSpec, no Lua.
-    use tkr::testframe::protocols::{run_test, TestSpec};
+    use tkr::protocol::builtin::run_test;
+    use tkr::testframe::protocols::TestSpec;
     let frame = tkr::testframe::TestFrame::new(implant, Default::default()).unwrap();
     let mut spec = TestSpec::ap_drawer(5e-3, 5e-3, 400.0);
     spec.cycles = 0.5;

@@ -4,7 +4,8 @@
 //! through a second code path), and micromotion in the physical range; the
 //! loads of the CR designs come from the CR rig with its PCL rope.
 
-use tkr::micromotion::study::{run_study, MicromotionStudy};
+use tkr::rig::MicromotionStudy;
+use tkr::study::micromotion::run_study;
 
 #[test]
 fn study_table_and_component_loads() {

@@ -9,11 +9,11 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use tkr::lua::{run_script, ScriptRun};
+use tkr::lua::grid::Grid;
 use tkr::model::implant::{resolve_implant, Implant};
 use tkr::multibody::{fwd_position, CoordMode, MultibodyData};
-use tkr::protocol::grid::Grid;
 use tkr::protocol::sweep::{run_sweep, RunSummary, SweepOptions, SweepProgress};
+use tkr::study::script::{run_script, ScriptRun};
 use tkr::testframe::{FrameOptions, FrameSim, LigamentSpec, SlackMode, TestFrame};
 
 fn root() -> PathBuf {

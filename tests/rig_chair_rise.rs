@@ -64,7 +64,7 @@ fn chair_rise_holds_95_deg_and_full_extension_at_the_matched_tension() {
     let out = std::env::temp_dir().join(format!("tkr_chair_rise_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let script = format!("{}/lua/chair_rise.lua", env!("CARGO_MANIFEST_DIR"));
-    tkr::lua::run_script(
+    tkr::study::script::run_script(
         std::path::Path::new(&script),
         &[],
         &out,

@@ -5,9 +5,10 @@
 
 use std::path::{Path, PathBuf};
 
-use tkr::lua::{run_script, Built, Limits, Script, ScriptRun};
+use tkr::lua::{Built, Limits, Script};
 use tkr::protocol::sweep::SweepOptions;
 use tkr::rig::{Activity, RigPlan};
+use tkr::study::script::{run_script, ScriptRun};
 
 fn lua(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("lua").join(name)

@@ -106,7 +106,11 @@ fn an_input_takes_a_coordinate_over_from_the_script() {
 }
 
 /// The rows of `tkr run` (the one-shot path) for `p`, with `hook`.
-fn engine_rows(p: &Protocol, frame: &tkr::testframe::TestFrame, hook: Option<&mut Script>) -> Vec<Vec<f64>> {
+fn engine_rows(
+    p: &Protocol,
+    frame: &tkr::testframe::TestFrame,
+    hook: Option<&mut Script>,
+) -> Vec<Vec<f64>> {
     let mut rows = Vec::new();
     run_on(p, frame, hook.map(|h| h as &mut dyn Hook), &mut |r| {
         rows.push(r.to_vec());
@@ -191,7 +195,11 @@ fn any_master_time_pattern_gives_the_engine_rows_bit_for_bit() {
         let got = stepped_rows(&p, &frame, &times, None);
         for (i, t) in times.iter().enumerate() {
             let k = (t / h).round() as usize;
-            assert_bits(&got[i + 1], &rows[k], &format!("{solver}, variable steps, t = {t}"));
+            assert_bits(
+                &got[i + 1],
+                &rows[k],
+                &format!("{solver}, variable steps, t = {t}"),
+            );
         }
     }
 }
@@ -264,5 +272,9 @@ fn a_hook_protocol_steps_as_it_runs() {
     for (a, b) in got.iter().zip(&rows) {
         assert_bits(a, b, &format!("t = {}", b[0]));
     }
-    assert!(rows.last().unwrap()[1] > 5e-4, "the controller moves AP: {}", rows.last().unwrap()[1]);
+    assert!(
+        rows.last().unwrap()[1] > 5e-4,
+        "the controller moves AP: {}",
+        rows.last().unwrap()[1]
+    );
 }

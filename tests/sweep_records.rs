@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use tkr::lua::{run_script, ScriptRun};
 use tkr::model::implant::Implant;
 use tkr::protocol::sweep::{RunSummary, SweepOptions, SweepProgress};
+use tkr::study::script::{run_script, ScriptRun};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

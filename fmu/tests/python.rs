@@ -139,7 +139,7 @@ fn fmpy_simulate_matches_tkr_run() {
         .iter()
         .map(|(k, v)| (k.to_string(), v.to_string()))
         .collect();
-    let ran = tkr::lua::run_script(
+    let ran = tkr::study::script::run_script(
         &root().join("lua/ap_drawer.lua"),
         &sets,
         &out,
@@ -147,7 +147,7 @@ fn fmpy_simulate_matches_tkr_run() {
         &|_| {},
     )
     .unwrap_or_else(|e| panic!("tkr run lua/ap_drawer.lua: {e}"));
-    let tkr::lua::ScriptRun::Single { csv, .. } = ran else {
+    let tkr::study::script::ScriptRun::Single { csv, .. } = ran else {
         panic!("lua/ap_drawer.lua ran as a sweep");
     };
     script(s, "simulate.py", &[&s.fmu, &csv]);
@@ -164,7 +164,7 @@ fn fmpy_simulate_of_the_rig_squat_matches_tkr_run() {
         .iter()
         .map(|(k, v)| (k.to_string(), v.to_string()))
         .collect();
-    let ran = tkr::lua::run_script(
+    let ran = tkr::study::script::run_script(
         &root().join("lua/squat.lua"),
         &sets,
         &out,
@@ -173,7 +173,7 @@ fn fmpy_simulate_of_the_rig_squat_matches_tkr_run() {
     )
     .unwrap_or_else(|e| panic!("tkr run lua/squat.lua: {e}"));
     let csv = match ran {
-        tkr::lua::ScriptRun::Rig { files, .. } => files.csv,
+        tkr::study::script::ScriptRun::Rig { files, .. } => files.csv,
         _ => panic!("lua/squat.lua did not run as a rig protocol"),
     };
     let path = root().join("fmu/tests/py/rig_simulate.py");
@@ -246,7 +246,7 @@ reduce = "last"
     );
     std::fs::write(&grid, &text).unwrap();
     let local = dir.join("local");
-    let sweep = tkr::protocol::grid::Grid::load(&grid)
+    let sweep = tkr::lua::grid::Grid::load(&grid)
         .and_then(|g| g.to_sweep())
         .unwrap_or_else(|e| panic!("{e}"));
     let opts = tkr::protocol::sweep::SweepOptions {

@@ -648,11 +648,11 @@ fn run_script(args: Vec<String>) -> Result<()> {
     let ran = if a.record {
         tkr::view::record::run_script_recorded(&a.script, &sets, &out, &|p| progress.update(p))
     } else {
-        tkr::lua::run_script(&a.script, &sets, &out, opts, &|p| progress.update(p))
+        tkr::study::script::run_script(&a.script, &sets, &out, opts, &|p| progress.update(p))
     };
     progress.finish();
     match ran? {
-        tkr::lua::ScriptRun::Single {
+        tkr::study::script::ScriptRun::Single {
             protocol,
             csv,
             outcome,
@@ -697,16 +697,16 @@ fn run_script(args: Vec<String>) -> Result<()> {
             }
             println!("wrote {}", wrote.join(", "));
         }
-        tkr::lua::ScriptRun::Sweep { summaries, summary } => {
+        tkr::study::script::ScriptRun::Sweep { summaries, summary } => {
             report_sweep(&summaries, &summary, started.elapsed())
         }
-        tkr::lua::ScriptRun::Rig {
+        tkr::study::script::ScriptRun::Rig {
             protocol,
             outcome,
             files,
         } => report_rig(&protocol, &outcome, &files, started.elapsed()),
-        tkr::lua::ScriptRun::RigStudy(r) => report_rig_study(&r, started.elapsed())?,
-        tkr::lua::ScriptRun::Micromotion(r) => report_micromotion(&r)?,
+        tkr::study::script::ScriptRun::RigStudy(r) => report_rig_study(&r, started.elapsed())?,
+        tkr::study::script::ScriptRun::Micromotion(r) => report_micromotion(&r)?,
     }
     Ok(())
 }
@@ -879,7 +879,7 @@ impl Progress {
 }
 
 fn sweep(grid: &std::path::Path, out: Option<PathBuf>, opts: SweepOptions) -> Result<()> {
-    let g = tkr::protocol::grid::Grid::load(grid)?;
+    let g = tkr::lua::grid::Grid::load(grid)?;
     let out = out.unwrap_or_else(|| PathBuf::from("results").join(&g.name));
     eprintln!(
         "sweep '{}': {} run{} of {} into {} ...",
@@ -918,7 +918,8 @@ fn pcl_study(quick: bool, opts: SweepOptions, out: &std::path::Path) -> Result<(
 }
 
 fn run_test(test: RunTest) -> Result<()> {
-    use tkr::testframe::protocols::{channels, run_test, Secondary, TestSpec};
+    use tkr::protocol::builtin::run_test;
+    use tkr::testframe::protocols::{channels, Secondary, TestSpec};
     use tkr::testframe::{FrameOptions, TestFrame};
     let mut detect = false;
     let (args, mut spec, out, third, name) = match test {
@@ -1100,7 +1101,7 @@ fn micromotion_study(
 ) -> Result<()> {
     let sets: Vec<String> = bone.map(|b| format!("bone={b}")).into_iter().collect();
     study_script(
-        &tkr::micromotion::study::micromotion_script(),
+        &tkr::study::micromotion::micromotion_script(),
         step,
         &sets,
         threads,
@@ -1133,7 +1134,7 @@ fn study_script(
     run_script(args)
 }
 
-fn report_micromotion(r: &tkr::micromotion::study::StudyReport) -> Result<()> {
+fn report_micromotion(r: &tkr::study::micromotion::StudyReport) -> Result<()> {
     for (a, e) in &r.failures {
         eprintln!("activity {a} did not run: {e}");
     }

@@ -6,12 +6,13 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+use crate::codec::Reader;
 use crate::cosim::variables::{read_table, InputVar, Role, VarType, Variable};
 use crate::error::{Error, Result};
 use crate::lua::{Built, Limits, Script};
 use crate::protocol::exec::{build_frame, ImplantCache};
 use crate::protocol::spec::Plan;
-use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, Reader, StepState};
+use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, StepState};
 use crate::rig::stepper::{OwnedRigStepper, QuadInput, RigStepState};
 use crate::rig::RigPlan;
 

@@ -10,7 +10,7 @@ use std::rc::Rc;
 
 use mlua::{AnyUserData, Function, Lua, Table, UserData, Value};
 
-use crate::protocol::profile::Profile;
+use crate::profile::Profile;
 use crate::protocol::spec::{
     method_from_name, Compare, Driver, ModelSpec, Phase, Plan, Protocol, Reduce, StopAction,
     StopRule, SummaryColumn, Sweep, DRIVABLE,

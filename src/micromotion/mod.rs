@@ -12,7 +12,6 @@
 pub mod design;
 pub mod interface;
 pub mod report;
-pub mod study;
 pub mod trial;
 
 pub use design::{list_designs, resolve_design, Bone, BonePreset, FixationDesign};

@@ -13,8 +13,8 @@ use crate::output::CsvSink;
 use crate::protocol::spec::{Plan, Protocol};
 use crate::testframe::TestFrame;
 
-pub use crate::protocol::stepper::{channels_of, Channels, Hook, Observer, Outcome};
 use crate::protocol::stepper::Stepper;
+pub use crate::protocol::stepper::{channels_of, Channels, Hook, Observer, Outcome};
 
 /// Resolve the protocol's implant and ligament names against the models
 /// folder `models` (the FMU's `resources/models`), as paths.
@@ -178,49 +178,24 @@ pub fn run_to_csv(
     hook: Option<&mut dyn Hook>,
     progress: &mut dyn FnMut(&[f64]),
 ) -> Result<(Result<Outcome>, Channels, PathBuf)> {
-    run_to_csv_with(p, implant, dir, hook, progress, false)
-}
-
-/// [`run_to_csv`]; with `record` the run also writes its replay (body
-/// poses and per-spring pressures at every sample,
-/// `<dir>/<name>.replay.toml` + `.replay.bin`, docs/viewer.md), kept for
-/// the samples done when the run fails part-way.
-pub fn run_to_csv_with(
-    p: &Protocol,
-    implant: Arc<Implant>,
-    dir: &Path,
-    hook: Option<&mut dyn Hook>,
-    progress: &mut dyn FnMut(&[f64]),
-    record: bool,
-) -> Result<(Result<Outcome>, Channels, PathBuf)> {
     let frame = build_frame(p, implant)?;
-    run_frame_to_csv(p, &frame, dir, hook, progress, record)
+    run_frame_to_csv(p, &frame, dir, hook, progress, None)
 }
 
-/// [`run_to_csv_with`] on a frame already built (the sweep keeps it to
-/// record the files it was built from).
+/// [`run_to_csv`] on a frame already built (the sweep keeps it to record
+/// the files it was built from; the replay recorder needs it), with
+/// `observe` seeing every sample after its row is written.
 pub fn run_frame_to_csv(
     p: &Protocol,
     frame: &TestFrame,
     dir: &Path,
     hook: Option<&mut dyn Hook>,
     progress: &mut dyn FnMut(&[f64]),
-    record: bool,
+    mut observe: Option<Observer>,
 ) -> Result<(Result<Outcome>, Channels, PathBuf)> {
     let ch = channels_of(p, frame)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut sink = CsvSink::create(&dir.join(format!("{}.csv", p.name)), &ch.recorded_set()?)?;
-    let mut recorder = if record {
-        Some(crate::view::record::FrameRecorder::for_protocol(
-            p, frame, &ch, dir,
-        )?)
-    } else {
-        None
-    };
-    let mut observe = |s: &crate::testframe::Sample, r: &[f64]| match recorder.as_mut() {
-        Some(rec) => rec.record(s, r),
-        None => Ok(()),
-    };
     let r = run_on_observed(
         p,
         frame,
@@ -230,12 +205,9 @@ pub fn run_frame_to_csv(
             progress(row);
             Ok(())
         },
-        Some(&mut observe),
+        observe.as_deref_mut().map(|o| o as Observer),
     );
     let path = sink.finish()?;
-    if let Some(rec) = recorder {
-        rec.finish()?;
-    }
     Ok((r, ch, path))
 }
 

@@ -2,9 +2,9 @@
 //! time profiles that drive it ([`profile`]) and the engine that runs it
 //! ([`exec`]), one run at a time ([`stepper`]) or many ([`sweep`]).
 
+pub mod builtin;
 pub mod exec;
-pub mod grid;
-pub mod profile;
+pub use crate::profile;
 pub mod spec;
 pub mod stepper;
 pub mod sweep;

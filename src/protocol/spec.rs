@@ -7,7 +7,7 @@
 //! owns it supplies it at run time).
 
 use crate::error::{Error, Result};
-use crate::protocol::profile::Profile;
+use crate::profile::Profile;
 use crate::testframe::run::Method;
 use crate::testframe::FrameOptions;
 
@@ -138,7 +138,7 @@ pub enum Reduce {
     Min,
     MaxAbs,
     Last,
-    /// Laxity (channels: displacement, force; crate::study::laxity): the
+    /// Laxity (channels: displacement, force; crate::testframe::laxity): the
     /// displacement where the force first rises through +level.
     Anterior,
     /// ... first falls through -level.
@@ -239,16 +239,7 @@ pub fn method_from_name(
     })
 }
 
-/// "unknown `what` 'name' (did you mean 'x'?); expected one of ...".
-pub fn unknown(context: &str, what: &str, name: &str, valid: &[&str]) -> Error {
-    let hint = crate::output::did_you_mean(name, valid.iter().copied());
-    Error::parameter(
-        context,
-        what,
-        format!("'{name}'"),
-        format!("{}{hint}", crate::output::one_of(valid)),
-    )
-}
+pub use crate::output::unknown;
 
 impl Protocol {
     /// Check what can be checked without the model (channel names need the

@@ -24,10 +24,11 @@
 
 use std::sync::Arc;
 
+use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
 use crate::multibody::{CoordId, CoordMode};
 use crate::output::ChannelSet;
-use crate::protocol::profile::Profile;
+use crate::profile::Profile;
 use crate::protocol::spec::{unknown, Compare, Driver, Protocol, StopAction, DRIVABLE};
 use crate::solver::{Advance, Solver};
 use crate::testframe::protocols::{channels, row, ChannelDef, Neutral};
@@ -409,7 +410,9 @@ impl<'f> Stepper<'f> {
         };
         s.enter_phase(0, 0.0)?;
         s.apply();
-        let smp = s.settle_phase_start().map_err(|e| e.context(s.phase_context()))?;
+        let smp = s
+            .settle_phase_start()
+            .map_err(|e| e.context(s.phase_context()))?;
         s.state.row = s.make_row(&smp);
         s.sample = smp;
         s.save_q();
@@ -723,7 +726,13 @@ impl<'f> Stepper<'f> {
                 let now: Vec<f64> = free.iter().map(|&i| self.sim.data.q[i]).collect();
                 // Linear predictor from the last two equilibria: Newton
                 // starts near the answer when the drive is smooth.
-                if let Some(p) = self.state.carry.prev.as_ref().filter(|p| p.len() == now.len()) {
+                if let Some(p) = self
+                    .state
+                    .carry
+                    .prev
+                    .as_ref()
+                    .filter(|p| p.len() == now.len())
+                {
                     for (j, &i) in free.iter().enumerate() {
                         self.sim.data.q[i] = 2.0 * now[j] - p[j];
                     }
@@ -743,10 +752,9 @@ impl<'f> Stepper<'f> {
             }
             Method::Dynamic { kind, options } => {
                 let current = keep
-                    && self
-                        .live
-                        .as_ref()
-                        .is_some_and(|l| l.phase == self.state.phase && l.inputs == self.state.inputs);
+                    && self.live.as_ref().is_some_and(|l| {
+                        l.phase == self.state.phase && l.inputs == self.state.inputs
+                    });
                 let kept = if keep { self.live.take() } else { None };
                 let mut live = match kept {
                     Some(l) if current => l,
@@ -888,7 +896,11 @@ impl<'f> Stepper<'f> {
 
     /// After a grid sample: the phase's hook, its stop rules, its end.
     /// `lost`: the integrator stopped at this sample (lift-off).
-    fn after_sample(&mut self, hook: &mut Option<&mut dyn Hook>, lost: Option<String>) -> Result<()> {
+    fn after_sample(
+        &mut self,
+        hook: &mut Option<&mut dyn Hook>,
+        lost: Option<String>,
+    ) -> Result<()> {
         let k = self.state.phase;
         let pctx = self.phase_context();
         if let (Some(h), Some(hid)) = (hook.as_deref_mut(), self.p.phases[k].hook) {
@@ -1284,88 +1296,6 @@ impl StepState {
             carry: QsCarry { settled, prev },
             first,
         })
-    }
-}
-
-/// Little-endian reader over a state image.
-pub(crate) struct Reader<'a> {
-    pub(crate) b: &'a [u8],
-    pub(crate) i: usize,
-}
-
-impl<'a> Reader<'a> {
-    pub(crate) fn take(&mut self, n: usize) -> Option<&'a [u8]> {
-        let s = self.b.get(self.i..self.i.checked_add(n)?)?;
-        self.i += n;
-        Some(s)
-    }
-    pub(crate) fn u8(&mut self) -> Option<u8> {
-        self.take(1).map(|s| s[0])
-    }
-    pub(crate) fn f(&mut self) -> Option<f64> {
-        self.take(8)
-            .map(|s| f64::from_le_bytes(s.try_into().unwrap_or([0; 8])))
-    }
-    pub(crate) fn n(&mut self) -> Option<usize> {
-        self.take(8)
-            .map(|s| u64::from_le_bytes(s.try_into().unwrap_or([0; 8])) as usize)
-    }
-    /// An optional text written by [`Writer::text`] (`None`: corrupt).
-    pub(crate) fn text(&mut self) -> Option<Option<String>> {
-        match self.u8()? {
-            0 => Some(None),
-            1 => {
-                let len = self.n()?;
-                let s = self.take(len)?;
-                Some(Some(String::from_utf8_lossy(s).to_string()))
-            }
-            _ => None,
-        }
-    }
-    /// A length-prefixed list of f64 (a length beyond the image is corrupt).
-    pub(crate) fn floats(&mut self) -> Option<Vec<f64>> {
-        let len = self.n()?;
-        if len > self.b.len() {
-            return None;
-        }
-        (0..len).map(|_| self.f()).collect()
-    }
-}
-
-/// Little-endian writer of a state image, the inverse of [`Reader`].
-pub(crate) struct Writer(pub(crate) Vec<u8>);
-
-impl Writer {
-    /// An image starting with its `magic` bytes.
-    pub(crate) fn new(magic: &[u8]) -> Writer {
-        Writer(magic.to_vec())
-    }
-    pub(crate) fn u8(&mut self, x: u8) {
-        self.0.push(x);
-    }
-    pub(crate) fn f(&mut self, x: f64) {
-        self.0.extend_from_slice(&x.to_le_bytes());
-    }
-    pub(crate) fn n(&mut self, x: usize) {
-        self.0.extend_from_slice(&(x as u64).to_le_bytes());
-    }
-    /// A length-prefixed list of f64.
-    pub(crate) fn floats(&mut self, v: &[f64]) {
-        self.n(v.len());
-        for x in v {
-            self.f(*x);
-        }
-    }
-    /// An optional text: 0, or 1 and the length-prefixed UTF-8 bytes.
-    pub(crate) fn text(&mut self, s: Option<&str>) {
-        match s {
-            None => self.u8(0),
-            Some(s) => {
-                self.u8(1);
-                self.n(s.len());
-                self.0.extend_from_slice(s.as_bytes());
-            }
-        }
     }
 }
 

@@ -31,7 +31,7 @@ use crate::output::markdown_table;
 use crate::protocol::exec::{build_frame, load_implant, run_frame_to_csv, Channels};
 use crate::protocol::spec::{Protocol, Reduce, SummaryColumn, Sweep};
 use crate::provenance::{digest_parts, first_change, InputFile};
-use crate::study::laxity::{laxity, CubicSpline, Laxity};
+use crate::testframe::laxity::{laxity, CubicSpline, Laxity};
 
 /// One row of a sweep's summary.
 #[derive(Clone, Debug, PartialEq)]
@@ -366,7 +366,7 @@ fn run_one(
             crate::provenance::push(&mut inputs, f);
         }
         known = true;
-        run_frame_to_csv(p, &frame, dir, None, &mut |r| rows.push(r.to_vec()), false)
+        run_frame_to_csv(p, &frame, dir, None, &mut |r| rows.push(r.to_vec()), None)
     });
     match ran {
         Ok((r, ch, _)) => {

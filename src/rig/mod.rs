@@ -17,6 +17,8 @@ pub mod stepper;
 pub mod study;
 pub mod wrap;
 
+use crate::error::{Error, Result};
+
 pub use model::{default_rig_path, ButtonDesign, PclRope, RigBodies, RigCoords, RigModel};
 pub use protocol::{
     load_model, run_rig, run_rig_to_dir, Activity, PatellaReference, RigFiles, RigOutcome,
@@ -36,6 +38,51 @@ pub enum RigPlan {
     Single(Box<RigProtocol>),
     Study(RigStudy),
     /// Rig activities with fixation designs analysed on each
-    /// (`tkr.micromotion_study`, crate::micromotion::study).
-    Micromotion(Box<crate::micromotion::study::MicromotionStudy>),
+    /// (`tkr.micromotion_study`, run by crate::study::micromotion).
+    Micromotion(Box<MicromotionStudy>),
+}
+
+/// A micromotion study: fixation designs and rig activities
+/// (`tkr.micromotion_study{...}`, lua/micromotion.lua).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MicromotionStudy {
+    pub name: String,
+    pub designs: Vec<String>,
+    /// Bone preset instead of each design file's bone.
+    pub bone: Option<crate::micromotion::BonePreset>,
+    pub activities: Vec<RigProtocol>,
+}
+
+impl MicromotionStudy {
+    /// Check the study (names the offending key).
+    pub fn validate(&self) -> Result<()> {
+        let ctx = format!("micromotion study '{}'", self.name);
+        if self.designs.is_empty() || self.activities.is_empty() {
+            return Err(Error::parameter(
+                &ctx,
+                "designs/runs",
+                format!(
+                    "{} designs, {} runs",
+                    self.designs.len(),
+                    self.activities.len()
+                ),
+                "at least one fixation design and one rig run",
+            ));
+        }
+        for (i, r) in self.activities.iter().enumerate() {
+            r.validate()?;
+            if self.activities[..i].iter().any(|o| o.name == r.name) {
+                return Err(Error::parameter(
+                    &ctx,
+                    "runs",
+                    format!("two runs named '{}'", r.name),
+                    "unique run names (they name the files)",
+                ));
+            }
+        }
+        for d in &self.designs {
+            crate::micromotion::resolve_design(d).map_err(|e| e.context(ctx.clone()))?;
+        }
+        Ok(())
+    }
 }

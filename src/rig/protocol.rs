@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 use crate::output::markdown_table;
 use crate::plot::{line_plot_svg, Series};
-use crate::protocol::profile::Profile;
+use crate::profile::Profile;
 use crate::rig::dynamic::{run_dynamic_squat, DynamicOptions, PatellaModel};
 use crate::rig::model::{ButtonDesign, RigModel};
 use crate::rig::squat::{

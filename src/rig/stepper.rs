@@ -16,11 +16,11 @@
 //! `rig::squat::run_squat`). Excursions are from the start pose (m, +
 //! pulled in). docs/fmu.md "Knee-rig protocols".
 
+use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::multibody::{fwd_position, fwd_velocity};
 use crate::output::ChannelSet;
-use crate::protocol::stepper::{Reader, Writer};
 use crate::rig::dynamic::{
     check_motor_rate, dynamic_start, extended_at, motor_stopped, DynamicOptions, MotorProfile,
     RigOde,

@@ -62,8 +62,8 @@ pub fn run_script(
     out: &Path,
     progress: &(dyn Fn(SweepProgress) + Sync),
 ) -> Result<StudyResult> {
-    let ran = crate::lua::run_script(script, sets, out, opts, progress)?;
-    let crate::lua::ScriptRun::Sweep { summaries, summary } = ran else {
+    let ran = crate::study::script::run_script(script, sets, out, opts, progress)?;
+    let crate::study::script::ScriptRun::Sweep { summaries, summary } = ran else {
         return Err(Error::parameter(
             "pcl study",
             "script",

@@ -13,7 +13,8 @@ use rayon::prelude::*;
 use crate::error::Result;
 use crate::model::implant::{resolve_implant, Implant};
 use crate::output::{markdown_table, ChannelSet, CsvSink};
-use crate::testframe::protocols::{channels, run_test, Secondary, Test, TestSpec};
+use crate::protocol::builtin::run_test;
+use crate::testframe::protocols::{channels, Secondary, Test, TestSpec};
 use crate::testframe::run::Method;
 use crate::testframe::{FrameOptions, TestFrame};
 

@@ -17,7 +17,7 @@ use crate::error::{Error, Result};
 use crate::ligament::{ForceLaw, Ligament, LigamentData, LigamentState, Slack};
 use crate::math::{Pose, Pt3, Vec3};
 use crate::model::implant::Implant;
-use crate::protocol::spec::unknown;
+use crate::output::unknown;
 
 /// How the slack lengths are set (MODEL_SPEC 3.2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -8,9 +8,8 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::multibody::CoordMode;
-use crate::protocol::profile::Profile;
-use crate::protocol::spec::Protocol;
-use crate::testframe::run::{find_neutral, prescribed, Method, RunOutcome};
+use crate::profile::Profile;
+use crate::testframe::run::{find_neutral, prescribed};
 use crate::testframe::{FrameSim, Sample, TestFrame};
 
 /// Which test.
@@ -113,7 +112,8 @@ impl TestSpec {
         Ok(())
     }
 
-    fn motion(&self) -> Profile {
+    /// The drive from neutral (m or rad against time).
+    pub fn motion(&self) -> Profile {
         match self.test {
             Test::ApDrawer {
                 anterior,
@@ -182,75 +182,6 @@ pub fn prepare<'f>(frame: &'f TestFrame, spec: &TestSpec) -> Result<(FrameSim<'f
     let axial = spec.axial.clone();
     sim.axial = Arc::new(move |t| axial.eval(t).0);
     Ok((sim, neutral))
-}
-
-/// Run `spec` on `frame` with `method`, handing each sample as a channel row
-/// (see [`channels`]) to `out`. Runs through the protocol engine
-/// ([`crate::protocol::exec`]) as [`TestSpec::to_protocol`].
-pub fn run_test(
-    frame: &TestFrame,
-    spec: &TestSpec,
-    method: &Method,
-    out: &mut dyn FnMut(&[f64]) -> Result<()>,
-) -> Result<(RunOutcome, Neutral)> {
-    spec.validate()?;
-    let p = spec.to_protocol(frame, method);
-    let n = channels(frame).len();
-    let o = crate::protocol::exec::run_on(&p, frame, None, &mut |r| out(&r[..n]))?;
-    Ok((
-        RunOutcome {
-            samples: o.samples,
-            stopped: o.stopped,
-            work: o.work.join("; "),
-        },
-        o.neutral,
-    ))
-}
-
-impl TestSpec {
-    /// This test as a one-phase protocol on `frame`: the drive prescribed
-    /// from neutral, the secondary DOFs locked at neutral or free, SI free
-    /// under the axial load.
-    pub fn to_protocol(&self, frame: &TestFrame, method: &Method) -> Protocol {
-        use crate::protocol::spec::{Driver, ModelSpec, Phase};
-        let (drive, third, name) = match self.test {
-            Test::ApDrawer { .. } => ("ap", "ie", "ap_drawer"),
-            Test::IeRotation { .. } => ("ie", "ap", "ie_rotation"),
-        };
-        let lock = |free: bool| {
-            if free {
-                Driver::Free
-            } else {
-                Driver::Lock(Some(0.0))
-            }
-        };
-        Protocol {
-            name: name.into(),
-            origin: "Rust API (TestSpec)".into(),
-            model: ModelSpec {
-                implant: frame.implant.name.clone(),
-                frame: frame.options.clone(),
-            },
-            settle_load: self.settle_load,
-            sample_interval: self.sample_interval,
-            method: method.clone(),
-            phases: vec![Phase {
-                name: "test".into(),
-                duration: self.duration(),
-                axial: Some(self.axial.clone()),
-                drivers: vec![
-                    (drive.into(), Driver::Prescribe(self.motion())),
-                    ("ml".into(), lock(self.secondary.ml)),
-                    ("vv".into(), lock(self.secondary.vv)),
-                    (third.into(), lock(self.secondary.third)),
-                ],
-                stops: vec![],
-                hook: None,
-            }],
-            record: None,
-            params: Vec::new(),
-        }
-    }
 }
 
 /// A recorded channel: name, unit, description.

@@ -493,7 +493,7 @@ pub fn record_squat_named(
 }
 
 /// Run a built-in frame test (`tkr run ap-drawer|ie-rotation`) as
-/// [`crate::testframe::protocols::run_test`] does, recording its replay
+/// [`crate::protocol::builtin::run_test`] does, recording its replay
 /// into `<dir>/<name>.replay.*`; `out` gets each channel row. The replay
 /// is written (with the frames done) also when the run fails part-way.
 pub fn run_test_recorded(
@@ -506,7 +506,7 @@ pub fn run_test_recorded(
 ) -> Result<(crate::testframe::run::RunOutcome, PathBuf)> {
     use crate::testframe::protocols::{channels, Test};
     spec.validate()?;
-    let p = spec.to_protocol(frame, method);
+    let p = crate::protocol::builtin::protocol_of(spec, frame, method);
     let n = channels(frame).len();
     let ch = crate::protocol::exec::channels_of(&p, frame)?;
     let plot = match spec.test {
@@ -534,7 +534,7 @@ pub fn run_test_recorded(
     ))
 }
 
-/// [`crate::lua::run_script`] for one protocol (test frame or knee rig),
+/// [`crate::study::script::run_script`] for one protocol (test frame or knee rig),
 /// recording its replay beside its CSV (`<out>/<name>.replay.*`). A script
 /// that returns a sweep or a rig study is an error: record one of its runs
 /// instead.
@@ -543,7 +543,7 @@ pub fn run_script_recorded(
     sets: &[(String, String)],
     out: &Path,
     progress: &(dyn Fn(crate::protocol::sweep::SweepProgress) + Sync),
-) -> Result<crate::lua::ScriptRun> {
+) -> Result<crate::study::script::ScriptRun> {
     use crate::protocol::exec::Hook;
     use crate::protocol::spec::Plan;
     let (mut script, built) =
@@ -556,7 +556,7 @@ pub fn run_script_recorded(
             let o = crate::rig::run_rig(&model, &p)?;
             let files = crate::rig::protocol::write_run(out, &p, &o.result, None)?;
             record_squat_named(&model, &p.rig, &p.options(), &o.result, out, &p.name)?;
-            return Ok(crate::lua::ScriptRun::Rig {
+            return Ok(crate::study::script::ScriptRun::Rig {
                 protocol: p,
                 outcome: Box::new(o),
                 files,
@@ -597,9 +597,12 @@ pub fn run_script_recorded(
     } else {
         None
     };
-    let (r, ch, csv) = crate::protocol::exec::run_to_csv_with(
+    let frame = crate::protocol::exec::build_frame(&p, implant)?;
+    let ch = crate::protocol::exec::channels_of(&p, &frame)?;
+    let mut rec = FrameRecorder::for_protocol(&p, &frame, &ch, out)?;
+    let (r, ch, csv) = crate::protocol::exec::run_frame_to_csv(
         &p,
-        implant,
+        &frame,
         out,
         hook,
         &mut |_| {
@@ -612,11 +615,13 @@ pub fn run_script_recorded(
                 failed: 0,
             });
         },
-        true,
+        Some(&mut |s, r| rec.record(s, r)),
     )?;
+    // The replay keeps the samples done also when the run failed part-way.
+    rec.finish()?;
     let outcome = r?;
     let names = ch.recorded.iter().map(|&i| ch.all[i].0.clone()).collect();
-    Ok(crate::lua::ScriptRun::Single {
+    Ok(crate::study::script::ScriptRun::Single {
         protocol: Box::new(p),
         csv,
         outcome,

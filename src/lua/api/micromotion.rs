@@ -1,5 +1,5 @@
 //! `tkr.micromotion_study{...}`: knee-rig activities and the fixation
-//! designs analysed on each (crate::micromotion::study). Keys:
+//! designs analysed on each (crate::study::micromotion). Keys:
 //! `name`, `designs` (list of fixation design names or paths), `bone`
 //! (nil: each design's; "foam" or "osteoporotic"), `runs` (a list of
 //! `tkr.rig{...}`), `patellar_height` (optional map run name -> m, set on
@@ -9,8 +9,8 @@ use mlua::{Lua, Table, UserData, Value};
 
 use super::rig::rig_runs;
 use super::{check_keys, engine, err, num_value, string, table, type_of};
-use crate::micromotion::study::MicromotionStudy;
 use crate::micromotion::BonePreset;
+use crate::rig::MicromotionStudy;
 
 #[derive(Clone)]
 pub(in crate::lua) struct LMicromotion(pub MicromotionStudy);

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::lab::micromotion::FIBROUS_THRESHOLD;
 use crate::lua::{Built, Limits, Script};
-use crate::micromotion::design::{resolve_design, Bone, BonePreset, FixationDesign};
+use crate::micromotion::design::{Bone, FixationDesign};
 use crate::micromotion::interface::Interface;
 use crate::micromotion::report::{summary_table, write_loads, write_trial_csv};
 use crate::micromotion::trial::{analyse, FrameLoad, Trial};
@@ -20,18 +20,7 @@ use crate::output::markdown_table;
 use crate::rig::protocol::{load_model, run_rig, write_run, RigProtocol};
 use crate::rig::squat::SquatResult;
 use crate::rig::RigModel;
-use crate::rig::RigPlan;
-
-/// A micromotion study: fixation designs and rig activities
-/// (`tkr.micromotion_study{...}`, lua/micromotion.lua).
-#[derive(Clone, Debug, PartialEq)]
-pub struct MicromotionStudy {
-    pub name: String,
-    pub designs: Vec<String>,
-    /// Bone preset instead of each design file's bone.
-    pub bone: Option<BonePreset>,
-    pub activities: Vec<RigProtocol>,
-}
+use crate::rig::{MicromotionStudy, RigPlan};
 
 /// The study script of MODEL_SPEC 5.
 pub fn micromotion_script() -> PathBuf {
@@ -62,38 +51,6 @@ impl MicromotionStudy {
     /// and the gait (deg).
     pub fn spec(step_deg: f64) -> Result<MicromotionStudy> {
         MicromotionStudy::from_script(&[("step_deg".into(), format!("{step_deg}"))])
-    }
-
-    /// Check the study (names the offending key).
-    pub fn validate(&self) -> Result<()> {
-        let ctx = format!("micromotion study '{}'", self.name);
-        if self.designs.is_empty() || self.activities.is_empty() {
-            return Err(Error::parameter(
-                &ctx,
-                "designs/runs",
-                format!(
-                    "{} designs, {} runs",
-                    self.designs.len(),
-                    self.activities.len()
-                ),
-                "at least one fixation design and one rig run",
-            ));
-        }
-        for (i, r) in self.activities.iter().enumerate() {
-            r.validate()?;
-            if self.activities[..i].iter().any(|o| o.name == r.name) {
-                return Err(Error::parameter(
-                    &ctx,
-                    "runs",
-                    format!("two runs named '{}'", r.name),
-                    "unique run names (they name the files)",
-                ));
-            }
-        }
-        for d in &self.designs {
-            resolve_design(d).map_err(|e| e.context(ctx.clone()))?;
-        }
-        Ok(())
     }
 }
 
