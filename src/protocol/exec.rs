@@ -191,7 +191,7 @@ pub fn run_frame_to_csv(
     dir: &Path,
     hook: Option<&mut dyn Hook>,
     progress: &mut dyn FnMut(&[f64]),
-    mut observe: Option<Observer>,
+    observe: Option<Observer>,
 ) -> Result<(Result<Outcome>, Channels, PathBuf)> {
     let ch = channels_of(p, frame)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -205,7 +205,7 @@ pub fn run_frame_to_csv(
             progress(row);
             Ok(())
         },
-        observe.as_deref_mut().map(|o| o as Observer),
+        observe,
     );
     let path = sink.finish()?;
     Ok((r, ch, path))
