@@ -94,6 +94,34 @@ fn a_hook_that_returns_a_number_is_named_with_its_article() {
     clean(&e);
 }
 
+/// A misspelt channel inside a hook is named with the closest channel,
+/// instead of reading as nil.
+#[test]
+fn a_misspelt_channel_in_a_hook_gets_the_hint() {
+    let src = r#"
+        return tkr.protocol{
+          name = "typo", axial = 300, sample_interval = 0.25,
+          phases = {{ duration = 1, drive = { ap = tkr.controlled(0) },
+                      hook = function(t, ch) return { ap = -ch.ap_forc } end }},
+        }"#;
+    let (mut script, plan) =
+        Script::from_source(src, Path::new("typo.lua"), &[], Limits::default()).unwrap();
+    let Plan::Single(p) = plan else {
+        panic!("a single protocol")
+    };
+    let e = tkr::protocol::exec::run_protocol(&p, Some(&mut script as &mut dyn Hook), &mut |_| {
+        Ok(())
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("unknown channel 'ap_forc' (did you mean 'ap_force'?)"),
+        "{e}"
+    );
+    assert!(e.contains("typo.lua"), "names the script: {e}");
+    clean(&e);
+}
+
 #[test]
 fn numbers_in_messages_are_rounded_to_what_was_meant() {
     assert_eq!(tkr::output::short(29.999999999999996), "30");

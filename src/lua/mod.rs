@@ -198,6 +198,34 @@ impl Script {
     }
 }
 
+impl Script {
+    /// The `ch` table a hook reads: every channel by name; reading any other
+    /// name is an error naming the closest channel (a misspelt name would
+    /// otherwise read as nil and fail later, or silently, in arithmetic).
+    fn channel_table(&self, names: &[String]) -> mlua::Result<mlua::Table> {
+        let t = self.lua.create_table()?;
+        let valid = names.to_vec();
+        let index = self
+            .lua
+            .create_function(move |_, (_, key): (Value, Value)| -> mlua::Result<Value> {
+                let key = match &key {
+                    Value::String(s) => format!("'{}'", s.to_string_lossy()),
+                    other => crate::output::with_article(other.type_name()),
+                };
+                let names: Vec<&str> = valid.iter().map(String::as_str).collect();
+                let bare = key.trim_matches('\'');
+                Err(mlua::Error::RuntimeError(format!(
+                    "unknown channel {key}{}",
+                    crate::output::did_you_mean(bare, names.iter().copied())
+                )))
+            })?;
+        let meta = self.lua.create_table()?;
+        meta.raw_set("__index", index)?;
+        t.set_metatable(Some(meta))?;
+        Ok(t)
+    }
+}
+
 impl Hook for Script {
     fn call(
         &mut self,
@@ -219,7 +247,7 @@ impl Hook for Script {
             )
         })?;
         if self.channels.is_none() {
-            self.channels = Some(self.lua.create_table().map_err(&ctx)?);
+            self.channels = Some(self.channel_table(names).map_err(&ctx)?);
         }
         let t = self.channels.clone().expect("created above");
         for (n, v) in names.iter().zip(row) {
