@@ -3,7 +3,9 @@
 -- there (AP locked at neutral unless freed); the femoral component is rotated
 -- about the tibial axis to +-amplitude, `cycles` full cycles at `freq_hz`,
 -- under a constant axial load. SI is free; the secondary DOFs named in `free`
--- move, the others are locked at neutral. Records every channel.
+-- move, the others are locked at neutral. Records every channel. What it
+-- shares with ap_drawer.lua is in the built-in module tkr.frame_test
+-- (lua/tkr/frame_test.lua).
 --
 -- Parameters (tkr run lua/ie_rotation.lua --set key=value ...):
 --   implant        implant model name or path to its .toml   (ps_medium)
@@ -17,49 +19,27 @@
 --   vv_axis_m      height of the VV axis above the FE axis, m (0.128)
 --   slope_deg      extra posterior tibial slope, degrees      (0)
 --   solver         quasi-static, trbdf2, dopri5 or merson     (quasi-static)
+--   rtol, atol     time-integrator tolerances (atol in m, rad) (1e-4, 1e-7)
+--   velocity_atol  velocity tolerance, m/s, rad/s (0: atol / dt,
+--                  docs/solvers.md "Velocity tolerance")       (0)
 --   dt             sample interval, s                         (0.04)
+--   stop_torque_nm end the run when |IE torque| exceeds this, N m (0: never)
 
-local p = tkr.params {
-  implant = "ps_medium",
-  flexion_deg = 0,
-  axial_n = 300,
+local frame_test = require "tkr.frame_test"
+
+local p = tkr.params(frame_test.defaults {
   amplitude_deg = 20,
-  freq_hz = 0.125,
-  cycles = 3,
-  free = "vv",
-  compliance = false,
-  vv_axis_m = 0.128,
-  slope_deg = 0,
-  solver = "quasi-static",
-  dt = 0.04,
-}
+  stop_torque_nm = 0,
+})
 
-local drive = { ml = tkr.lock(0), vv = tkr.lock(0), ap = tkr.lock(0) }
-for dof in string.gmatch(p.free, "[^,%s]+") do
-  if drive[dof] == nil then
-    error("free: unknown secondary DOF '" .. dof .. "' (expected ml, vv or ap)")
-  end
-  drive[dof] = "free"
-end
-
+local drive = frame_test.secondary(p.free, { "ml", "vv", "ap" })
 local a = tkr.deg(p.amplitude_deg)
 local motion = tkr.cycle { lo = -a, hi = a, freq = p.freq_hz, cycles = p.cycles }
 drive.ie = tkr.prescribe(motion)
 
-return tkr.protocol {
-  name = "ie_rotation",
-  model = {
-    implant = p.implant,
-    flexion = tkr.deg(p.flexion_deg),
-    compliance = p.compliance,
-    vv_axis_height = p.vv_axis_m,
-    slope = tkr.deg(p.slope_deg),
-  },
-  solver = p.solver,
-  sample_interval = p.dt,
-  settle_load = 50,
-  axial = p.axial_n,
-  phases = {
-    { name = "rotation", duration = tkr.duration(motion), drive = drive },
-  },
-}
+return frame_test.protocol("ie_rotation", p, {
+  name = "rotation",
+  duration = tkr.duration(motion),
+  drive = drive,
+  stop = frame_test.stop_beyond("ie_torque", p.stop_torque_nm),
+})

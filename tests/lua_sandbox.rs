@@ -195,6 +195,94 @@ fn coroutines_are_not_loaded() {
     assert!(e.contains("coroutine"), "{e}");
 }
 
+/// `require` reaches the built-in modules only: a module runs once and its
+/// value is kept; any other name, a path above all, is an error that says
+/// what can be required.
+#[test]
+fn require_reaches_only_the_built_in_modules() {
+    let load = |src: &str| {
+        Script::from_source(src, Path::new("req.lua"), &[], Limits::default()).map(|_| ())
+    };
+    load(
+        r#"local a = require "tkr.frame_test"
+           local b = require("tkr.frame_test")
+           assert(type(a) == "table" and rawequal(a, b), "kept")
+           assert(type(a.protocol) == "function")
+           return tkr.protocol{ name = "r", axial = 300,
+             phases = {{ duration = 1, drive = a.secondary("ml", { "ml", "vv" }) }} }"#,
+    )
+    .unwrap();
+    for (name, hint) in [
+        ("os", None),
+        ("tkr.frame_tset", Some("did you mean 'tkr.frame_test'?")),
+        ("../../etc/passwd", None),
+        ("/etc/passwd", None),
+        ("lua/ap_drawer.lua", None),
+    ] {
+        let e = load(&format!("return require '{name}'"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("require: no built-in module '{name}'"))
+                && e.contains("scripts can require 'tkr.frame_test' (they cannot load files)"),
+            "{name}: {e}"
+        );
+        if let Some(h) = hint {
+            assert!(e.contains(h), "{name}: {e}");
+        }
+    }
+    let e = load("return require(42)").unwrap_err().to_string();
+    assert!(
+        e.contains("expected a module name")
+            && (e.contains("a number") || e.contains("an integer")),
+        "{e}"
+    );
+}
+
+/// The drawer and the rotation share their definition: a bad `free` names
+/// the script's own DOFs, and the rotation now takes the tolerances and a
+/// stop rule as the drawer does.
+#[test]
+fn the_frame_tests_share_one_definition() {
+    let load = |script: &str, sets: &[(&str, &str)]| {
+        let sets: Vec<(String, String)> = sets
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        Script::load(&root().join("lua").join(script), &sets, Limits::default())
+    };
+    let e = load("ie_rotation.lua", &[("free", "ie")])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("unknown secondary DOF 'ie' (expected ml, vv or ap)"),
+        "{e}"
+    );
+    let e = load("ap_drawer.lua", &[("free", "ap")])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("unknown secondary DOF 'ap' (expected ml, vv or ie)"),
+        "{e}"
+    );
+    let (_, plan) = load(
+        "ie_rotation.lua",
+        &[
+            ("solver", "trbdf2"),
+            ("atol", "1e-6"),
+            ("stop_torque_nm", "2"),
+        ],
+    )
+    .unwrap();
+    let Plan::Single(p) = plan else { panic!() };
+    let text = format!("{:?}", p.method);
+    assert!(text.contains("atol: 1e-6"), "{text}");
+    assert_eq!(p.phases[0].stops.len(), 2, "|IE torque| > 2 N m either way");
+    assert_eq!(p.phases[0].stops[0].channel, "ie_torque");
+}
+
 /// Legitimate uses of the guarded functions still work.
 #[test]
 fn guarded_library_functions_behave_as_lua_documents() {

@@ -109,11 +109,10 @@ fn a_misspelt_channel_in_a_hook_gets_the_hint() {
     let Plan::Single(p) = plan else {
         panic!("a single protocol")
     };
-    let e = tkr::protocol::exec::run_protocol(&p, Some(&mut script as &mut dyn Hook), &mut |_| {
-        Ok(())
-    })
-    .unwrap_err()
-    .to_string();
+    let e =
+        tkr::protocol::exec::run_protocol(&p, Some(&mut script as &mut dyn Hook), &mut |_| Ok(()))
+            .unwrap_err()
+            .to_string();
     assert!(
         e.contains("unknown channel 'ap_forc' (did you mean 'ap_force'?)"),
         "{e}"

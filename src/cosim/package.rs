@@ -112,7 +112,9 @@ pub fn package(so: &Path, root: &Path, out: &Path) -> Result<PathBuf> {
     let mut lua_files = Vec::new();
     files_under(&lua, &mut lua_files)?;
     for f in &lua_files {
-        if f.extension().is_some_and(|e| e == "lua") {
+        // lua/tkr/ holds the modules scripts `require` (built into the
+        // binary): not protocols a master can choose.
+        if f.extension().is_some_and(|e| e == "lua") && !f.starts_with(lua.join("tkr")) {
             let src = std::fs::read_to_string(f).map_err(|e| Error::io(f, e))?;
             scripts.push((
                 f.file_name()

@@ -205,9 +205,8 @@ impl Script {
     fn channel_table(&self, names: &[String]) -> mlua::Result<mlua::Table> {
         let t = self.lua.create_table()?;
         let valid = names.to_vec();
-        let index = self
-            .lua
-            .create_function(move |_, (_, key): (Value, Value)| -> mlua::Result<Value> {
+        let index = self.lua.create_function(
+            move |_, (_, key): (Value, Value)| -> mlua::Result<Value> {
                 let key = match &key {
                     Value::String(s) => format!("'{}'", s.to_string_lossy()),
                     other => crate::output::with_article(other.type_name()),
@@ -218,7 +217,8 @@ impl Script {
                     "unknown channel {key}{}",
                     crate::output::did_you_mean(bare, names.iter().copied())
                 )))
-            })?;
+            },
+        )?;
         let meta = self.lua.create_table()?;
         meta.raw_set("__index", index)?;
         t.set_metatable(Some(meta))?;

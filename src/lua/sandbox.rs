@@ -5,7 +5,9 @@
 //! the sandbox assumes a hostile one:
 //! - Only `table`, `string`, `math`, `utf8` and a safe part of the base
 //!   library are loaded: no `os`, `io`, `debug`, `package`, `coroutine`,
-//!   `load`, `dofile`, `loadfile`, `require` or `collectgarbage`.
+//!   `load`, `dofile`, `loadfile` or `collectgarbage`. `require` reaches
+//!   only the modules built into the binary (`require "tkr.frame_test"`,
+//!   [`MODULES`]), never the file system.
 //! - A [`Guard`] holds one instruction budget and one wall-clock deadline per
 //!   entry into Lua (running the script, one hook call). Once either runs
 //!   out the guard is tripped for good: every further check fails, and
@@ -27,7 +29,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
-use mlua::{HookTriggers, Lua, LuaOptions, MultiValue, StdLib, Value, VmState};
+use mlua::{HookTriggers, Lua, LuaOptions, MultiValue, StdLib, Table, Value, VmState};
 
 /// Resource limits of a script.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -166,6 +168,52 @@ impl Guard {
     }
 }
 
+/// The modules a script can `require`: built into the binary (and so into
+/// tkr.fmu), by name. Nothing else is reachable: a script cannot load a
+/// file.
+const MODULES: &[(&str, &str)] = &[(
+    "tkr.frame_test",
+    include_str!("../../lua/tkr/frame_test.lua"),
+)];
+
+/// `require(name)` of a built-in module: run once per interpreter (under
+/// its budget, like the script), its value kept for later calls.
+fn require_builtin(lua: &Lua, name: Value) -> mlua::Result<Value> {
+    let names: Vec<&str> = MODULES.iter().map(|(n, _)| *n).collect();
+    let Value::String(s) = &name else {
+        return Err(mlua::Error::RuntimeError(format!(
+            "require: expected a module name such as \"{}\", got {}",
+            names[0],
+            crate::output::with_article(name.type_name())
+        )));
+    };
+    let name = s.to_string_lossy().to_string();
+    let Some((_, source)) = MODULES.iter().find(|(n, _)| *n == name) else {
+        return Err(mlua::Error::RuntimeError(format!(
+            "require: no built-in module '{name}'{}; scripts can require {} (they cannot load files)",
+            crate::output::did_you_mean(&name, names.iter().copied()),
+            crate::output::one_of(&names)
+        )));
+    };
+    const LOADED: &str = "tkr.loaded";
+    let loaded: Table = match lua.named_registry_value::<Option<Table>>(LOADED)? {
+        Some(t) => t,
+        None => {
+            let t = lua.create_table()?;
+            lua.set_named_registry_value(LOADED, &t)?;
+            t
+        }
+    };
+    let kept: Value = loaded.raw_get(name.as_str())?;
+    if !kept.is_nil() {
+        return Ok(kept);
+    }
+    let v: Value = lua.load(*source).set_name(format!("={name}")).call(())?;
+    let v = if v.is_nil() { Value::Boolean(true) } else { v };
+    loaded.raw_set(name.as_str(), v.clone())?;
+    Ok(v)
+}
+
 /// A fresh interpreter for the script `name` under `guard`: the libraries,
 /// the memory limit, the count hook and the guarded base and library
 /// functions. The guard is kept as the interpreter's app data, where nested
@@ -180,6 +228,7 @@ pub fn new_lua(name: &str, guard: Arc<Guard>) -> mlua::Result<Lua> {
     for f in ["dofile", "loadfile", "load", "require", "collectgarbage"] {
         g.raw_set(f, Value::Nil)?;
     }
+    g.raw_set("require", lua.create_function(require_builtin)?)?;
     let hook_guard = guard.clone();
     lua.set_hook(
         HookTriggers::new().every_nth_instruction(BUDGET_STEP),
