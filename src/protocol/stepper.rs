@@ -31,7 +31,8 @@ use crate::output::ChannelSet;
 use crate::profile::Profile;
 use crate::protocol::spec::{unknown, Compare, Driver, Protocol, StopAction, DRIVABLE};
 use crate::solver::{Advance, Solver};
-use crate::testframe::protocols::{channels, row, ChannelDef, Neutral};
+use crate::testframe::channels::{ChannelDef, Registry};
+use crate::testframe::protocols::Neutral;
 use crate::testframe::run::{find_neutral, prescribed, sample_times, Method, QsCarry};
 use crate::testframe::sim::FrameOde;
 use crate::testframe::{FrameSim, Sample, TestFrame};
@@ -84,7 +85,7 @@ impl Channels {
 /// The channels of `p` on `frame`; unknown names in `record` or in stop
 /// rules are errors naming the phase and the closest valid channel.
 pub fn channels_of(p: &Protocol, frame: &TestFrame) -> Result<Channels> {
-    let mut all = channels(frame);
+    let mut all = Registry::of(frame).defs();
     all.push((
         "phase".to_string(),
         "1",
@@ -339,6 +340,8 @@ pub struct Stepper<'f> {
     frame: &'f TestFrame,
     sim: FrameSim<'f>,
     channels: Channels,
+    /// The frame's channels with their extractors (the rows).
+    registry: Registry,
     resolved: Resolved,
     neutral: Neutral,
     state: StepState,
@@ -400,6 +403,7 @@ impl<'f> Stepper<'f> {
             frame,
             sim,
             channels,
+            registry: Registry::of(frame),
             resolved,
             neutral,
             state,
@@ -522,7 +526,7 @@ impl<'f> Stepper<'f> {
     }
 
     fn make_row(&self, smp: &Sample) -> Vec<f64> {
-        let mut r = row(self.frame, &self.neutral, smp);
+        let mut r = self.registry.row(&self.neutral, smp);
         r.push((self.state.phase + 1) as f64);
         r
     }

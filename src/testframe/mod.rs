@@ -11,6 +11,7 @@
 //! `J_rel^T W` and its derivatives `-J_rel^T K J_rel` (pose) and
 //! `-J_rel^T C J_rel` (velocity), K and C from the contact core.
 
+pub mod channels;
 pub mod laxity;
 pub mod ligament;
 pub mod protocols;

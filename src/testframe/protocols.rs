@@ -2,7 +2,8 @@
 //! displacement-controlled from neutral between its limits) and IE rotation
 //! (femoral IE angle-controlled, insert locked at neutral), each with its
 //! secondary degrees of freedom locked or free, an axial load profile and a
-//! fixed sample interval; and the channels every frame run records.
+//! fixed sample interval. The channels every frame run records are in
+//! [`crate::testframe::channels`].
 
 use std::sync::Arc;
 
@@ -10,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::multibody::CoordMode;
 use crate::profile::Profile;
 use crate::testframe::run::{find_neutral, prescribed};
-use crate::testframe::{FrameSim, Sample, TestFrame};
+use crate::testframe::{FrameSim, TestFrame};
 
 /// Which test.
 #[derive(Clone, Debug, PartialEq)]
@@ -184,141 +185,7 @@ pub fn prepare<'f>(frame: &'f TestFrame, spec: &TestSpec) -> Result<(FrameSim<'f
     Ok((sim, neutral))
 }
 
-/// A recorded channel: name, unit, description.
-pub type ChannelDef = (String, &'static str, String);
-
-/// The channels of a frame run, in row order.
-pub fn channels(frame: &TestFrame) -> Vec<ChannelDef> {
-    let mut v: Vec<ChannelDef> = [
-        ("time", "s", "simulation time"),
-        (
-            "ap",
-            "m",
-            "insert AP displacement from neutral (+ anterior)",
-        ),
-        (
-            "ap_force",
-            "N",
-            "AP actuator force on the insert carriage (+ anterior)",
-        ),
-        ("ie", "rad", "femoral IE rotation (+ about +Y)"),
-        ("ie_torque", "N m", "IE actuator torque on the femoral yoke"),
-        ("ml", "m", "insert ML displacement from neutral (+ lateral)"),
-        (
-            "si",
-            "m",
-            "femoral SI displacement from the neutral seat (+ superior)",
-        ),
-        ("vv", "rad", "femoral varus-valgus rotation (+ about +X)"),
-        ("arm_deflection", "rad", "fixture-compliance hinge rotation"),
-        ("axial_load", "N", "applied axial compression"),
-        (
-            "contact_force_x",
-            "N",
-            "contact force on the femoral component, X",
-        ),
-        (
-            "contact_force_y",
-            "N",
-            "contact force on the femoral component, Y",
-        ),
-        (
-            "contact_force_z",
-            "N",
-            "contact force on the femoral component, Z",
-        ),
-    ]
-    .into_iter()
-    .map(|(n, u, d)| (n.to_string(), u, d.to_string()))
-    .collect();
-    for r in frame.implant.tibiofemoral.layer().region_names.iter() {
-        v.push((
-            format!("engaged_springs_{r}"),
-            "1",
-            format!("springs in compression on the insert's {r} region"),
-        ));
-        v.push((
-            format!("contact_force_{r}"),
-            "N",
-            format!("normal contact force on the insert's {r} region"),
-        ));
-    }
-    if let Some(fl) = &frame.ligament {
-        let l = &fl.ligament;
-        let n = &l.name;
-        for e in &l.elements {
-            v.push((
-                format!("{n}_{}_force", e.name),
-                "N",
-                format!("tension of {n} element {}", e.name),
-            ));
-            v.push((
-                format!("{n}_{}_strain", e.name),
-                "1",
-                format!(
-                    "strain (l - l0) / l0 of {n} element {} (negative: slack)",
-                    e.name
-                ),
-            ));
-        }
-        for b in l.bundles() {
-            v.push((
-                format!("{n}_{b}_force"),
-                "N",
-                format!("sum of the {n} {b} element tensions"),
-            ));
-        }
-        v.push((
-            format!("{n}_force"),
-            "N",
-            format!("sum of all {n} element tensions"),
-        ));
-    }
-    v
-}
-
-/// One channel row from a sample.
-pub fn row(frame: &TestFrame, n: &Neutral, s: &Sample) -> Vec<f64> {
-    let c = frame.c;
-    let mut v = vec![
-        s.t,
-        s.q[c.ap.index()] - n.ap,
-        s.actuator[c.ap.index()],
-        s.q[c.ie.index()],
-        s.actuator[c.ie.index()],
-        s.q[c.ml.index()] - n.ml,
-        s.q[c.si.index()] - n.si,
-        s.q[c.vv.index()],
-        s.q[c.arm.index()],
-        s.axial,
-        s.contact_force[0],
-        s.contact_force[1],
-        s.contact_force[2],
-    ];
-    for (e, f) in s.engaged.iter().zip(&s.region_force) {
-        v.push(*e as f64);
-        v.push(*f);
-    }
-    if let Some(fl) = &frame.ligament {
-        let l = &fl.ligament;
-        for (f, e) in s.ligament_tension.iter().zip(&s.ligament_strain) {
-            v.push(*f);
-            v.push(*e);
-        }
-        for b in l.bundles() {
-            v.push(
-                l.elements
-                    .iter()
-                    .zip(&s.ligament_tension)
-                    .filter(|(e, _)| e.bundle == b)
-                    .map(|(_, f)| f)
-                    .sum(),
-            );
-        }
-        v.push(s.ligament_tension.iter().sum());
-    }
-    v
-}
+pub use crate::testframe::channels::{channels, row, ChannelDef};
 
 /// How an AP limit was found.
 #[derive(Clone, Debug, PartialEq)]
