@@ -1,7 +1,12 @@
-//! Output channels: ONE registry of what a run records (name, unit,
-//! description), used by the CSV writer now and by the FMU value references
-//! and modelDescription.xml later, so the three never disagree.
+//! Output channels: what a run records (name, unit, description), the one
+//! list that the CSV header, the FMU's variables and modelDescription.xml,
+//! the viewer and the Lua hooks' `ch` table all take, so they never
+//! disagree.
 //!
+//! - [`Registry`]: each channel with its kind and the extractor that reads
+//!   its value from an engine's sample; an engine's channels are one
+//!   registry (`testframe::channels`, `rig::squat`), so adding a channel is
+//!   adding one entry.
 //! - [`ChannelSet`]: ordered channels with unique names, looked up by name
 //!   with a "did you mean" hint (closest by Levenshtein edit distance).
 //! - [`CsvSink`]: streaming CSV, header `name [unit]`, each row flushed as it
@@ -15,6 +20,100 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
+
+/// What a channel's values are.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// A physical quantity.
+    Real,
+    /// A count (springs engaged), a whole number.
+    Integer,
+}
+
+type Extract<T> = Box<dyn Fn(&T) -> f64 + Send + Sync>;
+
+/// One channel of a [`Registry`]: what it is and how to read it.
+pub struct Entry<T> {
+    pub name: String,
+    pub unit: &'static str,
+    pub description: String,
+    pub kind: Kind,
+    extract: Extract<T>,
+}
+
+/// An engine's channels in row order, each read from a sample `T`.
+pub struct Registry<T> {
+    entries: Vec<Entry<T>>,
+}
+
+impl<T> Default for Registry<T> {
+    fn default() -> Self {
+        Registry {
+            entries: Vec::new(),
+        }
+    }
+}
+
+impl<T> Registry<T> {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Add a channel of `kind`.
+    pub fn add(
+        &mut self,
+        name: impl Into<String>,
+        unit: &'static str,
+        description: impl Into<String>,
+        kind: Kind,
+        extract: impl Fn(&T) -> f64 + Send + Sync + 'static,
+    ) {
+        self.entries.push(Entry {
+            name: name.into(),
+            unit,
+            description: description.into(),
+            kind,
+            extract: Box::new(extract),
+        });
+    }
+
+    /// Add a physical quantity.
+    pub fn real(
+        &mut self,
+        name: impl Into<String>,
+        unit: &'static str,
+        description: impl Into<String>,
+        extract: impl Fn(&T) -> f64 + Send + Sync + 'static,
+    ) {
+        self.add(name, unit, description, Kind::Real, extract);
+    }
+
+    pub fn entries(&self) -> &[Entry<T>] {
+        &self.entries
+    }
+
+    /// Name, unit and description of each channel, in row order.
+    pub fn defs(&self) -> Vec<(String, &'static str, String)> {
+        self.entries
+            .iter()
+            .map(|c| (c.name.clone(), c.unit, c.description.clone()))
+            .collect()
+    }
+
+    /// The channels as a [`ChannelSet`] (a CSV header, FMU outputs).
+    pub fn set(&self) -> Result<ChannelSet> {
+        let mut set = ChannelSet::new();
+        for c in &self.entries {
+            set.add(&c.name, c.unit, &c.description)?;
+        }
+        Ok(set)
+    }
+
+    /// The row of a sample: each channel's value, in order.
+    pub fn row(&self, x: &T) -> Vec<f64> {
+        self.entries.iter().map(|c| (c.extract)(x)).collect()
+    }
+}
 
 /// One recorded quantity.
 #[derive(Clone, Debug, PartialEq)]

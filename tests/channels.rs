@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use tkr::model::implant::{resolve_implant, Implant};
 use tkr::protocol::exec::{build_frame, channels_of, load_implant};
-use tkr::testframe::channels::{Kind, Registry};
+use tkr::testframe::channels::{registry, Kind};
 use tkr::testframe::protocols::Neutral;
 use tkr::testframe::run::find_neutral;
 use tkr::testframe::{FrameOptions, FrameSim, LigamentSpec, TestFrame};
@@ -34,8 +34,8 @@ fn each_channel_reads_what_it_names() {
         },
     )
     .unwrap();
-    let reg = Registry::of(&frame);
     let (s, n) = settled(&frame);
+    let reg = registry(&frame, n);
     // A neutral shifted from the settled one: the displacement channels
     // move by the shift, the forces do not.
     let shifted = Neutral {
@@ -43,10 +43,10 @@ fn each_channel_reads_what_it_names() {
         ml: n.ml + 0.002,
         si: n.si,
     };
-    let row = reg.row(&n, &s);
-    let moved = reg.row(&shifted, &s);
-    let at = |name: &str| reg.channels().iter().position(|c| c.name == name).unwrap();
-    assert_eq!(row.len(), reg.channels().len());
+    let row = reg.row(&s);
+    let moved = registry(&frame, shifted).row(&s);
+    let at = |name: &str| reg.entries().iter().position(|c| c.name == name).unwrap();
+    assert_eq!(row.len(), reg.entries().len());
     assert_eq!(row[at("time")], 0.0);
     assert!(row[at("ap")].abs() < 1e-12 && row[at("ml")].abs() < 1e-12);
     assert!((moved[at("ap")] - 0.001).abs() < 1e-15);
@@ -58,7 +58,7 @@ fn each_channel_reads_what_it_names() {
     let (fy, pcl) = (row[at("contact_force_y")], row[at("pcl_force")]);
     assert!(fy > 299.0 && fy < 300.0 + pcl + 1.0, "{fy} N, PCL {pcl} N");
     let mut engaged = 0.0;
-    for c in reg.channels() {
+    for c in reg.entries() {
         assert!(
             !c.unit.is_empty() && !c.description.is_empty(),
             "{}",
@@ -104,9 +104,9 @@ fn a_protocol_records_the_registry_and_its_phase() {
     };
     let frame = build_frame(&p, load_implant(&p).unwrap()).unwrap();
     let ch = channels_of(&p, &frame).unwrap();
-    let reg = Registry::of(&frame);
+    let reg = registry(&frame, Default::default());
     let names: Vec<&str> = ch.all.iter().map(|c| c.0.as_str()).collect();
-    let from_registry: Vec<&str> = reg.channels().iter().map(|c| c.name.as_str()).collect();
+    let from_registry: Vec<&str> = reg.entries().iter().map(|c| c.name.as_str()).collect();
     assert_eq!(&names[..names.len() - 1], &from_registry[..]);
     assert_eq!(names.last(), Some(&"phase"));
     let header = ch.recorded_set().unwrap();

@@ -28,10 +28,11 @@ use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
 use crate::multibody::{CoordId, CoordMode};
 use crate::output::ChannelSet;
+use crate::output::Registry;
 use crate::profile::Profile;
 use crate::protocol::spec::{unknown, Compare, Driver, Protocol, StopAction, DRIVABLE};
 use crate::solver::{Advance, Solver};
-use crate::testframe::channels::{ChannelDef, Registry};
+use crate::testframe::channels::{channels, registry, ChannelDef};
 use crate::testframe::protocols::Neutral;
 use crate::testframe::run::{find_neutral, prescribed, sample_times, Method, QsCarry};
 use crate::testframe::sim::FrameOde;
@@ -85,7 +86,7 @@ impl Channels {
 /// The channels of `p` on `frame`; unknown names in `record` or in stop
 /// rules are errors naming the phase and the closest valid channel.
 pub fn channels_of(p: &Protocol, frame: &TestFrame) -> Result<Channels> {
-    let mut all = Registry::of(frame).defs();
+    let mut all = channels(frame);
     all.push((
         "phase".to_string(),
         "1",
@@ -341,7 +342,7 @@ pub struct Stepper<'f> {
     sim: FrameSim<'f>,
     channels: Channels,
     /// The frame's channels with their extractors (the rows).
-    registry: Registry,
+    registry: Registry<Sample>,
     resolved: Resolved,
     neutral: Neutral,
     state: StepState,
@@ -403,7 +404,7 @@ impl<'f> Stepper<'f> {
             frame,
             sim,
             channels,
-            registry: Registry::of(frame),
+            registry: registry(frame, neutral),
             resolved,
             neutral,
             state,
@@ -526,7 +527,7 @@ impl<'f> Stepper<'f> {
     }
 
     fn make_row(&self, smp: &Sample) -> Vec<f64> {
-        let mut r = self.registry.row(&self.neutral, smp);
+        let mut r = self.registry.row(smp);
         r.push((self.state.phase + 1) as f64);
         r
     }

@@ -12,7 +12,7 @@ use nalgebra::DVector;
 
 use crate::error::{Error, Result};
 use crate::multibody::fwd_position;
-use crate::output::{ChannelSet, CsvSink};
+use crate::output::{ChannelSet, CsvSink, Kind, Registry};
 use crate::rig::model::{default_rig_path, ButtonDesign, RigModel};
 use crate::rig::sim::{Drive, RigLoads, RigSample, RigSim, RigState, TendonSetup};
 
@@ -1116,158 +1116,54 @@ pub fn run_squat_default(opts: &SquatOptions) -> Result<SquatResult> {
     run_squat(&model, opts)
 }
 
-/// The squat's output channels (name, SI unit, description), in CSV order.
+/// The squat's channels: one entry each, with the extractor that reads it
+/// from a sample (built once; the list is the same for every run).
+pub fn squat_registry() -> &'static Registry<SquatSample> {
+    static REGISTRY: std::sync::OnceLock<Registry<SquatSample>> = std::sync::OnceLock::new();
+    REGISTRY.get_or_init(|| {
+        let mut r: Registry<SquatSample> = Registry::new();
+        r.real("time", "s", "squat time: quasi-static, from the extension rate slowed where the motor limit binds; dynamic (rig::dynamic), simulated time", |s| s.t);
+        r.real("knee_flexion", "rad", "Grood-Suntay knee flexion (tibia vs femur)", |s| s.pose.knee_flexion);
+        r.real("knee_adduction", "rad", "Grood-Suntay adduction (varus +)", |s| s.pose.knee_adduction);
+        r.real("knee_internal", "rad", "Grood-Suntay internal rotation of the tibia", |s| s.pose.knee_internal);
+        r.real("tf_ap", "m", "tibial flexion-axis point along femoral X (anterior)", |s| s.pose.tf_translation[0]);
+        r.real("tf_si", "m", "tibial flexion-axis point along femoral Y (superior)", |s| s.pose.tf_translation[1]);
+        r.real("tf_ml", "m", "tibial flexion-axis point along femoral Z (lateral)", |s| s.pose.tf_translation[2]);
+        r.real("hip_height", "m", "hip centre above the ankle centre", |s| s.pose.hip_height);
+        r.real("quadriceps_tension", "N", "quadriceps tension that holds the pose", |s| s.pose.quadriceps_tension);
+        r.real("quadriceps_excursion", "m", "actuator excursion since the start (+ pulled in)", |s| s.excursion);
+        r.real("quadriceps_rate", "m/s", "actuator excursion rate", |s| s.excursion_rate);
+        r.real("patellar_tendon_tension", "N", "patellar tendon tension", |s| s.pose.patellar_tendon_tension);
+        r.real("patellar_tendon_length", "m", "patellar tendon length", |s| s.pose.patellar_tendon_length);
+        r.real("pcl_tension", "N", "PCL rope tension (CR rig; 0 without a rope)", |s| s.pose.pcl_tension);
+        r.real("pcl_length", "m", "PCL rope length between its attachments (CR rig; 0 without a rope)", |s| s.pose.pcl_length);
+        r.real("patella_ap", "m", "patellar button origin, femoral X (anterior)", |s| s.pose.patella_position[0]);
+        r.real("patella_si", "m", "patellar button origin, femoral Y (superior)", |s| s.pose.patella_position[1]);
+        r.real("patella_lateral_shift", "m", "patellar button origin, femoral Z (lateral)", |s| s.pose.patella_position[2]);
+        r.real("patella_flexion", "rad", "patellar flexion relative to the femur", |s| s.pose.patella_flexion);
+        r.real("patella_spin", "rad", "patellar spin about the floating AP axis", |s| s.pose.patella_spin);
+        r.real("patella_tilt", "rad", "patellar tilt about its SI axis", |s| s.pose.patella_tilt);
+        r.real("tf_force", "N", "tibiofemoral contact force magnitude", |s| s.pose.tf_force_magnitude());
+        r.real("tf_force_x", "N", "tibiofemoral contact force on the tibia, world X", |s| s.pose.tf_force[0]);
+        r.real("tf_force_y", "N", "tibiofemoral contact force on the tibia, world Y", |s| s.pose.tf_force[1]);
+        r.real("tf_force_z", "N", "tibiofemoral contact force on the tibia, world Z", |s| s.pose.tf_force[2]);
+        r.real("pf_force", "N", "patellofemoral contact force magnitude", |s| s.pose.pf_force_magnitude());
+        r.add("tf_engaged", "1", "engaged tibiofemoral springs", Kind::Integer, |s| s.pose.tf_engaged as f64);
+        r.add("pf_engaged", "1", "engaged patellofemoral springs", Kind::Integer, |s| s.pose.pf_engaged as f64);
+        r.real("ankle_force_y", "N", "vertical ground reaction at the ankle", |s| s.pose.ankle_force[1]);
+        r.real("patellar_height", "m", "patellar height (MODEL_SPEC 4)", |s| s.pose.patellar_height);
+        r
+    })
+}
+
+/// The squat's channels as a CSV header / FMU output set.
 pub fn squat_channels() -> ChannelSet {
-    let mut c = ChannelSet::new();
-    let list: &[(&str, &str, &str)] = &[
-        (
-            "time",
-            "s",
-            "squat time: quasi-static, from the extension rate slowed where the motor limit binds; dynamic (rig::dynamic), simulated time",
-        ),
-        (
-            "knee_flexion",
-            "rad",
-            "Grood-Suntay knee flexion (tibia vs femur)",
-        ),
-        ("knee_adduction", "rad", "Grood-Suntay adduction (varus +)"),
-        (
-            "knee_internal",
-            "rad",
-            "Grood-Suntay internal rotation of the tibia",
-        ),
-        (
-            "tf_ap",
-            "m",
-            "tibial flexion-axis point along femoral X (anterior)",
-        ),
-        (
-            "tf_si",
-            "m",
-            "tibial flexion-axis point along femoral Y (superior)",
-        ),
-        (
-            "tf_ml",
-            "m",
-            "tibial flexion-axis point along femoral Z (lateral)",
-        ),
-        ("hip_height", "m", "hip centre above the ankle centre"),
-        (
-            "quadriceps_tension",
-            "N",
-            "quadriceps tension that holds the pose",
-        ),
-        (
-            "quadriceps_excursion",
-            "m",
-            "actuator excursion since the start (+ pulled in)",
-        ),
-        ("quadriceps_rate", "m/s", "actuator excursion rate"),
-        ("patellar_tendon_tension", "N", "patellar tendon tension"),
-        ("patellar_tendon_length", "m", "patellar tendon length"),
-        (
-            "pcl_tension",
-            "N",
-            "PCL rope tension (CR rig; 0 without a rope)",
-        ),
-        (
-            "pcl_length",
-            "m",
-            "PCL rope length between its attachments (CR rig; 0 without a rope)",
-        ),
-        (
-            "patella_ap",
-            "m",
-            "patellar button origin, femoral X (anterior)",
-        ),
-        (
-            "patella_si",
-            "m",
-            "patellar button origin, femoral Y (superior)",
-        ),
-        (
-            "patella_lateral_shift",
-            "m",
-            "patellar button origin, femoral Z (lateral)",
-        ),
-        (
-            "patella_flexion",
-            "rad",
-            "patellar flexion relative to the femur",
-        ),
-        (
-            "patella_spin",
-            "rad",
-            "patellar spin about the floating AP axis",
-        ),
-        ("patella_tilt", "rad", "patellar tilt about its SI axis"),
-        ("tf_force", "N", "tibiofemoral contact force magnitude"),
-        (
-            "tf_force_x",
-            "N",
-            "tibiofemoral contact force on the tibia, world X",
-        ),
-        (
-            "tf_force_y",
-            "N",
-            "tibiofemoral contact force on the tibia, world Y",
-        ),
-        (
-            "tf_force_z",
-            "N",
-            "tibiofemoral contact force on the tibia, world Z",
-        ),
-        ("pf_force", "N", "patellofemoral contact force magnitude"),
-        ("tf_engaged", "1", "engaged tibiofemoral springs"),
-        ("pf_engaged", "1", "engaged patellofemoral springs"),
-        (
-            "ankle_force_y",
-            "N",
-            "vertical ground reaction at the ankle",
-        ),
-        ("patellar_height", "m", "patellar height (MODEL_SPEC 4)"),
-    ];
-    for (n, u, d) in list {
-        c.add(n, u, d).expect("unique channel names");
-    }
-    c
+    squat_registry().set().expect("unique channel names")
 }
 
 /// One CSV row of a sample, in [`squat_channels`] order.
 pub fn squat_row(s: &SquatSample) -> Vec<f64> {
-    let p = &s.pose;
-    vec![
-        s.t,
-        p.knee_flexion,
-        p.knee_adduction,
-        p.knee_internal,
-        p.tf_translation[0],
-        p.tf_translation[1],
-        p.tf_translation[2],
-        p.hip_height,
-        p.quadriceps_tension,
-        s.excursion,
-        s.excursion_rate,
-        p.patellar_tendon_tension,
-        p.patellar_tendon_length,
-        p.pcl_tension,
-        p.pcl_length,
-        p.patella_position[0],
-        p.patella_position[1],
-        p.patella_position[2],
-        p.patella_flexion,
-        p.patella_spin,
-        p.patella_tilt,
-        p.tf_force_magnitude(),
-        p.tf_force[0],
-        p.tf_force[1],
-        p.tf_force[2],
-        p.pf_force_magnitude(),
-        p.tf_engaged as f64,
-        p.pf_engaged as f64,
-        p.ankle_force[1],
-        p.patellar_height,
-    ]
+    squat_registry().row(s)
 }
 
 /// Write the squat as CSV (header `name [unit]`); returns the path.

@@ -133,7 +133,7 @@ impl TestSpec {
 }
 
 /// Neutral position the drive is measured from.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Neutral {
     pub ap: f64,
     pub ml: f64,
