@@ -606,3 +606,50 @@ fn cli_runs_a_script_and_reports_bad_input_on_stderr() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("no_such_script.lua"));
 }
+
+/// Typed settings (the FMU's parameters) reach `tkr.params` as the values
+/// they are; a value of the wrong type is refused naming the parameter.
+#[test]
+fn typed_settings_keep_their_type() {
+    use tkr::lua::Setting;
+    let path = root().join("lua/ap_drawer.lua");
+    let models = tkr::model::implant::models_dir();
+    let load = |sets: &[(&str, Setting)]| {
+        let sets: Vec<(String, Setting)> = sets
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect();
+        Script::load_built_typed(&path, &sets, Limits::default(), &models)
+    };
+    let x = 0.1 + 0.2; // not a short decimal: kept to the last bit
+    let (_, built) = load(&[
+        ("axial_n", Setting::Number(x * 1000.0)),
+        ("compliance", Setting::Bool(true)),
+        ("free", Setting::Text("ml,vv".into())),
+    ])
+    .unwrap();
+    let tkr::lua::Built::Frame(Plan::Single(p)) = built else {
+        panic!("a protocol")
+    };
+    assert!(p.model.frame.compliance);
+    assert!(p
+        .params
+        .iter()
+        .any(|(k, v)| k == "axial_n" && v == &format!("{}", x * 1000.0)));
+    let e = load(&[("compliance", Setting::Number(1.0))])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("--set compliance=1: expected true or false"),
+        "{e}"
+    );
+    let e = load(&[("axial_n", Setting::Bool(true))])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("--set axial_n=true: expected a finite number"),
+        "{e}"
+    );
+}

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use crate::codec::Reader;
 use crate::cosim::variables::{read_table, InputVar, Role, VarType, Variable};
 use crate::error::{Error, Result};
-use crate::lua::{Built, Limits, Script};
+use crate::lua::{Built, Limits, Script, Setting};
 use crate::protocol::exec::{build_frame, ImplantCache};
 use crate::protocol::spec::Plan;
 use crate::protocol::stepper::{InputMode, Inputs, OwnedStepper, StepState};
@@ -334,16 +334,18 @@ impl Instance {
                 ),
             ));
         }
-        let mut sets: Vec<(String, String)> = Vec::new();
+        // Typed as the master set them: a Real reaches the script as that
+        // number, not as text parsed again.
+        let mut sets: Vec<(String, Setting)> = Vec::new();
         for (i, v) in self.vars.iter().enumerate() {
             if let (Role::ScriptParam(n), true) = (&v.role, self.set_by_master[i]) {
-                let text = match &self.values[i] {
-                    Value::Real(x) => format!("{x}"),
-                    Value::Integer(x) => format!("{x}"),
-                    Value::Boolean(b) => format!("{b}"),
-                    Value::String(s) => s.clone(),
+                let set = match &self.values[i] {
+                    Value::Real(x) => Setting::Number(*x),
+                    Value::Integer(x) => Setting::Number(*x as f64),
+                    Value::Boolean(b) => Setting::Bool(*b),
+                    Value::String(s) => Setting::Text(s.clone()),
                 };
-                sets.push((n.clone(), text));
+                sets.push((n.clone(), set));
             }
         }
         if let Some(i) = self.vars.iter().position(|v| v.role == Role::Settings) {
@@ -356,11 +358,11 @@ impl Instance {
                     .collect();
                 let extra = crate::lua::parse_sets(&items)
                     .map_err(|e| e.context("FMU parameter 'settings'"))?;
-                sets.extend(extra);
+                sets.extend(extra.into_iter().map(|(k, v)| (k, Setting::Text(v))));
             }
         }
         let models = self.resources.join("models");
-        let (script, built) = Script::load_built_in(&path, &sets, Limits::default(), &models)?;
+        let (script, built) = Script::load_built_typed(&path, &sets, Limits::default(), &models)?;
         let engine = match built {
             Built::Frame(Plan::Single(mut p)) => {
                 crate::protocol::exec::resolve_models_in(&mut p, &models)?;

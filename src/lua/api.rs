@@ -23,7 +23,7 @@ pub(super) struct State {
     base_dir: PathBuf,
     /// Where rig names resolve (`models/rigs/<name>.toml`).
     models: PathBuf,
-    sets: Vec<(String, String)>,
+    sets: Vec<(String, super::Setting)>,
     params_called: bool,
     pub(super) hooks: Vec<Function>,
     /// The parameters `tkr.params` declared, with their defaults, by name.
@@ -270,7 +270,7 @@ pub(super) fn install(
     stem: &str,
     base_dir: PathBuf,
     models: PathBuf,
-    sets: &[(String, String)],
+    sets: &[(String, super::Setting)],
 ) -> mlua::Result<Shared> {
     let state: Shared = Rc::new(RefCell::new(State {
         name: name.to_string(),
@@ -343,7 +343,7 @@ pub(super) fn install(
             }
             keys.sort();
             s.declared.sort_by(|a, b| a.0.cmp(&b.0));
-            for (key, text) in &s.sets {
+            for (key, set) in &s.sets {
                 if !keys.contains(key) {
                     let hint = crate::output::did_you_mean(key, keys.iter().map(String::as_str));
                     return Err(err(
@@ -355,24 +355,37 @@ pub(super) fn install(
                     ));
                 }
                 let cur: Value = out.raw_get(key.as_str())?;
+                let number = match set {
+                    super::Setting::Number(x) => Some(*x),
+                    super::Setting::Text(t) => t.trim().parse::<f64>().ok(),
+                    super::Setting::Bool(_) => None,
+                };
+                let boolean = match set {
+                    super::Setting::Bool(b) => Some(*b),
+                    super::Setting::Text(t) => match t.trim() {
+                        "true" => Some(true),
+                        "false" => Some(false),
+                        _ => None,
+                    },
+                    super::Setting::Number(_) => None,
+                };
                 let v = match cur {
-                    Value::Number(_) | Value::Integer(_) => match text.trim().parse::<f64>() {
-                        Ok(x) if x.is_finite() => Value::Number(x),
+                    Value::Number(_) | Value::Integer(_) => match number {
+                        Some(x) if x.is_finite() => Value::Number(x),
                         _ => {
                             return Err(err(
                                 lua,
-                                format!("--set {key}={text}: expected a finite number"),
+                                format!("--set {key}={set}: expected a finite number"),
                             ))
                         }
                     },
-                    Value::Boolean(_) => match text.trim() {
-                        "true" => Value::Boolean(true),
-                        "false" => Value::Boolean(false),
-                        _ => {
-                            return Err(err(lua, format!("--set {key}={text}: expected true or false")))
+                    Value::Boolean(_) => match boolean {
+                        Some(b) => Value::Boolean(b),
+                        None => {
+                            return Err(err(lua, format!("--set {key}={set}: expected true or false")))
                         }
                     },
-                    _ => Value::String(lua.create_string(text)?),
+                    _ => Value::String(lua.create_string(set.to_string())?),
                 };
                 out.raw_set(key.as_str(), v)?;
             }
@@ -714,10 +727,10 @@ fn load_protocol(
             };
             let k = k.to_string_lossy().to_string();
             let v = match v {
-                Value::Integer(i) => i.to_string(),
-                Value::Number(x) => format!("{x}"),
-                Value::Boolean(b) => b.to_string(),
-                Value::String(s) => s.to_string_lossy().to_string(),
+                Value::Integer(i) => super::Setting::Number(i as f64),
+                Value::Number(x) => super::Setting::Number(x),
+                Value::Boolean(b) => super::Setting::Bool(b),
+                Value::String(s) => super::Setting::Text(s.to_string_lossy().to_string()),
                 other => {
                     return Err(err(
                         lua,
@@ -732,7 +745,7 @@ fn load_protocol(
         }
     }
     // Lua's table order is not defined: keep messages deterministic.
-    sets.sort();
+    sets.sort_by(|a: &(String, super::Setting), b| a.0.cmp(&b.0));
     let depth = LOAD_DEPTH.with(|d| d.get());
     if depth >= 4 {
         return Err(err(

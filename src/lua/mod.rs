@@ -45,6 +45,33 @@ pub struct Script {
     channels: Option<Table>,
 }
 
+/// A parameter override for `tkr.params`: text as typed on the command
+/// line (parsed to the parameter's type), or a value that already has one
+/// (an FMU parameter, a `tkr.load_protocol` argument).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Setting {
+    Text(String),
+    Number(f64),
+    Bool(bool),
+}
+
+impl std::fmt::Display for Setting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Setting::Text(t) => f.write_str(t),
+            Setting::Number(x) => write!(f, "{x}"),
+            Setting::Bool(b) => write!(f, "{b}"),
+        }
+    }
+}
+
+/// Command-line settings (text) as [`Setting`]s.
+fn as_text(sets: &[(String, String)]) -> Vec<(String, Setting)> {
+    sets.iter()
+        .map(|(k, v)| (k.clone(), Setting::Text(v.clone())))
+        .collect()
+}
+
 impl Script {
     /// Run the script at `path` with parameter overrides `sets` (key, value
     /// as typed on the command line) and return what it built.
@@ -120,7 +147,25 @@ impl Script {
         limits: Limits,
         models: PathBuf,
     ) -> Result<(Script, Built)> {
-        Script::built_under(source, path, sets, Guard::new(limits), models)
+        Script::built_under(source, path, &as_text(sets), Guard::new(limits), models)
+    }
+
+    /// [`Script::load_built_in`] with typed settings (the FMU's parameters:
+    /// a Real stays the number it is, never text parsed again).
+    pub fn load_built_typed(
+        path: &Path,
+        sets: &[(String, Setting)],
+        limits: Limits,
+        models: &Path,
+    ) -> Result<(Script, Built)> {
+        let source = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Script::built_under(
+            &source,
+            path,
+            sets,
+            Guard::new(limits),
+            models.to_path_buf(),
+        )
     }
 
     /// Load the script at `path` as a nested `tkr.load_protocol` of a
@@ -128,7 +173,7 @@ impl Script {
     /// chain of loads cannot multiply its parent's limits.
     pub(crate) fn load_nested(
         path: &Path,
-        sets: &[(String, String)],
+        sets: &[(String, Setting)],
         guard: Arc<Guard>,
         models: &Path,
     ) -> Result<(Script, Built)> {
@@ -139,7 +184,7 @@ impl Script {
     fn built_under(
         source: &str,
         path: &Path,
-        sets: &[(String, String)],
+        sets: &[(String, Setting)],
         guard: Arc<Guard>,
         models: PathBuf,
     ) -> Result<(Script, Built)> {

@@ -34,7 +34,7 @@ use crate::protocol::spec::{unknown, Compare, Driver, Protocol, StopAction, DRIV
 use crate::solver::{Advance, Solver};
 use crate::testframe::channels::{channels, registry, ChannelDef};
 use crate::testframe::protocols::Neutral;
-use crate::testframe::run::{find_neutral, prescribed, sample_times, Method, QsCarry};
+use crate::testframe::run::{prescribed, sample_times, settle_to_neutral, Method, QsCarry};
 use crate::testframe::sim::FrameOde;
 use crate::testframe::{FrameSim, Sample, TestFrame};
 
@@ -138,18 +138,11 @@ pub struct Outcome {
 /// Settle a fresh `sim` to the neutral position under the protocol's
 /// settling load, IE held at 0 (MODEL_SPEC 1.3).
 pub(crate) fn settle(p: &Protocol, sim: &mut FrameSim) -> Result<Neutral> {
-    let frame = sim.frame;
-    sim.set_mode(frame.c.ie, CoordMode::Locked(0.0));
-    let (ap, ml) = find_neutral(sim, p.settle_load, 1e-6).map_err(|e| {
+    settle_to_neutral(sim, p.settle_load).map_err(|e| {
         e.context(format!(
             "protocol '{}' ({}), settling to neutral",
             p.name, p.origin
         ))
-    })?;
-    Ok(Neutral {
-        ap,
-        ml,
-        si: sim.data.q[frame.c.si.index()],
     })
 }
 

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use crate::error::{Error, Result};
 use crate::multibody::CoordMode;
 use crate::profile::Profile;
-use crate::testframe::run::{find_neutral, prescribed};
+use crate::testframe::run::{prescribed, settle_to_neutral};
 use crate::testframe::{FrameSim, TestFrame};
 
 /// Which test.
@@ -150,14 +150,8 @@ pub fn prepare<'f>(frame: &'f TestFrame, spec: &TestSpec) -> Result<(FrameSim<'f
         Test::ApDrawer { .. } => (c.ie, true),
         Test::IeRotation { .. } => (c.ap, false),
     };
-    // Neutral with IE held at 0.
-    sim.set_mode(c.ie, CoordMode::Locked(0.0));
-    let (ap0, ml0) = find_neutral(&mut sim, spec.settle_load, 1e-6)?;
-    let neutral = Neutral {
-        ap: ap0,
-        ml: ml0,
-        si: sim.data.q[c.si.index()],
-    };
+    let neutral = settle_to_neutral(&mut sim, spec.settle_load)?;
+    let (ap0, ml0) = (neutral.ap, neutral.ml);
     let lock = |free: bool, v: f64| {
         if free {
             CoordMode::Free

@@ -7,6 +7,7 @@ use crate::contact::press::press_with;
 use crate::error::{Error, Result};
 use crate::multibody::{CoordMode, Profile};
 use crate::solver::{Advance, SolverKind, SolverOptions};
+use crate::testframe::protocols::Neutral;
 use crate::testframe::sim::{FrameOde, FrameSim, LoadFn, Sample};
 
 /// How a run advances in time.
@@ -74,6 +75,20 @@ pub fn find_neutral(sim: &mut FrameSim, settle_load: f64, tol: f64) -> Result<(f
     sim.set_mode(c.ml, saved_ml);
     r?;
     Ok((sim.data.q[c.ap.index()], sim.data.q[c.ml.index()]))
+}
+
+/// The neutral position of MODEL_SPEC 1.3 for a fresh `sim`: IE held at
+/// 0, the insert settled under `settle_load` ([`find_neutral`]); the
+/// insert's AP and ML and the femur's SI there.
+pub fn settle_to_neutral(sim: &mut FrameSim, settle_load: f64) -> Result<Neutral> {
+    let c = sim.frame.c;
+    sim.set_mode(c.ie, CoordMode::Locked(0.0));
+    let (ap, ml) = find_neutral(sim, settle_load, 1e-6)?;
+    Ok(Neutral {
+        ap,
+        ml,
+        si: sim.data.q[c.si.index()],
+    })
 }
 
 /// Sample times `0, dt, 2 dt, ...` up to `duration` (the last one exactly).
