@@ -17,8 +17,8 @@ use criterion::{criterion_group, BenchmarkId, Criterion, Throughput};
 use nalgebra::{Translation3, Unit, UnitQuaternion};
 
 use tkr::contact::{ContactPair, ContactResult, SearchMode, SearchState};
+use tkr::implants::{resolve_implant, Implant};
 use tkr::math::{Pose, Velocity};
-use tkr::model::implant::{resolve_implant, Implant};
 
 /// Axial load at which the femur is seated, N.
 const SEAT_LOAD: f64 = 700.0;

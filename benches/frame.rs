@@ -19,11 +19,11 @@
 
 use std::time::Instant;
 
-use tkr::model::implant::{resolve_implant, Implant};
+use tkr::implants::{resolve_implant, Implant};
 use tkr::protocol::builtin::run_test;
 use tkr::solver::{SolverKind, SolverOptions};
-use tkr::testframe::protocols::{channels, TestSpec};
 use tkr::testframe::run::Method;
+use tkr::testframe::test_spec::{channels, TestSpec};
 use tkr::testframe::{FrameOptions, TestFrame};
 
 /// Wall time, the AP force at every sample (N) and the work counters.

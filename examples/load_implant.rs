@@ -5,7 +5,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .nth(1)
         .unwrap_or_else(|| "ps_medium".into());
     let t0 = std::time::Instant::now();
-    let imp = tkr::model::implant::Implant::load(&tkr::model::implant::resolve_implant(&name)?)?;
+    let imp = tkr::implants::Implant::load(&tkr::implants::resolve_implant(&name)?)?;
     println!("{} loaded in {:?}", imp.name, t0.elapsed());
     for (what, c) in [("femoral", &imp.femoral), ("insert", &imp.insert)] {
         println!(

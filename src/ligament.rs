@@ -629,7 +629,7 @@ impl LigamentData {
 
     /// The built-in PCL (`models/ligaments/pcl.toml`).
     pub fn load_pcl() -> Result<LigamentData> {
-        LigamentData::load(&crate::model::implant::models_dir().join("ligaments/pcl.toml"))
+        LigamentData::load(&crate::implants::models_dir().join("ligaments/pcl.toml"))
     }
 
     /// Parse and check TOML text; `path` names the file in errors.

@@ -7,11 +7,11 @@
 
 use std::sync::Arc;
 
-use tkr::model::implant::{resolve_implant, Implant};
+use tkr::implants::{resolve_implant, Implant};
 use tkr::protocol::exec::{build_frame, channels_of, load_implant};
 use tkr::testframe::channels::{registry, Kind};
-use tkr::testframe::protocols::Neutral;
 use tkr::testframe::run::find_neutral;
+use tkr::testframe::test_spec::Neutral;
 use tkr::testframe::{FrameOptions, FrameSim, LigamentSpec, TestFrame};
 
 fn settled(frame: &TestFrame) -> (tkr::testframe::Sample, Neutral) {

@@ -65,10 +65,8 @@ fn implant_export_round_trips_through_stl() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let fem = tkr::geometry::stl::read_stl(&out.join("ps_medium_femoral.stl")).unwrap();
     let cam = tkr::geometry::stl::read_stl(&out.join("ps_medium_femoral_cam.stl")).unwrap();
-    let imp = tkr::model::implant::Implant::load(
-        &tkr::model::implant::resolve_implant("ps_medium").unwrap(),
-    )
-    .unwrap();
+    let imp = tkr::implants::Implant::load(&tkr::implants::resolve_implant("ps_medium").unwrap())
+        .unwrap();
     assert_eq!(fem.num_triangles(), imp.femoral.mesh.num_triangles());
     assert!(cam.num_triangles() > 0);
     assert!((fem.total_area() - imp.femoral.mesh.total_area()).abs() < 1e-6 * fem.total_area());

@@ -6,7 +6,7 @@ use std::path::Path;
 use tkr::geometry::shapes::plate;
 use tkr::geometry::springs::{Material, RegionLayerSpec, SpringLayer};
 use tkr::geometry::{Component, RegionMap};
-use tkr::model::implant::{resolve_implant, Implant};
+use tkr::implants::{resolve_implant, Implant};
 
 fn component() -> Component {
     let mesh = plate(0.01, 0.01, 10, 10).unwrap();

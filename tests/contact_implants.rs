@@ -4,8 +4,8 @@
 
 use tkr::contact::press::{press, press_free_vv};
 use tkr::contact::SearchMode;
+use tkr::implants::{resolve_implant, Implant};
 use tkr::math::{rot_x, rot_y, rot_z, Pose, Velocity};
-use tkr::model::implant::{resolve_implant, Implant};
 
 fn load(name: &str) -> Implant {
     Implant::load(&resolve_implant(name).unwrap()).unwrap()

@@ -8,8 +8,8 @@
 
 use tkr::contact::target::{TargetMesh, PLANE_REACH};
 use tkr::geometry::Mesh;
+use tkr::implants::{resolve_implant, Implant};
 use tkr::math::{Pt3, Rng, Vec3};
-use tkr::model::implant::{resolve_implant, Implant};
 
 /// A uniformly random unit vector (rejection from the cube).
 fn unit(rng: &mut Rng) -> Vec3 {

@@ -176,10 +176,10 @@ fn stiffness_near_the_rim_matches_finite_differences() {
 
 #[test]
 fn ps_ie_rotation_at_300_n_runs_to_20_deg() {
-    use tkr::model::implant::{resolve_implant, Implant};
+    use tkr::implants::{resolve_implant, Implant};
     use tkr::protocol::builtin::run_test;
-    use tkr::testframe::protocols::TestSpec;
     use tkr::testframe::run::Method;
+    use tkr::testframe::test_spec::TestSpec;
     use tkr::testframe::{FrameOptions, TestFrame};
     let imp = Arc::new(Implant::load(&resolve_implant("ps_medium").unwrap()).unwrap());
     for compliance in [false, true] {
@@ -195,7 +195,7 @@ fn ps_ie_rotation_at_300_n_runs_to_20_deg() {
         spec.cycles = 1.0;
         let mut ie_max = 0f64;
         let mut ie_min = 0f64;
-        let ie = tkr::testframe::protocols::channels(&frame)
+        let ie = tkr::testframe::test_spec::channels(&frame)
             .iter()
             .position(|c| c.0 == "ie")
             .unwrap();

@@ -225,8 +225,8 @@ fn warm_path_is_used_and_skips_far_springs_on_a_fixed_trajectory() {
 /// feature, distance and gradient bit for bit.
 #[test]
 fn warm_point_query_equals_cold_query_off_the_surface() {
-    let path = tkr::model::implant::resolve_implant("ps_medium").unwrap();
-    let implant = tkr::model::implant::Implant::load(&path).unwrap();
+    let path = tkr::implants::resolve_implant("ps_medium").unwrap();
+    let implant = tkr::implants::Implant::load(&path).unwrap();
     let target = implant.tibiofemoral.target();
     let mesh = target.mesh();
     let n = mesh.num_triangles();

@@ -19,9 +19,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use proptest::prelude::*;
 use tkr::geometry::Mesh;
+use tkr::implants::Implant;
 use tkr::ligament::{LigamentData, Slack};
 use tkr::micromotion::design::FixationDesign;
-use tkr::model::implant::Implant;
 use tkr::multibody::MultibodyModel;
 use tkr::rig::model::{ButtonDesign, RigModel};
 

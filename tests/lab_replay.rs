@@ -6,9 +6,9 @@
 use std::path::Path;
 
 use tkr::contact::press::{femur_pose, press};
+use tkr::implants::Implant;
 use tkr::lab::jcs::TibiofemoralAngles;
 use tkr::lab::replay::{femoral_pose, replay};
-use tkr::model::implant::Implant;
 
 fn coords(flexion_deg: f64, anterior: f64) -> TibiofemoralAngles {
     TibiofemoralAngles {

@@ -30,7 +30,7 @@ const LAYERS: &[&[&str]] = &[
     &["contact"],
     &["multibody"],
     &["solver"],
-    &["model"],
+    &["implants"],
     &["ligament"],
     &["testframe", "rig", "micromotion", "lab", "report"],
     &["protocol"],

@@ -337,10 +337,9 @@ fn tight_pcl_scales_the_reference_slack_by_bundle() {
 #[test]
 fn lengths_at_30_deg_against_tabulated_slack() {
     let d = pcl();
-    let text = std::fs::read_to_string(
-        tkr::model::implant::models_dir().join("implants/cr_condylar.toml"),
-    )
-    .unwrap();
+    let text =
+        std::fs::read_to_string(tkr::implants::models_dir().join("implants/cr_condylar.toml"))
+            .unwrap();
     let v: toml::Value = toml::from_str(&text).unwrap();
     let fp: FemoralParams = v["femoral"].clone().try_into().unwrap();
     let (p, dir) = fp.flexion_axis();
@@ -394,8 +393,7 @@ fn lengths_at_30_deg_against_tabulated_slack() {
 #[test]
 fn bad_data_files_name_the_file_and_element() {
     let good =
-        std::fs::read_to_string(tkr::model::implant::models_dir().join("ligaments/pcl.toml"))
-            .unwrap();
+        std::fs::read_to_string(tkr::implants::models_dir().join("ligaments/pcl.toml")).unwrap();
     let path = Path::new("bad_pcl.toml");
     let neg = good.replacen("stiffness = 1.71e6", "stiffness = -1.71e6", 1);
     let err = LigamentData::from_toml(&neg, path).unwrap_err().to_string();

@@ -227,7 +227,7 @@ fn ap_drawer_is_bit_identical_from_the_cli_the_rust_api_and_testspec() {
 
     // TestSpec, no Lua.
     use tkr::protocol::builtin::run_test;
-    use tkr::testframe::protocols::TestSpec;
+    use tkr::testframe::test_spec::TestSpec;
     let frame = tkr::testframe::TestFrame::new(implant, Default::default()).unwrap();
     let mut spec = TestSpec::ap_drawer(5e-3, 5e-3, 400.0);
     spec.cycles = 0.5;
@@ -244,7 +244,7 @@ fn ap_drawer_is_bit_identical_from_the_cli_the_rust_api_and_testspec() {
     )
     .unwrap();
     let rec = Recording::read_csv(&cli_out.join("ap_drawer.csv")).unwrap();
-    let names = tkr::testframe::protocols::channels(&frame);
+    let names = tkr::testframe::test_spec::channels(&frame);
     for (k, (n, _, _)) in names.iter().enumerate() {
         let col = rec.column(n).unwrap();
         assert_eq!(col.len(), rows.len());
@@ -613,7 +613,7 @@ fn cli_runs_a_script_and_reports_bad_input_on_stderr() {
 fn typed_settings_keep_their_type() {
     use tkr::lua::Setting;
     let path = root().join("lua/ap_drawer.lua");
-    let models = tkr::model::implant::models_dir();
+    let models = tkr::implants::models_dir();
     let load = |sets: &[(&str, Setting)]| {
         let sets: Vec<(String, Setting)> = sets
             .iter()

@@ -462,7 +462,7 @@ fn prescribed_slider_reaction_is_m_a_plus_damping_plus_weight() {
     let m = vertical_slider(mass, c);
     let mut d = MultibodyData::new(&m);
     let (amp, w) = (0.01, 2.0 * std::f64::consts::PI * 0.125);
-    let profile: Profile = Arc::new(move |t: f64| Motion {
+    let profile: MotionFn = Arc::new(move |t: f64| Motion {
         q: amp * (w * t).sin(),
         u: amp * w * (w * t).cos(),
         qdd: -amp * w * w * (w * t).sin(),
@@ -514,7 +514,7 @@ fn prescribed_reaction_reproduces_motion_in_forward_dynamics() {
     ));
     let m = b.compile().unwrap();
     let mut d = MultibodyData::new(&m);
-    let profile: Profile = Arc::new(|t: f64| Motion {
+    let profile: MotionFn = Arc::new(|t: f64| Motion {
         q: 0.02 * t * t,
         u: 0.04 * t,
         qdd: 0.04,

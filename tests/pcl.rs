@@ -9,8 +9,8 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use tkr::implants::{resolve_implant, Implant};
 use tkr::lua::grid::Grid;
-use tkr::model::implant::{resolve_implant, Implant};
 use tkr::multibody::{fwd_position, CoordMode, MultibodyData};
 use tkr::protocol::sweep::{run_sweep, RunSummary, SweepOptions, SweepProgress};
 use tkr::study::script::{run_script, ScriptRun};

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use tkr::model::implant::{resolve_implant, Implant};
+use tkr::implants::{resolve_implant, Implant};
 use tkr::multibody::{fwd_position, CoordMode};
 use tkr::testframe::run::find_neutral;
 use tkr::testframe::{FrameOptions, FrameSim, TestFrame};

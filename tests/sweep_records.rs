@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use tkr::model::implant::Implant;
+use tkr::implants::Implant;
 use tkr::protocol::sweep::{RunSummary, SweepOptions, SweepProgress};
 use tkr::study::script::{run_script, ScriptRun};
 

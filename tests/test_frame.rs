@@ -3,7 +3,7 @@
 //! quasi-static, implicit (TR-BDF2) and explicit (Dormand-Prince) solvers
 //! on a slow AP drawer (issue 3, item 2: within 2 % of the peak force).
 
-use tkr::model::implant::{resolve_implant, Implant};
+use tkr::implants::{resolve_implant, Implant};
 use tkr::multibody::CoordMode;
 use tkr::solver::{SolverKind, SolverOptions};
 use tkr::testframe::run::{constant_load, find_neutral, prescribed, run, sample_times, Method};
@@ -154,15 +154,15 @@ fn a_run_with_nothing_free_is_rejected_and_a_bad_drive_names_its_parameter() {
         e.contains("free coordinate") && e.contains("axial load"),
         "{e}"
     );
-    let mut spec = tkr::testframe::protocols::TestSpec::ap_drawer(-0.005, 0.005, 300.0);
-    let e = tkr::testframe::protocols::prepare(&f, &spec)
+    let mut spec = tkr::testframe::test_spec::TestSpec::ap_drawer(-0.005, 0.005, 300.0);
+    let e = tkr::testframe::test_spec::prepare(&f, &spec)
         .err()
         .unwrap()
         .to_string();
     assert!(e.contains("anterior") && e.contains("positive"), "{e}");
-    spec = tkr::testframe::protocols::TestSpec::ap_drawer(0.005, 0.005, 300.0);
+    spec = tkr::testframe::test_spec::TestSpec::ap_drawer(0.005, 0.005, 300.0);
     spec.cycles = 0.3;
-    let e = tkr::testframe::protocols::prepare(&f, &spec)
+    let e = tkr::testframe::test_spec::prepare(&f, &spec)
         .err()
         .unwrap()
         .to_string();
@@ -171,7 +171,7 @@ fn a_run_with_nothing_free_is_rejected_and_a_bad_drive_names_its_parameter() {
 
 #[test]
 fn ap_limits_are_detected_at_cam_spine_engagement_or_dislocation() {
-    use tkr::testframe::protocols::{detect_ap_limits, prepare, TestSpec};
+    use tkr::testframe::test_spec::{detect_ap_limits, prepare, TestSpec};
     let f = frame();
     let c = f.c;
     let spec = TestSpec::ap_drawer(0.015, 0.015, 300.0);

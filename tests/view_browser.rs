@@ -277,8 +277,8 @@ fn squat_replay_renders_in_chromium() {
 
 #[test]
 fn drawer_replay_renders_in_chromium() {
-    use tkr::model::implant::{resolve_implant, Implant};
-    use tkr::testframe::protocols::TestSpec;
+    use tkr::implants::{resolve_implant, Implant};
+    use tkr::testframe::test_spec::TestSpec;
     use tkr::testframe::{FrameOptions, TestFrame};
     let dir = scratch("drawer");
     let implant = Implant::load(&resolve_implant("ps_medium").unwrap()).unwrap();

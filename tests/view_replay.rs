@@ -7,10 +7,10 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use tkr::implants::{resolve_implant, Implant};
 use tkr::math::{Pose, Pt3, Vec3};
-use tkr::model::implant::{resolve_implant, Implant};
-use tkr::testframe::protocols::TestSpec;
 use tkr::testframe::run::Method;
+use tkr::testframe::test_spec::TestSpec;
 use tkr::testframe::{FrameOptions, TestFrame};
 use tkr::view::format::{
     BodySpec, ChannelSpec, ContactSpec, Frame, Header, LineSpec, MeshRef, PlotSpec, Replay,

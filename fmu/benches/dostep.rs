@@ -31,11 +31,10 @@ fn main() {
     let Plan::Single(mut p) = plan else {
         unreachable!()
     };
-    p.model.implant =
-        tkr::model::implant::resolve_implant_in(&res.join("models"), &p.model.implant)
-            .unwrap()
-            .display()
-            .to_string();
+    p.model.implant = tkr::implants::resolve_implant_in(&res.join("models"), &p.model.implant)
+        .unwrap()
+        .display()
+        .to_string();
     let frame = build_frame(&p, load_implant(&p).unwrap()).unwrap();
     let mut engine = Vec::new();
     let mut steps = 0;

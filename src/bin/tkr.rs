@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use tkr::contact::press::{press, press_free_vv};
 use tkr::error::Result;
-use tkr::model::implant::{list_implants, resolve_implant, Implant};
+use tkr::implants::{list_implants, resolve_implant, Implant};
 use tkr::protocol::sweep::{SweepOptions, SweepProgress};
 use tkr::report;
 
@@ -919,7 +919,7 @@ fn pcl_study(quick: bool, opts: SweepOptions, out: &std::path::Path) -> Result<(
 
 fn run_test(test: RunTest) -> Result<()> {
     use tkr::protocol::builtin::run_test;
-    use tkr::testframe::protocols::{channels, Secondary, TestSpec};
+    use tkr::testframe::test_spec::{channels, Secondary, TestSpec};
     use tkr::testframe::{FrameOptions, TestFrame};
     let mut detect = false;
     let (args, mut spec, out, third, name) = match test {
@@ -999,14 +999,14 @@ fn run_test(test: RunTest) -> Result<()> {
     )?;
     if detect {
         let (lo, hi) = match spec.test {
-            tkr::testframe::protocols::Test::ApDrawer {
+            tkr::testframe::test_spec::Test::ApDrawer {
                 anterior,
                 posterior,
             } => (anterior, posterior),
             _ => unreachable!("only the AP drawer detects limits"),
         };
         let (ant, post) =
-            tkr::testframe::protocols::detect_ap_limits(&frame, &spec, 2.5e-4, lo.max(hi))?;
+            tkr::testframe::test_spec::detect_ap_limits(&frame, &spec, 2.5e-4, lo.max(hi))?;
         println!(
             "limits: anterior {:.2} mm ({}), posterior {:.2} mm ({})",
             ant.limit * 1e3,
@@ -1014,7 +1014,7 @@ fn run_test(test: RunTest) -> Result<()> {
             post.limit * 1e3,
             post.reason
         );
-        spec.test = tkr::testframe::protocols::Test::ApDrawer {
+        spec.test = tkr::testframe::test_spec::Test::ApDrawer {
             anterior: ant.limit,
             posterior: post.limit,
         };

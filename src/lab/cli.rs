@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::contact::TargetMesh;
 use crate::error::{Error, Result};
+use crate::implants::{resolve_implant, Implant};
 use crate::lab::contact::{
     calibrate_threshold, contact_from_pose, seat_offset, vertex_areas, CalibrationCase,
     DEFAULT_THRESHOLD,
@@ -27,7 +28,6 @@ use crate::lab::trc::{
 };
 use crate::lab::trial::{joint_angles, MarkerSet};
 use crate::math::{Pose, Pt3, Vec3};
-use crate::model::implant::{resolve_implant, Implant};
 
 /// Implant part for registration and contact.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

@@ -289,7 +289,7 @@ pub(super) fn install(
     tkr.raw_set("mm", lua.create_function(|_, x: f64| Ok(x * 1e-3))?)?;
     tkr.raw_set(
         "implants",
-        lua.create_function(|_, ()| Ok(crate::model::implant::list_implants()))?,
+        lua.create_function(|_, ()| Ok(crate::implants::list_implants()))?,
     )?;
 
     let st = state.clone();

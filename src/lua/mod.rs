@@ -108,7 +108,7 @@ impl Script {
         sets: &[(String, String)],
         limits: Limits,
     ) -> Result<(Script, Built)> {
-        Script::load_built_in(path, sets, limits, &crate::model::implant::models_dir())
+        Script::load_built_in(path, sets, limits, &crate::implants::models_dir())
     }
 
     /// [`Script::load_built`] with rig names (`model.rig`) resolved in the
@@ -131,13 +131,7 @@ impl Script {
         sets: &[(String, String)],
         limits: Limits,
     ) -> Result<(Script, Built)> {
-        Script::built_from_source_in(
-            source,
-            path,
-            sets,
-            limits,
-            crate::model::implant::models_dir(),
-        )
+        Script::built_from_source_in(source, path, sets, limits, crate::implants::models_dir())
     }
 
     fn built_from_source_in(

@@ -13,9 +13,9 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::error::{require_positive, Error, Result};
+use crate::implants::{list_models_in, models_dir, resolve_model_in};
 use crate::lab::micromotion::SensorSetup;
 use crate::math::{Pt3, Vec3};
-use crate::model::implant::{list_models_in, models_dir, resolve_model_in};
 
 /// Bone substitute: the study's polyurethane foam, or the osteoporotic distal
 /// femur of MODEL_SPEC 5 (mean values).

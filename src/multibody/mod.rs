@@ -28,5 +28,5 @@ pub use kinematics::{
 };
 pub use model::{
     BodyId, BodySpec, CoordId, CoordMode, CoordModes, CoordSpec, JointId, JointKind, JointSpec,
-    Motion, MultibodyBuilder, MultibodyModel, Profile, GROUND,
+    Motion, MotionFn, MultibodyBuilder, MultibodyModel, GROUND,
 };

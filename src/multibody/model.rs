@@ -100,7 +100,7 @@ pub struct Motion {
 
 /// A prescribed motion: a function of time (s) returning value, velocity and
 /// acceleration (m, m/s, m/s^2 or rad, rad/s, rad/s^2).
-pub type Profile = Arc<dyn Fn(f64) -> Motion + Send + Sync>;
+pub type MotionFn = Arc<dyn Fn(f64) -> Motion + Send + Sync>;
 
 /// How the solvers treat one coordinate.
 #[derive(Clone)]
@@ -110,7 +110,7 @@ pub enum CoordMode {
     /// Held at a value (u = qdd = 0); its reaction is reported.
     Locked(f64),
     /// Follows a function of time; the generalised force needed is reported.
-    Prescribed(Profile),
+    Prescribed(MotionFn),
     /// Free, with this applied generalised force (N or N m) added to `tau`.
     LoadDriven(f64),
 }

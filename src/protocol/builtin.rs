@@ -4,8 +4,8 @@
 
 use crate::error::Result;
 use crate::protocol::spec::Protocol;
-use crate::testframe::protocols::{channels, Neutral, Test, TestSpec};
 use crate::testframe::run::{Method, RunOutcome};
+use crate::testframe::test_spec::{channels, Neutral, Test, TestSpec};
 use crate::testframe::TestFrame;
 
 /// Run `spec` on `frame` with `method`, handing each sample as a channel row

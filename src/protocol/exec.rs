@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::model::implant::{resolve_implant, Implant};
+use crate::implants::{resolve_implant, Implant};
 use crate::output::CsvSink;
 use crate::protocol::spec::{Plan, Protocol};
 use crate::testframe::TestFrame;
@@ -19,7 +19,7 @@ pub use crate::protocol::stepper::{channels_of, Channels, Hook, Observer, Outcom
 /// Resolve the protocol's implant and ligament names against the models
 /// folder `models` (the FMU's `resources/models`), as paths.
 pub fn resolve_models_in(p: &mut Protocol, models: &std::path::Path) -> Result<()> {
-    p.model.implant = crate::model::implant::resolve_implant_in(models, &p.model.implant)?
+    p.model.implant = crate::implants::resolve_implant_in(models, &p.model.implant)?
         .display()
         .to_string();
     if let Some(l) = p.model.frame.ligament.as_mut() {

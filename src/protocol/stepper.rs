@@ -33,9 +33,9 @@ use crate::profile::Profile;
 use crate::protocol::spec::{unknown, Compare, Driver, Protocol, StopAction, DRIVABLE};
 use crate::solver::{Advance, Solver};
 use crate::testframe::channels::{channels, registry, ChannelDef};
-use crate::testframe::protocols::Neutral;
 use crate::testframe::run::{prescribed, sample_times, settle_to_neutral, Method, QsCarry};
 use crate::testframe::sim::FrameOde;
+use crate::testframe::test_spec::Neutral;
 use crate::testframe::{FrameSim, Sample, TestFrame};
 
 /// A per-sample callback of a phase (e.g. a force controller written in

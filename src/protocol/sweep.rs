@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::model::implant::Implant;
+use crate::implants::Implant;
 use crate::output::markdown_table;
 use crate::protocol::exec::{build_frame, load_implant, run_frame_to_csv, Channels};
 use crate::protocol::spec::{Protocol, Reduce, SummaryColumn, Sweep};
@@ -132,10 +132,10 @@ fn settings_digest(p: &Protocol, summary: &[SummaryColumn]) -> String {
             .to_string(),
         Err(e) => e.to_string(),
     };
-    let implant = absolute(crate::model::implant::resolve_implant(&p.model.implant));
+    let implant = absolute(crate::implants::resolve_implant(&p.model.implant));
     let ligament = p.model.frame.ligament.as_ref().map(|l| {
         absolute(crate::testframe::ligament::resolve_ligament_in(
-            &crate::model::implant::models_dir(),
+            &crate::implants::models_dir(),
             &l.file,
         ))
     });

@@ -26,8 +26,8 @@ use serde::Deserialize;
 use crate::contact::{ContactPair, TargetMesh};
 use crate::error::{require_non_negative, require_positive, Error, Result};
 use crate::geometry::Mesh;
+use crate::implants::{models_dir, resolve_implant_in, Implant};
 use crate::math::{rot_z, Pose, Pt3, Vec3};
-use crate::model::implant::{models_dir, resolve_implant_in, Implant};
 use crate::multibody::{
     BodyId, BodySpec, CoordId, CoordSpec, JointKind, JointSpec, MultibodyBuilder, MultibodyModel,
     GROUND,

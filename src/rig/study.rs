@@ -105,7 +105,7 @@ pub struct StudyReport {
 /// The packaged patellar-height study script (`lua/patellar_height_study.lua`
 /// next to the models folder).
 pub fn patellar_height_script() -> PathBuf {
-    crate::model::implant::models_dir()
+    crate::implants::models_dir()
         .parent()
         .map(|p| p.join("lua/patellar_height_study.lua"))
         .unwrap_or_else(|| PathBuf::from("lua/patellar_height_study.lua"))

@@ -24,7 +24,7 @@ use crate::rig::{MicromotionStudy, RigPlan};
 
 /// The study script of MODEL_SPEC 5.
 pub fn micromotion_script() -> PathBuf {
-    crate::model::implant::models_dir()
+    crate::implants::models_dir()
         .parent()
         .map(|p| p.join("lua/micromotion.lua"))
         .unwrap_or_else(|| PathBuf::from("lua/micromotion.lua"))

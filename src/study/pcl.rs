@@ -36,7 +36,7 @@ pub struct StudyResult {
 
 /// The study script, next to the models.
 pub fn script_path() -> PathBuf {
-    crate::model::implant::models_dir()
+    crate::implants::models_dir()
         .parent()
         .map(|p| p.join("lua/pcl_study.lua"))
         .unwrap_or_else(|| PathBuf::from("lua/pcl_study.lua"))

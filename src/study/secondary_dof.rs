@@ -11,11 +11,11 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use crate::error::Result;
-use crate::model::implant::{resolve_implant, Implant};
+use crate::implants::{resolve_implant, Implant};
 use crate::output::{markdown_table, ChannelSet, CsvSink};
 use crate::protocol::builtin::run_test;
-use crate::testframe::protocols::{channels, Secondary, Test, TestSpec};
 use crate::testframe::run::Method;
+use crate::testframe::test_spec::{channels, Secondary, Test, TestSpec};
 use crate::testframe::{FrameOptions, TestFrame};
 
 /// One run of the study.

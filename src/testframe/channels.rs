@@ -7,7 +7,7 @@
 
 pub use crate::output::Kind;
 use crate::output::Registry;
-use crate::testframe::protocols::Neutral;
+use crate::testframe::test_spec::Neutral;
 use crate::testframe::{Sample, TestFrame};
 
 /// A recorded channel: name, unit, description (what the CSV header, the

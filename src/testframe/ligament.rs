@@ -14,9 +14,9 @@ use std::path::{Path, PathBuf};
 use nalgebra::{DMatrix, Matrix3, Matrix6xX};
 
 use crate::error::{Error, Result};
+use crate::implants::Implant;
 use crate::ligament::{ForceLaw, Ligament, LigamentData, LigamentState, Slack};
 use crate::math::{Pose, Pt3, Vec3};
-use crate::model::implant::Implant;
 use crate::output::unknown;
 
 /// How the slack lengths are set (MODEL_SPEC 3.2).
@@ -94,13 +94,13 @@ impl LigamentSpec {
 
 /// The ligament data files in `models/ligaments` of the models folder.
 pub fn list_ligaments_in(models: &Path) -> Vec<String> {
-    crate::model::implant::list_models_in(models, "ligaments")
+    crate::implants::list_models_in(models, "ligaments")
 }
 
 /// Resolve a ligament name (`pcl`) against the models folder `models`
 /// (`models/ligaments/<name>.toml`); a path is taken as it is.
 pub fn resolve_ligament_in(models: &Path, name_or_path: &str) -> Result<PathBuf> {
-    crate::model::implant::resolve_model_in(models, "ligaments", "ligament", name_or_path)
+    crate::implants::resolve_model_in(models, "ligaments", "ligament", name_or_path)
 }
 
 fn law_stiffness(law: &ForceLaw) -> f64 {
@@ -179,7 +179,7 @@ impl FrameLigament {
         reference: impl Fn(f64) -> Result<Pose>,
         tibia_offset: Pose,
     ) -> Result<FrameLigament> {
-        let path = resolve_ligament_in(&crate::model::implant::models_dir(), &spec.file)?;
+        let path = resolve_ligament_in(&crate::implants::models_dir(), &spec.file)?;
         let mut inputs = Vec::new();
         let text = crate::provenance::read_input_text(&path, &mut inputs)?;
         let data = LigamentData::from_toml(&text, &path)?;

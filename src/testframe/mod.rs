@@ -14,17 +14,17 @@
 pub mod channels;
 pub mod laxity;
 pub mod ligament;
-pub mod protocols;
 pub mod run;
 pub mod sim;
+pub mod test_spec;
 
 pub use sim::{FrameSim, Sample};
 
 use std::sync::Arc;
 
 use crate::error::{require_positive, Result};
+use crate::implants::Implant;
 use crate::math::{Pose, Vec3};
-use crate::model::implant::Implant;
 use crate::multibody::frame_f1223::{self, COORD_ARM_DEFLECTION, COORD_PLACEMENT};
 use crate::multibody::{fwd_position, MultibodyData};
 use crate::multibody::{BodyId, CoordId, MultibodyBuilder, MultibodyModel};

@@ -5,10 +5,10 @@
 
 use crate::contact::press::press_with;
 use crate::error::{Error, Result};
-use crate::multibody::{CoordMode, Profile};
+use crate::multibody::{CoordMode, MotionFn};
 use crate::solver::{Advance, SolverKind, SolverOptions};
-use crate::testframe::protocols::Neutral;
 use crate::testframe::sim::{FrameOde, FrameSim, LoadFn, Sample};
+use crate::testframe::test_spec::Neutral;
 
 /// How a run advances in time.
 #[derive(Clone, Debug, PartialEq)]
@@ -293,7 +293,7 @@ pub fn run_until_carry(
 
 /// A prescribed coordinate from a value/velocity/acceleration function.
 pub fn prescribed(f: impl Fn(f64) -> (f64, f64, f64) + Send + Sync + 'static) -> CoordMode {
-    let p: Profile = std::sync::Arc::new(move |t| {
+    let p: MotionFn = std::sync::Arc::new(move |t| {
         let (q, u, qdd) = f(t);
         crate::multibody::Motion { q, u, qdd }
     });

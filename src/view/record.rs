@@ -15,7 +15,7 @@ use crate::multibody::{fwd_position, BodyId, MultibodyData, MultibodyModel};
 use crate::protocol::exec::Channels;
 use crate::protocol::spec::{Driver, Protocol};
 use crate::rig::{RigModel, SquatOptions, SquatResult};
-use crate::testframe::protocols::ChannelDef;
+use crate::testframe::test_spec::ChannelDef;
 use crate::testframe::{Sample, TestFrame};
 use crate::view::format::{
     BodySpec, ChannelSpec, ContactSpec, Frame, Header, LineSpec, MeshRef, PlotSpec, ReplayWriter,
@@ -498,13 +498,13 @@ pub fn record_squat_named(
 /// is written (with the frames done) also when the run fails part-way.
 pub fn run_test_recorded(
     frame: &TestFrame,
-    spec: &crate::testframe::protocols::TestSpec,
+    spec: &crate::testframe::test_spec::TestSpec,
     method: &crate::testframe::run::Method,
     dir: &Path,
     name: &str,
     out: &mut dyn FnMut(&[f64]) -> Result<()>,
 ) -> Result<(crate::testframe::run::RunOutcome, PathBuf)> {
-    use crate::testframe::protocols::{channels, Test};
+    use crate::testframe::test_spec::{channels, Test};
     spec.validate()?;
     let p = crate::protocol::builtin::protocol_of(spec, frame, method);
     let n = channels(frame).len();

@@ -10,8 +10,8 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::implants::{resolve_implant, Implant};
 use crate::math::{Pose, Pt3};
-use crate::model::implant::{resolve_implant, Implant};
 use crate::rig::{ButtonDesign, RigModel};
 use crate::view::decimate::{decimate, DisplayMesh};
 use crate::view::format::{MeshRef, Replay};

@@ -78,11 +78,11 @@ impl Segment {
 
 /// A chain of segments sampled by arc length.
 #[derive(Clone, Debug)]
-pub struct Profile {
+pub struct SegmentChain {
     pub segments: Vec<Segment>,
 }
 
-impl Profile {
+impl SegmentChain {
     pub fn length(&self) -> f64 {
         self.segments.iter().map(Segment::length).sum()
     }

@@ -21,7 +21,7 @@ use serde::Deserialize;
 
 use super::build::{
     arc_normal, check_source, require_dimension, require_element_size, require_range, spaced,
-    Profile, Segment, SurfaceBuilder, P2,
+    Segment, SegmentChain, SurfaceBuilder, P2,
 };
 use crate::error::{require_non_negative, Error, Result};
 use crate::geometry::Component;
@@ -187,9 +187,9 @@ impl FemoralParams {
 
     /// The sagittal centreline of each condyle (distal then posterior arc),
     /// from the anterior end to the top of the posterior condyle.
-    pub fn condyle_profile(&self) -> Profile {
+    pub fn condyle_profile(&self) -> SegmentChain {
         let t = self.posterior_arc_start_deg.to_radians();
-        Profile {
+        SegmentChain {
             segments: vec![
                 Segment::Arc {
                     centre: self.distal_centre(),
@@ -209,12 +209,12 @@ impl FemoralParams {
 
     /// The sagittal envelope of the trochlea (lateral facet edge): distal arc
     /// from `trochlea_start_deg`, trochlear arc to -90 deg, vertical flange.
-    pub fn trochlea_profile(&self) -> Profile {
+    pub fn trochlea_profile(&self) -> SegmentChain {
         let a = self.condyle_anterior_end_deg.to_radians();
         let ctr =
             self.distal_centre() + (self.distal_radius - self.trochlear_radius) * arc_normal(a);
         let top = ctr + self.trochlear_radius * arc_normal(-std::f64::consts::FRAC_PI_2);
-        Profile {
+        SegmentChain {
             segments: vec![
                 Segment::Arc {
                     centre: self.distal_centre(),

@@ -16,8 +16,8 @@
 use serde::Deserialize;
 
 use super::build::{
-    check_source, require_dimension, require_element_size, require_range, spaced, Profile, Segment,
-    SurfaceBuilder, P2, UNLABELLED,
+    check_source, require_dimension, require_element_size, require_range, spaced, Segment,
+    SegmentChain, SurfaceBuilder, P2, UNLABELLED,
 };
 use crate::error::{Error, Result};
 use crate::geometry::Component;
@@ -260,7 +260,7 @@ impl InsertParams {
     /// The spine's sagittal profile (construction frame): posterior face up,
     /// over the rounded top, down the anterior face to the strip. Also
     /// returns the AP position where the anterior face meets the strip.
-    fn spine_profile(&self, sp: &SpineParams) -> Result<(Profile, f64)> {
+    fn spine_profile(&self, sp: &SpineParams) -> Result<(SegmentChain, f64)> {
         let strip = |x: f64| self.construction_height(x, 0.0);
         let r = sp.top_radius;
         let c = P2::new(sp.posterior_x + r, sp.height - r);
@@ -303,7 +303,7 @@ impl InsertParams {
         let yb = strip(sp.posterior_x);
         // Arc angles: normal angle a maps to theta = -(a + 90 deg).
         let th = |a: f64| -(a + std::f64::consts::FRAC_PI_2);
-        let prof = Profile {
+        let prof = SegmentChain {
             segments: vec![
                 Segment::Line {
                     start: P2::new(sp.posterior_x, yb),

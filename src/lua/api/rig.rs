@@ -119,7 +119,7 @@ fn rig_path(lua: &Lua, st: &Shared, name: &str) -> mlua::Result<PathBuf> {
     if p.is_file() {
         return Ok(p);
     }
-    let known = crate::model::implant::list_models_in(&models, "rigs");
+    let known = crate::implants::list_models_in(&models, "rigs");
     let hint = crate::output::did_you_mean(name, known.iter().map(|s| s.as_str()));
     Err(err(
         lua,

@@ -1,3 +1,0 @@
-//! Model files (TOML under `models/`) compiled into ready-to-use models.
-
-pub mod implant;
