@@ -4,8 +4,8 @@
 //! - `TKR_SOURCE_DIGEST`: SHA-256 over every file the library is compiled
 //!   from: `src/`, `build.rs`, `Cargo.toml`, `Cargo.lock` (the dependency
 //!   versions) and the files `src/` includes (`models/frames/`,
-//!   `assets/viewer/`), each as its path relative to the crate, its length
-//!   and its bytes, in path order. A build from a tarball or from a dirty
+//!   `assets/viewer/`, the Lua modules `lua/tkr/`), each as its path
+//!   relative to the crate, its length and its bytes, in path order. A build from a tarball or from a dirty
 //!   tree gets an id of its own; two checkouts of the same sources get the
 //!   same one whatever their commit or path.
 //! - `TKR_GIT_COMMIT`: `git rev-parse HEAD` (plus `-dirty` when tracked
@@ -19,13 +19,14 @@ use std::process::Command;
 use sha2::{Digest, Sha256};
 
 /// Inputs of the build, relative to the crate root.
-const SOURCES: [&str; 6] = [
+const SOURCES: [&str; 7] = [
     "src",
     "build.rs",
     "Cargo.toml",
     "Cargo.lock",
     "models/frames",
     "assets/viewer",
+    "lua/tkr",
 ];
 
 fn files_under(p: &Path, out: &mut Vec<PathBuf>) {

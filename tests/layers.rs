@@ -336,3 +336,45 @@ fn the_checker_reads_imports_and_skips_comments() {
         .collect();
     assert_eq!(m, want);
 }
+
+/// Every file the library compiles in (`include_str!`, `include_bytes!`)
+/// is among the inputs of the build id (build.rs `SOURCES`): otherwise an
+/// edit to it would change results without changing `tkr --version`, and
+/// sweep records would not see it.
+#[test]
+fn every_included_file_is_in_the_build_id() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let build = std::fs::read_to_string(root.join("build.rs")).unwrap();
+    let list = &build[build.find("const SOURCES").unwrap()..];
+    let list = &list[list.find('[').unwrap() + 1..];
+    let list = &list[list.find('[').unwrap() + 1..list.find("];").unwrap()];
+    let sources: Vec<PathBuf> = list
+        .split(',')
+        .map(|s| s.trim().trim_matches('"'))
+        .filter(|s| !s.is_empty())
+        .map(|s| root.join(s))
+        .collect();
+    let mut files = Vec::new();
+    rust_files(&root.join("src"), &mut files);
+    let mut checked = 0;
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap();
+        for mac in ["include_str!(\"", "include_bytes!(\""] {
+            for (k, _) in text.match_indices(mac) {
+                let rest = &text[k + mac.len()..];
+                let rel = &rest[..rest.find('"').unwrap()];
+                let path = f.parent().unwrap().join(rel);
+                let path = path.canonicalize().unwrap_or(path);
+                assert!(
+                    sources
+                        .iter()
+                        .any(|s| path.starts_with(s.canonicalize().unwrap_or(s.clone()))),
+                    "{} includes {rel}, which is not under build.rs SOURCES",
+                    f.display()
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 6, "found {checked} includes");
+}
