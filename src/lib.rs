@@ -3,6 +3,8 @@
 //! The library owns all physics; the CLI (`src/bin/tkr.rs`), the Lua layer and
 //! the FMU are thin front ends over it. SI units throughout (m, kg, s, N, rad).
 
+#[cfg(feature = "cli")]
+pub mod cli;
 pub mod codec;
 pub mod contact;
 pub mod cosim;

@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use tkr::lab::cli::{run, LabCommand, Part, PoseFile};
+use tkr::cli::lab::{run, LabCommand, Part, PoseFile};
 use tkr::lab::filter::Interpolation;
 use tkr::lab::jcs::Side;
 use tkr::lab::micromotion::{SensorSetup, ThreeDof};

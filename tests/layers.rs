@@ -1,12 +1,14 @@
 //! The library's layers, checked on its source: every `crate::` path in
 //! the code of `src/` (comments aside) names a top-level module, and no
 //! module may name one of a higher layer; the top-level modules form no
-//! import cycle; clap (the command line) appears only in the binary.
+//! import cycle; clap (the command line) appears only in the binary and in
+//! `src/cli` (the `cli` feature, which tkr.fmu builds without), beside a
+//! library type's `cfg_attr(feature = "cli", derive(clap::ValueEnum))`.
 //! The order (docs/testing.md "Layers"): base utilities, geometry,
 //! contact, multibody, solver, implant models, ligament; the engines
 //! (test frame, knee rig, micromotion, lab toolkit, contact report); the
 //! protocol layer (plans, the stepper, sweeps); lua (script to plan); the
-//! front ends (cosim/FMU, viewer, studies).
+//! front ends (cosim/FMU, viewer, studies, the command line's subcommands).
 //!
 //! `KNOWN` lists the crossings that remain, each with the file it is in:
 //! a new crossing fails, and so does a listed one that is gone (so the
@@ -35,14 +37,15 @@ const LAYERS: &[&[&str]] = &[
     &["testframe", "rig", "micromotion", "lab", "report"],
     &["protocol"],
     &["lua"],
-    &["cosim", "view", "study"],
+    &["cosim", "view", "study", "cli"],
 ];
 
 /// Upward imports still in the code: (file under src/, module it names).
-const KNOWN: &[(&str, &str)] = &[("rig/cli.rs", "view")];
+const KNOWN: &[(&str, &str)] = &[];
 
-/// Library files that still use clap (the command line belongs in src/bin).
-const KNOWN_CLAP: &[&str] = &["lab/cli.rs", "lab/filter.rs", "lab/jcs.rs", "rig/cli.rs"];
+/// Library files that still use clap outside the command line (src/bin,
+/// and src/cli behind the `cli` feature).
+const KNOWN_CLAP: &[&str] = &[];
 
 fn rank(module: &str) -> Option<usize> {
     LAYERS.iter().position(|l| l.contains(&module))
@@ -301,10 +304,21 @@ fn clap_is_used_only_by_the_command_line() {
             .unwrap()
             .to_string_lossy()
             .replace('\\', "/");
-        if rel.starts_with("bin/") {
+        if rel.starts_with("bin/") || rel.starts_with("cli/") {
             continue;
         }
-        let code = code_of(&std::fs::read_to_string(&f).unwrap());
+        let text = std::fs::read_to_string(&f).unwrap();
+        // A value type the command line parses may derive clap's trait
+        // behind the feature; nothing else of clap belongs here.
+        let text: String = text
+            .lines()
+            .filter(|l| {
+                !l.trim_start()
+                    .starts_with("#[cfg_attr(feature = \"cli\", derive(clap::")
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        let code = code_of(&text);
         if code.contains("clap::") || code.contains("use clap") {
             with.insert(rel);
         }
@@ -313,12 +327,30 @@ fn clap_is_used_only_by_the_command_line() {
     let new: Vec<_> = with.difference(&known).collect();
     assert!(
         new.is_empty(),
-        "clap in the library: {new:?}; it belongs in src/bin"
+        "clap in the library: {new:?}; it belongs in src/bin or src/cli"
     );
     let gone: Vec<_> = known.difference(&with).collect();
     assert!(
         gone.is_empty(),
         "{gone:?} no longer use clap: take them off KNOWN_CLAP in tests/layers.rs"
+    );
+}
+
+/// The `cli` module is compiled only with the `cli` feature, and tkr.fmu
+/// depends on the library without it.
+#[test]
+fn the_fmu_links_the_library_without_the_command_line() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let lib = std::fs::read_to_string(root.join("src/lib.rs")).unwrap();
+    assert!(
+        lib.contains("#[cfg(feature = \"cli\")]\npub mod cli;"),
+        "src/lib.rs"
+    );
+    let fmu = std::fs::read_to_string(root.join("fmu/Cargo.toml")).unwrap();
+    let dep = fmu.lines().find(|l| l.starts_with("tkr =")).unwrap();
+    assert!(
+        dep.contains("default-features = false"),
+        "fmu/Cargo.toml: {dep}"
     );
 }
 

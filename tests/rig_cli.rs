@@ -2,7 +2,7 @@
 //! the squat's CSV (units in the header), plots and summary.
 
 use clap::Parser;
-use tkr::rig::cli::{run, RigCommand};
+use tkr::cli::rig::{run, RigCommand};
 
 #[derive(Parser)]
 struct Cli {
@@ -94,7 +94,7 @@ fn stability_command_reports_the_patella_tilt_mode() {
     let model =
         tkr::rig::RigModel::load_with(&tkr::rig::default_rig_path(), tkr::rig::ButtonDesign::Dome)
             .unwrap();
-    let r = tkr::rig::cli::stability_report(&model, 30.0, 9.1).unwrap();
+    let r = tkr::cli::rig::stability_report(&model, 30.0, 9.1).unwrap();
     assert!(
         r.contains("1 unstable mode") && r.contains("patella_tilt"),
         "{r}"

@@ -73,13 +73,13 @@ enum Command {
     /// The dynamic knee rig (Oxford type, docs/rig.md): squat, patellar height.
     Rig {
         #[command(subcommand)]
-        action: tkr::rig::cli::RigCommand,
+        action: tkr::cli::rig::RigCommand,
     },
     /// The lab toolkit (docs/toolkit.md): marker files, filtering, joint angles,
     /// implant registration, contact from kinematics, micromotion, replay.
     Lab {
         #[command(subcommand)]
-        action: tkr::lab::cli::LabCommand,
+        action: tkr::cli::lab::LabCommand,
     },
     /// Implant models: list them or export their meshes.
     Implant {
@@ -436,8 +436,8 @@ fn run(cli: Cli) -> Result<()> {
             println!("{} runs in {:.1?} ({failed} failed or stopped part-way); wrote one CSV per run, {} and summary.csv in {}", summaries.len(), started.elapsed(), md.display(), out.display());
             Ok(())
         }
-        Command::Rig { action } => tkr::rig::cli::run(action),
-        Command::Lab { action } => tkr::lab::cli::run(action),
+        Command::Rig { action } => tkr::cli::rig::run(action),
+        Command::Lab { action } => tkr::cli::lab::run(action),
         Command::Sweep { grid, out, flags } => sweep(&grid, out, flags.options()),
         Command::Study {
             study: StudyKind::Pcl { quick, flags, out },

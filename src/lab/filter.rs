@@ -247,7 +247,8 @@ pub fn find_gaps(x: &[f64]) -> Vec<Gap> {
 }
 
 /// How gaps are filled before filtering.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Interpolation {
     /// Leave every gap missing.
     None,

@@ -43,7 +43,8 @@ use crate::math::{rot_x, rot_y, rot_z, Pose, Pt3, Vec3};
 
 /// Which knee: decides which way medial is and the signs of the
 /// side-dependent coordinates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Side {
     Right,
     Left,

@@ -12,7 +12,6 @@
 //! Everything inside is SI (m, s, rad); files in mm are converted on read.
 //! Formats and conventions: `docs/toolkit.md`.
 
-pub mod cli;
 pub mod contact;
 pub mod filter;
 pub mod jcs;

@@ -7,7 +7,6 @@
 //! stability of a pose (`dynamic`), and the command-line glue
 //! (`cli`: a clap subcommand enum and its runner). See docs/rig.md.
 
-pub mod cli;
 pub mod dynamic;
 pub mod model;
 pub mod protocol;

@@ -1,7 +1,7 @@
 //! Command-line glue of the knee rig (`tkr rig ...`), independent of the Lua
 //! layer: a `clap` subcommand enum and [`run`], which the `tkr` binary can
 //! mount as `Command::Rig { #[command(subcommand)] rig: RigCommand }` and
-//! dispatch with `tkr::rig::cli::run(rig)`. Orchestration only: every number
+//! dispatch with `tkr::cli::rig::run(rig)`. Orchestration only: every number
 //! comes from `run_squat` / `measure_patellar_height`.
 
 use std::path::{Path, PathBuf};
