@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use tkr::cli::lab::{run, LabCommand, Part, PoseFile};
+use tkr::cli::lab::{run, ContactArgs, LabCommand, Part, PoseFile, RegisterArgs};
 use tkr::lab::filter::Interpolation;
 use tkr::lab::jcs::Side;
 use tkr::lab::micromotion::{SensorSetup, ThreeDof};
@@ -106,7 +106,7 @@ fn worked_example_filter_angles_register_contact_export() {
     assert!(mot.in_degrees);
 
     let reg = dir.join("register");
-    run(LabCommand::Register {
+    run(LabCommand::Register(RegisterArgs {
         points: ex.join("femoral_points.csv"),
         implant: "grand_challenge_dm".into(),
         part: Part::Femoral,
@@ -116,7 +116,7 @@ fn worked_example_filter_angles_register_contact_export() {
         compare: Some(ex.join("femoral_truth.toml")),
         accept_rms_mm: 1.0,
         out: reg.clone(),
-    })
+    }))
     .unwrap_err(); // from the identity, far from the answer: a reported failure
                    // From a start near the answer (a previous registration), it converges:
                    // use fiducials made from the true pose.
@@ -141,7 +141,7 @@ fn worked_example_filter_angles_register_contact_export() {
     }
     std::fs::write(dir.join("fm.csv"), a).unwrap();
     std::fs::write(dir.join("fq.csv"), b).unwrap();
-    run(LabCommand::Register {
+    run(LabCommand::Register(RegisterArgs {
         points: ex.join("femoral_points.csv"),
         implant: "grand_challenge_dm".into(),
         part: Part::Femoral,
@@ -151,7 +151,7 @@ fn worked_example_filter_angles_register_contact_export() {
         compare: Some(ex.join("femoral_truth.toml")),
         accept_rms_mm: 1.0,
         out: reg.clone(),
-    })
+    }))
     .unwrap();
     let got = PoseFile::load(&reg.join("registration.toml")).unwrap();
     let d = compare_registrations(&got, &truth_pose);
@@ -162,7 +162,7 @@ fn worked_example_filter_angles_register_contact_export() {
     );
 
     let con = dir.join("contact");
-    run(LabCommand::Contact {
+    run(LabCommand::Contact(ContactArgs {
         implant: "grand_challenge_dm".into(),
         femoral_pose: None,
         insert_pose: None,
@@ -173,7 +173,7 @@ fn worked_example_filter_angles_register_contact_export() {
         trc: Some(ex.join("trial.trc")),
         markers: Some(ex.join("markerset.toml")),
         out: con.clone(),
-    })
+    }))
     .unwrap();
     let text = std::fs::read_to_string(con.join("contact.csv")).unwrap();
     let lines: Vec<&str> = text.lines().collect();

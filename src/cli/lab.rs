@@ -90,33 +90,7 @@ pub enum LabCommand {
     },
     /// Register an implant mesh to digitised surface points (ICP), optionally
     /// starting from and refined on fiducials (Levenberg-Marquardt).
-    Register {
-        /// CSV with columns `x, y, z` and a unit in the header (`x [mm]`).
-        #[arg(long)]
-        points: PathBuf,
-        /// Implant model (name or .toml) whose part is registered.
-        #[arg(long, default_value = "grand_challenge_dm")]
-        implant: String,
-        #[arg(long, value_enum, default_value = "femoral")]
-        part: Part,
-        /// A mesh file instead of the implant part (metres, implant frame).
-        #[arg(long)]
-        mesh: Option<PathBuf>,
-        /// Fiducials on the model (CSV x, y, z in the mesh frame).
-        #[arg(long, requires = "fiducials_measured")]
-        fiducials_model: Option<PathBuf>,
-        /// The same fiducials as digitised (CSV x, y, z in the lab).
-        #[arg(long, requires = "fiducials_model")]
-        fiducials_measured: Option<PathBuf>,
-        /// A previous registration.toml to compare with.
-        #[arg(long)]
-        compare: Option<PathBuf>,
-        /// Reject the ICP fit above this RMS distance, mm.
-        #[arg(long, default_value_t = 1.0)]
-        accept_rms_mm: f64,
-        #[arg(long, default_value = "results/lab/register")]
-        out: PathBuf,
-    },
+    Register(RegisterArgs),
     /// Digitising-wand tips from a marker trial: per frame, or one static
     /// point (every frame must pass the 0.5 mm collinearity check).
     Wand {
@@ -135,39 +109,7 @@ pub enum LabCommand {
     },
     /// Contact from a measured pose: signed distances of the insert vertices
     /// to the femoral component, contact by threshold, area per region.
-    Contact {
-        #[arg(long, default_value = "grand_challenge_dm")]
-        implant: String,
-        /// Femoral registration (registration.toml, mesh to lab); default identity.
-        #[arg(long)]
-        femoral_pose: Option<PathBuf>,
-        /// Insert registration (registration.toml, mesh to lab); default identity.
-        #[arg(long)]
-        insert_pose: Option<PathBuf>,
-        /// Extra femoral translation after the pose, mm (`x,y,z`).
-        #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true)]
-        femoral_offset_mm: Option<Vec<f64>>,
-        /// Lower the femur along the lab -Y (after pose and offset) until the
-        /// deepest insert vertex is this far inside, mm (a seated example pose).
-        #[arg(long, allow_hyphen_values = true)]
-        seat_depth_mm: Option<f64>,
-        /// Detection threshold, mm.
-        #[arg(long, default_value_t = DEFAULT_THRESHOLD * 1e3)]
-        threshold_mm: f64,
-        /// Measured contact area, mm^2: also calibrate the threshold to it.
-        #[arg(long)]
-        measured_area_mm2: Option<f64>,
-        /// A marker trial: the poses are then registrations made in its
-        /// static frame, carried by the femur and tibia clusters frame by
-        /// frame (writes contact_trial.csv).
-        #[arg(long, requires = "markers")]
-        trc: Option<PathBuf>,
-        /// Marker set of the trial (as for `angles`).
-        #[arg(long, requires = "trc")]
-        markers: Option<PathBuf>,
-        #[arg(long, default_value = "results/lab/contact")]
-        out: PathBuf,
-    },
+    Contact(ContactArgs),
     /// Micromotion per cut plane from three displacement sensors.
     Micromotion {
         /// Sensor setup TOML (sensors, cut planes, channel names; docs/toolkit.md).
@@ -202,6 +144,72 @@ pub enum LabCommand {
         #[arg(long, default_value = "results/lab/export")]
         out: PathBuf,
     },
+}
+
+/// The arguments of `tkr lab contact`.
+#[derive(Debug, clap::Args)]
+pub struct ContactArgs {
+    #[arg(long, default_value = "grand_challenge_dm")]
+    pub implant: String,
+    /// Femoral registration (registration.toml, mesh to lab); default identity.
+    #[arg(long)]
+    pub femoral_pose: Option<PathBuf>,
+    /// Insert registration (registration.toml, mesh to lab); default identity.
+    #[arg(long)]
+    pub insert_pose: Option<PathBuf>,
+    /// Extra femoral translation after the pose, mm (`x,y,z`).
+    #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true)]
+    pub femoral_offset_mm: Option<Vec<f64>>,
+    /// Lower the femur along the lab -Y (after pose and offset) until the
+    /// deepest insert vertex is this far inside, mm (a seated example pose).
+    #[arg(long, allow_hyphen_values = true)]
+    pub seat_depth_mm: Option<f64>,
+    /// Detection threshold, mm.
+    #[arg(long, default_value_t = DEFAULT_THRESHOLD * 1e3)]
+    pub threshold_mm: f64,
+    /// Measured contact area, mm^2: also calibrate the threshold to it.
+    #[arg(long)]
+    pub measured_area_mm2: Option<f64>,
+    /// A marker trial: the poses are then registrations made in its
+    /// static frame, carried by the femur and tibia clusters frame by
+    /// frame (writes contact_trial.csv).
+    #[arg(long, requires = "markers")]
+    pub trc: Option<PathBuf>,
+    /// Marker set of the trial (as for `angles`).
+    #[arg(long, requires = "trc")]
+    pub markers: Option<PathBuf>,
+    #[arg(long, default_value = "results/lab/contact")]
+    pub out: PathBuf,
+}
+
+/// The arguments of `tkr lab register`.
+#[derive(Debug, clap::Args)]
+pub struct RegisterArgs {
+    /// CSV with columns `x, y, z` and a unit in the header (`x [mm]`).
+    #[arg(long)]
+    pub points: PathBuf,
+    /// Implant model (name or .toml) whose part is registered.
+    #[arg(long, default_value = "grand_challenge_dm")]
+    pub implant: String,
+    #[arg(long, value_enum, default_value = "femoral")]
+    pub part: Part,
+    /// A mesh file instead of the implant part (metres, implant frame).
+    #[arg(long)]
+    pub mesh: Option<PathBuf>,
+    /// Fiducials on the model (CSV x, y, z in the mesh frame).
+    #[arg(long, requires = "fiducials_measured")]
+    pub fiducials_model: Option<PathBuf>,
+    /// The same fiducials as digitised (CSV x, y, z in the lab).
+    #[arg(long, requires = "fiducials_model")]
+    pub fiducials_measured: Option<PathBuf>,
+    /// A previous registration.toml to compare with.
+    #[arg(long)]
+    pub compare: Option<PathBuf>,
+    /// Reject the ICP fit above this RMS distance, mm.
+    #[arg(long, default_value_t = 1.0)]
+    pub accept_rms_mm: f64,
+    #[arg(long, default_value = "results/lab/register")]
+    pub out: PathBuf,
 }
 
 /// Run one lab command.
@@ -307,247 +315,8 @@ pub fn run(cmd: LabCommand) -> Result<()> {
             println!("wrote {} and {}", csv.display(), mot.display());
             Ok(())
         }
-        LabCommand::Register {
-            points,
-            implant,
-            part,
-            mesh,
-            fiducials_model,
-            fiducials_measured,
-            compare,
-            accept_rms_mm,
-            out,
-        } => {
-            let mesh = match mesh {
-                Some(m) => crate::geometry::load_mesh(&m)?,
-                None => implant_part(&implant, part)?.mesh,
-            };
-            let target = TargetMesh::new(mesh)?;
-            let pts = read_points(&points)?;
-            let fid = match (fiducials_model, fiducials_measured) {
-                (Some(a), Some(b)) => Some((read_points(&a)?, read_points(&b)?)),
-                _ => None,
-            };
-            let start = match &fid {
-                Some((m, q)) => {
-                    fit_rigid(m, q, None)
-                        .map_err(|e| e.context("fiducials"))?
-                        .pose
-                }
-                None => Pose::identity(),
-            };
-            let opts = IcpOptions {
-                accept_rms: accept_rms_mm * 1e-3,
-                ..IcpOptions::default()
-            };
-            let r = icp(&pts, &target, &start, opts)?;
-            let mut reg = PoseFile::new(&r.mesh_to_lab);
-            reg.surface_mean_mm = Some(r.error.mean * 1e3);
-            reg.surface_max_mm = Some(r.error.max * 1e3);
-            reg.icp_iterations = Some(r.iterations);
-            let mut pose = r.mesh_to_lab;
-            if let Some((m, q)) = &fid {
-                let lm = refine_fiducials(m, q, &r.mesh_to_lab, 100)?;
-                pose = lm.mesh_to_lab;
-                // Surface errors at the pose written (the refined one).
-                let d = crate::lab::register::surface_distances(&pts, &target, &pose);
-                let n = d.len().max(1) as f64;
-                reg = PoseFile {
-                    surface_mean_mm: Some(d.iter().sum::<f64>() / n * 1e3),
-                    surface_max_mm: Some(d.iter().fold(0.0, |a: f64, b| a.max(*b)) * 1e3),
-                    icp_iterations: reg.icp_iterations,
-                    ..PoseFile::new(&pose)
-                };
-                println!(
-                    "surface at the refined pose: mean {:.3} mm, max {:.3} mm",
-                    reg.surface_mean_mm.unwrap_or(f64::NAN),
-                    reg.surface_max_mm.unwrap_or(f64::NAN)
-                );
-                reg.fiducial_mean_mm = Some(lm.error.mean * 1e3);
-                reg.fiducial_max_mm = Some(lm.error.max * 1e3);
-            }
-            mkdir(&out)?;
-            let path = out.join("registration.toml");
-            write(
-                &path,
-                &toml::to_string(&reg)
-                    .map_err(|e| Error::numerical("registration.toml", e.to_string()))?,
-            )?;
-            println!(
-                "ICP: {} points, {} iterations, mean {:.3} mm, max {:.3} mm",
-                pts.len(),
-                r.iterations,
-                r.error.mean * 1e3,
-                r.error.max * 1e3
-            );
-            if let (Some(a), Some(b)) = (reg.fiducial_mean_mm, reg.fiducial_max_mm) {
-                println!("fiducials (LM): mean {a:.3} mm, max {b:.3} mm");
-            }
-            if let Some(c) = compare {
-                let other = PoseFile::load(&c)?;
-                let d = compare_registrations(&pose, &other);
-                println!(
-                    "against {}: origin offset {:.3} mm, axis angles X {:.3} Y {:.3} Z {:.3} deg",
-                    c.display(),
-                    d.origin_offset * 1e3,
-                    d.axis_angles[0].to_degrees(),
-                    d.axis_angles[1].to_degrees(),
-                    d.axis_angles[2].to_degrees()
-                );
-            }
-            println!("wrote {}", path.display());
-            Ok(())
-        }
-        LabCommand::Contact {
-            implant,
-            femoral_pose,
-            insert_pose,
-            femoral_offset_mm,
-            seat_depth_mm,
-            threshold_mm,
-            measured_area_mm2,
-            trc,
-            markers,
-            out,
-        } => {
-            let femoral = implant_part(&implant, Part::Femoral)?;
-            let insert = implant_part(&implant, Part::Insert)?;
-            let fpose = match femoral_pose {
-                Some(p) => PoseFile::load(&p)?,
-                None => Pose::identity(),
-            };
-            let fpose = match femoral_offset_mm {
-                Some(v) => Pose::translation(v[0] * 1e-3, v[1] * 1e-3, v[2] * 1e-3) * fpose,
-                None => fpose,
-            };
-            let ipose = match insert_pose {
-                Some(p) => PoseFile::load(&p)?,
-                None => Pose::identity(),
-            };
-            let target = TargetMesh::new(femoral.mesh)?;
-            let fpose = match seat_depth_mm {
-                Some(d) => {
-                    let dy = seat_offset(&insert.mesh, &ipose, &target, &fpose, d * 1e-3)?;
-                    println!(
-                        "seated: femur moved {:.4} mm along +Y to {d} mm depth",
-                        dy * 1e3
-                    );
-                    Pose::translation(0.0, dy, 0.0) * fpose
-                }
-                None => fpose,
-            };
-            let c = contact_from_pose(
-                &insert.mesh,
-                &insert.regions,
-                &ipose,
-                &target,
-                &fpose,
-                threshold_mm * 1e-3,
-            )?;
-            mkdir(&out)?;
-            let mut s = String::from("region,area [mm^2],vertices,min_distance [mm]\n");
-            for r in &c.regions {
-                let _ = writeln!(
-                    s,
-                    "{},{},{},{}",
-                    r.name,
-                    r.area * 1e6,
-                    r.vertices,
-                    r.min_distance * 1e3
-                );
-            }
-            let _ = writeln!(
-                s,
-                "total,{},{},",
-                c.area * 1e6,
-                c.in_contact.iter().filter(|b| **b).count()
-            );
-            let path = out.join("contact.csv");
-            write(&path, &s)?;
-            let mut d = String::from("vertex,x [m],y [m],z [m],distance [m],contact\n");
-            for (i, (v, (dist, inc))) in insert
-                .mesh
-                .vertices()
-                .iter()
-                .zip(c.distances.iter().zip(&c.in_contact))
-                .enumerate()
-            {
-                let _ = writeln!(d, "{i},{},{},{},{dist},{}", v.x, v.y, v.z, u8::from(*inc));
-            }
-            let dpath = out.join("distances.csv");
-            write(&dpath, &d)?;
-            println!("contact at {threshold_mm} mm: {:.2} mm^2", c.area * 1e6);
-            for r in &c.regions {
-                println!(
-                    "  {}: {:.2} mm^2, deepest {:.3} mm",
-                    r.name,
-                    r.area * 1e6,
-                    r.min_distance * 1e3
-                );
-            }
-            if let Some(m) = measured_area_mm2 {
-                let case = CalibrationCase {
-                    distances: c.distances.clone(),
-                    areas: vertex_areas(&insert.mesh),
-                    measured_area: m * 1e-6,
-                };
-                let cal = calibrate_threshold(&[case], 5e-3)?;
-                println!(
-                    "calibrated threshold for {m} mm^2: {:.4} mm (any in [{:.4}, {:.4}) mm), area error {:.3} mm^2",
-                    cal.threshold * 1e3,
-                    cal.interval.0 * 1e3,
-                    cal.interval.1 * 1e3,
-                    cal.rms_area_error * 1e6
-                );
-            }
-            println!("wrote {} and {}", path.display(), dpath.display());
-            if let (Some(trc), Some(markers)) = (trc, markers) {
-                let data = read_trc(&trc)?;
-                let set = MarkerSet::load(&markers)?;
-                let tracks = crate::lab::trial::segment_tracks(&data, &set)
-                    .map_err(|e| e.context(trc.display().to_string()))?;
-                let per = crate::lab::contact::contact_through_trial(
-                    &insert.mesh,
-                    &insert.regions,
-                    &target,
-                    &tracks.femur.poses,
-                    &tracks.tibia.poses,
-                    set.static_frame,
-                    &fpose,
-                    &ipose,
-                    threshold_mm * 1e-3,
-                )
-                .map_err(|e| e.context(trc.display().to_string()))?;
-                let names = insert.regions.names();
-                let mut s = String::from("time [s],area [mm^2]");
-                for n in names {
-                    let _ = write!(s, ",{n}_area [mm^2],{n}_min_distance [mm]");
-                }
-                s.push('\n');
-                for (f, c) in per.iter().enumerate() {
-                    let _ = write!(s, "{}", data.time[f]);
-                    match c {
-                        Some(c) => {
-                            let _ = write!(s, ",{}", c.area * 1e6);
-                            for r in &c.regions {
-                                let _ = write!(s, ",{},{}", r.area * 1e6, r.min_distance * 1e3);
-                            }
-                        }
-                        None => s.push_str(&",".repeat(1 + 2 * names.len())),
-                    }
-                    s.push('\n');
-                }
-                let tpath = out.join("contact_trial.csv");
-                write(&tpath, &s)?;
-                let lost = per.iter().filter(|c| c.is_none()).count();
-                println!(
-                    "contact through {} frames ({lost} untracked): wrote {}",
-                    per.len(),
-                    tpath.display()
-                );
-            }
-            Ok(())
-        }
+        LabCommand::Register(a) => register_cmd(a),
+        LabCommand::Contact(a) => contact_cmd(a),
         LabCommand::Micromotion {
             setup,
             readings,
@@ -578,6 +347,252 @@ pub fn run(cmd: LabCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `tkr lab contact`.
+fn contact_cmd(a: ContactArgs) -> Result<()> {
+    let ContactArgs {
+        implant,
+        femoral_pose,
+        insert_pose,
+        femoral_offset_mm,
+        seat_depth_mm,
+        threshold_mm,
+        measured_area_mm2,
+        trc,
+        markers,
+        out,
+    } = a;
+    let femoral = implant_part(&implant, Part::Femoral)?;
+    let insert = implant_part(&implant, Part::Insert)?;
+    let fpose = match femoral_pose {
+        Some(p) => PoseFile::load(&p)?,
+        None => Pose::identity(),
+    };
+    let fpose = match femoral_offset_mm {
+        Some(v) => Pose::translation(v[0] * 1e-3, v[1] * 1e-3, v[2] * 1e-3) * fpose,
+        None => fpose,
+    };
+    let ipose = match insert_pose {
+        Some(p) => PoseFile::load(&p)?,
+        None => Pose::identity(),
+    };
+    let target = TargetMesh::new(femoral.mesh)?;
+    let fpose = match seat_depth_mm {
+        Some(d) => {
+            let dy = seat_offset(&insert.mesh, &ipose, &target, &fpose, d * 1e-3)?;
+            println!(
+                "seated: femur moved {:.4} mm along +Y to {d} mm depth",
+                dy * 1e3
+            );
+            Pose::translation(0.0, dy, 0.0) * fpose
+        }
+        None => fpose,
+    };
+    let c = contact_from_pose(
+        &insert.mesh,
+        &insert.regions,
+        &ipose,
+        &target,
+        &fpose,
+        threshold_mm * 1e-3,
+    )?;
+    mkdir(&out)?;
+    let mut s = String::from("region,area [mm^2],vertices,min_distance [mm]\n");
+    for r in &c.regions {
+        let _ = writeln!(
+            s,
+            "{},{},{},{}",
+            r.name,
+            r.area * 1e6,
+            r.vertices,
+            r.min_distance * 1e3
+        );
+    }
+    let _ = writeln!(
+        s,
+        "total,{},{},",
+        c.area * 1e6,
+        c.in_contact.iter().filter(|b| **b).count()
+    );
+    let path = out.join("contact.csv");
+    write(&path, &s)?;
+    let mut d = String::from("vertex,x [m],y [m],z [m],distance [m],contact\n");
+    for (i, (v, (dist, inc))) in insert
+        .mesh
+        .vertices()
+        .iter()
+        .zip(c.distances.iter().zip(&c.in_contact))
+        .enumerate()
+    {
+        let _ = writeln!(d, "{i},{},{},{},{dist},{}", v.x, v.y, v.z, u8::from(*inc));
+    }
+    let dpath = out.join("distances.csv");
+    write(&dpath, &d)?;
+    println!("contact at {threshold_mm} mm: {:.2} mm^2", c.area * 1e6);
+    for r in &c.regions {
+        println!(
+            "  {}: {:.2} mm^2, deepest {:.3} mm",
+            r.name,
+            r.area * 1e6,
+            r.min_distance * 1e3
+        );
+    }
+    if let Some(m) = measured_area_mm2 {
+        let case = CalibrationCase {
+            distances: c.distances.clone(),
+            areas: vertex_areas(&insert.mesh),
+            measured_area: m * 1e-6,
+        };
+        let cal = calibrate_threshold(&[case], 5e-3)?;
+        println!(
+            "calibrated threshold for {m} mm^2: {:.4} mm (any in [{:.4}, {:.4}) mm), area error {:.3} mm^2",
+            cal.threshold * 1e3,
+            cal.interval.0 * 1e3,
+            cal.interval.1 * 1e3,
+            cal.rms_area_error * 1e6
+        );
+    }
+    println!("wrote {} and {}", path.display(), dpath.display());
+    if let (Some(trc), Some(markers)) = (trc, markers) {
+        let data = read_trc(&trc)?;
+        let set = MarkerSet::load(&markers)?;
+        let tracks = crate::lab::trial::segment_tracks(&data, &set)
+            .map_err(|e| e.context(trc.display().to_string()))?;
+        let per = crate::lab::contact::contact_through_trial(
+            &insert.mesh,
+            &insert.regions,
+            &target,
+            &tracks.femur.poses,
+            &tracks.tibia.poses,
+            set.static_frame,
+            &fpose,
+            &ipose,
+            threshold_mm * 1e-3,
+        )
+        .map_err(|e| e.context(trc.display().to_string()))?;
+        let names = insert.regions.names();
+        let mut s = String::from("time [s],area [mm^2]");
+        for n in names {
+            let _ = write!(s, ",{n}_area [mm^2],{n}_min_distance [mm]");
+        }
+        s.push('\n');
+        for (f, c) in per.iter().enumerate() {
+            let _ = write!(s, "{}", data.time[f]);
+            match c {
+                Some(c) => {
+                    let _ = write!(s, ",{}", c.area * 1e6);
+                    for r in &c.regions {
+                        let _ = write!(s, ",{},{}", r.area * 1e6, r.min_distance * 1e3);
+                    }
+                }
+                None => s.push_str(&",".repeat(1 + 2 * names.len())),
+            }
+            s.push('\n');
+        }
+        let tpath = out.join("contact_trial.csv");
+        write(&tpath, &s)?;
+        let lost = per.iter().filter(|c| c.is_none()).count();
+        println!(
+            "contact through {} frames ({lost} untracked): wrote {}",
+            per.len(),
+            tpath.display()
+        );
+    }
+    Ok(())
+}
+
+/// `tkr lab register`.
+fn register_cmd(a: RegisterArgs) -> Result<()> {
+    let RegisterArgs {
+        points,
+        implant,
+        part,
+        mesh,
+        fiducials_model,
+        fiducials_measured,
+        compare,
+        accept_rms_mm,
+        out,
+    } = a;
+    let mesh = match mesh {
+        Some(m) => crate::geometry::load_mesh(&m)?,
+        None => implant_part(&implant, part)?.mesh,
+    };
+    let target = TargetMesh::new(mesh)?;
+    let pts = read_points(&points)?;
+    let fid = match (fiducials_model, fiducials_measured) {
+        (Some(a), Some(b)) => Some((read_points(&a)?, read_points(&b)?)),
+        _ => None,
+    };
+    let start = match &fid {
+        Some((m, q)) => {
+            fit_rigid(m, q, None)
+                .map_err(|e| e.context("fiducials"))?
+                .pose
+        }
+        None => Pose::identity(),
+    };
+    let opts = IcpOptions {
+        accept_rms: accept_rms_mm * 1e-3,
+        ..IcpOptions::default()
+    };
+    let r = icp(&pts, &target, &start, opts)?;
+    let mut reg = PoseFile::new(&r.mesh_to_lab);
+    reg.surface_mean_mm = Some(r.error.mean * 1e3);
+    reg.surface_max_mm = Some(r.error.max * 1e3);
+    reg.icp_iterations = Some(r.iterations);
+    let mut pose = r.mesh_to_lab;
+    if let Some((m, q)) = &fid {
+        let lm = refine_fiducials(m, q, &r.mesh_to_lab, 100)?;
+        pose = lm.mesh_to_lab;
+        // Surface errors at the pose written (the refined one).
+        let d = crate::lab::register::surface_distances(&pts, &target, &pose);
+        let n = d.len().max(1) as f64;
+        reg = PoseFile {
+            surface_mean_mm: Some(d.iter().sum::<f64>() / n * 1e3),
+            surface_max_mm: Some(d.iter().fold(0.0, |a: f64, b| a.max(*b)) * 1e3),
+            icp_iterations: reg.icp_iterations,
+            ..PoseFile::new(&pose)
+        };
+        println!(
+            "surface at the refined pose: mean {:.3} mm, max {:.3} mm",
+            reg.surface_mean_mm.unwrap_or(f64::NAN),
+            reg.surface_max_mm.unwrap_or(f64::NAN)
+        );
+        reg.fiducial_mean_mm = Some(lm.error.mean * 1e3);
+        reg.fiducial_max_mm = Some(lm.error.max * 1e3);
+    }
+    mkdir(&out)?;
+    let path = out.join("registration.toml");
+    write(
+        &path,
+        &toml::to_string(&reg).map_err(|e| Error::numerical("registration.toml", e.to_string()))?,
+    )?;
+    println!(
+        "ICP: {} points, {} iterations, mean {:.3} mm, max {:.3} mm",
+        pts.len(),
+        r.iterations,
+        r.error.mean * 1e3,
+        r.error.max * 1e3
+    );
+    if let (Some(a), Some(b)) = (reg.fiducial_mean_mm, reg.fiducial_max_mm) {
+        println!("fiducials (LM): mean {a:.3} mm, max {b:.3} mm");
+    }
+    if let Some(c) = compare {
+        let other = PoseFile::load(&c)?;
+        let d = compare_registrations(&pose, &other);
+        println!(
+            "against {}: origin offset {:.3} mm, axis angles X {:.3} Y {:.3} Z {:.3} deg",
+            c.display(),
+            d.origin_offset * 1e3,
+            d.axis_angles[0].to_degrees(),
+            d.axis_angles[1].to_degrees(),
+            d.axis_angles[2].to_degrees()
+        );
+    }
+    println!("wrote {}", path.display());
+    Ok(())
 }
 
 /// Time first, rad columns to degrees; the unit leaves the label.

@@ -292,6 +292,19 @@ pub(super) fn install(
         lua.create_function(|_, ()| Ok(crate::implants::list_implants()))?,
     )?;
 
+    install_params(lua, &tkr, &state)?;
+    install_profiles(lua, &tkr, &state)?;
+    install_drivers_and_stops(lua, &tkr)?;
+    install_builders(lua, &tkr, &state)?;
+    rig::install(lua, &tkr, &state)?;
+    micromotion::install(lua, &tkr)?;
+    lua.globals().raw_set("tkr", tkr)?;
+    Ok(state)
+}
+
+/// `tkr.params`: the script's parameters with their defaults, `--set`
+/// overrides applied (typed as the defaults are).
+fn install_params(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> {
     let st = state.clone();
     tkr.raw_set(
         "params",
@@ -402,7 +415,11 @@ pub(super) fn install(
             Ok(out)
         })?,
     )?;
+    Ok(())
+}
 
+/// The profiles: constants, ramps, cycles, tables and the rest.
+fn install_profiles(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> {
     // Profiles.
     tkr.raw_set(
         "constant",
@@ -553,7 +570,11 @@ pub(super) fn install(
             Ok(p.duration())
         })?,
     )?;
+    Ok(())
+}
 
+/// The drivers (lock, free, prescribe, load, controlled) and stop rules.
+fn install_drivers_and_stops(lua: &Lua, tkr: &Table) -> mlua::Result<()> {
     // Drivers.
     tkr.raw_set(
         "free",
@@ -646,7 +667,11 @@ pub(super) fn install(
             }))
         })?,
     )?;
+    Ok(())
+}
 
+/// What a script returns: `tkr.load_protocol`, `tkr.protocol`, `tkr.sweep`.
+fn install_builders(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> {
     let st = state.clone();
     tkr.raw_set(
         "load_protocol",
@@ -687,10 +712,7 @@ pub(super) fn install(
             lua.create_userdata(LSweep(s))
         })?,
     )?;
-    rig::install(lua, &tkr, &state)?;
-    micromotion::install(lua, &tkr)?;
-    lua.globals().raw_set("tkr", tkr)?;
-    Ok(state)
+    Ok(())
 }
 
 thread_local! {
