@@ -283,6 +283,29 @@ fn the_frame_tests_share_one_definition() {
     assert_eq!(p.phases[0].stops[0].channel, "ie_torque");
 }
 
+/// A script that loads itself stops at the nesting limit, and the limit is
+/// the interpreter's own (a second load on the same thread starts at 0).
+#[test]
+fn a_script_that_loads_itself_stops_at_the_nesting_limit() {
+    let dir = tmp("self_load");
+    let path = dir.join("self.lua");
+    std::fs::write(&path, "return tkr.load_protocol(\"self.lua\")\n").unwrap();
+    for _ in 0..2 {
+        let e = Script::load(&path, &[], Limits::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("nested more than 4 deep"), "{e}");
+    }
+    let ok = dir.join("ok.lua");
+    std::fs::write(
+        &ok,
+        "return tkr.protocol{ name = \"ok\", axial = 300, phases = {{ duration = 1 }} }\n",
+    )
+    .unwrap();
+    Script::load(&ok, &[], Limits::default()).unwrap();
+}
+
 /// Legitimate uses of the guarded functions still work.
 #[test]
 fn guarded_library_functions_behave_as_lua_documents() {

@@ -715,10 +715,9 @@ fn install_builders(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> 
     Ok(())
 }
 
-thread_local! {
-    /// Nesting depth of `tkr.load_protocol` (a script loading itself).
-    static LOAD_DEPTH: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
-}
+/// How deep in `tkr.load_protocol` calls an interpreter runs (0: the
+/// script the user named), kept as the interpreter's app data.
+pub(super) struct LoadDepth(pub(super) usize);
 
 /// `tkr.load_protocol(script, params[, name])`: run another protocol script
 /// (path relative to this script's folder) in its own sandbox with `params`
@@ -768,21 +767,19 @@ fn load_protocol(
     }
     // Lua's table order is not defined: keep messages deterministic.
     sets.sort_by(|a: &(String, super::Setting), b| a.0.cmp(&b.0));
-    let depth = LOAD_DEPTH.with(|d| d.get());
+    let depth = lua.app_data_ref::<LoadDepth>().map(|d| d.0).unwrap_or(0);
     if depth >= 4 {
         return Err(err(
             lua,
             format!("{ctx}: nested more than 4 deep (does a script load itself?)"),
         ));
     }
-    LOAD_DEPTH.with(|d| d.set(depth + 1));
     let models = st.borrow().models.clone();
     let guard = lua
         .app_data_ref::<std::sync::Arc<super::sandbox::Guard>>()
         .map(|g| g.clone())
         .ok_or_else(|| err(lua, format!("{ctx}: no sandbox guard (internal error)")))?;
-    let loaded = super::Script::load_nested(&path, &sets, guard, &models);
-    LOAD_DEPTH.with(|d| d.set(depth));
+    let loaded = super::Script::load_nested(&path, &sets, guard, &models, depth + 1);
     let (_, built) = loaded.map_err(|e| err(lua, format!("{ctx}: {e}")))?;
     let plan = match built {
         super::Built::Frame(plan) => plan,

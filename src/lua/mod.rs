@@ -141,7 +141,7 @@ impl Script {
         limits: Limits,
         models: PathBuf,
     ) -> Result<(Script, Built)> {
-        Script::built_under(source, path, &as_text(sets), Guard::new(limits), models)
+        Script::built_under(source, path, &as_text(sets), Guard::new(limits), models, 0)
     }
 
     /// [`Script::load_built_in`] with typed settings (the FMU's parameters:
@@ -159,6 +159,7 @@ impl Script {
             sets,
             Guard::new(limits),
             models.to_path_buf(),
+            0,
         )
     }
 
@@ -170,9 +171,10 @@ impl Script {
         sets: &[(String, Setting)],
         guard: Arc<Guard>,
         models: &Path,
+        depth: usize,
     ) -> Result<(Script, Built)> {
         let source = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        Script::built_under(&source, path, sets, guard, models.to_path_buf())
+        Script::built_under(&source, path, sets, guard, models.to_path_buf(), depth)
     }
 
     fn built_under(
@@ -181,10 +183,12 @@ impl Script {
         sets: &[(String, Setting)],
         guard: Arc<Guard>,
         models: PathBuf,
+        depth: usize,
     ) -> Result<(Script, Built)> {
         let name = path.display().to_string();
         let lua = sandbox::new_lua(&name, guard.clone())
             .map_err(|e| Error::script(&name, e.to_string()))?;
+        lua.set_app_data(api::LoadDepth(depth));
         let base_dir = path
             .parent()
             .map(Path::to_path_buf)

@@ -112,13 +112,13 @@ impl ImplantCache {
     }
 }
 
-/// Load the protocol's implant through the cache of the process
-/// ([`ImplantCache`] in a static): for the command line, a process that
-/// runs and exits. It is never freed, so code in a library that may be
-/// unloaded (the FMU) owns an [`ImplantCache`] instead.
+/// Build the protocol's implant (one run's; runs that follow one another
+/// share an [`ImplantCache`] owned by whoever runs them: a sweep, an FMU
+/// instance). There is no process-wide cache: nothing outlives its owner.
 pub fn load_implant(p: &Protocol) -> Result<Arc<Implant>> {
-    static PROCESS: std::sync::OnceLock<ImplantCache> = std::sync::OnceLock::new();
-    PROCESS.get_or_init(ImplantCache::new).load(p)
+    let path = resolve_implant(&p.model.implant)
+        .map_err(|e| e.context(format!("protocol '{}' ({})", p.name, p.origin)))?;
+    Ok(Arc::new(Implant::load(&path)?))
 }
 
 /// Run `p` on `frame`, handing each recorded row (in `channels_of` order of

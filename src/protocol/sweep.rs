@@ -445,7 +445,6 @@ pub fn run_sweep(
         needed
             .par_iter()
             .map(|r| {
-                // The cache rebuilds an implant whose files changed since.
                 let implant = load_implant(r)?;
                 Ok((r.model.implant.clone(), implant))
             })
