@@ -44,9 +44,11 @@ local motion = tkr.cycle {
 }
 drive.ap = tkr.prescribe(motion)
 
-return frame_test.protocol("ap_drawer", p, {
+-- Not a tail call: the protocol's origin then names this line.
+local protocol = frame_test.protocol("ap_drawer", p, {
   name = "drawer",
   duration = tkr.duration(motion),
   drive = drive,
   stop = frame_test.stop_beyond("ap_force", p.stop_force_n),
 })
+return protocol

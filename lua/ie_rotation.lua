@@ -37,9 +37,11 @@ local a = tkr.deg(p.amplitude_deg)
 local motion = tkr.cycle { lo = -a, hi = a, freq = p.freq_hz, cycles = p.cycles }
 drive.ie = tkr.prescribe(motion)
 
-return frame_test.protocol("ie_rotation", p, {
+-- Not a tail call: the protocol's origin then names this line.
+local protocol = frame_test.protocol("ie_rotation", p, {
   name = "rotation",
   duration = tkr.duration(motion),
   drive = drive,
   stop = frame_test.stop_beyond("ie_torque", p.stop_torque_nm),
 })
+return protocol

@@ -239,6 +239,30 @@ fn require_reaches_only_the_built_in_modules() {
     );
 }
 
+/// A protocol built inside a module names the calling script as its
+/// origin (the script's text is then an input of a sweep's run record),
+/// with the line when the call is not a tail call, without one when it is.
+#[test]
+fn a_protocol_built_in_a_module_names_the_script() {
+    let dir = tmp("module_origin");
+    let body = |ret: &str| {
+        format!(
+            "local ft = require \"tkr.frame_test\"\nlocal p = tkr.params(ft.defaults {{}})\n{ret} ft.protocol(\"m\", p, {{ duration = 1 }})\n"
+        )
+    };
+    let tail = dir.join("tail.lua");
+    std::fs::write(&tail, body("return")).unwrap();
+    let kept = dir.join("kept.lua");
+    std::fs::write(&kept, body("local x =") + "return x\n").unwrap();
+    let origin = |path: &Path| {
+        let (_, plan) = Script::load(path, &[], Limits::default()).unwrap();
+        let Plan::Single(p) = plan else { panic!() };
+        p.origin
+    };
+    assert_eq!(origin(&tail), tail.display().to_string());
+    assert_eq!(origin(&kept), format!("{}:3", kept.display()));
+}
+
 /// The drawer and the rotation share their definition: a bad `free` names
 /// the script's own DOFs, and the rotation now takes the tolerances and a
 /// stop rule as the drawer does.

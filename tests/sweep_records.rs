@@ -68,10 +68,12 @@ fn setup(dir: &Path) -> PathBuf {
     std::fs::write(dir.join("mesh.toml"), toml::to_string(&table).unwrap()).unwrap();
     std::fs::copy(root().join("lua/ap_drawer.lua"), dir.join("ap.lua")).unwrap();
     std::fs::copy(root().join("lua/ap_drawer.lua"), dir.join("ap_csv.lua")).unwrap();
+    // Its axial load from a table (tkr.frame_test passes p.axial_n on as
+    // the protocol's axial load).
     edit(
         &dir.join("ap_csv.lua"),
-        "axial = p.axial_n,",
-        "axial = tkr.csv(\"axial.csv\", \"t\", \"f\"),",
+        "local protocol = frame_test.protocol(",
+        "p.axial_n = tkr.csv(\"axial.csv\", \"t\", \"f\")\nlocal protocol = frame_test.protocol(",
     );
     std::fs::write(dir.join("axial.csv"), "t,f\n0,300\n4,300\n").unwrap();
     std::fs::copy(root().join("lua/pcl_laxity.lua"), dir.join("lig.lua")).unwrap();

@@ -59,11 +59,23 @@ impl UserData for LSweep {}
 
 /// "script.lua:LINE" of the Lua code calling into the API.
 fn here(lua: &Lua) -> String {
-    for level in 1..4 {
+    // The script's own line: a call made inside a built-in module
+    // (`require "tkr.frame_test"`) is placed where the script called it, so
+    // a protocol's origin names the script file (an input of its run).
+    for level in 1..12 {
         if let Some(Some(w)) = lua.inspect_stack(level, |d| {
             let line = d.current_line().filter(|&l| l > 0)?;
-            let src = d.source().short_src.map(|s| s.to_string());
-            Some(format!("{}:{line}", src.unwrap_or_default()))
+            // The whole chunk name (a script's `@path`), not Lua's short
+            // form, which cuts a long path to "...": an origin names a file.
+            let src = d.source();
+            let src = match src.source.as_deref() {
+                Some(s) if s.starts_with('@') || s.starts_with('=') => s[1..].to_string(),
+                _ => src.short_src.map(|s| s.to_string()).unwrap_or_default(),
+            };
+            if super::sandbox::is_module(&src) {
+                return None;
+            }
+            Some(format!("{src}:{line}"))
         }) {
             return w;
         }
@@ -935,7 +947,13 @@ fn ligament(lua: &Lua, v: Value) -> mlua::Result<Option<LigamentSpec>> {
 const PHASE_KEYS: [&str; 6] = ["name", "duration", "axial", "drive", "stop", "hook"];
 
 fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
-    let origin = here(lua);
+    // Built in a module the script tail-called (`return
+    // frame_test.protocol(...)`): the script's frame is gone from the stack,
+    // so the script itself, without a line.
+    let origin = match here(lua) {
+        w if w == "?" => st.borrow().name.clone(),
+        w => w,
+    };
     let ctx = "tkr.protocol";
     check_keys(lua, t, &PROTOCOL_KEYS, ctx)?;
     let name = string(lua, t, "name", ctx)?.unwrap_or_else(|| st.borrow().stem.clone());

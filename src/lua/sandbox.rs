@@ -176,6 +176,11 @@ const MODULES: &[(&str, &str)] = &[(
     include_str!("../../lua/tkr/frame_test.lua"),
 )];
 
+/// Whether `name` is a built-in module (the chunk name its code runs as).
+pub fn is_module(name: &str) -> bool {
+    MODULES.iter().any(|(n, _)| *n == name)
+}
+
 /// `require(name)` of a built-in module: run once per interpreter (under
 /// its budget, like the script), its value kept for later calls.
 fn require_builtin(lua: &Lua, name: Value) -> mlua::Result<Value> {

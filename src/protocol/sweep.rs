@@ -161,13 +161,15 @@ fn run_key(build: &str, settings: &str, inputs: Option<&[InputFile]>) -> String 
     digest_parts(parts)
 }
 
-/// The script that defined the protocol (its origin, `path:line`), when
-/// that names a readable file: its text is an input of the run like the
-/// model files (the protocol built from it is in the settings too; Lua
-/// shortens long chunk names with "...", and those are not files).
+/// The script that defined the protocol (its origin: `path:line`, or the
+/// path alone when it was built in a built-in module the script called),
+/// when that names a readable file: its text is an input of the run like
+/// the model files (the protocol built from it is in the settings too).
 fn script_input(p: &Protocol) -> Option<InputFile> {
-    let (path, line) = p.origin.rsplit_once(':')?;
-    line.parse::<u64>().ok()?;
+    let path = match p.origin.rsplit_once(':') {
+        Some((path, line)) if line.parse::<u64>().is_ok() => path,
+        _ => p.origin.as_str(),
+    };
     let path = Path::new(path);
     let bytes = std::fs::read(path).ok()?;
     Some(InputFile::of(path, &bytes))
