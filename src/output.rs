@@ -30,23 +30,24 @@ pub enum Kind {
     Integer,
 }
 
-type Extract<T> = Box<dyn Fn(&T) -> f64 + Send + Sync>;
+type Extract<'a, T> = Box<dyn Fn(&T) -> f64 + Send + Sync + 'a>;
 
 /// One channel of a [`Registry`]: what it is and how to read it.
-pub struct Entry<T> {
+pub struct Entry<'a, T> {
     pub name: String,
     pub unit: &'static str,
     pub description: String,
     pub kind: Kind,
-    extract: Extract<T>,
+    extract: Extract<'a, T>,
 }
 
-/// An engine's channels in row order, each read from a sample `T`.
-pub struct Registry<T> {
-    entries: Vec<Entry<T>>,
+/// An engine's channels in row order, each read from a sample `T` (its
+/// extractors may borrow data that lives `'a`: a report's trial).
+pub struct Registry<'a, T> {
+    entries: Vec<Entry<'a, T>>,
 }
 
-impl<T> Default for Registry<T> {
+impl<T> Default for Registry<'_, T> {
     fn default() -> Self {
         Registry {
             entries: Vec::new(),
@@ -54,7 +55,7 @@ impl<T> Default for Registry<T> {
     }
 }
 
-impl<T> Registry<T> {
+impl<'a, T> Registry<'a, T> {
     pub fn new() -> Self {
         Self::default()
     }
@@ -66,7 +67,7 @@ impl<T> Registry<T> {
         unit: &'static str,
         description: impl Into<String>,
         kind: Kind,
-        extract: impl Fn(&T) -> f64 + Send + Sync + 'static,
+        extract: impl Fn(&T) -> f64 + Send + Sync + 'a,
     ) {
         self.entries.push(Entry {
             name: name.into(),
@@ -83,12 +84,12 @@ impl<T> Registry<T> {
         name: impl Into<String>,
         unit: &'static str,
         description: impl Into<String>,
-        extract: impl Fn(&T) -> f64 + Send + Sync + 'static,
+        extract: impl Fn(&T) -> f64 + Send + Sync + 'a,
     ) {
         self.add(name, unit, description, Kind::Real, extract);
     }
 
-    pub fn entries(&self) -> &[Entry<T>] {
+    pub fn entries(&self) -> &[Entry<'a, T>] {
         &self.entries
     }
 

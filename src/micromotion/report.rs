@@ -9,7 +9,7 @@ use crate::lab::micromotion::FIBROUS_THRESHOLD;
 use crate::math::{Vec3, Wrench};
 use crate::micromotion::design::FixationDesign;
 use crate::micromotion::trial::{FrameLoad, Trial};
-use crate::output::{markdown_table, ChannelSet, CsvSink, Recording};
+use crate::output::{markdown_table, ChannelSet, CsvSink, Recording, Registry};
 
 /// Columns of a loads CSV (name, unit): the time, knee flexion, quadriceps
 /// tension and the articular load on the component (component frame,
@@ -100,11 +100,26 @@ pub fn write_loads(path: &Path, frames: &[FrameLoad]) -> Result<PathBuf> {
 /// Per-frame CSV: the loads, the six-DOF motion and, per plane, the actual
 /// and sensed micromotion and the peak normal interface stress.
 pub fn write_trial_csv(path: &Path, trial: &Trial, frames: &[FrameLoad]) -> Result<PathBuf> {
-    let mut set = ChannelSet::new();
-    set.add("time", "s", "time")?;
-    set.add("knee_flexion", "rad", "Grood-Suntay knee flexion")?;
-    set.add("quadriceps_force", "N", "quadriceps tension")?;
-    for (n, u, d) in [
+    let reg = trial_channels(trial, frames);
+    let mut sink = CsvSink::create(path, &reg.set()?)?;
+    for f in 0..frames.len() {
+        sink.write_row(&reg.row(&f))?;
+    }
+    sink.finish()
+}
+
+/// The per-frame channels of a trial, each read at a frame index: one
+/// entry per channel.
+fn trial_channels<'a>(trial: &'a Trial, frames: &'a [FrameLoad]) -> Registry<'a, usize> {
+    let mut r: Registry<'a, usize> = Registry::new();
+    r.real("time", "s", "time", |&f| frames[f].time);
+    r.real("knee_flexion", "rad", "Grood-Suntay knee flexion", |&f| {
+        frames[f].flexion
+    });
+    r.real("quadriceps_force", "N", "quadriceps tension", |&f| {
+        frames[f].quadriceps
+    });
+    for (k, (n, u, d)) in [
         (
             "motion_ap",
             "m",
@@ -115,38 +130,33 @@ pub fn write_trial_csv(path: &Path, trial: &Trial, frames: &[FrameLoad]) -> Resu
         ("motion_vv", "rad", "component rotation about +X"),
         ("motion_ie", "rad", "component rotation about +Y"),
         ("motion_fe", "rad", "component rotation about +Z"),
-    ] {
-        set.add(n, u, d)?;
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        r.real(n, u, d, move |&f| trial.motion[f][k]);
     }
-    for p in &trial.planes {
-        set.add(
-            &format!("{p}_micromotion"),
+    for (k, p) in trial.planes.iter().enumerate() {
+        r.real(
+            format!("{p}_micromotion"),
             "m",
             "largest sample-point displacement from the baseline frame",
-        )?;
-        set.add(
-            &format!("{p}_sensed"),
+            move |&f| trial.actual[f][k],
+        );
+        r.real(
+            format!("{p}_sensed"),
             "m",
             "the same from the three-sensor reconstruction",
-        )?;
-        set.add(
-            &format!("{p}_stress"),
+            move |&f| trial.sensed[f][k],
+        );
+        r.real(
+            format!("{p}_stress"),
             "Pa",
             "largest normal interface stress",
-        )?;
+            move |&f| trial.stress[f][k],
+        );
     }
-    let mut sink = CsvSink::create(path, &set)?;
-    for (f, fr) in frames.iter().enumerate() {
-        let mut row = vec![fr.time, fr.flexion, fr.quadriceps];
-        row.extend(trial.motion[f].iter());
-        for k in 0..trial.planes.len() {
-            row.push(trial.actual[f][k]);
-            row.push(trial.sensed[f][k]);
-            row.push(trial.stress[f][k]);
-        }
-        sink.write_row(&row)?;
-    }
-    sink.finish()
+    r
 }
 
 /// Markdown table of one trial: per plane the actual and sensed trial

@@ -335,7 +335,7 @@ pub struct Stepper<'f> {
     sim: FrameSim<'f>,
     channels: Channels,
     /// The frame's channels with their extractors (the rows).
-    registry: Registry<Sample>,
+    registry: Registry<'static, Sample>,
     resolved: Resolved,
     neutral: Neutral,
     state: StepState,

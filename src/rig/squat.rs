@@ -1118,10 +1118,11 @@ pub fn run_squat_default(opts: &SquatOptions) -> Result<SquatResult> {
 
 /// The squat's channels: one entry each, with the extractor that reads it
 /// from a sample (built once; the list is the same for every run).
-pub fn squat_registry() -> &'static Registry<SquatSample> {
-    static REGISTRY: std::sync::OnceLock<Registry<SquatSample>> = std::sync::OnceLock::new();
+pub fn squat_registry() -> &'static Registry<'static, SquatSample> {
+    static REGISTRY: std::sync::OnceLock<Registry<'static, SquatSample>> =
+        std::sync::OnceLock::new();
     REGISTRY.get_or_init(|| {
-        let mut r: Registry<SquatSample> = Registry::new();
+        let mut r: Registry<'static, SquatSample> = Registry::new();
         r.real("time", "s", "squat time: quasi-static, from the extension rate slowed where the motor limit binds; dynamic (rig::dynamic), simulated time", |s| s.t);
         r.real("knee_flexion", "rad", "Grood-Suntay knee flexion (tibia vs femur)", |s| s.pose.knee_flexion);
         r.real("knee_adduction", "rad", "Grood-Suntay adduction (varus +)", |s| s.pose.knee_adduction);

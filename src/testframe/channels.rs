@@ -18,9 +18,9 @@ pub type ChannelDef = (String, &'static str, String);
 /// the drivable coordinates and their actuators, the axial load and
 /// contact force, each insert region's engaged springs and force, and the
 /// ligament's element, bundle and total tensions when it has one.
-pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<Sample> {
+pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<'static, Sample> {
     let c = frame.c;
-    let mut r: Registry<Sample> = Registry::new();
+    let mut r: Registry<'static, Sample> = Registry::new();
     r.real("time", "s", "simulation time", |s| s.t);
     let ap = c.ap.index();
     r.real(
