@@ -432,115 +432,11 @@ impl RigModel {
                 .unwrap_or_default();
         }
         let ctx = |t: &str| format!("{file}: [{t}]");
-        // ---- parameters -------------------------------------------------
-        let gravity = finite3(&file, "gravity", f.gravity)?;
-        require_positive(&ctx("femur"), "length", f.femur.length)?;
-        require_positive(&ctx("tibia"), "length", f.tibia.length)?;
-        let shaft_ap = f.femur.shaft_ap;
-        if !(shaft_ap.is_finite() && shaft_ap.abs() < 0.05) {
-            return Err(Error::parameter(
-                ctx("femur"),
-                "shaft_ap",
-                shaft_ap,
-                "an AP offset of the femoral shaft within +-0.05 m of the femoral origin",
-            ));
-        }
-        let slope_deg = f.tibia.insert_slope_deg;
-        if !(slope_deg.is_finite() && slope_deg.abs() <= 15.0) {
-            return Err(Error::parameter(
-                ctx("tibia"),
-                "insert_slope_deg",
-                slope_deg,
-                "a posterior slope in degrees within +-15",
-            ));
-        }
-        require_positive(&ctx("pelvis"), "mass", f.pelvis.mass)?;
-        crate::error::require_non_negative(
-            &ctx("pelvis"),
-            "slider_damping",
-            f.pelvis.slider_damping,
-        )?;
-        require_positive(&ctx("patella"), "mass", f.patella.mass)?;
-        require_positive(&ctx("tibia"), "insert_mass", f.tibia.insert_mass)?;
+        let k = check_parameters(&f, &file)?;
         let q = &f.quadriceps;
         let qc = ctx("quadriceps");
-        require_positive(&qc, "mount_height", q.mount_height)?;
-        if !q.mount_ap.is_finite() {
-            return Err(Error::parameter(
-                &qc,
-                "mount_ap",
-                q.mount_ap,
-                "a finite AP position (m)",
-            ));
-        }
-        if !(q.q_angle_deg.is_finite() && q.q_angle_deg.abs() < 30.0) {
-            return Err(Error::parameter(
-                &qc,
-                "q_angle_deg",
-                q.q_angle_deg,
-                "a quadriceps angle in degrees within +-30",
-            ));
-        }
-        require_positive(&qc, "stiffness_per_layer", q.stiffness_per_layer)?;
-        require_positive(&qc, "max_rate", q.max_rate)?;
-        require_positive(&qc, "stroke", q.stroke)?;
-        if let Some(x) = q.max_force {
-            require_positive(&qc, "max_force", x)?;
-        }
-        if let Some(x) = f.patella.max_lateral_shift {
-            require_positive(&ctx("patella"), "max_lateral_shift", x)?;
-        }
-        if q.layers == 0 {
-            return Err(Error::parameter(
-                &qc,
-                "layers",
-                0,
-                "at least one layer of webbing",
-            ));
-        }
         let t = &f.patellar_tendon;
-        let tc = ctx("patellar_tendon");
-        require_positive(&tc, "stiffness_per_layer", t.stiffness_per_layer)?;
-        require_positive(&tc, "length", t.length)?;
-        if t.layers == 0 {
-            return Err(Error::parameter(
-                &tc,
-                "layers",
-                0,
-                "at least one layer of webbing",
-            ));
-        }
-        if !(t.tubercle_ap.is_finite() && t.tubercle_si.is_finite() && t.tubercle_si < 0.0) {
-            return Err(Error::parameter(
-                &tc,
-                "tubercle_si",
-                t.tubercle_si,
-                "a finite tubercle position below the joint line (tubercle_si < 0)",
-            ));
-        }
         let h = &f.hamstrings;
-        require_non_negative(&ctx("hamstrings"), "mass", h.mass)?;
-        let pulley = finite3(&ctx("hamstrings"), "pulley", h.pulley)?;
-        let ham_m = finite3(&ctx("hamstrings"), "medial_insertion", h.medial_insertion)?;
-        let ham_l = finite3(&ctx("hamstrings"), "lateral_insertion", h.lateral_insertion)?;
-        let p_ref = finite3(&ctx("patella"), "reference", f.patella.reference)?;
-        let p_quad = finite3(
-            &ctx("patella"),
-            "quadriceps_attachment",
-            f.patella.quadriceps_attachment,
-        )?;
-        let p_tendon = finite3(
-            &ctx("patella"),
-            "patellar_tendon_attachment",
-            f.patella.patellar_tendon_attachment,
-        )?;
-        let femur_com = finite3(&ctx("femur"), "com", f.femur.com)?;
-        let pcl = f
-            .pcl
-            .as_ref()
-            .map(|r| pcl_rope(r, &ctx("pcl")))
-            .transpose()?;
-        let tibia_com = finite3(&ctx("tibia"), "com", f.tibia.com)?;
 
         // ---- implant with the chosen button -------------------------------
         let models = path
@@ -571,161 +467,21 @@ impl RigModel {
         }
 
         // ---- tree -----------------------------------------------------------
-        let slope = slope_deg.to_radians();
+        let slope = k.slope_deg.to_radians();
         let mount = Pose::from_parts(Translation3::identity(), rot_z(slope));
-        let hip_on_femur = Pt3::new(shaft_ap, f.femur.length, 0.0);
+        let hip_on_femur = Pt3::new(k.shaft_ap, f.femur.length, 0.0);
         let ankle_on_tibia = Pt3::new(0.0, -f.tibia.length, 0.0);
-        let mut b = MultibodyBuilder::new(&f.name);
-        b.gravity(gravity);
-        b.add_body(body(
-            "pelvis",
-            f.pelvis.mass,
-            Vec3::zeros(),
-            [1e-3, 1e-3, 1e-3],
-        ));
-        b.add_body(body("femur", f.femur.mass, femur_com, f.femur.inertia));
-        for n in ["tf_link_x", "tf_link_y", "tf_link_z"] {
-            b.add_body(link_body(n));
-        }
-        b.add_body(body("tibia", f.tibia.mass, tibia_com, f.tibia.inertia));
-        b.add_body(body(
-            "insert",
-            f.tibia.insert_mass,
-            Vec3::zeros(),
-            [1e-5, 1e-5, 1e-5],
-        ));
-        for n in ["pf_link_x", "pf_link_y", "pf_link_z"] {
-            b.add_body(link_body(n));
-        }
-        b.add_body(body(
-            "patella",
-            f.patella.mass,
-            Vec3::zeros(),
-            [2e-6, 2e-6, 2e-6],
-        ));
-        let id = Pose::identity();
-        let cs = |n: &str, a: Vec3| CoordSpec::new(n, a);
-        b.add_joint(joint(
-            "pelvis_slider",
-            JointKind::Slider,
-            GROUND,
-            "pelvis",
-            id,
-            id,
-            vec![CoordSpec {
-                damping: f.pelvis.slider_damping,
-                ..cs("pelvis_y", Vec3::y())
-            }],
-        ));
-        b.add_joint(joint(
-            "hip",
-            JointKind::Ball,
-            "pelvis",
-            "femur",
-            id,
-            at(hip_on_femur.coords),
-            vec![
-                cs("hip_rot", Vec3::y()).locked(true),
-                cs("hip_flexion", Vec3::z()),
-                cs("hip_adduction", Vec3::x()),
-            ],
-        ));
-        b.add_joint(joint(
-            "tf_x",
-            JointKind::Slider,
-            "femur",
-            "tf_link_x",
-            at(flex_point.coords),
-            id,
-            vec![cs("tf_ap", Vec3::x())],
-        ));
-        b.add_joint(joint(
-            "tf_y",
-            JointKind::Slider,
-            "tf_link_x",
-            "tf_link_y",
-            id,
-            id,
-            vec![cs("tf_si", Vec3::y())],
-        ));
-        b.add_joint(joint(
-            "tf_z",
-            JointKind::Slider,
-            "tf_link_y",
-            "tf_link_z",
-            id,
-            id,
-            vec![cs("tf_ml", Vec3::z())],
-        ));
-        // Child frame at R(slope) P in the tibia: at zero knee coordinates the
-        // femur is the neutral seat rotated by -slope about its flexion axis,
-        // i.e. bone axes aligned (see the module header of docs/rig.md).
-        let p_t = rot_z(slope) * flex_point.coords;
-        b.add_joint(joint(
-            "knee",
-            JointKind::Ball,
-            "tf_link_z",
-            "tibia",
-            id,
-            at(p_t),
-            vec![
-                cs("knee_flexion", -Vec3::z()),
-                cs("knee_adduction", Vec3::x()),
-                cs("knee_internal", Vec3::y()),
-            ],
-        ));
-        b.add_joint(joint(
-            "insert_mount",
-            JointKind::Fixed,
-            "tibia",
-            "insert",
-            mount,
-            id,
-            vec![],
-        ));
-        b.add_joint(joint(
-            "pf_x",
-            JointKind::Slider,
-            "femur",
-            "pf_link_x",
-            at(p_ref),
-            id,
-            vec![cs("patella_ap", Vec3::x())],
-        ));
-        b.add_joint(joint(
-            "pf_y",
-            JointKind::Slider,
-            "pf_link_x",
-            "pf_link_y",
-            id,
-            id,
-            vec![cs("patella_si", Vec3::y())],
-        ));
-        b.add_joint(joint(
-            "pf_z",
-            JointKind::Slider,
-            "pf_link_y",
-            "pf_link_z",
-            id,
-            id,
-            vec![cs("patella_ml", Vec3::z())],
-        ));
-        b.add_joint(joint(
-            "patellofemoral",
-            JointKind::Ball,
-            "pf_link_z",
-            "patella",
-            id,
-            id,
-            vec![
-                cs("patella_flexion", -Vec3::z()),
-                cs("patella_spin", Vec3::x()),
-                cs("patella_tilt", Vec3::y()),
-            ],
-        ));
-        let mb = b
-            .compile()
-            .map_err(|e| e.context(format!("{file}: rig tree")))?;
+        let mb = rig_tree(&f, &k, slope, mount, hip_on_femur, flex_point, &file)?;
+        let Checked {
+            pulley,
+            ham_m,
+            ham_l,
+            p_ref,
+            p_quad,
+            p_tendon,
+            pcl,
+            ..
+        } = k;
         let fc = |n: &str| mb.find_coord(n);
         let c = RigCoords {
             pelvis_y: fc("pelvis_y")?,
@@ -849,6 +605,309 @@ impl RigModel {
             .expect("checked at load: the rig's implant has a button")
             .mesh
     }
+}
+
+/// The rig's kinematic tree: pelvis on its vertical slider, the femur on
+/// the hip, the tibia on the knee's sliders and ball, the insert on its
+/// sloped mount, the patella on its sliders and ball (docs/rig.md).
+fn rig_tree(
+    f: &RigFile,
+    k: &Checked,
+    slope: f64,
+    mount: Pose,
+    hip_on_femur: Pt3,
+    flex_point: Pt3,
+    file: &str,
+) -> Result<MultibodyModel> {
+    let mut b = MultibodyBuilder::new(&f.name);
+    b.gravity(k.gravity);
+    b.add_body(body(
+        "pelvis",
+        f.pelvis.mass,
+        Vec3::zeros(),
+        [1e-3, 1e-3, 1e-3],
+    ));
+    b.add_body(body("femur", f.femur.mass, k.femur_com, f.femur.inertia));
+    for n in ["tf_link_x", "tf_link_y", "tf_link_z"] {
+        b.add_body(link_body(n));
+    }
+    b.add_body(body("tibia", f.tibia.mass, k.tibia_com, f.tibia.inertia));
+    b.add_body(body(
+        "insert",
+        f.tibia.insert_mass,
+        Vec3::zeros(),
+        [1e-5, 1e-5, 1e-5],
+    ));
+    for n in ["pf_link_x", "pf_link_y", "pf_link_z"] {
+        b.add_body(link_body(n));
+    }
+    b.add_body(body(
+        "patella",
+        f.patella.mass,
+        Vec3::zeros(),
+        [2e-6, 2e-6, 2e-6],
+    ));
+    let id = Pose::identity();
+    let cs = |n: &str, a: Vec3| CoordSpec::new(n, a);
+    b.add_joint(joint(
+        "pelvis_slider",
+        JointKind::Slider,
+        GROUND,
+        "pelvis",
+        id,
+        id,
+        vec![CoordSpec {
+            damping: f.pelvis.slider_damping,
+            ..cs("pelvis_y", Vec3::y())
+        }],
+    ));
+    b.add_joint(joint(
+        "hip",
+        JointKind::Ball,
+        "pelvis",
+        "femur",
+        id,
+        at(hip_on_femur.coords),
+        vec![
+            cs("hip_rot", Vec3::y()).locked(true),
+            cs("hip_flexion", Vec3::z()),
+            cs("hip_adduction", Vec3::x()),
+        ],
+    ));
+    b.add_joint(joint(
+        "tf_x",
+        JointKind::Slider,
+        "femur",
+        "tf_link_x",
+        at(flex_point.coords),
+        id,
+        vec![cs("tf_ap", Vec3::x())],
+    ));
+    b.add_joint(joint(
+        "tf_y",
+        JointKind::Slider,
+        "tf_link_x",
+        "tf_link_y",
+        id,
+        id,
+        vec![cs("tf_si", Vec3::y())],
+    ));
+    b.add_joint(joint(
+        "tf_z",
+        JointKind::Slider,
+        "tf_link_y",
+        "tf_link_z",
+        id,
+        id,
+        vec![cs("tf_ml", Vec3::z())],
+    ));
+    // Child frame at R(slope) P in the tibia: at zero knee coordinates the
+    // femur is the neutral seat rotated by -slope about its flexion axis,
+    // i.e. bone axes aligned (see the module header of docs/rig.md).
+    let p_t = rot_z(slope) * flex_point.coords;
+    b.add_joint(joint(
+        "knee",
+        JointKind::Ball,
+        "tf_link_z",
+        "tibia",
+        id,
+        at(p_t),
+        vec![
+            cs("knee_flexion", -Vec3::z()),
+            cs("knee_adduction", Vec3::x()),
+            cs("knee_internal", Vec3::y()),
+        ],
+    ));
+    b.add_joint(joint(
+        "insert_mount",
+        JointKind::Fixed,
+        "tibia",
+        "insert",
+        mount,
+        id,
+        vec![],
+    ));
+    b.add_joint(joint(
+        "pf_x",
+        JointKind::Slider,
+        "femur",
+        "pf_link_x",
+        at(k.p_ref),
+        id,
+        vec![cs("patella_ap", Vec3::x())],
+    ));
+    b.add_joint(joint(
+        "pf_y",
+        JointKind::Slider,
+        "pf_link_x",
+        "pf_link_y",
+        id,
+        id,
+        vec![cs("patella_si", Vec3::y())],
+    ));
+    b.add_joint(joint(
+        "pf_z",
+        JointKind::Slider,
+        "pf_link_y",
+        "pf_link_z",
+        id,
+        id,
+        vec![cs("patella_ml", Vec3::z())],
+    ));
+    b.add_joint(joint(
+        "patellofemoral",
+        JointKind::Ball,
+        "pf_link_z",
+        "patella",
+        id,
+        id,
+        vec![
+            cs("patella_flexion", -Vec3::z()),
+            cs("patella_spin", Vec3::x()),
+            cs("patella_tilt", Vec3::y()),
+        ],
+    ));
+    b.compile()
+        .map_err(|e| e.context(format!("{file}: rig tree")))
+}
+
+/// The rig file's parameters checked (each named in its table when it is
+/// out of range), and the points and values the tree is built from.
+struct Checked {
+    gravity: Vec3,
+    shaft_ap: f64,
+    slope_deg: f64,
+    pulley: Vec3,
+    ham_m: Vec3,
+    ham_l: Vec3,
+    p_ref: Vec3,
+    p_quad: Vec3,
+    p_tendon: Vec3,
+    femur_com: Vec3,
+    pcl: Option<PclRope>,
+    tibia_com: Vec3,
+}
+
+fn check_parameters(f: &RigFile, file: &str) -> Result<Checked> {
+    let ctx = |t: &str| format!("{file}: [{t}]");
+    let gravity = finite3(file, "gravity", f.gravity)?;
+    require_positive(&ctx("femur"), "length", f.femur.length)?;
+    require_positive(&ctx("tibia"), "length", f.tibia.length)?;
+    let shaft_ap = f.femur.shaft_ap;
+    if !(shaft_ap.is_finite() && shaft_ap.abs() < 0.05) {
+        return Err(Error::parameter(
+            ctx("femur"),
+            "shaft_ap",
+            shaft_ap,
+            "an AP offset of the femoral shaft within +-0.05 m of the femoral origin",
+        ));
+    }
+    let slope_deg = f.tibia.insert_slope_deg;
+    if !(slope_deg.is_finite() && slope_deg.abs() <= 15.0) {
+        return Err(Error::parameter(
+            ctx("tibia"),
+            "insert_slope_deg",
+            slope_deg,
+            "a posterior slope in degrees within +-15",
+        ));
+    }
+    require_positive(&ctx("pelvis"), "mass", f.pelvis.mass)?;
+    crate::error::require_non_negative(&ctx("pelvis"), "slider_damping", f.pelvis.slider_damping)?;
+    require_positive(&ctx("patella"), "mass", f.patella.mass)?;
+    require_positive(&ctx("tibia"), "insert_mass", f.tibia.insert_mass)?;
+    let q = &f.quadriceps;
+    let qc = ctx("quadriceps");
+    require_positive(&qc, "mount_height", q.mount_height)?;
+    if !q.mount_ap.is_finite() {
+        return Err(Error::parameter(
+            &qc,
+            "mount_ap",
+            q.mount_ap,
+            "a finite AP position (m)",
+        ));
+    }
+    if !(q.q_angle_deg.is_finite() && q.q_angle_deg.abs() < 30.0) {
+        return Err(Error::parameter(
+            &qc,
+            "q_angle_deg",
+            q.q_angle_deg,
+            "a quadriceps angle in degrees within +-30",
+        ));
+    }
+    require_positive(&qc, "stiffness_per_layer", q.stiffness_per_layer)?;
+    require_positive(&qc, "max_rate", q.max_rate)?;
+    require_positive(&qc, "stroke", q.stroke)?;
+    if let Some(x) = q.max_force {
+        require_positive(&qc, "max_force", x)?;
+    }
+    if let Some(x) = f.patella.max_lateral_shift {
+        require_positive(&ctx("patella"), "max_lateral_shift", x)?;
+    }
+    if q.layers == 0 {
+        return Err(Error::parameter(
+            &qc,
+            "layers",
+            0,
+            "at least one layer of webbing",
+        ));
+    }
+    let t = &f.patellar_tendon;
+    let tc = ctx("patellar_tendon");
+    require_positive(&tc, "stiffness_per_layer", t.stiffness_per_layer)?;
+    require_positive(&tc, "length", t.length)?;
+    if t.layers == 0 {
+        return Err(Error::parameter(
+            &tc,
+            "layers",
+            0,
+            "at least one layer of webbing",
+        ));
+    }
+    if !(t.tubercle_ap.is_finite() && t.tubercle_si.is_finite() && t.tubercle_si < 0.0) {
+        return Err(Error::parameter(
+            &tc,
+            "tubercle_si",
+            t.tubercle_si,
+            "a finite tubercle position below the joint line (tubercle_si < 0)",
+        ));
+    }
+    let h = &f.hamstrings;
+    require_non_negative(&ctx("hamstrings"), "mass", h.mass)?;
+    let pulley = finite3(&ctx("hamstrings"), "pulley", h.pulley)?;
+    let ham_m = finite3(&ctx("hamstrings"), "medial_insertion", h.medial_insertion)?;
+    let ham_l = finite3(&ctx("hamstrings"), "lateral_insertion", h.lateral_insertion)?;
+    let p_ref = finite3(&ctx("patella"), "reference", f.patella.reference)?;
+    let p_quad = finite3(
+        &ctx("patella"),
+        "quadriceps_attachment",
+        f.patella.quadriceps_attachment,
+    )?;
+    let p_tendon = finite3(
+        &ctx("patella"),
+        "patellar_tendon_attachment",
+        f.patella.patellar_tendon_attachment,
+    )?;
+    let femur_com = finite3(&ctx("femur"), "com", f.femur.com)?;
+    let pcl = f
+        .pcl
+        .as_ref()
+        .map(|r| pcl_rope(r, &ctx("pcl")))
+        .transpose()?;
+    let tibia_com = finite3(&ctx("tibia"), "com", f.tibia.com)?;
+    Ok(Checked {
+        gravity,
+        shaft_ap,
+        slope_deg,
+        pulley,
+        ham_m,
+        ham_l,
+        p_ref,
+        p_quad,
+        p_tendon,
+        femur_com,
+        pcl,
+        tibia_com,
+    })
 }
 
 /// The `[pcl]` table, checked.
