@@ -33,7 +33,7 @@ use crate::profile::Profile;
 use crate::protocol::spec::{unknown, Compare, Driver, Protocol, StopAction, DRIVABLE};
 use crate::solver::{Advance, Solver};
 use crate::testframe::channels::{channels, registry, ChannelDef};
-use crate::testframe::run::{prescribed, sample_times, settle_to_neutral, Method, QsCarry};
+use crate::testframe::run::{check_sampling, prescribed, settle_to_neutral, Method, QsCarry};
 use crate::testframe::sim::FrameOde;
 use crate::testframe::test_spec::Neutral;
 use crate::testframe::{FrameSim, Sample, TestFrame};
@@ -257,8 +257,8 @@ pub struct StepState {
 struct Resolved {
     profiles: Vec<Vec<Option<Arc<Profile>>>>,
     axial: Vec<Option<Arc<Profile>>>,
-    /// Sample times of each phase from its start (first 0, last its duration).
-    grid: Vec<Vec<f64>>,
+    /// The sample grid of each phase.
+    grid: Vec<Grid>,
     stop_idx: Vec<Vec<usize>>,
     names: Vec<String>,
 }
@@ -294,7 +294,7 @@ impl Resolved {
         let grid = p
             .phases
             .iter()
-            .map(|ph| sample_times(ph.duration, p.sample_interval))
+            .map(|ph| Grid::new(ph.duration, p.sample_interval))
             .collect::<Result<Vec<_>>>()?;
         let stop_idx = p
             .phases
@@ -313,6 +313,55 @@ impl Resolved {
             stop_idx,
             names: ch.names(),
         })
+    }
+}
+
+/// Most samples one phase may take (its duration over the sample
+/// interval): a run of ten million samples is hours of work, and a count
+/// beyond it is a mistyped interval, refused before any work is done.
+pub const MAX_PHASE_SAMPLES: usize = 10_000_000;
+
+/// A phase's sample times from its start, `0, dt, 2 dt, ...` up to its
+/// duration (`testframe::run::sample_times` without the list: the k-th
+/// is computed when it is needed).
+struct Grid {
+    duration: f64,
+    dt: f64,
+    len: usize,
+}
+
+impl Grid {
+    fn new(duration: f64, dt: f64) -> Result<Grid> {
+        check_sampling(duration, dt)?;
+        let n = (duration / dt - 1e-9).ceil().max(0.0);
+        if n >= MAX_PHASE_SAMPLES as f64 {
+            return Err(Error::parameter(
+                "protocol",
+                "sample_interval",
+                dt,
+                format!(
+                    "an interval that gives a phase of {duration} s at most {MAX_PHASE_SAMPLES} samples (it gives {n:.0})"
+                ),
+            ));
+        }
+        let n = n as usize;
+        let g = Grid {
+            duration,
+            dt,
+            len: n + 1,
+        };
+        // As sample_times' dedup: the last two may coincide at the duration.
+        let len = if n >= 1 && g.at(n - 1) == g.at(n) {
+            n
+        } else {
+            n + 1
+        };
+        Ok(Grid { len, ..g })
+    }
+
+    /// The k-th sample time from the phase start.
+    fn at(&self, k: usize) -> f64 {
+        (k as f64 * self.dt).min(self.duration)
     }
 }
 
@@ -487,7 +536,7 @@ impl<'f> Stepper<'f> {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         if !(phase_ok(s.phase)
             && phase_ok(s.axial.0)
-            && s.sample < self.resolved.grid[s.phase].len()
+            && s.sample < self.resolved.grid[s.phase].len
             && acts_ok
             && s.t.is_finite()
             && s.between.is_none_or(|t| t.is_finite())
@@ -532,7 +581,7 @@ impl<'f> Stepper<'f> {
 
     /// Time of sample `j` of the current phase.
     fn grid_time(&self, j: usize) -> f64 {
-        self.state.phase_start + self.resolved.grid[self.state.phase][j]
+        self.state.phase_start + self.resolved.grid[self.state.phase].at(j)
     }
 
     /// Phase `k`'s drivers from `t0` on; its profiles must be finite at its
@@ -590,8 +639,9 @@ impl<'f> Stepper<'f> {
             }
         }
         for (name, p, t0) in profiles {
-            for &rel in &self.resolved.grid[k] {
-                let t = self.state.phase_start + rel;
+            let grid = &self.resolved.grid[k];
+            for j in 0..grid.len {
+                let t = self.state.phase_start + grid.at(j);
                 let (v, d, dd) = p.eval(t - t0);
                 if !(v.is_finite() && d.is_finite() && dd.is_finite()) {
                     return Err(Error::numerical(
@@ -949,7 +999,7 @@ impl<'f> Stepper<'f> {
             }
             (Some((StopAction::NextPhase, _)), _) => self.next_phase(self.state.t)?,
             (None, Some(why)) => self.lose(k, &why),
-            (None, None) if self.state.sample + 1 == self.resolved.grid[k].len() => {
+            (None, None) if self.state.sample + 1 == self.resolved.grid[k].len => {
                 self.next_phase(self.state.t)?
             }
             (None, None) => {}
@@ -1347,5 +1397,42 @@ impl OwnedStepper {
     }
     pub fn protocol(&self) -> &Protocol {
         self.stepper.protocol()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testframe::run::sample_times;
+
+    /// The lazy grid is sample_times, sample for sample, also where the
+    /// duration is a multiple of the interval to within rounding.
+    #[test]
+    fn the_grid_is_sample_times() {
+        let mut cases = vec![
+            (24.0, 0.04),
+            (1.0, 0.25),
+            (0.3, 0.1),
+            (0.7, 0.1),
+            (4.0, 0.05),
+        ];
+        for k in 1..200 {
+            let dt = 0.01 * k as f64 + 1e-3;
+            cases.push((dt * 37.0, dt));
+            cases.push((dt * 37.0 * (1.0 + 5e-10), dt));
+            cases.push((dt * 12.5, dt));
+        }
+        for (d, dt) in cases {
+            let v = sample_times(d, dt).unwrap();
+            let g = Grid::new(d, dt).unwrap();
+            assert_eq!(g.len, v.len(), "{d} / {dt}");
+            for (j, t) in v.iter().enumerate() {
+                assert_eq!(g.at(j).to_bits(), t.to_bits(), "{d} / {dt}, sample {j}");
+            }
+        }
+        // A mistyped interval is refused, not allocated or stepped.
+        let e = Grid::new(10.0, 1e-300).err().unwrap().to_string();
+        assert!(e.contains("at most 10000000 samples"), "{e}");
+        assert!(Grid::new(1.0, 0.0).is_err() && Grid::new(f64::NAN, 0.1).is_err());
     }
 }

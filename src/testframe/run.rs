@@ -91,8 +91,8 @@ pub fn settle_to_neutral(sim: &mut FrameSim, settle_load: f64) -> Result<Neutral
     })
 }
 
-/// Sample times `0, dt, 2 dt, ...` up to `duration` (the last one exactly).
-pub fn sample_times(duration: f64, dt: f64) -> Result<Vec<f64>> {
+/// A positive, finite sample interval and a finite, non-negative duration.
+pub fn check_sampling(duration: f64, dt: f64) -> Result<()> {
     if !(dt.is_finite() && dt > 0.0 && duration.is_finite() && duration >= 0.0) {
         return Err(Error::parameter(
             "run",
@@ -101,6 +101,12 @@ pub fn sample_times(duration: f64, dt: f64) -> Result<Vec<f64>> {
             "a positive sample interval and a non-negative duration",
         ));
     }
+    Ok(())
+}
+
+/// Sample times `0, dt, 2 dt, ...` up to `duration` (the last one exactly).
+pub fn sample_times(duration: f64, dt: f64) -> Result<Vec<f64>> {
+    check_sampling(duration, dt)?;
     let n = (duration / dt - 1e-9).ceil().max(0.0) as usize;
     let mut t: Vec<f64> = (0..=n).map(|k| (k as f64 * dt).min(duration)).collect();
     t.dedup();
