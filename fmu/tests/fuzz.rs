@@ -278,7 +278,7 @@ fn op() -> impl Strategy<Value = Op> {
     ]
 }
 
-/// The standard's table: may `op` be called in `s`? (fmi2SetXXX: the
+/// The standard's table: may `op` be called in `s`? (fmi2Set* (Real, Integer, Boolean, String): the
 /// call; the variable's own rule, a fixed parameter only before
 /// fmi2ExitInitializationMode, is checked apart.)
 fn spec_allows(op: &Op, s: St) -> bool {

@@ -37,7 +37,7 @@ pub enum Call {
     Terminate,
     Reset,
     Get,
-    /// Any fmi2SetXXX (then each variable is checked: a parameter or an input).
+    /// Any fmi2Set* (Real, Integer, Boolean, String) (then each variable is checked: a parameter or an input).
     Set,
     SetParameter,
     SetInput,
@@ -50,7 +50,7 @@ pub enum Call {
 
 /// FMI 2.0 Co-Simulation state table (spec section 4.2.4, "calling
 /// sequence"). The instance is never in stepInProgress (fmi2DoStep is
-/// synchronous) or stepCanceled, so those columns are absent. fmi2SetXXX
+/// synchronous) or stepCanceled, so those columns are absent. fmi2Set* (Real, Integer, Boolean, String)
 /// is [`Call::Set`] for the call, then per variable: a fixed parameter
 /// ([`Call::SetParameter`]) only before fmi2ExitInitializationMode, an input
 /// ([`Call::SetInput`]) also between steps.
@@ -624,7 +624,7 @@ impl Instance {
         }
         // A state read back by fmi2DeSerializeFMUstate carries its own
         // values: each must have its variable's type and be a value that
-        // fmi2SetXXX would have taken.
+        // fmi2Set* (Real, Integer, Boolean, String) would have taken.
         for (v, x) in self.vars.iter().zip(&s.values) {
             let ok = match (x, v.ty) {
                 (Value::Real(r), VarType::Real) => r.is_finite(),

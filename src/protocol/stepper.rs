@@ -950,8 +950,9 @@ impl<'f> Stepper<'f> {
         lost: Option<String>,
     ) -> Result<()> {
         let k = self.state.phase;
-        let pctx = self.phase_context();
         if let (Some(h), Some(hid)) = (hook.as_deref_mut(), self.p.phases[k].hook) {
+            // Formatted only for phases with a hook, not at every sample.
+            let pctx = self.phase_context();
             let updates = h.call(
                 hid,
                 &self.p.phases[k].name,
