@@ -6,14 +6,14 @@
 //! target under 15 s. Prints wall times (and, for the study, the process
 //! CPU time, the ratio to the target and the time before the set-up reuse
 //! of docs/benchmarks.md "Knee rig") and the deterministic work of each
-//! (`rig::sim::work`: solves, Newton iterations, contact evaluations: the
+//! (`RigModel::work`: solves, Newton iterations, contact evaluations: the
 //! figures to compare on a shared machine). After the squat, the dynamic
 //! squat (no target; reported). `cargo bench --bench rig` (`-- --squat`
 //! for the squats only, `-- --study` for the study only).
 
 use std::time::Instant;
 
-use tkr::rig::sim::work::{self, SolveWork};
+use tkr::rig::sim::work::SolveWork;
 use tkr::rig::{default_rig_path, run_squat, ButtonDesign, RigModel, SquatOptions};
 
 /// Issue 7 target for the patellar-height study, s.
@@ -69,7 +69,7 @@ fn squat() {
         .expect("pool");
     let mut best = f64::INFINITY;
     for i in 0..3 {
-        let w0 = work::now();
+        let w0 = model.work.now();
         let t0 = Instant::now();
         let r = pool
             .install(|| run_squat(&model, &SquatOptions::default()))
@@ -84,7 +84,7 @@ fn squat() {
             r.end_reason
         );
         if i == 0 {
-            println!("squat work: {}", work_line(&work::now().since(&w0)));
+            println!("squat work: {}", work_line(&model.work.now().since(&w0)));
         }
     }
     println!("squat: best of 3 {best:.2} s; target under 2 s");
@@ -97,7 +97,7 @@ fn squat() {
         .install(|| tkr::rig::stepper::OwnedRigStepper::new(p))
         .unwrap_or_else(|e| panic!("stepper: {e}"));
     let t_new = t0.elapsed().as_secs_f64();
-    let w0 = work::now();
+    let w0 = st.model().work.now();
     let t0 = Instant::now();
     let rows = pool
         .install(|| st.run_to(1.0 / 7.5, 1e3, &|_| tkr::rig::stepper::QuadInput::Script))
@@ -112,7 +112,7 @@ fn squat() {
     );
     println!(
         "stepped squat work (steps): {}",
-        work_line(&work::now().since(&w0))
+        work_line(&st.model().work.now().since(&w0))
     );
     // The same squat in time (docs/rig.md "The dynamic rig"): no target,
     // reported beside the quasi-static one it starts from and follows.
@@ -147,7 +147,6 @@ fn study() {
     let _ = std::fs::remove_dir_all(&out);
     let t0 = Instant::now();
     let c0 = cpu_seconds();
-    let w0 = work::now();
     let ran = tkr::study::script::run_script(
         &script,
         &[],
@@ -157,7 +156,6 @@ fn study() {
     )
     .unwrap_or_else(|e| panic!("patellar-height study: {e}"));
     let secs = t0.elapsed().as_secs_f64();
-    let w = work::now().since(&w0);
     let cpu = c0.zip(cpu_seconds()).map(|(a, b)| b - a);
     let tkr::study::script::ScriptRun::RigStudy(rep) = ran else {
         panic!("a rig study");
@@ -172,6 +170,6 @@ fn study() {
         if secs < STUDY_TARGET_S { "met" } else { "not met" },
         STUDY_BEFORE_S / secs
     );
-    println!("study work: {}", work_line(&w));
+    println!("study work: {}", work_line(&rep.work));
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -91,7 +91,7 @@ fn deserializing_random_or_damaged_bytes_is_an_error_never_a_panic() {
             |(signed, tail)| {
                 n.set(n.get() + 1);
                 let bytes = if signed {
-                    [b"TKRF1".as_slice(), &tail].concat()
+                    [b"TKRF\x03".as_slice(), &tail].concat()
                 } else {
                     tail
                 };

@@ -6,7 +6,6 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use crate::codec::Reader;
 use crate::cosim::variables::{read_table, InputVar, Role, VarType, Variable};
 use crate::error::{Error, Result};
 use crate::lua::{Built, Limits, Script, Setting};
@@ -144,7 +143,7 @@ impl Engine {
 
 /// A saved run state of either engine.
 #[derive(Clone, Debug, PartialEq)]
-enum EngineState {
+pub(crate) enum EngineState {
     Frame(StepState),
     Rig(RigStepState),
 }
@@ -159,13 +158,13 @@ struct Run {
 /// A saved instance state (fmi2GetFMUstate).
 #[derive(Clone, Debug, PartialEq)]
 pub struct InstanceState {
-    machine: Machine,
-    values: Vec<Value>,
-    set_by_master: Vec<bool>,
-    time: f64,
-    start: f64,
-    terminated: bool,
-    step: Option<EngineState>,
+    pub(crate) machine: Machine,
+    pub(crate) values: Vec<Value>,
+    pub(crate) set_by_master: Vec<bool>,
+    pub(crate) time: f64,
+    pub(crate) start: f64,
+    pub(crate) terminated: bool,
+    pub(crate) step: Option<EngineState>,
 }
 
 pub struct Instance {
@@ -683,127 +682,3 @@ impl Instance {
     }
 }
 
-impl InstanceState {
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let mut b = b"TKRF1".to_vec();
-        b.push(self.machine as u8);
-        b.extend_from_slice(&self.time.to_le_bytes());
-        b.extend_from_slice(&self.start.to_le_bytes());
-        b.push(self.terminated as u8);
-        b.extend_from_slice(&(self.values.len() as u64).to_le_bytes());
-        for (v, set) in self.values.iter().zip(&self.set_by_master) {
-            b.push(*set as u8);
-            match v {
-                Value::Real(x) => {
-                    b.push(0);
-                    b.extend_from_slice(&x.to_le_bytes())
-                }
-                Value::Integer(x) => {
-                    b.push(1);
-                    b.extend_from_slice(&x.to_le_bytes())
-                }
-                Value::Boolean(x) => {
-                    b.push(2);
-                    b.push(*x as u8)
-                }
-                Value::String(s) => {
-                    b.push(3);
-                    b.extend_from_slice(&(s.len() as u64).to_le_bytes());
-                    b.extend_from_slice(s.as_bytes())
-                }
-            }
-        }
-        match &self.step {
-            None => b.push(0),
-            Some(EngineState::Frame(s)) => {
-                b.push(1);
-                b.extend_from_slice(&s.to_bytes())
-            }
-            Some(EngineState::Rig(s)) => {
-                b.push(2);
-                b.extend_from_slice(&s.to_bytes())
-            }
-        }
-        b
-    }
-
-    /// Inverse of [`InstanceState::to_bytes`]: anything else (another
-    /// FMU's state, truncated or altered bytes) is an error naming what is
-    /// wrong and at which byte.
-    pub fn from_bytes(bytes: &[u8]) -> Result<InstanceState> {
-        let bad = |what: &str, at: usize| {
-            Error::parameter(
-                "fmi2DeSerializeFMUstate",
-                "serializedState",
-                format!("{} bytes", bytes.len()),
-                format!("bytes written by fmi2SerializeFMUstate of this FMU ({what} at byte {at})"),
-            )
-        };
-        let end = || bad("the image ends early", bytes.len());
-        let mut r = Reader { b: bytes, i: 0 };
-        if r.take(5).ok_or_else(end)? != b"TKRF1" {
-            return Err(bad("no TKRF1 signature", 0));
-        }
-        let machine = match r.u8().ok_or_else(end)? {
-            0 => Machine::Instantiated,
-            1 => Machine::InitializationMode,
-            2 => Machine::StepComplete,
-            3 => Machine::StepFailed,
-            4 => Machine::Terminated,
-            5 => Machine::Error,
-            m => return Err(bad(&format!("unknown instance state {m}"), r.i - 1)),
-        };
-        let time = r.f().ok_or_else(end)?;
-        let start = r.f().ok_or_else(end)?;
-        let terminated = r.u8().ok_or_else(end)? != 0;
-        let n = r.n().ok_or_else(end)?;
-        if n > bytes.len() {
-            return Err(bad(&format!("a count of {n} variables"), r.i - 8));
-        }
-        let mut values = Vec::with_capacity(n);
-        let mut set_by_master = Vec::with_capacity(n);
-        for _ in 0..n {
-            set_by_master.push(r.u8().ok_or_else(end)? != 0);
-            values.push(match r.u8().ok_or_else(end)? {
-                0 => Value::Real(r.f().ok_or_else(end)?),
-                1 => {
-                    let s = r.take(4).ok_or_else(end)?;
-                    Value::Integer(i32::from_le_bytes([s[0], s[1], s[2], s[3]]))
-                }
-                2 => Value::Boolean(r.u8().ok_or_else(end)? != 0),
-                3 => {
-                    let len = r.n().ok_or_else(end)?;
-                    let at = r.i;
-                    let text = r.take(len).ok_or_else(end)?;
-                    Value::String(
-                        String::from_utf8(text.to_vec())
-                            .map_err(|_| bad("a string that is not UTF-8", at))?,
-                    )
-                }
-                t => return Err(bad(&format!("unknown value type {t}"), r.i - 1)),
-            });
-        }
-        let at = r.i;
-        let step = match r.u8().ok_or_else(end)? {
-            0 => None,
-            1 => Some(EngineState::Frame(StepState::from_bytes(&bytes[r.i..])?)),
-            2 => Some(EngineState::Rig(RigStepState::from_bytes(&bytes[r.i..])?)),
-            k => return Err(bad(&format!("unknown engine kind {k}"), at)),
-        };
-        if step.is_none() && r.i != bytes.len() {
-            return Err(bad(
-                &format!("{} bytes after the end of the image", bytes.len() - r.i),
-                r.i,
-            ));
-        }
-        Ok(InstanceState {
-            machine,
-            values,
-            set_by_master,
-            time,
-            start,
-            terminated,
-            step,
-        })
-    }
-}

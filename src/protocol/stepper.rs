@@ -24,7 +24,6 @@
 
 use std::sync::Arc;
 
-use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
 use crate::multibody::{CoordId, CoordMode};
 use crate::output::ChannelSet;
@@ -193,7 +192,7 @@ pub struct Inputs {
 /// A coordinate's driver as applied, by reference to the protocol (so the
 /// state is plain numbers).
 #[derive(Clone, Copy, Debug, PartialEq)]
-enum Act {
+pub(crate) enum Act {
     Free,
     Lock(f64),
     /// The prescribed profile of phase `phase`'s driver for this coordinate,
@@ -212,7 +211,7 @@ enum Act {
 
 /// How a protocol ended.
 #[derive(Clone, Debug, PartialEq)]
-enum End {
+pub(crate) enum End {
     /// Its last phase finished.
     Complete,
     /// A stop rule with `End` ended it as designed.
@@ -225,29 +224,29 @@ enum End {
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepState {
     /// Time of the last grid sample, s.
-    t: f64,
+    pub(crate) t: f64,
     /// Its index on the current phase's grid.
-    sample: usize,
-    q: Vec<f64>,
-    u: Vec<f64>,
-    act: Vec<Act>,
+    pub(crate) sample: usize,
+    pub(crate) q: Vec<f64>,
+    pub(crate) u: Vec<f64>,
+    pub(crate) act: Vec<Act>,
     /// Phase whose axial profile applies, and its start time.
-    axial: (usize, f64),
-    phase: usize,
-    phase_start: f64,
-    end: Option<End>,
+    pub(crate) axial: (usize, f64),
+    pub(crate) phase: usize,
+    pub(crate) phase_start: f64,
+    pub(crate) end: Option<End>,
     pub inputs: Inputs,
     /// The channel row (all channels) at [`Stepper::time`].
-    row: Vec<f64>,
+    pub(crate) row: Vec<f64>,
     /// A time between grid samples that `row` shows (an FMU communication
     /// point off the grid), if the last step ended at one.
-    between: Option<f64>,
+    pub(crate) between: Option<f64>,
     /// The quasi-static continuation within the current phase; `settled`
     /// false means the next sample first brings the state to equilibrium
     /// at its start (a new phase's drivers, or a dynamic phase's start).
-    carry: QsCarry,
+    pub(crate) carry: QsCarry,
     /// The first sample (t = 0) has not yet had its hook and stop rules.
-    first: bool,
+    pub(crate) first: bool,
 }
 
 /// What the step loop looks up, resolved once: each phase's driver profiles
@@ -1132,219 +1131,6 @@ impl<'f> Stepper<'f> {
             Advanced::Lost(_) => {}
         }
         Ok(())
-    }
-}
-
-/// The first bytes of a test-frame state image, with its layout's version.
-const MAGIC: &[u8] = b"TKRS2";
-
-impl StepState {
-    /// A self-describing byte image (FMU state serialisation).
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let mut w = Writer::new(MAGIC);
-        w.f(self.t);
-        w.n(self.sample);
-        for v in [&self.q, &self.u, &self.row] {
-            w.floats(v);
-        }
-        w.n(self.act.len());
-        for a in &self.act {
-            match *a {
-                Act::Free => w.u8(0),
-                Act::Lock(v) => {
-                    w.u8(1);
-                    w.f(v)
-                }
-                Act::Prescribe { phase, t0, off } => {
-                    w.u8(2);
-                    w.n(phase);
-                    w.f(t0);
-                    w.f(off)
-                }
-                Act::Load { phase, t0 } => {
-                    w.u8(3);
-                    w.n(phase);
-                    w.f(t0)
-                }
-                Act::Controlled(v) => {
-                    w.u8(4);
-                    w.f(v)
-                }
-            }
-        }
-        w.n(self.axial.0);
-        w.f(self.axial.1);
-        w.n(self.phase);
-        w.f(self.phase_start);
-        match &self.end {
-            None => w.u8(0),
-            Some(End::Complete) => w.u8(1),
-            Some(End::Rule(r)) => {
-                w.u8(2);
-                w.text(Some(r))
-            }
-            Some(End::Lost(r)) => {
-                w.u8(3);
-                w.text(Some(r))
-            }
-        }
-        match self.between {
-            None => w.u8(0),
-            Some(t) => {
-                w.u8(1);
-                w.f(t)
-            }
-        }
-        w.u8(self.first as u8);
-        for m in [self.inputs.ap, self.inputs.ie] {
-            match m {
-                InputMode::Script => w.u8(0),
-                InputMode::Position(v) => {
-                    w.u8(1);
-                    w.f(v)
-                }
-                InputMode::Force(v) => {
-                    w.u8(2);
-                    w.f(v)
-                }
-            }
-        }
-        for o in [self.inputs.axial, self.inputs.flexion] {
-            match o {
-                None => w.u8(0),
-                Some(v) => {
-                    w.u8(1);
-                    w.f(v)
-                }
-            }
-        }
-        w.u8(self.carry.settled as u8);
-        match &self.carry.prev {
-            None => w.u8(0),
-            Some(p) => {
-                w.u8(1);
-                w.floats(p);
-            }
-        }
-        w.0
-    }
-
-    /// Inverse of [`StepState::to_bytes`]; an error for anything else.
-    pub fn from_bytes(bytes: &[u8]) -> Result<StepState> {
-        let bad = || {
-            Error::parameter(
-                "fmi2DeSerializeFMUstate",
-                "serializedState",
-                format!("{} bytes of its test-frame part", bytes.len()),
-                "bytes written by fmi2SerializeFMUstate of this FMU (a test-frame state)",
-            )
-        };
-        let mut r = Reader { b: bytes, i: 0 };
-        if r.take(MAGIC.len()).ok_or_else(bad)? != MAGIC {
-            return Err(bad());
-        }
-        let t = r.f().ok_or_else(bad)?;
-        let sample = r.n().ok_or_else(bad)?;
-        let mut vecs = Vec::new();
-        for _ in 0..3 {
-            vecs.push(r.floats().ok_or_else(bad)?);
-        }
-        let na = r.n().ok_or_else(bad)?;
-        if na > bytes.len() {
-            return Err(bad());
-        }
-        let mut act = Vec::with_capacity(na);
-        for _ in 0..na {
-            act.push(match r.u8().ok_or_else(bad)? {
-                0 => Act::Free,
-                1 => Act::Lock(r.f().ok_or_else(bad)?),
-                2 => Act::Prescribe {
-                    phase: r.n().ok_or_else(bad)?,
-                    t0: r.f().ok_or_else(bad)?,
-                    off: r.f().ok_or_else(bad)?,
-                },
-                3 => Act::Load {
-                    phase: r.n().ok_or_else(bad)?,
-                    t0: r.f().ok_or_else(bad)?,
-                },
-                4 => Act::Controlled(r.f().ok_or_else(bad)?),
-                _ => return Err(bad()),
-            });
-        }
-        let axial = (r.n().ok_or_else(bad)?, r.f().ok_or_else(bad)?);
-        let phase = r.n().ok_or_else(bad)?;
-        let phase_start = r.f().ok_or_else(bad)?;
-        let end = match r.u8().ok_or_else(bad)? {
-            0 => None,
-            1 => Some(End::Complete),
-            2 => Some(End::Rule(r.text().flatten().ok_or_else(bad)?)),
-            3 => Some(End::Lost(r.text().flatten().ok_or_else(bad)?)),
-            _ => return Err(bad()),
-        };
-        let between = match r.u8().ok_or_else(bad)? {
-            0 => None,
-            1 => Some(r.f().ok_or_else(bad)?),
-            _ => return Err(bad()),
-        };
-        let first = match r.u8().ok_or_else(bad)? {
-            0 => false,
-            1 => true,
-            _ => return Err(bad()),
-        };
-        let mut modes = Vec::new();
-        for _ in 0..2 {
-            modes.push(match r.u8().ok_or_else(bad)? {
-                0 => InputMode::Script,
-                1 => InputMode::Position(r.f().ok_or_else(bad)?),
-                2 => InputMode::Force(r.f().ok_or_else(bad)?),
-                _ => return Err(bad()),
-            });
-        }
-        let mut opts = Vec::new();
-        for _ in 0..2 {
-            opts.push(match r.u8().ok_or_else(bad)? {
-                0 => None,
-                1 => Some(r.f().ok_or_else(bad)?),
-                _ => return Err(bad()),
-            });
-        }
-        let settled = match r.u8().ok_or_else(bad)? {
-            0 => false,
-            1 => true,
-            _ => return Err(bad()),
-        };
-        let prev = match r.u8().ok_or_else(bad)? {
-            0 => None,
-            1 => Some(r.floats().ok_or_else(bad)?),
-            _ => return Err(bad()),
-        };
-        if r.i != bytes.len() {
-            return Err(bad());
-        }
-        let row = vecs.pop().unwrap_or_default();
-        let u = vecs.pop().unwrap_or_default();
-        let q = vecs.pop().unwrap_or_default();
-        Ok(StepState {
-            t,
-            sample,
-            q,
-            u,
-            act,
-            axial,
-            phase,
-            phase_start,
-            end,
-            inputs: Inputs {
-                ap: modes[0],
-                ie: modes[1],
-                axial: opts[0],
-                flexion: opts[1],
-            },
-            row,
-            between,
-            carry: QsCarry { settled, prev },
-            first,
-        })
     }
 }
 

@@ -353,6 +353,8 @@ pub struct RigModel {
     /// along the tibial axis (tibia frame), m: the joint line (MODEL_SPEC 4,
     /// docs/rig.md "Patellar height").
     pub joint_line_points: [Pt3; 2],
+    /// The solver work done on this model so far (benches read it).
+    pub work: crate::rig::sim::work::WorkCounters,
 }
 
 fn finite3(ctx: &str, name: &str, v: [f64; 3]) -> Result<Vec3> {
@@ -548,6 +550,7 @@ impl RigModel {
             )?),
         };
         Ok(RigModel {
+            work: Default::default(),
             name: f.name,
             description: f.description,
             source: path.to_path_buf(),

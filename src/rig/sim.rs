@@ -51,9 +51,11 @@ const MAX_ITER: usize = 300;
 /// halve it in 300; docs/benchmarks.md "Knee rig").
 const STALL_ITER: usize = 100;
 
-/// Work counters of the rig's quasi-static solves, process-wide (relaxed
-/// atomics: diagnostics for benches, never read by the engine; totals do
-/// not depend on the thread count, as every run is deterministic).
+/// Work counters of the rig's quasi-static solves, kept by the rig model
+/// they ran on (`RigModel::work`; relaxed atomics, as runs on one model may
+/// share it across threads: diagnostics for benches, never read by the
+/// engine; totals do not depend on the thread count, as every run is
+/// deterministic).
 pub mod work {
     use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -75,43 +77,56 @@ pub mod work {
     }
 
     impl SolveWork {
+        fn zip(&self, o: &SolveWork, f: impl Fn(u64, u64) -> u64) -> SolveWork {
+            SolveWork {
+                solves: f(self.solves, o.solves),
+                failed_solves: f(self.failed_solves, o.failed_solves),
+                iterations: f(self.iterations, o.iterations),
+                failed_iterations: f(self.failed_iterations, o.failed_iterations),
+                full_fd_iterations: f(self.full_fd_iterations, o.full_fd_iterations),
+                tf_evals: f(self.tf_evals, o.tf_evals),
+                pf_evals: f(self.pf_evals, o.pf_evals),
+            }
+        }
         /// `self - earlier`, counter by counter.
         pub fn since(&self, earlier: &SolveWork) -> SolveWork {
-            SolveWork {
-                solves: self.solves - earlier.solves,
-                failed_solves: self.failed_solves - earlier.failed_solves,
-                iterations: self.iterations - earlier.iterations,
-                failed_iterations: self.failed_iterations - earlier.failed_iterations,
-                full_fd_iterations: self.full_fd_iterations - earlier.full_fd_iterations,
-                tf_evals: self.tf_evals - earlier.tf_evals,
-                pf_evals: self.pf_evals - earlier.pf_evals,
-            }
+            self.zip(earlier, |a, b| a - b)
+        }
+        /// `self + other`, counter by counter.
+        pub fn plus(&self, other: &SolveWork) -> SolveWork {
+            self.zip(other, |a, b| a + b)
         }
     }
 
-    pub(super) static SOLVES: AtomicU64 = AtomicU64::new(0);
-    pub(super) static FAILED_SOLVES: AtomicU64 = AtomicU64::new(0);
-    pub(super) static ITERATIONS: AtomicU64 = AtomicU64::new(0);
-    pub(super) static FAILED_ITERATIONS: AtomicU64 = AtomicU64::new(0);
-    pub(super) static FULL_FD_ITERATIONS: AtomicU64 = AtomicU64::new(0);
-    pub(super) static TF_EVALS: AtomicU64 = AtomicU64::new(0);
-    pub(super) static PF_EVALS: AtomicU64 = AtomicU64::new(0);
+    /// The counters of one rig model.
+    #[derive(Debug, Default)]
+    pub struct WorkCounters {
+        pub(crate) solves: AtomicU64,
+        pub(crate) failed_solves: AtomicU64,
+        pub(crate) iterations: AtomicU64,
+        pub(crate) failed_iterations: AtomicU64,
+        pub(crate) full_fd_iterations: AtomicU64,
+        pub(crate) tf_evals: AtomicU64,
+        pub(crate) pf_evals: AtomicU64,
+    }
 
-    pub(super) fn add(c: &AtomicU64, n: u64) {
+    pub(crate) fn add(c: &AtomicU64, n: u64) {
         c.fetch_add(n, Ordering::Relaxed);
     }
 
-    /// The counters now.
-    pub fn now() -> SolveWork {
-        let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
-        SolveWork {
-            solves: g(&SOLVES),
-            failed_solves: g(&FAILED_SOLVES),
-            iterations: g(&ITERATIONS),
-            failed_iterations: g(&FAILED_ITERATIONS),
-            full_fd_iterations: g(&FULL_FD_ITERATIONS),
-            tf_evals: g(&TF_EVALS),
-            pf_evals: g(&PF_EVALS),
+    impl WorkCounters {
+        /// The counters now.
+        pub fn now(&self) -> SolveWork {
+            let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
+            SolveWork {
+                solves: g(&self.solves),
+                failed_solves: g(&self.failed_solves),
+                iterations: g(&self.iterations),
+                failed_iterations: g(&self.failed_iterations),
+                full_fd_iterations: g(&self.full_fd_iterations),
+                tf_evals: g(&self.tf_evals),
+                pf_evals: g(&self.pf_evals),
+            }
         }
     }
 }
@@ -611,7 +626,7 @@ impl<'m> RigSim<'m> {
     /// run by the caller).
     pub(crate) fn eval_tf(&mut self) -> Result<()> {
         let m = self.model;
-        work::add(&work::TF_EVALS, 1);
+        work::add(&self.model.work.tf_evals, 1);
         let fem = self.data.body_pose[m.b.femur.index()];
         let ins = self.data.body_pose[m.b.insert.index()];
         let (vf, vi) = self.velocities(m.b.femur, m.b.insert);
@@ -630,7 +645,7 @@ impl<'m> RigSim<'m> {
     /// run by the caller).
     fn eval_pf(&mut self) -> Result<()> {
         let m = self.model;
-        work::add(&work::PF_EVALS, 1);
+        work::add(&self.model.work.pf_evals, 1);
         let fem = self.data.body_pose[m.b.femur.index()];
         let pat = self.data.body_pose[m.b.patella.index()];
         let (vf, vp) = self.velocities(m.b.femur, m.b.patella);
@@ -931,11 +946,11 @@ impl<'m> RigSim<'m> {
     pub fn solve(&mut self, drive: Drive, tol: f64) -> Result<usize> {
         let mut iters = 0;
         let res = self.solve_counted(drive, tol, &mut iters);
-        work::add(&work::SOLVES, 1);
-        work::add(&work::ITERATIONS, iters as u64);
+        work::add(&self.model.work.solves, 1);
+        work::add(&self.model.work.iterations, iters as u64);
         if res.is_err() {
-            work::add(&work::FAILED_SOLVES, 1);
-            work::add(&work::FAILED_ITERATIONS, iters as u64);
+            work::add(&self.model.work.failed_solves, 1);
+            work::add(&self.model.work.failed_iterations, iters as u64);
         }
         res
     }
@@ -1040,7 +1055,7 @@ impl<'m> RigSim<'m> {
             // Newton matrix.
             *iters += 1;
             if full_fd {
-                work::add(&work::FULL_FD_ITERATIONS, 1);
+                work::add(&self.model.work.full_fd_iterations, 1);
             }
             let mut a = DMatrix::zeros(nr, nu);
             let frozen = self.frozen();

@@ -16,7 +16,6 @@
 //! `rig::squat::run_squat`). Excursions are from the start pose (m, +
 //! pulled in). docs/fmu.md "Knee-rig protocols".
 
-use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
 use crate::math::Vec3;
 use crate::multibody::{fwd_position, fwd_velocity};
@@ -51,25 +50,25 @@ pub enum QuadInput {
 #[derive(Clone, Debug, PartialEq)]
 pub struct RigStepState {
     pub t: f64,
-    q: Vec<f64>,
-    u: Vec<f64>,
-    quad_tension: f64,
-    ankle_force: [f64; 3],
+    pub(crate) q: Vec<f64>,
+    pub(crate) u: Vec<f64>,
+    pub(crate) quad_tension: f64,
+    pub(crate) ankle_force: [f64; 3],
     /// Knee flexion of the last pose, rad (the scripted quasi-static
     /// squat continues from it).
-    flexion: f64,
+    pub(crate) flexion: f64,
     /// Actuator excursion from the start pose (m) and its rate (m/s).
-    excursion: f64,
-    rate: f64,
+    pub(crate) excursion: f64,
+    pub(crate) rate: f64,
     /// The integrator's next step (dynamic; 0: estimate it).
-    h_next: f64,
+    pub(crate) h_next: f64,
     /// Knee flexion (rad), excursion (m), tension (N) and coordinates of
     /// the pose before this one: the linear predictor of the next pose in
     /// whichever of the three drives it (as `run_squat`'s in flexion).
-    prev: Option<([f64; 3], Vec<f64>)>,
+    pub(crate) prev: Option<([f64; 3], Vec<f64>)>,
     pub finished: Option<String>,
     pub input: QuadInput,
-    row: Vec<f64>,
+    pub(crate) row: Vec<f64>,
 }
 
 /// A rig protocol being stepped on a rig model it borrows
@@ -869,107 +868,12 @@ fn set_between(sim: &mut RigSim, a: &RigState, b: &RigState, w: f64) {
     });
 }
 
-impl RigStepState {
-    /// A compact image (little-endian), read back by
-    /// [`RigStepState::from_bytes`].
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let mut w = Writer::new(b"TKRR1");
-        w.f(self.t);
-        w.floats(&self.q);
-        w.floats(&self.u);
-        w.f(self.quad_tension);
-        w.floats(&self.ankle_force);
-        for x in [self.flexion, self.excursion, self.rate, self.h_next] {
-            w.f(x);
-        }
-        match &self.prev {
-            None => w.u8(0),
-            Some((k, q)) => {
-                w.u8(1);
-                w.floats(k);
-                w.floats(q);
-            }
-        }
-        let (tag, v) = match self.input {
-            QuadInput::Script => (0u8, 0.0),
-            QuadInput::Excursion(e) => (1, e),
-            QuadInput::Force(x) => (2, x),
-        };
-        w.u8(tag);
-        w.f(v);
-        w.text(self.finished.as_deref());
-        w.floats(&self.row);
-        w.0
-    }
-
-    pub fn from_bytes(bytes: &[u8]) -> Result<RigStepState> {
-        let bad = || {
-            Error::parameter(
-                "fmi2DeSerializeFMUstate",
-                "serializedState",
-                format!("{} bytes of its knee-rig part", bytes.len()),
-                "bytes written by fmi2SerializeFMUstate of this FMU (a knee-rig state)",
-            )
-        };
-        let mut r = Reader { b: bytes, i: 0 };
-        if r.take(5).ok_or_else(bad)? != b"TKRR1" {
-            return Err(bad());
-        }
-        let t = r.f().ok_or_else(bad)?;
-        let q = r.floats().ok_or_else(bad)?;
-        let u = r.floats().ok_or_else(bad)?;
-        let quad_tension = r.f().ok_or_else(bad)?;
-        let af = r.floats().ok_or_else(bad)?;
-        let ankle_force: [f64; 3] = af.try_into().map_err(|_| bad())?;
-        let mut g = [0.0; 4];
-        for x in &mut g {
-            *x = r.f().ok_or_else(bad)?;
-        }
-        let prev = match r.u8().ok_or_else(bad)? {
-            0 => None,
-            1 => {
-                let k: [f64; 3] = r.floats().ok_or_else(bad)?.try_into().map_err(|_| bad())?;
-                Some((k, r.floats().ok_or_else(bad)?))
-            }
-            _ => return Err(bad()),
-        };
-        let tag = r.u8().ok_or_else(bad)?;
-        let v = r.f().ok_or_else(bad)?;
-        let input = match tag {
-            0 => QuadInput::Script,
-            1 => QuadInput::Excursion(v),
-            2 => QuadInput::Force(v),
-            _ => return Err(bad()),
-        };
-        let finished = r.text().ok_or_else(bad)?;
-        let row = r.floats().ok_or_else(bad)?;
-        if r.i != bytes.len() || q.len() != u.len() {
-            return Err(bad());
-        }
-        Ok(RigStepState {
-            t,
-            q,
-            u,
-            quad_tension,
-            ankle_force,
-            flexion: g[0],
-            excursion: g[1],
-            rate: g[2],
-            h_next: g[3],
-            prev,
-            finished,
-            input,
-            row,
-        })
-    }
-}
-
 /// A [`RigStepper`] that owns its rig model (for front ends such as the
 /// FMU whose instances outlive any borrow).
 pub struct OwnedRigStepper {
     // Declared before the model: dropped first, while the model still lives.
     stepper: RigStepper<'static>,
-    _model: Box<RigModel>,
+    model: Box<RigModel>,
 }
 
 impl OwnedRigStepper {
@@ -988,7 +892,7 @@ impl OwnedRigStepper {
         let stepper = RigStepper::new(m, p)?;
         Ok(OwnedRigStepper {
             stepper,
-            _model: model,
+            model,
         })
     }
     pub fn step_to(&mut self, t1: f64) -> Result<bool> {
@@ -1004,6 +908,10 @@ impl OwnedRigStepper {
     }
     pub fn protocol(&self) -> &RigProtocol {
         self.stepper.protocol()
+    }
+    /// The rig model it runs on.
+    pub fn model(&self) -> &RigModel {
+        &self.model
     }
     pub fn channels(&self) -> &ChannelSet {
         self.stepper.channels()

@@ -100,6 +100,8 @@ pub struct StudyReport {
     pub summary_csv: PathBuf,
     pub summary_md: PathBuf,
     pub plots: Vec<PathBuf>,
+    /// The solver work of all runs (summed over the study's rig models).
+    pub work: crate::rig::sim::work::SolveWork,
 }
 
 /// The packaged patellar-height study script (`lua/patellar_height_study.lua`
@@ -187,11 +189,15 @@ fn run_in_pool(study: &RigStudy, out: &Path) -> Result<StudyReport> {
     }
     let (summary_csv, summary_md) = write_tables(out, study, &runs)?;
     let plots = write_study_plots(out, study, &runs)?;
+    let work = models
+        .iter()
+        .fold(Default::default(), |w, m| m.work.now().plus(&w));
     Ok(StudyReport {
         runs,
         summary_csv,
         summary_md,
         plots,
+        work,
     })
 }
 
