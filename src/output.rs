@@ -93,11 +93,16 @@ impl<'a, T> Registry<'a, T> {
         &self.entries
     }
 
-    /// Name, unit and description of each channel, in row order.
-    pub fn defs(&self) -> Vec<(String, &'static str, String)> {
+    /// Name, unit, description and kind of each channel, in row order.
+    pub fn defs(&self) -> Vec<Channel> {
         self.entries
             .iter()
-            .map(|c| (c.name.clone(), c.unit, c.description.clone()))
+            .map(|c| Channel {
+                name: c.name.clone(),
+                unit: c.unit.to_string(),
+                description: c.description.clone(),
+                kind: c.kind,
+            })
             .collect()
     }
 
@@ -105,7 +110,7 @@ impl<'a, T> Registry<'a, T> {
     pub fn set(&self) -> Result<ChannelSet> {
         let mut set = ChannelSet::new();
         for c in &self.entries {
-            set.add(&c.name, c.unit, &c.description)?;
+            set.add_kind(&c.name, c.unit, &c.description, c.kind)?;
         }
         Ok(set)
     }
@@ -124,6 +129,8 @@ pub struct Channel {
     /// SI unit, `1` for dimensionless counts.
     pub unit: String,
     pub description: String,
+    /// A physical quantity or a count (an FMU Integer output).
+    pub kind: Kind,
 }
 
 /// Index of a channel in its [`ChannelSet`] (and column of a row).
@@ -147,6 +154,26 @@ impl ChannelSet {
     /// name with whitespace, `,`, `"`, `[` or `]` (it must survive a CSV
     /// header `name [unit]`), or a name already registered.
     pub fn add(&mut self, name: &str, unit: &str, description: &str) -> Result<ChannelId> {
+        self.add_kind(name, unit, description, Kind::Real)
+    }
+
+    /// The set of `channels`, in order.
+    pub fn of<'c>(channels: impl IntoIterator<Item = &'c Channel>) -> Result<ChannelSet> {
+        let mut set = ChannelSet::new();
+        for c in channels {
+            set.add_kind(&c.name, &c.unit, &c.description, c.kind)?;
+        }
+        Ok(set)
+    }
+
+    /// [`ChannelSet::add`] of a channel of `kind`.
+    pub fn add_kind(
+        &mut self,
+        name: &str,
+        unit: &str,
+        description: &str,
+        kind: Kind,
+    ) -> Result<ChannelId> {
         let bad = |c: char| c.is_whitespace() || matches!(c, ',' | '"' | '[' | ']');
         if name.is_empty() || name.chars().any(bad) {
             return Err(Error::parameter(
@@ -181,6 +208,7 @@ impl ChannelSet {
             name: name.to_string(),
             unit: unit.to_string(),
             description: description.to_string(),
+            kind,
         });
         Ok(ChannelId(id))
     }

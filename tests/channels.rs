@@ -105,7 +105,7 @@ fn a_protocol_records_the_registry_and_its_phase() {
     let frame = build_frame(&p, load_implant(&p).unwrap()).unwrap();
     let ch = channels_of(&p, &frame).unwrap();
     let reg = registry(&frame, Default::default());
-    let names: Vec<&str> = ch.all.iter().map(|c| c.0.as_str()).collect();
+    let names: Vec<&str> = ch.all.iter().map(|c| c.name.as_str()).collect();
     let from_registry: Vec<&str> = reg.entries().iter().map(|c| c.name.as_str()).collect();
     assert_eq!(&names[..names.len() - 1], &from_registry[..]);
     assert_eq!(names.last(), Some(&"phase"));

@@ -1020,10 +1020,7 @@ fn run_test(test: RunTest) -> Result<()> {
         };
     }
     let defs = channels(&frame);
-    let mut set = tkr::output::ChannelSet::new();
-    for (n, u, d) in &defs {
-        set.add(n, u, d)?;
-    }
+    let set = tkr::output::ChannelSet::of(&defs)?;
     std::fs::create_dir_all(&out).map_err(|e| tkr::error::Error::io(&out, e))?;
     let csv_path = out.join(format!("{name}.csv"));
     let mut sink = tkr::output::CsvSink::create(&csv_path, &set)?;

@@ -383,7 +383,7 @@ impl Instance {
         };
         let names: Vec<String> = match &engine {
             Engine::Frame { stepper, .. } => {
-                stepper.channels().all.iter().map(|c| c.0.clone()).collect()
+                stepper.channels().names()
             }
             Engine::Rig(r) => r.channels().iter().map(|c| c.name.clone()).collect(),
         };
@@ -406,9 +406,13 @@ impl Instance {
             Role::Channel(_) => {
                 self.ensure_run()?;
                 let run = self.run.as_ref().expect("run created above");
-                Ok(Value::Real(
-                    run.out_idx[i].map_or(0.0, |k| run.engine.row()[k]),
-                ))
+                let x = run.out_idx[i].map_or(0.0, |k| run.engine.row()[k]);
+                // A count's row value is a whole number well inside i32.
+                Ok(if self.vars[i].ty == VarType::Integer {
+                    Value::Integer(x as i32)
+                } else {
+                    Value::Real(x)
+                })
             }
             Role::Finished => Ok(Value::Boolean(
                 self.run

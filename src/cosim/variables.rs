@@ -9,6 +9,7 @@ use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
+use crate::output::{Channel, Kind};
 use crate::lua::{Limits, ParamValue, Script};
 use crate::protocol::exec::{build_frame, channels_of, Channels};
 use crate::protocol::spec::Plan;
@@ -311,25 +312,30 @@ pub fn build_table(
             role: Role::ScriptParam(name.clone()),
         });
     }
-    // A channel as a Real output (a dimensionless "1" has no FMI unit).
-    let channel = |vr: u32, name: &str, unit: &str, description: String| Variable {
-        vr,
-        name: name.to_string(),
-        ty: VarType::Real,
-        causality: "output",
-        variability: "continuous",
-        start: None,
-        unit: if unit == "1" {
-            String::new()
-        } else {
-            unit.to_string()
-        },
-        description,
-        role: Role::Channel(name.to_string()),
+    // A channel as an output: a physical quantity a continuous Real (a
+    // dimensionless "1" has no FMI unit), a count a discrete Integer (FMI
+    // 2.0 gives Integer no unit; the description says it is a count).
+    let channel = |vr: u32, c: &Channel, description: String| {
+        let count = c.kind == Kind::Integer;
+        Variable {
+            vr,
+            name: c.name.clone(),
+            ty: if count { VarType::Integer } else { VarType::Real },
+            causality: "output",
+            variability: if count { "discrete" } else { "continuous" },
+            start: None,
+            unit: if c.unit == "1" {
+                String::new()
+            } else {
+                c.unit.clone()
+            },
+            description,
+            role: Role::Channel(c.name.clone()),
+        }
     };
-    for (k, (name, unit, desc)) in ch.all.iter().enumerate() {
-        if name != "time" {
-            v.push(channel(1000 + k as u32, name, unit, desc.clone()));
+    for (k, c) in ch.all.iter().enumerate() {
+        if c.name != "time" {
+            v.push(channel(1000 + k as u32, c, c.description.clone()));
         }
     }
     let mut next = v.iter().map(|x| x.vr).max().unwrap_or(1000) + 1;
@@ -339,16 +345,12 @@ pub fn build_table(
             .file_name()
             .map(|n| n.to_string_lossy().to_string())
             .unwrap_or_default();
-        for (name, unit, desc) in &ech.all {
-            if name == "time" || v.iter().any(|x| &x.name == name) {
+        for c in &ech.all {
+            if c.name == "time" || v.iter().any(|x| x.name == c.name) {
                 continue;
             }
-            v.push(channel(
-                next,
-                name,
-                unit,
-                format!("{desc} (with {fname}; 0 in protocols without it)"),
-            ));
+            let d = format!("{} (with {fname}; 0 in protocols without it)", c.description);
+            v.push(channel(next, c, d));
             next += 1;
         }
     }
@@ -358,15 +360,11 @@ pub fn build_table(
         if c.name == "time" || v.iter().any(|x| x.name == c.name) {
             continue;
         }
-        v.push(channel(
-            next,
-            &c.name,
-            &c.unit,
-            format!(
-                "{} (knee-rig protocols; 0 in test-frame protocols)",
-                c.description
-            ),
-        ));
+        let d = format!(
+            "{} (knee-rig protocols; 0 in test-frame protocols)",
+            c.description
+        );
+        v.push(channel(next, c, d));
         next += 1;
     }
     let ex = DefaultExperiment {

@@ -60,23 +60,18 @@ pub struct Channels {
 
 impl Channels {
     pub fn names(&self) -> Vec<String> {
-        self.all.iter().map(|c| c.0.clone()).collect()
+        self.all.iter().map(|c| c.name.clone()).collect()
     }
 
     /// The recorded channels as a [`ChannelSet`] (CSV header, FMU outputs).
     pub fn recorded_set(&self) -> Result<ChannelSet> {
-        let mut set = ChannelSet::new();
-        for &i in &self.recorded {
-            let (n, u, d) = &self.all[i];
-            set.add(n, u, d)?;
-        }
-        Ok(set)
+        ChannelSet::of(self.recorded.iter().map(|&i| &self.all[i]))
     }
 
     /// Index of `name` in `all`, or an error with the closest valid name.
     pub fn index(&self, context: &str, name: &str) -> Result<usize> {
-        self.all.iter().position(|c| c.0 == name).ok_or_else(|| {
-            let names: Vec<&str> = self.all.iter().map(|c| c.0.as_str()).collect();
+        self.all.iter().position(|c| c.name == name).ok_or_else(|| {
+            let names: Vec<&str> = self.all.iter().map(|c| c.name.as_str()).collect();
             unknown(context, "channel", name, &names)
         })
     }
@@ -86,11 +81,12 @@ impl Channels {
 /// rules are errors naming the phase and the closest valid channel.
 pub fn channels_of(p: &Protocol, frame: &TestFrame) -> Result<Channels> {
     let mut all = channels(frame);
-    all.push((
-        "phase".to_string(),
-        "1",
-        "protocol phase number (1 = first)".to_string(),
-    ));
+    all.push(ChannelDef {
+        name: "phase".to_string(),
+        unit: "1".to_string(),
+        description: "protocol phase number (1 = first)".to_string(),
+        kind: crate::output::Kind::Integer,
+    });
     let mut ch = Channels {
         all,
         recorded: Vec::new(),

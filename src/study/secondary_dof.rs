@@ -244,11 +244,8 @@ fn run_case(
 ) -> Result<CaseSummary> {
     let frame = TestFrame::new(implant, case.options.clone())?;
     let defs = channels(&frame);
-    let mut set = ChannelSet::new();
-    for (n, u, d) in &defs {
-        set.add(n, u, d)?;
-    }
-    let idx = |n: &str| defs.iter().position(|d| d.0 == n).unwrap();
+    let set = ChannelSet::of(&defs)?;
+    let idx = |n: &str| defs.iter().position(|d| d.name == n).unwrap();
     let (i_fap, i_tie, i_ml, i_si, i_vv, i_arm, i_ap, i_ie) = (
         idx("ap_force"),
         idx("ie_torque"),

@@ -10,9 +10,9 @@ use crate::output::Registry;
 use crate::testframe::test_spec::Neutral;
 use crate::testframe::{Sample, TestFrame};
 
-/// A recorded channel: name, unit, description (what the CSV header, the
-/// FMU and the viewer take).
-pub type ChannelDef = (String, &'static str, String);
+/// A recorded channel: name, unit, description and kind (what the CSV
+/// header, the FMU and the viewer take).
+pub type ChannelDef = crate::output::Channel;
 
 /// Every channel of a run on `frame` with displacements from `n`: time,
 /// the drivable coordinates and their actuators, the axial load and

@@ -76,9 +76,9 @@ fn poses_at(mb: &MultibodyModel, d: &mut MultibodyData, q: &[f64], bodies: &[Bod
 
 fn channel_specs(defs: &[ChannelDef]) -> Vec<ChannelSpec> {
     defs.iter()
-        .map(|(n, u, _)| ChannelSpec {
-            name: n.clone(),
-            unit: u.to_string(),
+        .map(|c| ChannelSpec {
+            name: c.name.clone(),
+            unit: c.unit.clone(),
         })
         .collect()
 }
@@ -620,7 +620,7 @@ pub fn run_script_recorded(
     // The replay keeps the samples done also when the run failed part-way.
     rec.finish()?;
     let outcome = r?;
-    let names = ch.recorded.iter().map(|&i| ch.all[i].0.clone()).collect();
+    let names = ch.recorded.iter().map(|&i| ch.all[i].name.clone()).collect();
     Ok(crate::study::script::ScriptRun::Single {
         protocol: Box::new(p),
         csv,
