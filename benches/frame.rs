@@ -31,7 +31,7 @@ fn time_run(frame: &TestFrame, method: &Method) -> (f64, Vec<f64>, String) {
     let spec = TestSpec::ap_drawer(0.005, 0.005, 300.0);
     let col = channels(frame)
         .iter()
-        .position(|c| c.0 == "ap_force")
+        .position(|c| c.name == "ap_force")
         .expect("an ap_force channel");
     let mut force = Vec::with_capacity(701);
     let t0 = Instant::now();

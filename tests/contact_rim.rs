@@ -197,7 +197,7 @@ fn ps_ie_rotation_at_300_n_runs_to_20_deg() {
         let mut ie_min = 0f64;
         let ie = tkr::testframe::test_spec::channels(&frame)
             .iter()
-            .position(|c| c.0 == "ie")
+            .position(|c| c.name == "ie")
             .unwrap();
         let (o, _) = run_test(
             &frame,

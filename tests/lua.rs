@@ -245,7 +245,8 @@ fn ap_drawer_is_bit_identical_from_the_cli_the_rust_api_and_testspec() {
     .unwrap();
     let rec = Recording::read_csv(&cli_out.join("ap_drawer.csv")).unwrap();
     let names = tkr::testframe::test_spec::channels(&frame);
-    for (k, (n, _, _)) in names.iter().enumerate() {
+    for (k, c) in names.iter().enumerate() {
+        let n = &c.name;
         let col = rec.column(n).unwrap();
         assert_eq!(col.len(), rows.len());
         for (a, r) in col.iter().zip(&rows) {
