@@ -4,7 +4,8 @@
 //! - `TKR_SOURCE_DIGEST`: SHA-256 over every file the library is compiled
 //!   from: `src/`, `build.rs`, `Cargo.toml`, `Cargo.lock` (the dependency
 //!   versions) and the files `src/` includes (`models/frames/`,
-//!   `assets/viewer/`, the Lua modules `lua/tkr/`), each as its path
+//!   `assets/viewer/`, the Lua modules `lua/tkr/`, the packaged frame
+//!   tests `lua/ap_drawer.lua` and `lua/ie_rotation.lua`), each as its path
 //!   relative to the crate, its length and its bytes, in path order. A build from a tarball or from a dirty
 //!   tree gets an id of its own; two checkouts of the same sources get the
 //!   same one whatever their commit or path.
@@ -19,7 +20,7 @@ use std::process::Command;
 use sha2::{Digest, Sha256};
 
 /// Inputs of the build, relative to the crate root.
-const SOURCES: [&str; 7] = [
+const SOURCES: [&str; 9] = [
     "src",
     "build.rs",
     "Cargo.toml",
@@ -27,6 +28,8 @@ const SOURCES: [&str; 7] = [
     "models/frames",
     "assets/viewer",
     "lua/tkr",
+    "lua/ap_drawer.lua",
+    "lua/ie_rotation.lua",
 ];
 
 fn files_under(p: &Path, out: &mut Vec<PathBuf>) {

@@ -20,7 +20,7 @@
 use std::time::Instant;
 
 use tkr::implants::{resolve_implant, Implant};
-use tkr::protocol::builtin::run_test;
+use tkr::lua::frame_tests::run_test;
 use tkr::solver::{SolverKind, SolverOptions};
 use tkr::testframe::run::Method;
 use tkr::testframe::test_spec::{channels, TestSpec};

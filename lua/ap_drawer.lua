@@ -1,6 +1,6 @@
 -- ap_drawer.lua: AP drawer on the range-of-constraint frame (MODEL_SPEC 1.3,
 -- ASTM F1223 style). The femur is seated at the flexion angle, the insert
--- settles to its neutral position under the 50 N settling load, then its AP
+-- settles to its neutral position under the settling load, then its AP
 -- position is driven from neutral to +anterior and -posterior, `cycles` full
 -- cycles at `freq_hz` (smooth start and return ramps), under a constant axial
 -- load. SI is free (it carries the load); the secondary DOFs named in `free`
@@ -16,6 +16,7 @@
 --   posterior_mm   posterior limit from neutral, mm           (5)
 --   freq_hz        cycle frequency, Hz                        (0.125)
 --   cycles         full cycles, a multiple of 0.5             (3)
+--   settle_load_n  axial load of the neutral search, N        (50, MODEL_SPEC 1.3)
 --   free           free secondary DOFs: ml, vv, ie (comma list; "" locks all) (vv)
 --   compliance     fixture-compliance hinge free              (false)
 --   vv_axis_m      height of the VV axis above the FE axis, m (0.128)

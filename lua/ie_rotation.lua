@@ -1,5 +1,5 @@
 -- ie_rotation.lua: IE rotation on the range-of-constraint frame (MODEL_SPEC
--- 1.3). The insert settles to neutral under the 50 N settling load and stays
+-- 1.3). The insert settles to neutral under the settling load and stays
 -- there (AP locked at neutral unless freed); the femoral component is rotated
 -- about the tibial axis to +-amplitude, `cycles` full cycles at `freq_hz`,
 -- under a constant axial load. SI is free; the secondary DOFs named in `free`
@@ -14,6 +14,7 @@
 --   amplitude_deg  IE amplitude, degrees                      (20)
 --   freq_hz        cycle frequency, Hz                        (0.125)
 --   cycles         full cycles, a multiple of 0.5             (3)
+--   settle_load_n  axial load of the neutral search, N        (50, MODEL_SPEC 1.3)
 --   free           free secondary DOFs: ml, vv, ap (comma list; "" locks all) (vv)
 --   compliance     fixture-compliance hinge free              (false)
 --   vv_axis_m      height of the VV axis above the FE axis, m (0.128)

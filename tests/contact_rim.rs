@@ -177,7 +177,7 @@ fn stiffness_near_the_rim_matches_finite_differences() {
 #[test]
 fn ps_ie_rotation_at_300_n_runs_to_20_deg() {
     use tkr::implants::{resolve_implant, Implant};
-    use tkr::protocol::builtin::run_test;
+    use tkr::lua::frame_tests::run_test;
     use tkr::testframe::run::Method;
     use tkr::testframe::test_spec::TestSpec;
     use tkr::testframe::{FrameOptions, TestFrame};

@@ -226,7 +226,7 @@ fn ap_drawer_is_bit_identical_from_the_cli_the_rust_api_and_testspec() {
     );
 
     // TestSpec, no Lua.
-    use tkr::protocol::builtin::run_test;
+    use tkr::lua::frame_tests::run_test;
     use tkr::testframe::test_spec::TestSpec;
     let frame = tkr::testframe::TestFrame::new(implant, Default::default()).unwrap();
     let mut spec = TestSpec::ap_drawer(5e-3, 5e-3, 400.0);

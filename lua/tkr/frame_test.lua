@@ -11,6 +11,7 @@
 --   axial_n        axial compression, N                       (300)
 --   freq_hz        cycle frequency, Hz                        (0.125)
 --   cycles         full cycles, a multiple of 0.5             (3)
+--   settle_load_n  axial load of the neutral search, N        (50, MODEL_SPEC 1.3)
 --   free           free secondary DOFs (comma list; "" locks all) (vv)
 --   compliance     fixture-compliance hinge free              (false)
 --   vv_axis_m      height of the VV axis above the FE axis, m (0.128)
@@ -31,6 +32,7 @@ function M.defaults(own)
     axial_n = 300,
     freq_hz = 0.125,
     cycles = 3,
+    settle_load_n = 50,
     free = "vv",
     compliance = false,
     vv_axis_m = 0.128,
@@ -88,7 +90,7 @@ function M.protocol(name, p, phase)
     atol = p.atol,
     velocity_atol = (p.velocity_atol > 0) and p.velocity_atol or nil,
     sample_interval = p.dt,
-    settle_load = 50,
+    settle_load = p.settle_load_n,
     axial = p.axial_n,
     phases = { phase },
   }

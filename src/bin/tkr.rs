@@ -918,7 +918,7 @@ fn pcl_study(quick: bool, opts: SweepOptions, out: &std::path::Path) -> Result<(
 }
 
 fn run_test(test: RunTest) -> Result<()> {
-    use tkr::protocol::builtin::run_test;
+    use tkr::lua::frame_tests::run_test;
     use tkr::testframe::test_spec::{channels, Secondary, TestSpec};
     use tkr::testframe::{FrameOptions, TestFrame};
     let mut detect = false;

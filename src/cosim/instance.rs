@@ -382,9 +382,7 @@ impl Instance {
             }
         };
         let names: Vec<String> = match &engine {
-            Engine::Frame { stepper, .. } => {
-                stepper.channels().names()
-            }
+            Engine::Frame { stepper, .. } => stepper.channels().names(),
             Engine::Rig(r) => r.channels().iter().map(|c| c.name.clone()).collect(),
         };
         let out_idx = self
@@ -685,4 +683,3 @@ impl Instance {
         Ok(())
     }
 }
-

@@ -9,8 +9,8 @@ use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
-use crate::output::{Channel, Kind};
 use crate::lua::{Limits, ParamValue, Script};
+use crate::output::{Channel, Kind};
 use crate::protocol::exec::{build_frame, channels_of, Channels};
 use crate::protocol::spec::Plan;
 
@@ -320,7 +320,11 @@ pub fn build_table(
         Variable {
             vr,
             name: c.name.clone(),
-            ty: if count { VarType::Integer } else { VarType::Real },
+            ty: if count {
+                VarType::Integer
+            } else {
+                VarType::Real
+            },
             causality: "output",
             variability: if count { "discrete" } else { "continuous" },
             start: None,
@@ -349,7 +353,10 @@ pub fn build_table(
             if c.name == "time" || v.iter().any(|x| x.name == c.name) {
                 continue;
             }
-            let d = format!("{} (with {fname}; 0 in protocols without it)", c.description);
+            let d = format!(
+                "{} (with {fname}; 0 in protocols without it)",
+                c.description
+            );
             v.push(channel(next, c, d));
             next += 1;
         }

@@ -11,6 +11,7 @@
 //! into Lua) that stop a runaway or hostile script with a clear message.
 
 mod api;
+pub mod frame_tests;
 pub mod grid;
 pub mod sandbox;
 
@@ -142,6 +143,18 @@ impl Script {
         models: PathBuf,
     ) -> Result<(Script, Built)> {
         Script::built_under(source, path, &as_text(sets), Guard::new(limits), models, 0)
+    }
+
+    /// [`Script::load_built_typed`] of the source text of the script at
+    /// `path` (a script built into the binary).
+    pub fn built_typed_from_source(
+        source: &str,
+        path: &Path,
+        sets: &[(String, Setting)],
+        limits: Limits,
+    ) -> Result<(Script, Built)> {
+        let models = crate::implants::models_dir();
+        Script::built_under(source, path, sets, Guard::new(limits), models, 0)
     }
 
     /// [`Script::load_built_in`] with typed settings (the FMU's parameters:

@@ -2,7 +2,6 @@
 //! time profiles that drive it ([`profile`]) and the engine that runs it
 //! ([`exec`]), one run at a time ([`stepper`]) or many ([`sweep`]).
 
-pub mod builtin;
 pub mod exec;
 pub use crate::profile;
 pub mod spec;

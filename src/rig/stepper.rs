@@ -890,10 +890,7 @@ impl OwnedRigStepper {
         // the stepper itself is never handed out.
         let m: &'static RigModel = unsafe { &*(model.as_ref() as *const RigModel) };
         let stepper = RigStepper::new(m, p)?;
-        Ok(OwnedRigStepper {
-            stepper,
-            model,
-        })
+        Ok(OwnedRigStepper { stepper, model })
     }
     pub fn step_to(&mut self, t1: f64) -> Result<bool> {
         self.stepper.step_to(t1)

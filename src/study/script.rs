@@ -92,7 +92,11 @@ pub fn run_script(
                     });
                 })?;
             let outcome = r?;
-            let names = ch.recorded.iter().map(|&i| ch.all[i].name.clone()).collect();
+            let names = ch
+                .recorded
+                .iter()
+                .map(|&i| ch.all[i].name.clone())
+                .collect();
             Ok(ScriptRun::Single {
                 protocol: Box::new(p),
                 csv,

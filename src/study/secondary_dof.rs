@@ -12,8 +12,8 @@ use rayon::prelude::*;
 
 use crate::error::Result;
 use crate::implants::{resolve_implant, Implant};
+use crate::lua::frame_tests::run_test;
 use crate::output::{markdown_table, ChannelSet, CsvSink};
-use crate::protocol::builtin::run_test;
 use crate::testframe::run::Method;
 use crate::testframe::test_spec::{channels, Secondary, Test, TestSpec};
 use crate::testframe::{FrameOptions, TestFrame};

@@ -2,7 +2,11 @@
 //! displacement-controlled from neutral between its limits) and IE rotation
 //! (femoral IE angle-controlled, insert locked at neutral), each with its
 //! secondary degrees of freedom locked or free, an axial load profile and a
-//! fixed sample interval. The channels every frame run records are in
+//! fixed sample interval. A [`TestSpec`] is the typed parameter set of the
+//! packaged scripts `lua/ap_drawer.lua` and `lua/ie_rotation.lua`, which
+//! define the protocol (`crate::lua::frame_tests` runs them); [`prepare`]
+//! sets the frame up the same way for the AP limit search, which steps
+//! outside a protocol. The channels every frame run records are in
 //! [`crate::testframe::channels`].
 
 use std::sync::Arc;

@@ -493,7 +493,7 @@ pub fn record_squat_named(
 }
 
 /// Run a built-in frame test (`tkr run ap-drawer|ie-rotation`) as
-/// [`crate::protocol::builtin::run_test`] does, recording its replay
+/// [`crate::lua::frame_tests::run_test`] does, recording its replay
 /// into `<dir>/<name>.replay.*`; `out` gets each channel row. The replay
 /// is written (with the frames done) also when the run fails part-way.
 pub fn run_test_recorded(
@@ -506,7 +506,7 @@ pub fn run_test_recorded(
 ) -> Result<(crate::testframe::run::RunOutcome, PathBuf)> {
     use crate::testframe::test_spec::{channels, Test};
     spec.validate()?;
-    let p = crate::protocol::builtin::protocol_of(spec, frame, method);
+    let p = crate::lua::frame_tests::protocol_of(spec, frame, method)?;
     let n = channels(frame).len();
     let ch = crate::protocol::exec::channels_of(&p, frame)?;
     let plot = match spec.test {
@@ -620,7 +620,11 @@ pub fn run_script_recorded(
     // The replay keeps the samples done also when the run failed part-way.
     rec.finish()?;
     let outcome = r?;
-    let names = ch.recorded.iter().map(|&i| ch.all[i].name.clone()).collect();
+    let names = ch
+        .recorded
+        .iter()
+        .map(|&i| ch.all[i].name.clone())
+        .collect();
     Ok(crate::study::script::ScriptRun::Single {
         protocol: Box::new(p),
         csv,
