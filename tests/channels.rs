@@ -98,7 +98,8 @@ fn each_channel_reads_what_it_names() {
 #[test]
 fn a_protocol_records_the_registry_and_its_phase() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("lua/ap_drawer.lua");
-    let (_, plan) = tkr::lua::Script::load(&path, &[], tkr::lua::Limits::default()).unwrap();
+    let sets = [("cycles", "0.5"), ("dt", "0.2")].map(|(k, v)| (k.to_string(), v.to_string()));
+    let (_, plan) = tkr::lua::Script::load(&path, &sets, tkr::lua::Limits::default()).unwrap();
     let tkr::protocol::spec::Plan::Single(p) = plan else {
         panic!()
     };
@@ -111,4 +112,29 @@ fn a_protocol_records_the_registry_and_its_phase() {
     assert_eq!(names.last(), Some(&"phase"));
     let header = ch.recorded_set().unwrap();
     assert_eq!(header.len(), names.len());
+    // The kinds reach the header: counts (springs, the phase number) are
+    // Integer, and a run gives them as whole numbers; under the 300 N axial
+    // load the medial condyle carries springs and the one phase is 1.
+    let counts: Vec<usize> = (0..header.len())
+        .filter(|&i| header.iter().nth(i).unwrap().kind == Kind::Integer)
+        .collect();
+    let count_names: Vec<&str> = counts.iter().map(|&i| names[i]).collect();
+    assert_eq!(
+        count_names,
+        ["engaged_springs_medial", "engaged_springs_lateral", "engaged_springs_spine", "phase"]
+    );
+    let mut rows = Vec::new();
+    tkr::protocol::exec::run_on(&p, &frame, None, &mut |r: &[f64]| {
+        rows.push(r.to_vec());
+        Ok(())
+    })
+    .unwrap();
+    assert!(rows.len() > 5);
+    for r in &rows {
+        for &i in &counts {
+            assert!(r[i] >= 0.0 && r[i].fract() == 0.0, "{} = {}", names[i], r[i]);
+        }
+        assert!(r[counts[0]] > 0.0, "no medial springs engaged at t = {}", r[0]);
+        assert_eq!(r[counts[3]], 1.0);
+    }
 }

@@ -26,6 +26,19 @@ pub enum Machine {
     Error,
 }
 
+impl Machine {
+    /// Every state, in declaration order (a saved state's byte is the
+    /// index).
+    pub const ALL: [Machine; 6] = [
+        Machine::Instantiated,
+        Machine::InitializationMode,
+        Machine::StepComplete,
+        Machine::StepFailed,
+        Machine::Terminated,
+        Machine::Error,
+    ];
+}
+
 /// The calls the state table knows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Call {

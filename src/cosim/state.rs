@@ -70,17 +70,7 @@ impl Field for Machine {
         w.tag(*self as u8)
     }
     fn get(r: &mut Reader) -> Option<Machine> {
-        use Machine::*;
-        [
-            Instantiated,
-            InitializationMode,
-            StepComplete,
-            StepFailed,
-            Terminated,
-            Error,
-        ]
-        .get(r.tag()? as usize)
-        .copied()
+        Machine::ALL.get(r.tag()? as usize).copied()
     }
 }
 
