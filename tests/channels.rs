@@ -121,7 +121,12 @@ fn a_protocol_records_the_registry_and_its_phase() {
     let count_names: Vec<&str> = counts.iter().map(|&i| names[i]).collect();
     assert_eq!(
         count_names,
-        ["engaged_springs_medial", "engaged_springs_lateral", "engaged_springs_spine", "phase"]
+        [
+            "engaged_springs_medial",
+            "engaged_springs_lateral",
+            "engaged_springs_spine",
+            "phase"
+        ]
     );
     let mut rows = Vec::new();
     tkr::protocol::exec::run_on(&p, &frame, None, &mut |r: &[f64]| {
@@ -132,9 +137,18 @@ fn a_protocol_records_the_registry_and_its_phase() {
     assert!(rows.len() > 5);
     for r in &rows {
         for &i in &counts {
-            assert!(r[i] >= 0.0 && r[i].fract() == 0.0, "{} = {}", names[i], r[i]);
+            assert!(
+                r[i] >= 0.0 && r[i].fract() == 0.0,
+                "{} = {}",
+                names[i],
+                r[i]
+            );
         }
-        assert!(r[counts[0]] > 0.0, "no medial springs engaged at t = {}", r[0]);
+        assert!(
+            r[counts[0]] > 0.0,
+            "no medial springs engaged at t = {}",
+            r[0]
+        );
         assert_eq!(r[counts[3]], 1.0);
     }
 }
