@@ -581,7 +581,63 @@ fn vv_axis_height_is_a_parameter() {
     let fe = m.joint_spec(m.joint(frame_f1223::JOINT_FE).unwrap());
     let dy = j.parent_frame.translation.y - fe.parent_frame.translation.y;
     assert!((dy - 0.178).abs() < 1e-12);
-    assert!(frame_f1223::set_vv_axis_height(&mut b, -1.0).is_err());
+    let e = frame_f1223::set_vv_axis_height(&mut b, -1.0)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("vv_axis_height") && e.contains(">= 0"), "{e}");
+}
+
+#[test]
+fn a_vv_axis_through_the_fe_axis_runs_a_drawer() {
+    // Height 0: the universal joint's centre on the FE axis. The frame
+    // still settles and drives, and with VV locked the joint's position
+    // cannot matter: the AP force equals that of the standard height.
+    use tkr::implants::{resolve_implant, Implant};
+    use tkr::lua::frame_tests::run_test;
+    use tkr::testframe::run::Method;
+    use tkr::testframe::test_spec::{Secondary, TestSpec};
+    use tkr::testframe::{FrameOptions, TestFrame};
+    let implant =
+        std::sync::Arc::new(Implant::load(&resolve_implant("cr_condylar").unwrap()).unwrap());
+    let peak = |height: f64, vv: bool| {
+        let frame = TestFrame::new(
+            implant.clone(),
+            FrameOptions {
+                vv_axis_height: height,
+                ..FrameOptions::default()
+            },
+        )
+        .unwrap();
+        let mut spec = TestSpec::ap_drawer(0.003, 0.003, 300.0);
+        spec.cycles = 0.5;
+        spec.sample_interval = 0.2;
+        spec.secondary = Secondary {
+            ml: false,
+            vv,
+            third: false,
+        };
+        let mut f: f64 = 0.0;
+        let ap_force = 2;
+        run_test(
+            &frame,
+            &spec,
+            &Method::QuasiStatic { tol: 1e-6 },
+            &mut |r| {
+                assert!(r.iter().all(|x| x.is_finite()));
+                f = f.max(r[ap_force].abs());
+                Ok(())
+            },
+        )
+        .unwrap();
+        f
+    };
+    let (locked0, locked) = (peak(0.0, false), peak(0.128, false));
+    assert!(locked0 > 10.0, "{locked0}");
+    assert!(
+        (locked0 - locked).abs() < 1e-5 * locked,
+        "{locked0} {locked}"
+    );
+    assert!(peak(0.0, true).is_finite());
 }
 
 // ---- bad input -------------------------------------------------------------

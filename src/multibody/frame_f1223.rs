@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::{require_non_negative, require_positive, Error, Result};
+use crate::error::{require_non_negative, Error, Result};
 use crate::math::Vec3;
 
 use super::model::MultibodyBuilder;
@@ -48,9 +48,12 @@ fn missing(what: &str) -> Error {
 
 /// Put the VV axis (centre of the universal joint) `height` metres proximal
 /// (+Y) to the FE axis centre. MODEL_SPEC 1.2: 0.128 m; the secondary-DOF
-/// study moves it +-0.05 m.
+/// study moves it +-0.05 m. Zero puts the universal joint's centre on the
+/// FE axis (the two joints stay distinct in the chain, so nothing becomes
+/// singular); a negative height would put it distal to the FE axis, where
+/// no F1223 fixture has it.
 pub fn set_vv_axis_height(b: &mut MultibodyBuilder, height: f64) -> Result<()> {
-    require_positive("astm_f1223 frame", "vv_axis_height", height)?;
+    require_non_negative("astm_f1223 frame", "vv_axis_height", height)?;
     let fe = b
         .joint_mut(JOINT_FE)
         .ok_or_else(|| missing(JOINT_FE))?

@@ -22,7 +22,7 @@ pub use sim::{FrameSim, Sample};
 
 use std::sync::Arc;
 
-use crate::error::{require_positive, Result};
+use crate::error::{require_non_negative, Result};
 use crate::implants::Implant;
 use crate::math::{Pose, Vec3};
 use crate::multibody::frame_f1223::{self, COORD_ARM_DEFLECTION, COORD_PLACEMENT};
@@ -110,7 +110,7 @@ impl TestFrame {
     /// axial load of a protocol is the compression the implant sees.
     pub fn new(implant: impl Into<Arc<Implant>>, options: FrameOptions) -> Result<TestFrame> {
         let implant = implant.into();
-        require_positive("test frame", "vv_axis_height", options.vv_axis_height)?;
+        require_non_negative("test frame", "vv_axis_height", options.vv_axis_height)?;
         if !options.flexion.is_finite() {
             return Err(crate::error::Error::parameter(
                 "test frame",
