@@ -266,51 +266,7 @@ fn parse_ascii(text: &str, name: &str) -> Result<Vec<[Pt3; 3]>> {
                         ),
                     ));
                 }
-                let mut c = [0.0; 3];
-                for (j, axis) in ["x", "y", "z"].iter().enumerate() {
-                    let Some(t) = tok.next() else {
-                        return Err(Error::format(
-                            name,
-                            &loc,
-                            format!(
-                                "facet {facet}, vertex {k}: missing {axis} coordinate; \
-                                 expected `vertex x y z`"
-                            ),
-                        ));
-                    };
-                    let v: f64 = t.parse().map_err(|_| {
-                        Error::format(
-                            name,
-                            &loc,
-                            format!(
-                                "facet {facet}, vertex {k}: {axis} coordinate `{t}` is not a number; \
-                                 expected a decimal number"
-                            ),
-                        )
-                    })?;
-                    if !v.is_finite() {
-                        return Err(Error::format(
-                            name,
-                            &loc,
-                            format!(
-                                "facet {facet}, vertex {k}: {axis} coordinate `{t}` is not finite; \
-                                 expected a finite number"
-                            ),
-                        ));
-                    }
-                    c[j] = v;
-                }
-                if let Some(extra) = tok.next() {
-                    return Err(Error::format(
-                        name,
-                        &loc,
-                        format!(
-                            "facet {facet}, vertex {k}: unexpected `{extra}` after the coordinates; \
-                             expected `vertex x y z`"
-                        ),
-                    ));
-                }
-                corners.push(Pt3::new(c[0], c[1], c[2]));
+                corners.push(parse_vertex(&mut tok, name, &loc, facet, k)?);
             }
             (State::Loop, "endloop") => {
                 if corners.len() != 3 {
@@ -339,15 +295,83 @@ fn parse_ascii(text: &str, name: &str) -> Result<Vec<[Pt3; 3]>> {
             (State::EndLoop, _) => return Err(unexpected(&format!("`endfacet` (facet {facet})"))),
         }
     }
-    let facet = soup.len();
+    check_complete(state, soup.len(), corners.len(), last_line, name)?;
+    Ok(soup)
+}
+
+/// The `x y z` of a `vertex` line (vertex `k` of facet `facet`, at `loc`)
+/// from the tokens after the keyword; nothing may follow them.
+fn parse_vertex(
+    tok: &mut std::str::SplitWhitespace,
+    name: &str,
+    loc: &str,
+    facet: usize,
+    k: usize,
+) -> Result<Pt3> {
+    let mut c = [0.0; 3];
+    for (j, axis) in ["x", "y", "z"].iter().enumerate() {
+        let Some(t) = tok.next() else {
+            return Err(Error::format(
+                name,
+                loc,
+                format!(
+                    "facet {facet}, vertex {k}: missing {axis} coordinate; \
+                     expected `vertex x y z`"
+                ),
+            ));
+        };
+        let v: f64 = t.parse().map_err(|_| {
+            Error::format(
+                name,
+                loc,
+                format!(
+                    "facet {facet}, vertex {k}: {axis} coordinate `{t}` is not a number; \
+                     expected a decimal number"
+                ),
+            )
+        })?;
+        if !v.is_finite() {
+            return Err(Error::format(
+                name,
+                loc,
+                format!(
+                    "facet {facet}, vertex {k}: {axis} coordinate `{t}` is not finite; \
+                     expected a finite number"
+                ),
+            ));
+        }
+        c[j] = v;
+    }
+    if let Some(extra) = tok.next() {
+        return Err(Error::format(
+            name,
+            loc,
+            format!(
+                "facet {facet}, vertex {k}: unexpected `{extra}` after the coordinates; \
+                 expected `vertex x y z`"
+            ),
+        ));
+    }
+    Ok(Pt3::new(c[0], c[1], c[2]))
+}
+
+/// An error unless the text was not empty (`last_line` is its last line, 0
+/// for none) and ended outside any solid; `facet` is the index of the open
+/// facet (the count of finished ones), `corners` its vertices so far.
+fn check_complete(
+    state: State,
+    facet: usize,
+    corners: usize,
+    last_line: usize,
+    name: &str,
+) -> Result<()> {
     let missing = match state {
-        State::Outside if soup.is_empty() && last_line == 0 => Some("`solid`".to_string()),
+        State::Outside if facet == 0 && last_line == 0 => Some("`solid`".to_string()),
         State::Outside => None,
         State::Solid => Some("`endsolid`".to_string()),
         State::Facet => Some(format!("`outer loop` (facet {facet})")),
-        State::Loop if corners.len() < 3 => Some(format!(
-            "`vertex x y z` (facet {facet} has {} of 3 vertices)",
-            corners.len()
+        State::Loop if corners < 3 => Some(format!(
+            "`vertex x y z` (facet {facet} has {corners} of 3 vertices)"
         )),
         State::Loop => Some(format!("`endloop` (facet {facet})")),
         State::EndLoop => Some(format!("`endfacet` (facet {facet})")),
@@ -359,7 +383,7 @@ fn parse_ascii(text: &str, name: &str) -> Result<Vec<[Pt3; 3]>> {
             format!("file ends early; expected {want}"),
         ));
     }
-    Ok(soup)
+    Ok(())
 }
 
 #[cfg(test)]

@@ -172,17 +172,129 @@ pub fn read_trc(path: &Path) -> Result<MarkerData> {
 /// Parse `.trc` text; `file` names it in errors.
 pub fn parse_trc(text: &str, file: &str) -> Result<MarkerData> {
     let lines: Vec<&str> = text.lines().map(|l| l.trim_end_matches('\r')).collect();
-    let get = |i: usize, what: &str| -> Result<&str> {
-        lines.get(i).copied().ok_or_else(|| {
+    let header = parse_trc_header(&lines, file)?;
+    let names = parse_marker_names(&lines, file, header.num_markers)?;
+    let mut frames = Vec::new();
+    let mut time = Vec::new();
+    let mut positions = Vec::new();
+    // Line 5 holds the X1 Y1 Z1 labels; data starts after it.
+    line_at(&lines, 4, "coordinate labels (`X1 Y1 Z1 ...`)", file)?;
+    for (i, line) in lines.iter().enumerate().skip(5) {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let (fr, t, row) = parse_trc_row(file, i + 1, line, &names, header.scale, time.last())?;
+        frames.push(fr);
+        time.push(t);
+        positions.push(row);
+    }
+    if time.is_empty() {
+        return Err(fmt_err(file, lines.len().max(5), None, "no data rows"));
+    }
+    if header.num_frames as usize != time.len() {
+        return Err(fmt_err(
+            file,
+            3,
+            Some(header.num_frames_col),
+            format!(
+                "NumFrames is {} but the file has {} data rows",
+                header.num_frames,
+                time.len()
+            ),
+        ));
+    }
+    Ok(MarkerData {
+        rate: header.rate,
+        camera_rate: header.camera_rate,
+        names,
+        frames,
+        time,
+        positions,
+    })
+}
+
+/// Line `i` (0-based) of a `.trc` file, or an error naming the `what` line
+/// expected there.
+fn line_at<'a>(lines: &[&'a str], i: usize, what: &str, file: &str) -> Result<&'a str> {
+    lines.get(i).copied().ok_or_else(|| {
+        fmt_err(
+            file,
+            i + 1,
+            None,
+            format!("file ends early; expected the {what} line"),
+        )
+    })
+}
+
+/// What lines 1 to 3 of a `.trc` file declare.
+struct TrcHeader {
+    /// `DataRate`, Hz.
+    rate: f64,
+    /// `CameraRate`, Hz (`DataRate` when absent).
+    camera_rate: f64,
+    /// `NumFrames` as read (a whole number).
+    num_frames: f64,
+    /// 1-based column of the `NumFrames` value on line 3.
+    num_frames_col: usize,
+    num_markers: usize,
+    /// Factor from the file's `Units` to metres.
+    scale: f64,
+}
+
+/// Header keys (line 2) and their values (line 3), split by tab.
+struct HeaderFields<'a> {
+    file: &'a str,
+    keys: Vec<&'a str>,
+    vals: Vec<&'a str>,
+}
+
+impl HeaderFields<'_> {
+    /// 0-based column of header key `name`.
+    fn key_col(&self, name: &str) -> Result<usize> {
+        self.keys.iter().position(|k| *k == name).ok_or_else(|| {
             fmt_err(
-                file,
-                i + 1,
+                self.file,
+                2,
                 None,
-                format!("file ends early; expected the {what} line"),
+                format!("header key `{name}` missing; found {:?}", self.keys),
             )
         })
-    };
-    let l1 = get(0, "`PathFileType`")?;
+    }
+
+    /// 1-based column and text of the value of key `name`; empty is an error.
+    fn val(&self, name: &str) -> Result<(usize, &str)> {
+        let c = self.key_col(name)?;
+        let v = self.vals.get(c).copied().unwrap_or("");
+        if v.is_empty() {
+            return Err(fmt_err(
+                self.file,
+                3,
+                Some(c + 1),
+                format!("no value for header key `{name}`"),
+            ));
+        }
+        Ok((c + 1, v))
+    }
+
+    /// Value of key `name` as a finite, positive rate in Hz.
+    fn rate(&self, name: &str) -> Result<f64> {
+        let (c, v) = self.val(name)?;
+        let r = parse_num(self.file, 3, c, name, v)?;
+        if !(r.is_finite() && r > 0.0) {
+            return Err(fmt_err(
+                self.file,
+                3,
+                Some(c),
+                format!("{name} {r} must be positive (Hz)"),
+            ));
+        }
+        Ok(r)
+    }
+}
+
+/// Check line 1 and read the header keys and values of lines 2 and 3.
+fn parse_trc_header(lines: &[&str], file: &str) -> Result<TrcHeader> {
+    let l1 = line_at(lines, 0, "`PathFileType`", file)?;
     if !l1.trim_start().starts_with("PathFileType") {
         return Err(fmt_err(
             file,
@@ -194,76 +306,35 @@ pub fn parse_trc(text: &str, file: &str) -> Result<MarkerData> {
             ),
         ));
     }
-    let keys: Vec<&str> = get(1, "header keys (`DataRate ...`)")?
-        .split('\t')
-        .map(str::trim)
-        .collect();
-    let vals: Vec<&str> = get(2, "header values")?
-        .split('\t')
-        .map(str::trim)
-        .collect();
-    let key_col = |name: &str| -> Result<usize> {
-        keys.iter().position(|k| *k == name).ok_or_else(|| {
-            fmt_err(
-                file,
-                2,
-                None,
-                format!("header key `{name}` missing; found {keys:?}"),
-            )
-        })
+    let h = HeaderFields {
+        file,
+        keys: line_at(lines, 1, "header keys (`DataRate ...`)", file)?
+            .split('\t')
+            .map(str::trim)
+            .collect(),
+        vals: line_at(lines, 2, "header values", file)?
+            .split('\t')
+            .map(str::trim)
+            .collect(),
     };
-    let val = |name: &str| -> Result<(usize, &str)> {
-        let c = key_col(name)?;
-        let v = vals.get(c).copied().unwrap_or("");
-        if v.is_empty() {
-            return Err(fmt_err(
-                file,
-                3,
-                Some(c + 1),
-                format!("no value for header key `{name}`"),
-            ));
-        }
-        Ok((c + 1, v))
-    };
-    let (c, v) = val("DataRate")?;
-    let rate = parse_num(file, 3, c, "DataRate", v)?;
-    if !(rate.is_finite() && rate > 0.0) {
-        return Err(fmt_err(
-            file,
-            3,
-            Some(c),
-            format!("DataRate {rate} must be positive (Hz)"),
-        ));
-    }
-    let camera_rate = match key_col("CameraRate") {
-        Ok(_) => {
-            let (c, v) = val("CameraRate")?;
-            let r = parse_num(file, 3, c, "CameraRate", v)?;
-            if !(r.is_finite() && r > 0.0) {
-                return Err(fmt_err(
-                    file,
-                    3,
-                    Some(c),
-                    format!("CameraRate {r} must be positive (Hz)"),
-                ));
-            }
-            r
-        }
+    let rate = h.rate("DataRate")?;
+    let camera_rate = match h.key_col("CameraRate") {
+        Ok(_) => h.rate("CameraRate")?,
         Err(_) => rate,
     };
-    let (c, v) = val("NumFrames")?;
-    let num_frames = parse_num(file, 3, c, "NumFrames", v)?;
+    let (num_frames_col, v) = h.val("NumFrames")?;
+    let num_frames = parse_num(file, 3, num_frames_col, "NumFrames", v)?;
     if !(num_frames.fract() == 0.0 && num_frames >= 0.0) {
         return Err(fmt_err(
             file,
             3,
-            Some(c),
+            Some(num_frames_col),
             format!("NumFrames {num_frames} is not a count"),
         ));
     }
-    let (c, v) = val("NumMarkers")?;
+    let (c, v) = h.val("NumMarkers")?;
     let num_markers = parse_num(file, 3, c, "NumMarkers", v)?;
-    let (cu, units) = val("Units")?;
+    let (cu, units) = h.val("Units")?;
     let scale = unit_scale(units).ok_or_else(|| {
         fmt_err(
             file,
@@ -280,10 +351,20 @@ pub fn parse_trc(text: &str, file: &str) -> Result<MarkerData> {
             format!("NumMarkers {num_markers} is not a count"),
         ));
     }
-    let num_markers = num_markers as usize;
+    Ok(TrcHeader {
+        rate,
+        camera_rate,
+        num_frames,
+        num_frames_col,
+        num_markers: num_markers as usize,
+        scale,
+    })
+}
 
+/// Marker names of line 4, checked against `NumMarkers` and for repeats.
+fn parse_marker_names(lines: &[&str], file: &str, num_markers: usize) -> Result<Vec<String>> {
     // Line 4: Frame#, Time, then each name followed by two empty fields.
-    let l4: Vec<&str> = get(3, "marker names (`Frame#  Time ...`)")?
+    let l4: Vec<&str> = line_at(lines, 3, "marker names (`Frame#  Time ...`)", file)?
         .split('\t')
         .collect();
     if l4.len() < 2 || l4[0].trim() != "Frame#" || l4[1].trim() != "Time" {
@@ -321,154 +402,143 @@ pub fn parse_trc(text: &str, file: &str) -> Result<MarkerData> {
             ));
         }
     }
+    Ok(names)
+}
+
+/// One data row (line `ln`): frame number, time (after `prev`, if any) and
+/// each marker's position in metres.
+fn parse_trc_row(
+    file: &str,
+    ln: usize,
+    line: &str,
+    names: &[String],
+    scale: f64,
+    prev: Option<&f64>,
+) -> Result<(u64, f64, Vec<Option<Pt3>>)> {
+    let num_markers = names.len();
     let ncol = 2 + 3 * num_markers;
-    let mut frames = Vec::new();
-    let mut time = Vec::new();
-    let mut positions = Vec::new();
-    // Line 5 holds the X1 Y1 Z1 labels; data starts after it.
-    get(4, "coordinate labels (`X1 Y1 Z1 ...`)")?;
-    for (i, line) in lines.iter().enumerate().skip(5) {
-        let ln = i + 1;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let fields: Vec<&str> = line.split('\t').collect();
-        // Writers often leave trailing tabs; only non-empty extra fields count.
-        let used = fields
-            .iter()
-            .rposition(|f| !f.trim().is_empty())
-            .map_or(0, |p| p + 1);
-        if used > ncol {
-            return Err(fmt_err(
-                file,
-                ln,
-                Some(used),
-                format!(
-                    "{used} fields but the header declares {num_markers} markers ({ncol} fields: frame, time, X/Y/Z per marker)"
-                ),
-            ));
-        }
-        if fields.len() < ncol {
-            return Err(fmt_err(
-                file,
-                ln,
-                None,
-                format!(
-                    "{} fields but the header declares {num_markers} markers ({ncol} fields: frame, time, X/Y/Z per marker); a missing marker must keep its three (empty) fields",
-                    fields.len()
-                ),
-            ));
-        }
-        let fr = parse_num(file, ln, 1, "frame number", fields[0])?;
-        if fr.fract() != 0.0 || fr < 0.0 {
-            return Err(fmt_err(
-                file,
-                ln,
-                Some(1),
-                format!(
-                    "frame number `{}` is not a non-negative integer",
-                    fields[0].trim()
-                ),
-            ));
-        }
-        let t = parse_num(file, ln, 2, "time", fields[1])?;
-        if !t.is_finite() {
+    let fields: Vec<&str> = line.split('\t').collect();
+    // Writers often leave trailing tabs; only non-empty extra fields count.
+    let used = fields
+        .iter()
+        .rposition(|f| !f.trim().is_empty())
+        .map_or(0, |p| p + 1);
+    if used > ncol {
+        return Err(fmt_err(
+            file,
+            ln,
+            Some(used),
+            format!(
+                "{used} fields but the header declares {num_markers} markers ({ncol} fields: frame, time, X/Y/Z per marker)"
+            ),
+        ));
+    }
+    if fields.len() < ncol {
+        return Err(fmt_err(
+            file,
+            ln,
+            None,
+            format!(
+                "{} fields but the header declares {num_markers} markers ({ncol} fields: frame, time, X/Y/Z per marker); a missing marker must keep its three (empty) fields",
+                fields.len()
+            ),
+        ));
+    }
+    let fr = parse_num(file, ln, 1, "frame number", fields[0])?;
+    if fr.fract() != 0.0 || fr < 0.0 {
+        return Err(fmt_err(
+            file,
+            ln,
+            Some(1),
+            format!(
+                "frame number `{}` is not a non-negative integer",
+                fields[0].trim()
+            ),
+        ));
+    }
+    let t = parse_num(file, ln, 2, "time", fields[1])?;
+    if !t.is_finite() {
+        return Err(fmt_err(
+            file,
+            ln,
+            Some(2),
+            format!("time {t} s is not a finite number"),
+        ));
+    }
+    if let Some(&prev) = prev {
+        if t <= prev {
             return Err(fmt_err(
                 file,
                 ln,
                 Some(2),
-                format!("time {t} s is not a finite number"),
+                format!("time {t} s does not increase (previous row {prev} s)"),
             ));
         }
-        if let Some(&prev) = time.last() {
-            if t <= prev {
-                return Err(fmt_err(
-                    file,
-                    ln,
-                    Some(2),
-                    format!("time {t} s does not increase (previous row {prev} s)"),
-                ));
-            }
-        }
-        let mut row = Vec::with_capacity(num_markers);
-        for (m, name) in names.iter().enumerate() {
-            let mut xyz = [0.0; 3];
-            let mut present = 0;
-            for k in 0..3 {
-                let col = 3 + 3 * m + k;
-                let s = fields[col - 1].trim();
-                if s.is_empty() {
-                    xyz[k] = f64::NAN;
-                    continue;
-                }
-                let v = parse_num(
-                    file,
-                    ln,
-                    col,
-                    &format!("{} {}", name, ["X", "Y", "Z"][k]),
-                    s,
-                )?;
-                if v.is_infinite() {
-                    return Err(fmt_err(
-                        file,
-                        ln,
-                        Some(col),
-                        format!(
-                            "{} {} `{s}` is infinite; expected a number, or an empty field or \
-                             NaN for a missing marker",
-                            name,
-                            ["X", "Y", "Z"][k]
-                        ),
-                    ));
-                }
-                xyz[k] = v;
-                if v.is_finite() {
-                    present += 1;
-                }
-            }
-            match present {
-                3 => row.push(Some(Pt3::new(xyz[0], xyz[1], xyz[2]) * scale)),
-                0 => row.push(None),
-                _ => {
-                    return Err(fmt_err(
-                        file,
-                        ln,
-                        Some(3 + 3 * m),
-                        format!(
-                            "marker `{}` has only {present} of its 3 coordinates; expected all three or none (missing)",
-                            name
-                        ),
-                    ))
-                }
-            }
-        }
-        frames.push(fr as u64);
-        time.push(t);
-        positions.push(row);
     }
-    if time.is_empty() {
-        return Err(fmt_err(file, lines.len().max(5), None, "no data rows"));
+    let mut row = Vec::with_capacity(num_markers);
+    for (m, name) in names.iter().enumerate() {
+        row.push(parse_marker(file, ln, &fields, m, name, scale)?);
     }
-    if num_frames as usize != time.len() {
-        let (c, _) = val("NumFrames")?;
-        return Err(fmt_err(
+    Ok((fr as u64, t, row))
+}
+
+/// Position of marker `m` (named `name`) in a data row's `fields`, metres;
+/// `None` when all three coordinates are missing.
+fn parse_marker(
+    file: &str,
+    ln: usize,
+    fields: &[&str],
+    m: usize,
+    name: &str,
+    scale: f64,
+) -> Result<Option<Pt3>> {
+    let mut xyz = [0.0; 3];
+    let mut present = 0;
+    for k in 0..3 {
+        let col = 3 + 3 * m + k;
+        let s = fields[col - 1].trim();
+        if s.is_empty() {
+            xyz[k] = f64::NAN;
+            continue;
+        }
+        let v = parse_num(
             file,
-            3,
-            Some(c),
-            format!(
-                "NumFrames is {num_frames} but the file has {} data rows",
-                time.len()
-            ),
-        ));
+            ln,
+            col,
+            &format!("{} {}", name, ["X", "Y", "Z"][k]),
+            s,
+        )?;
+        if v.is_infinite() {
+            return Err(fmt_err(
+                file,
+                ln,
+                Some(col),
+                format!(
+                    "{} {} `{s}` is infinite; expected a number, or an empty field or \
+                     NaN for a missing marker",
+                    name,
+                    ["X", "Y", "Z"][k]
+                ),
+            ));
+        }
+        xyz[k] = v;
+        if v.is_finite() {
+            present += 1;
+        }
     }
-    Ok(MarkerData {
-        rate,
-        camera_rate,
-        names,
-        frames,
-        time,
-        positions,
-    })
+    match present {
+        3 => Ok(Some(Pt3::new(xyz[0], xyz[1], xyz[2]) * scale)),
+        0 => Ok(None),
+        _ => Err(fmt_err(
+            file,
+            ln,
+            Some(3 + 3 * m),
+            format!(
+                "marker `{}` has only {present} of its 3 coordinates; expected all three or none (missing)",
+                name
+            ),
+        )),
+    }
 }
 
 /// `.trc` text of `data`, coordinates written in `units` (`mm`, `cm`, `m`).
