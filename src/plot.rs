@@ -103,6 +103,41 @@ pub fn line_plot_svg(
             "at least one series",
         ));
     }
+    let [xmin, xmax, ymin, ymax] = data_extent(&context, series)?;
+    let xt = nice_ticks(xmin, xmax, 8);
+    let yt = nice_ticks(ymin, ymax, 6);
+    let area = PlotArea {
+        x0: xt[0],
+        x1: xt[xt.len() - 1],
+        y0: yt[0],
+        y1: yt[yt.len() - 1],
+        pw: WIDTH - LEFT - RIGHT,
+        ph: HEIGHT - TOP - BOTTOM,
+    };
+
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(
+        s,
+        r#"<rect width="100%" height="100%" fill="white"/>
+<text x="{:.1}" y="22" text-anchor="middle" font-size="15">{}</text>"#,
+        LEFT + 0.5 * area.pw,
+        xml_escape(title)
+    );
+    write_grid(&mut s, &area, &xt, &yt);
+    write_frame_and_labels(&mut s, &area, x_label, y_label);
+    write_curves(&mut s, &area, series);
+    s.push_str("</svg>\n");
+    Ok(s)
+}
+
+/// `[xmin, xmax, ymin, ymax]` over all points of `series` (0 to 1 when they
+/// hold none); an error names a series whose x and y lengths differ or that
+/// holds a non-finite value.
+fn data_extent(context: &str, series: &[Series]) -> Result<[f64; 4]> {
     let (mut xmin, mut xmax, mut ymin, mut ymax) = (
         f64::INFINITY,
         f64::NEG_INFINITY,
@@ -112,7 +147,7 @@ pub fn line_plot_svg(
     for s in series {
         if s.x.len() != s.y.len() {
             return Err(Error::parameter(
-                &context,
+                context,
                 format!("series `{}`", s.name),
                 format!("{} x values and {} y values", s.x.len(), s.y.len()),
                 "x and y of equal length",
@@ -121,7 +156,7 @@ pub fn line_plot_svg(
         for (axis, values) in [("x", s.x), ("y", s.y)] {
             if let Some(i) = values.iter().position(|v| !v.is_finite()) {
                 return Err(Error::parameter(
-                    &context,
+                    context,
                     format!("series `{}` {axis}[{i}]", s.name),
                     values[i],
                     "finite values (a plot cannot show NaN or infinity)",
@@ -138,31 +173,39 @@ pub fn line_plot_svg(
     if xmin > xmax {
         (xmin, xmax, ymin, ymax) = (0.0, 1.0, 0.0, 1.0);
     }
-    let xt = nice_ticks(xmin, xmax, 8);
-    let yt = nice_ticks(ymin, ymax, 6);
-    let (x0, x1) = (xt[0], xt[xt.len() - 1]);
-    let (y0, y1) = (yt[0], yt[yt.len() - 1]);
-    let (pw, ph) = (WIDTH - LEFT - RIGHT, HEIGHT - TOP - BOTTOM);
-    let px = |x: f64| LEFT + (x - x0) / (x1 - x0) * pw;
-    let py = |y: f64| TOP + (y1 - y) / (y1 - y0) * ph;
+    Ok([xmin, xmax, ymin, ymax])
+}
 
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(
-        s,
-        r#"<rect width="100%" height="100%" fill="white"/>
-<text x="{:.1}" y="22" text-anchor="middle" font-size="15">{}</text>"#,
-        LEFT + 0.5 * pw,
-        xml_escape(title)
-    );
-    // Grid, ticks and tick labels.
+/// The plotting area: data ranges at its edges (the outer ticks) and its
+/// size in pixels; it starts at (`LEFT`, `TOP`).
+struct PlotArea {
+    x0: f64,
+    x1: f64,
+    y0: f64,
+    y1: f64,
+    pw: f64,
+    ph: f64,
+}
+
+impl PlotArea {
+    /// Pixel column of data `x`.
+    fn px(&self, x: f64) -> f64 {
+        LEFT + (x - self.x0) / (self.x1 - self.x0) * self.pw
+    }
+
+    /// Pixel row of data `y` (SVG rows grow downwards).
+    fn py(&self, y: f64) -> f64 {
+        TOP + (self.y1 - y) / (self.y1 - self.y0) * self.ph
+    }
+}
+
+/// Grid lines, ticks and tick labels at the tick values `xt` and `yt`.
+fn write_grid(s: &mut String, a: &PlotArea, xt: &[f64], yt: &[f64]) {
+    let (pw, ph) = (a.pw, a.ph);
     let xstep = if xt.len() > 1 { xt[1] - xt[0] } else { 1.0 };
     let ystep = if yt.len() > 1 { yt[1] - yt[0] } else { 1.0 };
-    for &x in &xt {
-        let xp = px(x);
+    for &x in xt {
+        let xp = a.px(x);
         let _ = writeln!(
             s,
             r##"<line x1="{xp:.2}" y1="{TOP:.2}" x2="{xp:.2}" y2="{:.2}" stroke="#e0e0e0"/><text x="{xp:.2}" y="{:.2}" text-anchor="middle">{}</text>"##,
@@ -171,8 +214,8 @@ pub fn line_plot_svg(
             tick_label(x, xstep)
         );
     }
-    for &y in &yt {
-        let yp = py(y);
+    for &y in yt {
+        let yp = a.py(y);
         let _ = writeln!(
             s,
             r##"<line x1="{LEFT:.2}" y1="{yp:.2}" x2="{:.2}" y2="{yp:.2}" stroke="#e0e0e0"/><text x="{:.2}" y="{:.2}" text-anchor="end">{}</text>"##,
@@ -182,28 +225,32 @@ pub fn line_plot_svg(
             tick_label(y, ystep)
         );
     }
-    // Frame and zero lines.
+}
+
+/// The frame round the area, zero lines where zero is inside it, and the
+/// axis labels.
+fn write_frame_and_labels(s: &mut String, a: &PlotArea, x_label: &str, y_label: &str) {
+    let (pw, ph) = (a.pw, a.ph);
     let _ = writeln!(
         s,
         r##"<rect x="{LEFT:.2}" y="{TOP:.2}" width="{pw:.2}" height="{ph:.2}" fill="none" stroke="#000"/>"##
     );
-    if x0 < 0.0 && x1 > 0.0 {
-        let xp = px(0.0);
+    if a.x0 < 0.0 && a.x1 > 0.0 {
+        let xp = a.px(0.0);
         let _ = writeln!(
             s,
             r##"<line x1="{xp:.2}" y1="{TOP:.2}" x2="{xp:.2}" y2="{:.2}" stroke="#9e9e9e"/>"##,
             TOP + ph
         );
     }
-    if y0 < 0.0 && y1 > 0.0 {
-        let yp = py(0.0);
+    if a.y0 < 0.0 && a.y1 > 0.0 {
+        let yp = a.py(0.0);
         let _ = writeln!(
             s,
             r##"<line x1="{LEFT:.2}" y1="{yp:.2}" x2="{:.2}" y2="{yp:.2}" stroke="#9e9e9e"/>"##,
             LEFT + pw
         );
     }
-    // Axis labels.
     let _ = writeln!(
         s,
         r#"<text x="{:.2}" y="{:.2}" text-anchor="middle">{}</text>"#,
@@ -217,12 +264,16 @@ pub fn line_plot_svg(
         TOP + 0.5 * ph,
         xml_escape(y_label)
     );
-    // Curves and legend.
+}
+
+/// One polyline per series and its legend entry, colours cycling through
+/// [`COLOURS`].
+fn write_curves(s: &mut String, a: &PlotArea, series: &[Series]) {
     for (k, ser) in series.iter().enumerate() {
         let colour = COLOURS[k % COLOURS.len()];
         let mut points = String::new();
         for (&x, &y) in ser.x.iter().zip(ser.y) {
-            let _ = write!(points, "{:.2},{:.2} ", px(x), py(y));
+            let _ = write!(points, "{:.2},{:.2} ", a.px(x), a.py(y));
         }
         let _ = writeln!(
             s,
@@ -230,7 +281,7 @@ pub fn line_plot_svg(
             points.trim_end()
         );
         let ly = TOP + 10.0 + 20.0 * k as f64;
-        let lx = LEFT + pw + 14.0;
+        let lx = LEFT + a.pw + 14.0;
         let _ = writeln!(
             s,
             r#"<line x1="{lx:.2}" y1="{ly:.2}" x2="{:.2}" y2="{ly:.2}" stroke="{colour}" stroke-width="3"/><text x="{:.2}" y="{:.2}">{}</text>"#,
@@ -240,6 +291,4 @@ pub fn line_plot_svg(
             xml_escape(ser.name)
         );
     }
-    s.push_str("</svg>\n");
-    Ok(s)
 }

@@ -138,6 +138,17 @@ fn value_text(s: &RunSummary, col: usize) -> String {
     }
 }
 
+/// Runs of one condition by flexion angle (deg).
+type ByFlexion<'a> = BTreeMap<i64, &'a RunSummary>;
+
+/// The conditions of the main grid (no sensitivity change), in table order.
+type MainGrid<'a, 'b> = [(&'b Condition, &'b ByFlexion<'a>)];
+
+/// Positions in [`COLUMNS`] of the laxity measures.
+const ANTERIOR: usize = 0;
+const POSTERIOR: usize = 1;
+const NEUTRAL: usize = 2;
+
 /// Write the study tables and plots into `out`; returns their paths.
 pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>> {
     // The columns are read by position: [`COLUMNS`], as the script has them.
@@ -150,18 +161,7 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
         ));
     }
     let mut written = Vec::new();
-    // Condition -> flexion (deg) -> run.
-    let mut by_cond: BTreeMap<Condition, BTreeMap<i64, &RunSummary>> = BTreeMap::new();
-    for s in summaries {
-        let f: f64 = param(s, "flexion_deg").parse().unwrap_or(f64::NAN);
-        if !f.is_finite() {
-            continue;
-        }
-        by_cond
-            .entry(Condition::of(s))
-            .or_default()
-            .insert(f.round() as i64, s);
-    }
+    let by_cond = group_by_condition(summaries);
     let angles: Vec<i64> = {
         let mut a: Vec<i64> = by_cond
             .iter()
@@ -172,17 +172,45 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
         a.dedup();
         a
     };
-    let main: Vec<(&Condition, &BTreeMap<i64, &RunSummary>)> = by_cond
+    let main: Vec<(&Condition, &ByFlexion)> = by_cond
         .iter()
         .filter(|(c, _)| c.change.is_empty())
         .collect();
+    written.push(write_text(out, "laxity.csv", &laxity_csv(&main))?);
+    written.push(write_text(out, "laxity.md", &laxity_md(&main, &angles))?);
+    let (fmd, fcsv) = pcl_force_tables(&main, &angles);
+    written.push(write_text(out, "pcl_force.md", &fmd)?);
+    written.push(write_text(out, "pcl_force.csv", &fcsv)?);
+    if let Some(text) = sensitivity_md(&by_cond) {
+        written.push(write_text(out, "sensitivity.md", &text)?);
+    }
+    write_laxity_plots(&main, out, &mut written)?;
+    Ok(written)
+}
 
-    // Long table: one row per condition and angle.
+/// Runs grouped by condition, then by flexion angle; runs without a finite
+/// flexion are left out.
+fn group_by_condition(summaries: &[RunSummary]) -> BTreeMap<Condition, ByFlexion<'_>> {
+    let mut by_cond: BTreeMap<Condition, ByFlexion> = BTreeMap::new();
+    for s in summaries {
+        let f: f64 = param(s, "flexion_deg").parse().unwrap_or(f64::NAN);
+        if !f.is_finite() {
+            continue;
+        }
+        by_cond
+            .entry(Condition::of(s))
+            .or_default()
+            .insert(f.round() as i64, s);
+    }
+    by_cond
+}
+
+/// laxity.csv: one row per condition and angle.
+fn laxity_csv(main: &MainGrid) -> String {
     let mut long = String::from(
         "implant,pcl,release,slope_deg,flexion_deg,anterior_laxity [mm],posterior_laxity [mm],neutral_point [mm],notes\n",
     );
-    let (ia, ip, inn) = (0, 1, 2);
-    for (c, m) in &main {
+    for (c, m) in main {
         for (f, s) in m.iter() {
             let notes: Vec<&str> = s
                 .notes
@@ -198,25 +226,27 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
                 c.pcl,
                 c.release,
                 c.slope,
-                value_text(s, ia),
-                value_text(s, ip),
-                value_text(s, inn),
+                value_text(s, ANTERIOR),
+                value_text(s, POSTERIOR),
+                value_text(s, NEUTRAL),
                 notes.join("; ").replace('"', "'")
             );
         }
     }
-    written.push(write_text(out, "laxity.csv", &long)?);
+    long
+}
 
-    // Markdown: one table per measure, conditions x angles.
+/// laxity.md: one table per measure, conditions x angles.
+fn laxity_md(main: &MainGrid, angles: &[i64]) -> String {
     let mut header = vec!["condition".to_string()];
     header.extend(angles.iter().map(|a| format!("{a} deg")));
     let mut md = String::from(
         "# PCL study: AP laxity and neutral point vs flexion\n\nDisplacements of the insert from its settled position, mm (+ anterior). \"edge\": the threshold was not reached before the insert's edge or a dislocation; \"failed\": the run failed (see summary.md).\n",
     );
     for (title, col) in [
-        ("Anterior laxity (+70 N) [mm]", ia),
-        ("Posterior laxity (-70 N) [mm]", ip),
-        ("Neutral point (0 N) [mm]", inn),
+        ("Anterior laxity (+70 N) [mm]", ANTERIOR),
+        ("Posterior laxity (-70 N) [mm]", POSTERIOR),
+        ("Neutral point (0 N) [mm]", NEUTRAL),
     ] {
         let rows: Vec<Vec<String>> = main
             .iter()
@@ -232,21 +262,24 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
             .collect();
         md += &format!("\n## {title}\n\n{}", markdown_table(&header, &rows));
     }
-    written.push(write_text(out, "laxity.md", &md)?);
+    md
+}
 
-    // PCL force under the posterior drawer, normal and tight, intact, no slope.
+/// pcl_force.md and pcl_force.csv: PCL force under the posterior drawer,
+/// normal and tight, intact, no slope.
+fn pcl_force_tables(main: &MainGrid, angles: &[i64]) -> (String, String) {
     let cols = [3, 4, 5];
     let mut fmd = String::from("# PCL force under a 50 N posterior drawer [N]\n\nSum of the element tensions (total, AL bundle, PM bundle) where the AP force first reaches -50 N, intact PCL, no extra slope.\n");
     let mut fcsv = String::from("implant,pcl,flexion_deg,total [N],AL [N],PM [N]\n");
     let mut fheader = vec!["condition".to_string()];
     fheader.extend(angles.iter().map(|a| format!("{a} deg")));
     let mut frows = Vec::new();
-    for (c, m) in &main {
+    for (c, m) in main {
         if c.release != "0" || c.slope != "0" {
             continue;
         }
         let mut r = vec![c.label()];
-        for a in &angles {
+        for a in angles {
             r.push(m.get(a).map_or(String::new(), |s| {
                 cols.iter()
                     .map(|&k| value_text(s, k))
@@ -270,57 +303,62 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
         "\nEach cell: total / AL / PM.\n\n{}",
         markdown_table(&fheader, &frows)
     );
-    written.push(write_text(out, "pcl_force.md", &fmd)?);
-    written.push(write_text(out, "pcl_force.csv", &fcsv)?);
+    (fmd, fcsv)
+}
 
-    // Sensitivity at 0 deg against the normal PCL at 0 deg of the same insert.
+/// sensitivity.md: each sensitivity run at 0 deg against the normal PCL at
+/// 0 deg of the same insert; `None` when the study has no such runs.
+fn sensitivity_md(by_cond: &BTreeMap<Condition, ByFlexion>) -> Option<String> {
     let sens: Vec<(&Condition, &RunSummary)> = by_cond
         .iter()
         .filter(|(c, _)| !c.change.is_empty())
         .filter_map(|(c, m)| m.get(&0).map(|s| (c, *s)))
         .collect();
-    if !sens.is_empty() {
-        let sh: Vec<String> = [
-            "insert",
-            "change",
-            "anterior [mm]",
-            "change [mm]",
-            "posterior [mm]",
-            "change [mm]",
-            "neutral [mm]",
-            "change [mm]",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        let mut rows = Vec::new();
-        for (c, s) in sens {
-            let base = by_cond
-                .iter()
-                .find(|(b, _)| {
-                    b.change.is_empty()
-                        && b.implant == c.implant
-                        && b.pcl == "normal"
-                        && b.release == "0"
-                        && b.slope == "0"
-                })
-                .and_then(|(_, m)| m.get(&0));
-            let mut r = vec![c.implant.clone(), c.change.clone()];
-            for col in [ia, ip, inn] {
-                r.push(value_text(s, col));
-                let d = base.map(|b| s.values[col] - b.values[col]);
-                r.push(match d {
-                    Some(d) if d.is_finite() => format!("{d:+.2}"),
-                    _ => "n/a".into(),
-                });
-            }
-            rows.push(r);
-        }
-        let text = format!("# PCL study: sensitivity at 0 deg flexion (normal PCL)\n\nChange against the unchanged normal PCL at 0 deg of the same insert.\n\n{}", markdown_table(&sh, &rows));
-        written.push(write_text(out, "sensitivity.md", &text)?);
+    if sens.is_empty() {
+        return None;
     }
+    let sh: Vec<String> = [
+        "insert",
+        "change",
+        "anterior [mm]",
+        "change [mm]",
+        "posterior [mm]",
+        "change [mm]",
+        "neutral [mm]",
+        "change [mm]",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let mut rows = Vec::new();
+    for (c, s) in sens {
+        let base = by_cond
+            .iter()
+            .find(|(b, _)| {
+                b.change.is_empty()
+                    && b.implant == c.implant
+                    && b.pcl == "normal"
+                    && b.release == "0"
+                    && b.slope == "0"
+            })
+            .and_then(|(_, m)| m.get(&0));
+        let mut r = vec![c.implant.clone(), c.change.clone()];
+        for col in [ANTERIOR, POSTERIOR, NEUTRAL] {
+            r.push(value_text(s, col));
+            let d = base.map(|b| s.values[col] - b.values[col]);
+            r.push(match d {
+                Some(d) if d.is_finite() => format!("{d:+.2}"),
+                _ => "n/a".into(),
+            });
+        }
+        rows.push(r);
+    }
+    Some(format!("# PCL study: sensitivity at 0 deg flexion (normal PCL)\n\nChange against the unchanged normal PCL at 0 deg of the same insert.\n\n{}", markdown_table(&sh, &rows)))
+}
 
-    // Plots: laxity vs flexion, one per insert and part of the study.
+/// Plots of laxity vs flexion, one per insert and part of the study, written
+/// into `out` and added to `written`.
+fn write_laxity_plots(main: &MainGrid, out: &Path, written: &mut Vec<PathBuf>) -> Result<()> {
     let implants: Vec<String> = {
         let mut v: Vec<String> = main.iter().map(|(c, _)| c.implant.clone()).collect();
         v.dedup();
@@ -328,31 +366,7 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
     };
     for imp in &implants {
         for (stem, select) in [("normal_tight", true), ("releases_slopes", false)] {
-            let mut owned: Vec<(String, Vec<f64>, Vec<f64>)> = Vec::new();
-            for (c, m) in &main {
-                if &c.implant != imp {
-                    continue;
-                }
-                let part1 = c.release == "0" && c.slope == "0";
-                if select != part1 || (!select && c.pcl != "tight") {
-                    continue;
-                }
-                for (side, col) in [("ant", ia), ("post", ip)] {
-                    let (x, y): (Vec<f64>, Vec<f64>) = m
-                        .iter()
-                        .filter(|(_, s)| s.values[col].is_finite())
-                        .map(|(a, s)| (*a as f64, s.values[col]))
-                        .unzip();
-                    if x.len() >= 2 {
-                        let name = if select {
-                            format!("{} {side}", c.pcl)
-                        } else {
-                            format!("r{} s{} {side}", c.release, c.slope)
-                        };
-                        owned.push((name, x, y));
-                    }
-                }
-            }
+            let owned = laxity_series(main, imp, select);
             if owned.is_empty() {
                 continue;
             }
@@ -369,5 +383,41 @@ pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>
             written.push(write_text(out, &format!("laxity_{imp}_{stem}.svg"), &svg)?);
         }
     }
-    Ok(written)
+    Ok(())
+}
+
+/// Named (flexion, laxity) series of insert `imp` for one plot: the normal and
+/// tight PCL without release or slope (`normal_tight`), else the tight PCL's
+/// releases and slopes. Series with fewer than two points are left out.
+fn laxity_series(
+    main: &MainGrid,
+    imp: &str,
+    normal_tight: bool,
+) -> Vec<(String, Vec<f64>, Vec<f64>)> {
+    let mut owned: Vec<(String, Vec<f64>, Vec<f64>)> = Vec::new();
+    for (c, m) in main {
+        if c.implant != imp {
+            continue;
+        }
+        let part1 = c.release == "0" && c.slope == "0";
+        if normal_tight != part1 || (!normal_tight && c.pcl != "tight") {
+            continue;
+        }
+        for (side, col) in [("ant", ANTERIOR), ("post", POSTERIOR)] {
+            let (x, y): (Vec<f64>, Vec<f64>) = m
+                .iter()
+                .filter(|(_, s)| s.values[col].is_finite())
+                .map(|(a, s)| (*a as f64, s.values[col]))
+                .unzip();
+            if x.len() >= 2 {
+                let name = if normal_tight {
+                    format!("{} {side}", c.pcl)
+                } else {
+                    format!("r{} s{} {side}", c.release, c.slope)
+                };
+                owned.push((name, x, y));
+            }
+        }
+    }
+    owned
 }
