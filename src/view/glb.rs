@@ -11,7 +11,7 @@
 use crate::error::{Error, Result};
 use crate::view::html::colormap;
 use crate::view::json::Json;
-use crate::view::scene::Scene;
+use crate::view::scene::{Scene, SceneMesh};
 
 const MAGIC: u32 = 0x4654_6C67; // "glTF"
 const CHUNK_JSON: u32 = 0x4E4F_534A;
@@ -100,6 +100,17 @@ impl Builder {
     }
 }
 
+/// The glTF arrays filled mesh by mesh: one mesh, node and material per
+/// display mesh, two animation channels and samplers each.
+#[derive(Default)]
+struct SceneParts {
+    meshes: Vec<Json>,
+    nodes: Vec<Json>,
+    materials: Vec<Json>,
+    channels: Vec<Json>,
+    samplers: Vec<Json>,
+}
+
 /// The glb of `scene`.
 pub fn scene_glb(scene: &Scene) -> Result<Vec<u8>> {
     let mut b = Builder {
@@ -107,178 +118,36 @@ pub fn scene_glb(scene: &Scene) -> Result<Vec<u8>> {
         views: Vec::new(),
         accessors: Vec::new(),
     };
-    let k_frames = scene.frames.len();
-    let t0 = scene.replay.frames[scene.frames[0]].t;
-    let times: Vec<f32> = scene
-        .frames
-        .iter()
-        .map(|&i| (scene.replay.frames[i].t - t0) as f32)
-        .collect();
-    if times.windows(2).any(|w| w[1] <= w[0]) {
-        return Err(Error::numerical(
-            "glb export",
-            "frame times do not increase strictly (glTF animation inputs must)",
-        ));
-    }
+    let times = frame_times(scene)?;
     let peak = scene.peak_frame();
     let time_acc = b.f32_accessor(&times, 1, "SCALAR", None, true);
-    let mut meshes = Vec::new();
-    let mut nodes = Vec::new();
-    let mut materials = Vec::new();
-    let mut channels = Vec::new();
-    let mut samplers = Vec::new();
+    let mut parts = SceneParts::default();
     for (mi, m) in scene.meshes.iter().enumerate() {
-        let pos: Vec<f32> = m
-            .mesh
-            .positions
-            .iter()
-            .flatten()
-            .map(|&x| x as f32)
-            .collect();
-        let idx: Vec<u32> = m.mesh.triangles.iter().flatten().copied().collect();
-        let pressure = scene.vertex_pressure(m, peak);
-        let top = m.contact.map(|c| scene.pressure_max[c]).unwrap_or(0.0);
-        let colours: Vec<f32> = (0..m.mesh.positions.len())
-            .flat_map(|v| match pressure.get(v) {
-                Some(&p) if p > 0.0 && top > 0.0 => colormap(p / top).to_vec(),
-                _ => m.colour.to_vec(),
-            })
-            .collect();
-        let pa = b.f32_accessor(&pos, 3, "VEC3", Some(ARRAY_BUFFER), true);
-        let ca = b.f32_accessor(&colours, 3, "VEC3", Some(ARRAY_BUFFER), false);
-        let ia = b.index_accessor(&idx);
-        let alpha = if m.translucent { 0.45 } else { 1.0 };
-        let mut mat = vec![
-            ("name", Json::str(m.name.clone())),
-            (
-                "pbrMetallicRoughness",
-                Json::obj(vec![
-                    ("baseColorFactor", Json::nums([1.0, 1.0, 1.0, alpha])),
-                    ("metallicFactor", Json::num(0.0)),
-                    ("roughnessFactor", Json::num(0.7)),
-                ]),
-            ),
-            ("doubleSided", Json::Bool(true)),
-        ];
-        if m.translucent {
-            mat.push(("alphaMode", Json::str("BLEND")));
-        }
-        materials.push(Json::obj(mat));
-        meshes.push(Json::obj(vec![
-            ("name", Json::str(m.name.clone())),
-            (
-                "primitives",
-                Json::Arr(vec![Json::obj(vec![
-                    (
-                        "attributes",
-                        Json::obj(vec![
-                            ("POSITION", Json::num(pa as f64)),
-                            ("COLOR_0", Json::num(ca as f64)),
-                        ]),
-                    ),
-                    ("indices", Json::num(ia as f64)),
-                    ("material", Json::num(mi as f64)),
-                    ("mode", Json::num(4)),
-                ])]),
-            ),
-        ]));
-        let p0 = scene.pose(m, 0);
-        let tr: Vec<f32> = (0..k_frames)
-            .flat_map(|k| {
-                let t = scene.pose(m, k).translation.vector;
-                [t.x as f32, t.y as f32, t.z as f32]
-            })
-            .collect();
-        let rot: Vec<f32> = (0..k_frames)
-            .flat_map(|k| {
-                let q = scene.pose(m, k).rotation.quaternion().coords;
-                [q.x as f32, q.y as f32, q.z as f32, q.w as f32]
-            })
-            .collect();
-        let ta = b.f32_accessor(&tr, 3, "VEC3", None, false);
-        let ra = b.f32_accessor(&rot, 4, "VEC4", None, false);
-        let q0 = p0.rotation.quaternion().coords;
-        let t0v = p0.translation.vector;
-        nodes.push(Json::obj(vec![
-            ("name", Json::str(m.name.clone())),
-            ("mesh", Json::num(mi as f64)),
-            ("translation", Json::nums([t0v.x, t0v.y, t0v.z])),
-            ("rotation", Json::nums([q0.x, q0.y, q0.z, q0.w])),
-        ]));
-        for (path, acc) in [("translation", ta), ("rotation", ra)] {
-            samplers.push(Json::obj(vec![
-                ("input", Json::num(time_acc as f64)),
-                ("output", Json::num(acc as f64)),
-                ("interpolation", Json::str("LINEAR")),
-            ]));
-            channels.push(Json::obj(vec![
-                ("sampler", Json::num((samplers.len() - 1) as f64)),
-                (
-                    "target",
-                    Json::obj(vec![
-                        ("node", Json::num(mi as f64)),
-                        ("path", Json::str(path)),
-                    ]),
-                ),
-            ]));
-        }
+        add_mesh(&mut b, &mut parts, scene, mi, m, peak);
+        add_node(&mut b, &mut parts, scene, mi, m, time_acc);
     }
     while b.bin.len() % 4 != 0 {
         b.bin.push(0);
     }
-    let h = &scene.replay.header;
     let doc = Json::obj(vec![
-        (
-            "asset",
-            Json::obj(vec![
-                ("version", Json::str("2.0")),
-                ("generator", Json::str("tkr view (docs/viewer.md)")),
-                (
-                    "extras",
-                    Json::obj(vec![
-                        ("title", Json::str(h.title.clone())),
-                        (
-                            "colours",
-                            Json::str("COLOR_0 of contact meshes: pressure at the peak frame"),
-                        ),
-                        (
-                            "peak_time_s",
-                            Json::num(scene.replay.frames[scene.frames[peak]].t),
-                        ),
-                        (
-                            "pressure_scale_top_pa",
-                            Json::Obj(
-                                scene
-                                    .replay
-                                    .header
-                                    .contacts
-                                    .iter()
-                                    .zip(&scene.pressure_max)
-                                    .map(|(c, p)| (c.name.clone(), Json::num(*p)))
-                                    .collect(),
-                            ),
-                        ),
-                    ]),
-                ),
-            ]),
-        ),
+        ("asset", asset_json(scene, peak)),
         ("scene", Json::num(0)),
         (
             "scenes",
             Json::Arr(vec![Json::obj(vec![(
                 "nodes",
-                Json::nums((0..nodes.len()).map(|i| i as f64)),
+                Json::nums((0..parts.nodes.len()).map(|i| i as f64)),
             )])]),
         ),
-        ("nodes", Json::Arr(nodes)),
-        ("meshes", Json::Arr(meshes)),
-        ("materials", Json::Arr(materials)),
+        ("nodes", Json::Arr(parts.nodes)),
+        ("meshes", Json::Arr(parts.meshes)),
+        ("materials", Json::Arr(parts.materials)),
         (
             "animations",
             Json::Arr(vec![Json::obj(vec![
                 ("name", Json::str("replay")),
-                ("channels", Json::Arr(channels)),
-                ("samplers", Json::Arr(samplers)),
+                ("channels", Json::Arr(parts.channels)),
+                ("samplers", Json::Arr(parts.samplers)),
             ])]),
         ),
         ("accessors", Json::Arr(b.accessors)),
@@ -291,11 +160,191 @@ pub fn scene_glb(scene: &Scene) -> Result<Vec<u8>> {
             )])]),
         ),
     ]);
+    glb_bytes(&doc, &b.bin)
+}
+
+/// Time of each kept frame from the first, s; an error unless they increase
+/// strictly.
+fn frame_times(scene: &Scene) -> Result<Vec<f32>> {
+    let t0 = scene.replay.frames[scene.frames[0]].t;
+    let times: Vec<f32> = scene
+        .frames
+        .iter()
+        .map(|&i| (scene.replay.frames[i].t - t0) as f32)
+        .collect();
+    if times.windows(2).any(|w| w[1] <= w[0]) {
+        return Err(Error::numerical(
+            "glb export",
+            "frame times do not increase strictly (glTF animation inputs must)",
+        ));
+    }
+    Ok(times)
+}
+
+/// Mesh `mi`'s vertices, colours (pressure at frame `peak` on contact
+/// meshes) and triangles, its material and its glTF mesh.
+fn add_mesh(
+    b: &mut Builder,
+    parts: &mut SceneParts,
+    scene: &Scene,
+    mi: usize,
+    m: &SceneMesh,
+    peak: usize,
+) {
+    let pos: Vec<f32> = m
+        .mesh
+        .positions
+        .iter()
+        .flatten()
+        .map(|&x| x as f32)
+        .collect();
+    let idx: Vec<u32> = m.mesh.triangles.iter().flatten().copied().collect();
+    let pressure = scene.vertex_pressure(m, peak);
+    let top = m.contact.map(|c| scene.pressure_max[c]).unwrap_or(0.0);
+    let colours: Vec<f32> = (0..m.mesh.positions.len())
+        .flat_map(|v| match pressure.get(v) {
+            Some(&p) if p > 0.0 && top > 0.0 => colormap(p / top).to_vec(),
+            _ => m.colour.to_vec(),
+        })
+        .collect();
+    let pa = b.f32_accessor(&pos, 3, "VEC3", Some(ARRAY_BUFFER), true);
+    let ca = b.f32_accessor(&colours, 3, "VEC3", Some(ARRAY_BUFFER), false);
+    let ia = b.index_accessor(&idx);
+    let alpha = if m.translucent { 0.45 } else { 1.0 };
+    let mut mat = vec![
+        ("name", Json::str(m.name.clone())),
+        (
+            "pbrMetallicRoughness",
+            Json::obj(vec![
+                ("baseColorFactor", Json::nums([1.0, 1.0, 1.0, alpha])),
+                ("metallicFactor", Json::num(0.0)),
+                ("roughnessFactor", Json::num(0.7)),
+            ]),
+        ),
+        ("doubleSided", Json::Bool(true)),
+    ];
+    if m.translucent {
+        mat.push(("alphaMode", Json::str("BLEND")));
+    }
+    parts.materials.push(Json::obj(mat));
+    parts.meshes.push(Json::obj(vec![
+        ("name", Json::str(m.name.clone())),
+        (
+            "primitives",
+            Json::Arr(vec![Json::obj(vec![
+                (
+                    "attributes",
+                    Json::obj(vec![
+                        ("POSITION", Json::num(pa as f64)),
+                        ("COLOR_0", Json::num(ca as f64)),
+                    ]),
+                ),
+                ("indices", Json::num(ia as f64)),
+                ("material", Json::num(mi as f64)),
+                ("mode", Json::num(4)),
+            ])]),
+        ),
+    ]));
+}
+
+/// Mesh `mi`'s node, posed as at the first frame, and its translation and
+/// rotation channels over the kept frames (inputs: accessor `time_acc`).
+fn add_node(
+    b: &mut Builder,
+    parts: &mut SceneParts,
+    scene: &Scene,
+    mi: usize,
+    m: &SceneMesh,
+    time_acc: usize,
+) {
+    let k_frames = scene.frames.len();
+    let p0 = scene.pose(m, 0);
+    let tr: Vec<f32> = (0..k_frames)
+        .flat_map(|k| {
+            let t = scene.pose(m, k).translation.vector;
+            [t.x as f32, t.y as f32, t.z as f32]
+        })
+        .collect();
+    let rot: Vec<f32> = (0..k_frames)
+        .flat_map(|k| {
+            let q = scene.pose(m, k).rotation.quaternion().coords;
+            [q.x as f32, q.y as f32, q.z as f32, q.w as f32]
+        })
+        .collect();
+    let ta = b.f32_accessor(&tr, 3, "VEC3", None, false);
+    let ra = b.f32_accessor(&rot, 4, "VEC4", None, false);
+    let q0 = p0.rotation.quaternion().coords;
+    let t0v = p0.translation.vector;
+    parts.nodes.push(Json::obj(vec![
+        ("name", Json::str(m.name.clone())),
+        ("mesh", Json::num(mi as f64)),
+        ("translation", Json::nums([t0v.x, t0v.y, t0v.z])),
+        ("rotation", Json::nums([q0.x, q0.y, q0.z, q0.w])),
+    ]));
+    for (path, acc) in [("translation", ta), ("rotation", ra)] {
+        parts.samplers.push(Json::obj(vec![
+            ("input", Json::num(time_acc as f64)),
+            ("output", Json::num(acc as f64)),
+            ("interpolation", Json::str("LINEAR")),
+        ]));
+        parts.channels.push(Json::obj(vec![
+            ("sampler", Json::num((parts.samplers.len() - 1) as f64)),
+            (
+                "target",
+                Json::obj(vec![
+                    ("node", Json::num(mi as f64)),
+                    ("path", Json::str(path)),
+                ]),
+            ),
+        ]));
+    }
+}
+
+/// The `asset` object: version, generator and, in `extras`, the title, the
+/// peak frame's time and each contact's pressure-scale top.
+fn asset_json(scene: &Scene, peak: usize) -> Json {
+    let h = &scene.replay.header;
+    Json::obj(vec![
+        ("version", Json::str("2.0")),
+        ("generator", Json::str("tkr view (docs/viewer.md)")),
+        (
+            "extras",
+            Json::obj(vec![
+                ("title", Json::str(h.title.clone())),
+                (
+                    "colours",
+                    Json::str("COLOR_0 of contact meshes: pressure at the peak frame"),
+                ),
+                (
+                    "peak_time_s",
+                    Json::num(scene.replay.frames[scene.frames[peak]].t),
+                ),
+                (
+                    "pressure_scale_top_pa",
+                    Json::Obj(
+                        scene
+                            .replay
+                            .header
+                            .contacts
+                            .iter()
+                            .zip(&scene.pressure_max)
+                            .map(|(c, p)| (c.name.clone(), Json::num(*p)))
+                            .collect(),
+                    ),
+                ),
+            ]),
+        ),
+    ])
+}
+
+/// The glb container: header, JSON chunk (`doc`, space padded) and BIN chunk
+/// (`bin`, already 4-byte aligned).
+fn glb_bytes(doc: &Json, bin: &[u8]) -> Result<Vec<u8>> {
     let mut json = doc.to_string().into_bytes();
     while json.len() % 4 != 0 {
         json.push(b' ');
     }
-    let total = 12 + 8 + json.len() + 8 + b.bin.len();
+    let total = 12 + 8 + json.len() + 8 + bin.len();
     let total32 = u32::try_from(total).map_err(|_| {
         Error::numerical(
             "glb export",
@@ -309,9 +358,9 @@ pub fn scene_glb(scene: &Scene) -> Result<Vec<u8>> {
     out.extend_from_slice(&(json.len() as u32).to_le_bytes());
     out.extend_from_slice(&CHUNK_JSON.to_le_bytes());
     out.extend_from_slice(&json);
-    out.extend_from_slice(&(b.bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
     out.extend_from_slice(&CHUNK_BIN.to_le_bytes());
-    out.extend_from_slice(&b.bin);
+    out.extend_from_slice(bin);
     Ok(out)
 }
 

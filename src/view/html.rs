@@ -13,7 +13,7 @@
 //! `f32` main-plot x and y over the whole run.
 
 use crate::error::{Error, Result};
-use crate::view::scene::Scene;
+use crate::view::scene::{Scene, SceneMesh};
 
 const TEMPLATE: &str = include_str!("../../assets/viewer/viewer.html");
 const VIEWER_JS: &str = include_str!("../../assets/viewer/viewer.js");
@@ -158,35 +158,23 @@ fn quantise(p: f64, max: f64) -> u8 {
     }
 }
 
+/// The JSON of the buffer sections and plot that the page's metadata lists.
+struct Sections {
+    /// One object per display mesh.
+    meshes: Vec<String>,
+    times: String,
+    poses: String,
+    line_data: String,
+    plot: String,
+}
+
 /// The viewer page of `scene`.
 pub fn viewer_html(scene: &Scene) -> Result<String> {
-    let r = &scene.replay;
-    let h = &r.header;
-    let k_frames = scene.frames.len();
     let mut pl = Payload::default();
     let mut meshes = Vec::new();
     let mut mesh_notes = Vec::new();
     for m in &scene.meshes {
-        let positions = pl.f32s(m.mesh.positions.iter().flatten().copied());
-        let indices = pl.u32s(m.mesh.triangles.iter().flatten().copied());
-        let pressure = if let Some(ci) = m.contact {
-            let mut q = Vec::with_capacity(k_frames * m.mesh.positions.len());
-            for k in 0..k_frames {
-                q.extend(
-                    scene
-                        .vertex_pressure(m, k)
-                        .iter()
-                        .map(|&p| quantise(p, scene.pressure_max[ci])),
-                );
-            }
-            pl.u8s(&q)
-        } else {
-            "null".into()
-        };
-        let focus = matches!(
-            h.bodies[m.body].mesh,
-            crate::view::format::MeshRef::Implant { .. }
-        );
+        meshes.push(mesh_json(scene, m, &mut pl));
         if m.mesh.cell > 0.0 {
             mesh_notes.push(format!(
                 "{} {} to {} triangles",
@@ -195,16 +183,61 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
                 m.mesh.triangles.len()
             ));
         }
-        meshes.push(format!(
-            "{{\"name\":{},\"body\":{},\"colour\":[{},{},{}],\"translucent\":{},\"focus\":{focus},\"positions\":{positions},\"indices\":{indices},\"pressure\":{pressure}}}",
-            json_str(&m.name),
-            m.body,
-            m.colour[0],
-            m.colour[1],
-            m.colour[2],
-            m.translucent
-        ));
     }
+    let [times, poses, line_data] = motion_sections(scene, &mut pl);
+    let plot = plot_json(scene, &mut pl)?;
+    let meta = meta_json(
+        scene,
+        &Sections {
+            meshes,
+            times,
+            poses,
+            line_data,
+            plot,
+        },
+    );
+    let note = viewer_note(scene, &mesh_notes);
+    fill_template(&scene.replay.header.title, &note, &meta, &pl.bytes)
+}
+
+/// Mesh `m`'s JSON; its positions, indices and (for a contact mesh) the
+/// quantised pressure of every kept frame go into `pl`.
+fn mesh_json(scene: &Scene, m: &SceneMesh, pl: &mut Payload) -> String {
+    let k_frames = scene.frames.len();
+    let positions = pl.f32s(m.mesh.positions.iter().flatten().copied());
+    let indices = pl.u32s(m.mesh.triangles.iter().flatten().copied());
+    let pressure = if let Some(ci) = m.contact {
+        let mut q = Vec::with_capacity(k_frames * m.mesh.positions.len());
+        for k in 0..k_frames {
+            q.extend(
+                scene
+                    .vertex_pressure(m, k)
+                    .iter()
+                    .map(|&p| quantise(p, scene.pressure_max[ci])),
+            );
+        }
+        pl.u8s(&q)
+    } else {
+        "null".into()
+    };
+    let focus = matches!(
+        scene.replay.header.bodies[m.body].mesh,
+        crate::view::format::MeshRef::Implant { .. }
+    );
+    format!(
+        "{{\"name\":{},\"body\":{},\"colour\":[{},{},{}],\"translucent\":{},\"focus\":{focus},\"positions\":{positions},\"indices\":{indices},\"pressure\":{pressure}}}",
+        json_str(&m.name),
+        m.body,
+        m.colour[0],
+        m.colour[1],
+        m.colour[2],
+        m.translucent
+    )
+}
+
+/// Sections of the kept frames' times, body poses and force lines.
+fn motion_sections(scene: &Scene, pl: &mut Payload) -> [String; 3] {
+    let r = &scene.replay;
     let kept: Vec<&crate::view::format::Frame> =
         scene.frames.iter().map(|&i| &r.frames[i]).collect();
     let times = pl.f32s(kept.iter().map(|f| f.t));
@@ -220,7 +253,14 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
             .iter()
             .flat_map(|(a, b, force)| [a.x, a.y, a.z, b.x, b.y, b.z, *force])
     }));
-    // The main plot over the whole run (strided to PLOT_POINTS).
+    [times, poses, line_data]
+}
+
+/// The main plot over the whole run (strided to [`PLOT_POINTS`]): its JSON,
+/// with the x and y samples in `pl`.
+fn plot_json(scene: &Scene, pl: &mut Payload) -> Result<String> {
+    let r = &scene.replay;
+    let h = &r.header;
     let find = |name: &str| -> Result<(usize, String)> {
         h.channels
             .iter()
@@ -245,13 +285,19 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
         .iter()
         .map(|&i| ((i + stride / 2) / stride).min(idx.len() - 1).to_string())
         .collect();
-    let plot = format!(
+    Ok(format!(
         "{{\"title\":{},\"x\":{},\"y\":{},\"xs\":{xs},\"ys\":{ys},\"frameIndex\":[{}]}}",
         json_str(&format!("{} vs {}", h.plot.y, h.plot.x)),
         axis(&h.plot.x, &xu),
         axis(&h.plot.y, &yu),
         frame_index.join(",")
-    );
+    ))
+}
+
+/// The scene description the viewer script reads (`{{META}}`).
+fn meta_json(scene: &Scene, s: &Sections) -> String {
+    let r = &scene.replay;
+    let h = &r.header;
     let bodies: Vec<String> = h.bodies.iter().map(|b| json_str(&b.name)).collect();
     let lines: Vec<String> = h
         .lines
@@ -280,43 +326,60 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
             )
         })
         .collect();
-    let peaks: Vec<String> = h
-        .contacts
-        .iter()
-        .zip(&scene.pressure_peak)
-        .map(|(c, p)| format!("{} {:.1} MPa", c.name, p / 1e6))
-        .collect();
     let view = if h.kind == "rig" {
         [1.0, 0.35, 0.8]
     } else {
         [1.0, 0.7, 0.9]
     };
-    let meta = format!(
-        "{{\"title\":{},\"kind\":{},\"frames\":{k_frames},\"framesRecorded\":{},\"times\":{times},\"poses\":{poses},\"bodies\":[{}],\"meshes\":[{}],\"lines\":[{}],\"lineData\":{line_data},\"scales\":[{}],\"forceMax\":{},\"plot\":{plot},\"colormap\":[{}],\"background\":\"#20242c\",\"view\":[{},{},{}],\"playRate\":1}}",
+    format!(
+        "{{\"title\":{},\"kind\":{},\"frames\":{},\"framesRecorded\":{},\"times\":{},\"poses\":{},\"bodies\":[{}],\"meshes\":[{}],\"lines\":[{}],\"lineData\":{},\"scales\":[{}],\"forceMax\":{},\"plot\":{},\"colormap\":[{}],\"background\":\"#20242c\",\"view\":[{},{},{}],\"playRate\":1}}",
         json_str(&h.title),
         json_str(&h.kind),
+        scene.frames.len(),
         r.frames.len(),
+        s.times,
+        s.poses,
         bodies.join(","),
-        meshes.join(","),
+        s.meshes.join(","),
         lines.join(","),
+        s.line_data,
         scales.join(","),
         json_num(scene.force_max),
+        s.plot,
         cmap.join(","),
         view[0],
         view[1],
         view[2]
-    );
-    let note = format!(
+    )
+}
+
+/// The caption under the view (`{{NOTE}}`): frames shown, mesh decimation
+/// (`mesh_notes`) and peak pressures.
+fn viewer_note(scene: &Scene, mesh_notes: &[String]) -> String {
+    let peaks: Vec<String> = scene
+        .replay
+        .header
+        .contacts
+        .iter()
+        .zip(&scene.pressure_peak)
+        .map(|(c, p)| format!("{} {:.1} MPa", c.name, p / 1e6))
+        .collect();
+    format!(
         "{} of {} recorded frames shown; meshes decimated for display: {}. Pressure: nearest spring of the elastic foundation; colours saturate above each contact's 95th percentile; peaks: {}.",
-        k_frames,
-        r.frames.len(),
+        scene.frames.len(),
+        scene.replay.frames.len(),
         if mesh_notes.is_empty() {
             "none needed".to_string()
         } else {
             mesh_notes.join(", ")
         },
         peaks.join(", ")
-    );
+    )
+}
+
+/// [`TEMPLATE`] with its placeholders filled: the page title, caption,
+/// metadata JSON, the vendored scripts and `payload` as base64.
+fn fill_template(title: &str, note: &str, meta: &str, payload: &[u8]) -> Result<String> {
     let escape_html = |s: &str| {
         s.replace('&', "&amp;")
             .replace('<', "&lt;")
@@ -336,7 +399,7 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
     }
     // One pass over the template: a value is never scanned for further
     // placeholders.
-    let mut out = String::with_capacity(THREE_JS.len() + 2 * pl.bytes.len() + 100_000);
+    let mut out = String::with_capacity(THREE_JS.len() + 2 * payload.len() + 100_000);
     let mut rest = TEMPLATE;
     while let Some(i) = rest.find("{{") {
         out.push_str(&rest[..i]);
@@ -345,12 +408,12 @@ pub fn viewer_html(scene: &Scene) -> Result<String> {
             .find("}}")
             .ok_or_else(|| Error::numerical("viewer template", "unclosed {{ placeholder"))?;
         match &after[..j] {
-            "TITLE" => out.push_str(&escape_html(&h.title)),
-            "NOTE" => out.push_str(&escape_html(&note)),
+            "TITLE" => out.push_str(&escape_html(title)),
+            "NOTE" => out.push_str(&escape_html(note)),
             "THREE" => out.push_str(THREE_JS),
             "ORBIT" => out.push_str(ORBIT_JS),
-            "META" => out.push_str(&meta),
-            "PAYLOAD" => out.push_str(&base64(&pl.bytes)),
+            "META" => out.push_str(meta),
+            "PAYLOAD" => out.push_str(&base64(payload)),
             "VIEWER" => out.push_str(VIEWER_JS),
             other => {
                 return Err(Error::numerical(

@@ -14,7 +14,7 @@ use crate::math::{Pose, Pt3, Velocity};
 use crate::multibody::{fwd_position, BodyId, MultibodyData, MultibodyModel};
 use crate::protocol::exec::Channels;
 use crate::protocol::spec::{Driver, Protocol};
-use crate::rig::{RigModel, SquatOptions, SquatResult};
+use crate::rig::{RigModel, SquatOptions, SquatResult, SquatSample};
 use crate::testframe::test_spec::ChannelDef;
 use crate::testframe::{Sample, TestFrame};
 use crate::view::format::{
@@ -301,6 +301,55 @@ pub fn record_squat_named(
 ) -> Result<PathBuf> {
     let mb = &model.mb;
     let b = &model.b;
+    let (bodies, specs) = squat_bodies(model);
+    // The rig's own pairs: its tibiofemoral target leaves out the trochlea
+    // (`RigModel::tf_pair`); the implant's full pair would show insert
+    // springs pressed into the trochlea near extension that the squat never
+    // saw.
+    let tf = &model.tf_pair;
+    let pf = &model.pf_pair;
+    let mut tf_layer = Layer::new(tf, b.insert, b.femur);
+    let mut pf_layer = Layer::new(pf, b.patella, b.femur);
+    let hamstring_mass = opts.hamstring_mass.unwrap_or(model.hamstring_mass);
+    let header = squat_header(model, rig_file, opts, specs, hamstring_mass);
+    let mut w = ReplayWriter::create(dir, name, header, &[&tf.layer().points, &pf.layer().points])?;
+    let mut d = MultibodyData::new(mb);
+    let g = mb.gravity.norm();
+    let tubercle = Pt3::new(
+        model.tubercle_ap,
+        model.tubercle_si - result.setup.joint_line_elevation + result.setup.tubercle_shift,
+        0.0,
+    );
+    for s in &result.samples {
+        if s.pose.q.len() != mb.n_coords() {
+            return Err(Error::numerical(
+                "replay of the squat",
+                format!(
+                    "sample at t = {} s has {} coordinates, the rig {}",
+                    s.t,
+                    s.pose.q.len(),
+                    mb.n_coords()
+                ),
+            ));
+        }
+        let poses = poses_at(mb, &mut d, &s.pose.q, &bodies);
+        let pressures = vec![tf_layer.pressures(&d)?, pf_layer.pressures(&d)?];
+        let lines = squat_lines(model, &d, s, &tubercle, hamstring_mass, g);
+        w.write(&Frame {
+            t: s.t,
+            poses,
+            pressures,
+            lines,
+            channels: crate::rig::squat_row(s),
+        })?;
+    }
+    w.finish()
+}
+
+/// The rig's displayed bodies (ids, in replay order) and their display
+/// meshes: schematic pelvis, femur and tibia, and the implant parts.
+fn squat_bodies(model: &RigModel) -> (Vec<BodyId>, Vec<BodySpec>) {
+    let b = &model.b;
     let hip = model.hip_on_femur;
     let ankle = model.ankle_on_tibia;
     let parts: Vec<(&str, BodyId, MeshRef)> = vec![
@@ -360,15 +409,19 @@ pub fn record_squat_named(
             mesh,
         })
         .collect();
-    // The rig's own pairs: its tibiofemoral target leaves out the trochlea
-    // (`RigModel::tf_pair`); the implant's full pair would show insert
-    // springs pressed into the trochlea near extension that the squat never
-    // saw.
-    let tf = &model.tf_pair;
-    let pf = &model.pf_pair;
-    let mut tf_layer = Layer::new(tf, b.insert, b.femur);
-    let mut pf_layer = Layer::new(pf, b.patella, b.femur);
-    let hamstring_mass = opts.hamstring_mass.unwrap_or(model.hamstring_mass);
+    (bodies, specs)
+}
+
+/// The squat replay's header: title, source files, main plot, `bodies`,
+/// both contact layers, the force lines (hamstring cables only with a
+/// hamstring mass) and the squat channels.
+fn squat_header(
+    model: &RigModel,
+    rig_file: &Path,
+    opts: &SquatOptions,
+    bodies: Vec<BodySpec>,
+    hamstring_mass: f64,
+) -> Header {
     let mut lines = vec![
         LineSpec {
             name: "quadriceps".into(),
@@ -388,7 +441,7 @@ pub fn record_squat_named(
         }
     }
     let defs = crate::rig::squat_channels();
-    let header = Header {
+    Header {
         format: String::new(),
         version: 0,
         kind: "rig".into(),
@@ -411,17 +464,17 @@ pub fn record_squat_named(
             x: "knee_flexion".into(),
             y: "quadriceps_tension".into(),
         },
-        bodies: specs,
+        bodies,
         contacts: vec![
             ContactSpec {
                 name: "tibiofemoral".into(),
                 body: "tibial_insert".into(),
-                springs: tf.layer().len(),
+                springs: model.tf_pair.layer().len(),
             },
             ContactSpec {
                 name: "patellofemoral".into(),
                 body: "patella".into(),
-                springs: pf.layer().len(),
+                springs: model.pf_pair.layer().len(),
             },
         ],
         lines,
@@ -432,64 +485,48 @@ pub fn record_squat_named(
                 unit: c.unit.clone(),
             })
             .collect(),
-    };
-    let mut w = ReplayWriter::create(dir, name, header, &[&tf.layer().points, &pf.layer().points])?;
-    let mut d = MultibodyData::new(mb);
-    let g = mb.gravity.norm();
-    let tubercle = Pt3::new(
-        model.tubercle_ap,
-        model.tubercle_si - result.setup.joint_line_elevation + result.setup.tubercle_shift,
-        0.0,
-    );
-    for s in &result.samples {
-        if s.pose.q.len() != mb.n_coords() {
-            return Err(Error::numerical(
-                "replay of the squat",
-                format!(
-                    "sample at t = {} s has {} coordinates, the rig {}",
-                    s.t,
-                    s.pose.q.len(),
-                    mb.n_coords()
-                ),
+    }
+}
+
+/// Force lines of squat sample `s` at the poses in `d` (end points in the
+/// world, force): quadriceps, patellar tendon and, with a hamstring mass,
+/// the hamstring cables (each carrying half its weight at gravity `g`).
+fn squat_lines(
+    model: &RigModel,
+    d: &MultibodyData,
+    s: &SquatSample,
+    tubercle: &Pt3,
+    hamstring_mass: f64,
+    g: f64,
+) -> Vec<(Pt3, Pt3, f64)> {
+    let b = &model.b;
+    let at = |body: BodyId, p: &Pt3| d.body_pose[body.index()] * p;
+    // The quadriceps' free span: from where it leaves the femur (the
+    // mount, or the wrap profile in deep flexion) to the patella.
+    let fem = d.body_pose[b.femur.index()];
+    let att = at(b.patella, &model.quad_on_patella);
+    let mut lines = vec![
+        (
+            fem * model.quad_path(&(fem.inverse() * att)).via,
+            att,
+            s.pose.quadriceps_tension,
+        ),
+        (
+            at(b.patella, &model.tendon_on_patella),
+            at(b.tibia, tubercle),
+            s.pose.patellar_tendon_tension,
+        ),
+    ];
+    if hamstring_mass > 0.0 {
+        for ins in &model.hamstring_insertions {
+            lines.push((
+                at(b.tibia, ins),
+                at(b.pelvis, &model.hamstring_pulley),
+                0.5 * hamstring_mass * g,
             ));
         }
-        let poses = poses_at(mb, &mut d, &s.pose.q, &bodies);
-        let pressures = vec![tf_layer.pressures(&d)?, pf_layer.pressures(&d)?];
-        let at = |body: BodyId, p: &Pt3| d.body_pose[body.index()] * p;
-        // The quadriceps' free span: from where it leaves the femur (the
-        // mount, or the wrap profile in deep flexion) to the patella.
-        let fem = d.body_pose[b.femur.index()];
-        let att = at(b.patella, &model.quad_on_patella);
-        let mut lines = vec![
-            (
-                fem * model.quad_path(&(fem.inverse() * att)).via,
-                att,
-                s.pose.quadriceps_tension,
-            ),
-            (
-                at(b.patella, &model.tendon_on_patella),
-                at(b.tibia, &tubercle),
-                s.pose.patellar_tendon_tension,
-            ),
-        ];
-        if hamstring_mass > 0.0 {
-            for ins in &model.hamstring_insertions {
-                lines.push((
-                    at(b.tibia, ins),
-                    at(b.pelvis, &model.hamstring_pulley),
-                    0.5 * hamstring_mass * g,
-                ));
-            }
-        }
-        w.write(&Frame {
-            t: s.t,
-            poses,
-            pressures,
-            lines,
-            channels: crate::rig::squat_row(s),
-        })?;
     }
-    w.finish()
+    lines
 }
 
 /// Run a built-in frame test (`tkr run ap-drawer|ie-rotation`) as
