@@ -10,10 +10,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::contact::TargetMesh;
 use crate::error::{Error, Result};
+use crate::geometry::Mesh;
 use crate::implants::{resolve_implant, Implant};
 use crate::lab::contact::{
     calibrate_threshold, contact_from_pose, seat_offset, vertex_areas, CalibrationCase,
-    DEFAULT_THRESHOLD,
+    PoseContact, DEFAULT_THRESHOLD,
 };
 use crate::lab::filter::{
     filter_markers, filter_with_gaps, find_gaps, Butterworth, GapOptions, Interpolation,
@@ -398,37 +399,10 @@ fn contact_cmd(a: ContactArgs) -> Result<()> {
         threshold_mm * 1e-3,
     )?;
     mkdir(&out)?;
-    let mut s = String::from("region,area [mm^2],vertices,min_distance [mm]\n");
-    for r in &c.regions {
-        let _ = writeln!(
-            s,
-            "{},{},{},{}",
-            r.name,
-            r.area * 1e6,
-            r.vertices,
-            r.min_distance * 1e3
-        );
-    }
-    let _ = writeln!(
-        s,
-        "total,{},{},",
-        c.area * 1e6,
-        c.in_contact.iter().filter(|b| **b).count()
-    );
     let path = out.join("contact.csv");
-    write(&path, &s)?;
-    let mut d = String::from("vertex,x [m],y [m],z [m],distance [m],contact\n");
-    for (i, (v, (dist, inc))) in insert
-        .mesh
-        .vertices()
-        .iter()
-        .zip(c.distances.iter().zip(&c.in_contact))
-        .enumerate()
-    {
-        let _ = writeln!(d, "{i},{},{},{},{dist},{}", v.x, v.y, v.z, u8::from(*inc));
-    }
+    write(&path, &contact_csv(&c))?;
     let dpath = out.join("distances.csv");
-    write(&dpath, &d)?;
+    write(&dpath, &distances_csv(&insert.mesh, &c))?;
     println!("contact at {threshold_mm} mm: {:.2} mm^2", c.area * 1e6);
     for r in &c.regions {
         println!(
@@ -439,19 +413,7 @@ fn contact_cmd(a: ContactArgs) -> Result<()> {
         );
     }
     if let Some(m) = measured_area_mm2 {
-        let case = CalibrationCase {
-            distances: c.distances.clone(),
-            areas: vertex_areas(&insert.mesh),
-            measured_area: m * 1e-6,
-        };
-        let cal = calibrate_threshold(&[case], 5e-3)?;
-        println!(
-            "calibrated threshold for {m} mm^2: {:.4} mm (any in [{:.4}, {:.4}) mm), area error {:.3} mm^2",
-            cal.threshold * 1e3,
-            cal.interval.0 * 1e3,
-            cal.interval.1 * 1e3,
-            cal.rms_area_error * 1e6
-        );
+        print_calibration(&insert.mesh, &c, m)?;
     }
     println!("wrote {} and {}", path.display(), dpath.display());
     if let (Some(trc), Some(markers)) = (trc, markers) {
@@ -471,27 +433,11 @@ fn contact_cmd(a: ContactArgs) -> Result<()> {
             threshold_mm * 1e-3,
         )
         .map_err(|e| e.context(trc.display().to_string()))?;
-        let names = insert.regions.names();
-        let mut s = String::from("time [s],area [mm^2]");
-        for n in names {
-            let _ = write!(s, ",{n}_area [mm^2],{n}_min_distance [mm]");
-        }
-        s.push('\n');
-        for (f, c) in per.iter().enumerate() {
-            let _ = write!(s, "{}", data.time[f]);
-            match c {
-                Some(c) => {
-                    let _ = write!(s, ",{}", c.area * 1e6);
-                    for r in &c.regions {
-                        let _ = write!(s, ",{},{}", r.area * 1e6, r.min_distance * 1e3);
-                    }
-                }
-                None => s.push_str(&",".repeat(1 + 2 * names.len())),
-            }
-            s.push('\n');
-        }
         let tpath = out.join("contact_trial.csv");
-        write(&tpath, &s)?;
+        write(
+            &tpath,
+            &contact_trial_csv(insert.regions.names(), &data.time, &per),
+        )?;
         let lost = per.iter().filter(|c| c.is_none()).count();
         println!(
             "contact through {} frames ({lost} untracked): wrote {}",
@@ -500,6 +446,88 @@ fn contact_cmd(a: ContactArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// contact.csv of `tkr lab contact`: area, vertices and deepest point per
+/// region, then the totals.
+fn contact_csv(c: &PoseContact) -> String {
+    let mut s = String::from("region,area [mm^2],vertices,min_distance [mm]\n");
+    for r in &c.regions {
+        let _ = writeln!(
+            s,
+            "{},{},{},{}",
+            r.name,
+            r.area * 1e6,
+            r.vertices,
+            r.min_distance * 1e3
+        );
+    }
+    let _ = writeln!(
+        s,
+        "total,{},{},",
+        c.area * 1e6,
+        c.in_contact.iter().filter(|b| **b).count()
+    );
+    s
+}
+
+/// distances.csv of `tkr lab contact`: each insert vertex, its signed
+/// distance and whether it is in contact.
+fn distances_csv(insert: &Mesh, c: &PoseContact) -> String {
+    let mut d = String::from("vertex,x [m],y [m],z [m],distance [m],contact\n");
+    for (i, (v, (dist, inc))) in insert
+        .vertices()
+        .iter()
+        .zip(c.distances.iter().zip(&c.in_contact))
+        .enumerate()
+    {
+        let _ = writeln!(d, "{i},{},{},{},{dist},{}", v.x, v.y, v.z, u8::from(*inc));
+    }
+    d
+}
+
+/// Print the threshold at which the contact `c` on `insert` has the
+/// measured area `measured_mm2`.
+fn print_calibration(insert: &Mesh, c: &PoseContact, measured_mm2: f64) -> Result<()> {
+    let m = measured_mm2;
+    let case = CalibrationCase {
+        distances: c.distances.clone(),
+        areas: vertex_areas(insert),
+        measured_area: m * 1e-6,
+    };
+    let cal = calibrate_threshold(&[case], 5e-3)?;
+    println!(
+        "calibrated threshold for {m} mm^2: {:.4} mm (any in [{:.4}, {:.4}) mm), area error {:.3} mm^2",
+        cal.threshold * 1e3,
+        cal.interval.0 * 1e3,
+        cal.interval.1 * 1e3,
+        cal.rms_area_error * 1e6
+    );
+    Ok(())
+}
+
+/// contact_trial.csv: total and per-region (`names`) contact at each frame
+/// time, empty cells where the trial lost a segment.
+fn contact_trial_csv(names: &[String], time: &[f64], per: &[Option<PoseContact>]) -> String {
+    let mut s = String::from("time [s],area [mm^2]");
+    for n in names {
+        let _ = write!(s, ",{n}_area [mm^2],{n}_min_distance [mm]");
+    }
+    s.push('\n');
+    for (f, c) in per.iter().enumerate() {
+        let _ = write!(s, "{}", time[f]);
+        match c {
+            Some(c) => {
+                let _ = write!(s, ",{}", c.area * 1e6);
+                for r in &c.regions {
+                    let _ = write!(s, ",{},{}", r.area * 1e6, r.min_distance * 1e3);
+                }
+            }
+            None => s.push_str(&",".repeat(1 + 2 * names.len())),
+        }
+        s.push('\n');
+    }
+    s
 }
 
 /// `tkr lab register`.
