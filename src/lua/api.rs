@@ -449,30 +449,7 @@ fn install_profiles(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> 
             make_profile(lua, Profile::Ramp { rate }, "ramp")
         })?,
     )?;
-    tkr.raw_set(
-        "cycle",
-        lua.create_function(|lua, t: Value| {
-            let Value::Table(t) = t else {
-                return Err(err(
-                    lua,
-                    "tkr.cycle: expected a table {lo, hi, freq, cycles [, ramp]}",
-                ));
-            };
-            let ctx = "tkr.cycle";
-            check_keys(lua, &t, &["lo", "hi", "freq", "cycles", "ramp"], ctx)?;
-            let freq = req_num(lua, &t, "freq", ctx)?;
-            let mut p = Profile::cycle(
-                req_num(lua, &t, "lo", ctx)?,
-                req_num(lua, &t, "hi", ctx)?,
-                freq,
-                req_num(lua, &t, "cycles", ctx)?,
-            );
-            if let (Some(r), Profile::Cycle { ramp, .. }) = (num(lua, &t, "ramp", ctx)?, &mut p) {
-                *ramp = r;
-            }
-            make_profile(lua, p, "cycle")
-        })?,
-    )?;
+    tkr.raw_set("cycle", lua.create_function(profile_cycle)?)?;
     tkr.raw_set(
         "polynomial",
         lua.create_function(|lua, t: Value| {
@@ -486,60 +463,8 @@ fn install_profiles(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> 
             make_profile(lua, Profile::Polynomial(c), "polynomial")
         })?,
     )?;
-    tkr.raw_set(
-        "fourier",
-        lua.create_function(|lua, t: Value| {
-            let Value::Table(t) = t else {
-                return Err(err(
-                    lua,
-                    "tkr.fourier: expected a table {period, a, b [, offset, slope]}",
-                ));
-            };
-            let ctx = "tkr.fourier";
-            check_keys(lua, &t, &["offset", "slope", "period", "a", "b"], ctx)?;
-            let list = |k: &str| -> mlua::Result<Vec<f64>> {
-                match table(lua, &t, k, ctx)? {
-                    Some(x) => num_list(lua, &x, &format!("{ctx}.{k}")),
-                    None => Ok(Vec::new()),
-                }
-            };
-            let p = Profile::Fourier {
-                offset: num(lua, &t, "offset", ctx)?.unwrap_or(0.0),
-                slope: num(lua, &t, "slope", ctx)?.unwrap_or(0.0),
-                period: req_num(lua, &t, "period", ctx)?,
-                a: list("a")?,
-                b: list("b")?,
-            };
-            make_profile(lua, p, "fourier")
-        })?,
-    )?;
-    tkr.raw_set(
-        "table",
-        lua.create_function(|lua, t: Value| {
-            let Value::Table(t) = t else {
-                return Err(err(
-                    lua,
-                    "tkr.table: expected a table {t = {...}, v = {...}}",
-                ));
-            };
-            let ctx = "tkr.table";
-            check_keys(lua, &t, &["t", "v"], ctx)?;
-            let get = |k: &str| -> mlua::Result<Vec<f64>> {
-                let x = table(lua, &t, k, ctx)?.ok_or_else(|| {
-                    err(lua, format!("{ctx}: `{k}` is required (a list of numbers)"))
-                })?;
-                num_list(lua, &x, &format!("{ctx}.{k}"))
-            };
-            make_profile(
-                lua,
-                Profile::Table {
-                    t: get("t")?,
-                    v: get("v")?,
-                },
-                "table",
-            )
-        })?,
-    )?;
+    tkr.raw_set("fourier", lua.create_function(profile_fourier)?)?;
+    tkr.raw_set("table", lua.create_function(profile_table)?)?;
     let st = state.clone();
     tkr.raw_set(
         "csv",
@@ -549,30 +474,7 @@ fn install_profiles(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> 
             make_profile(lua, p, "csv")
         })?,
     )?;
-    tkr.raw_set(
-        "blend",
-        lua.create_function(|lua, (a, b, t0, t1): (Value, Value, Value, Value)| {
-            let ctx = "tkr.blend(from, to, t0, t1)";
-            let from = profile_of(lua, &a, ctx)?
-                .ok_or_else(|| err(lua, format!("{ctx}: `from` missing")))?;
-            let to = profile_of(lua, &b, ctx)?
-                .ok_or_else(|| err(lua, format!("{ctx}: `to` missing")))?;
-            let t0 = num_value(lua, &t0, ctx, "t0")?
-                .ok_or_else(|| err(lua, format!("{ctx}: `t0` missing")))?;
-            let t1 = num_value(lua, &t1, ctx, "t1")?
-                .ok_or_else(|| err(lua, format!("{ctx}: `t1` missing")))?;
-            make_profile(
-                lua,
-                Profile::Blend {
-                    from: Box::new(from),
-                    to: Box::new(to),
-                    t0,
-                    t1,
-                },
-                "blend",
-            )
-        })?,
-    )?;
+    tkr.raw_set("blend", lua.create_function(profile_blend)?)?;
 
     tkr.raw_set(
         "duration",
@@ -583,6 +485,106 @@ fn install_profiles(lua: &Lua, tkr: &Table, state: &Shared) -> mlua::Result<()> 
         })?,
     )?;
     Ok(())
+}
+
+/// `tkr.cycle{lo, hi, freq, cycles [, ramp]}`: the cycle profile.
+fn profile_cycle(lua: &Lua, t: Value) -> mlua::Result<AnyUserData> {
+    let Value::Table(t) = t else {
+        return Err(err(
+            lua,
+            "tkr.cycle: expected a table {lo, hi, freq, cycles [, ramp]}",
+        ));
+    };
+    let ctx = "tkr.cycle";
+    check_keys(lua, &t, &["lo", "hi", "freq", "cycles", "ramp"], ctx)?;
+    let freq = req_num(lua, &t, "freq", ctx)?;
+    let mut p = Profile::cycle(
+        req_num(lua, &t, "lo", ctx)?,
+        req_num(lua, &t, "hi", ctx)?,
+        freq,
+        req_num(lua, &t, "cycles", ctx)?,
+    );
+    if let (Some(r), Profile::Cycle { ramp, .. }) = (num(lua, &t, "ramp", ctx)?, &mut p) {
+        *ramp = r;
+    }
+    make_profile(lua, p, "cycle")
+}
+
+/// `tkr.fourier{period, a, b [, offset, slope]}`: the Fourier-series profile.
+fn profile_fourier(lua: &Lua, t: Value) -> mlua::Result<AnyUserData> {
+    let Value::Table(t) = t else {
+        return Err(err(
+            lua,
+            "tkr.fourier: expected a table {period, a, b [, offset, slope]}",
+        ));
+    };
+    let ctx = "tkr.fourier";
+    check_keys(lua, &t, &["offset", "slope", "period", "a", "b"], ctx)?;
+    let list = |k: &str| -> mlua::Result<Vec<f64>> {
+        match table(lua, &t, k, ctx)? {
+            Some(x) => num_list(lua, &x, &format!("{ctx}.{k}")),
+            None => Ok(Vec::new()),
+        }
+    };
+    let p = Profile::Fourier {
+        offset: num(lua, &t, "offset", ctx)?.unwrap_or(0.0),
+        slope: num(lua, &t, "slope", ctx)?.unwrap_or(0.0),
+        period: req_num(lua, &t, "period", ctx)?,
+        a: list("a")?,
+        b: list("b")?,
+    };
+    make_profile(lua, p, "fourier")
+}
+
+/// `tkr.table{t = {...}, v = {...}}`: the profile through tabulated values.
+fn profile_table(lua: &Lua, t: Value) -> mlua::Result<AnyUserData> {
+    let Value::Table(t) = t else {
+        return Err(err(
+            lua,
+            "tkr.table: expected a table {t = {...}, v = {...}}",
+        ));
+    };
+    let ctx = "tkr.table";
+    check_keys(lua, &t, &["t", "v"], ctx)?;
+    let get = |k: &str| -> mlua::Result<Vec<f64>> {
+        let x = table(lua, &t, k, ctx)?
+            .ok_or_else(|| err(lua, format!("{ctx}: `{k}` is required (a list of numbers)")))?;
+        num_list(lua, &x, &format!("{ctx}.{k}"))
+    };
+    make_profile(
+        lua,
+        Profile::Table {
+            t: get("t")?,
+            v: get("v")?,
+        },
+        "table",
+    )
+}
+
+/// `tkr.blend(from, to, t0, t1)`: profile `from` blended into `to` over
+/// [t0, t1].
+fn profile_blend(
+    lua: &Lua,
+    (a, b, t0, t1): (Value, Value, Value, Value),
+) -> mlua::Result<AnyUserData> {
+    let ctx = "tkr.blend(from, to, t0, t1)";
+    let from =
+        profile_of(lua, &a, ctx)?.ok_or_else(|| err(lua, format!("{ctx}: `from` missing")))?;
+    let to = profile_of(lua, &b, ctx)?.ok_or_else(|| err(lua, format!("{ctx}: `to` missing")))?;
+    let t0 =
+        num_value(lua, &t0, ctx, "t0")?.ok_or_else(|| err(lua, format!("{ctx}: `t0` missing")))?;
+    let t1 =
+        num_value(lua, &t1, ctx, "t1")?.ok_or_else(|| err(lua, format!("{ctx}: `t1` missing")))?;
+    make_profile(
+        lua,
+        Profile::Blend {
+            from: Box::new(from),
+            to: Box::new(to),
+            t0,
+            t1,
+        },
+        "blend",
+    )
 }
 
 /// The drivers (lock, free, prescribe, load, controlled) and stop rules.
@@ -957,29 +959,10 @@ fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
     let ctx = "tkr.protocol";
     check_keys(lua, t, &PROTOCOL_KEYS, ctx)?;
     let name = string(lua, t, "name", ctx)?.unwrap_or_else(|| st.borrow().stem.clone());
-    let mut frame = FrameOptions::default();
-    let mut implant = "ps_medium".to_string();
-    if let Some(m) = table(lua, t, "model", ctx)? {
-        let mctx = "tkr.protocol: model";
-        check_keys(lua, &m, &MODEL_KEYS, mctx)?;
-        if let Some(i) = string(lua, &m, "implant", mctx)? {
-            implant = i;
-        }
-        if let Some(f) = num(lua, &m, "flexion", mctx)? {
-            frame.flexion = f;
-        }
-        if let Some(h) = num(lua, &m, "vv_axis_height", mctx)? {
-            frame.vv_axis_height = h;
-        }
-        if let Some(c) = boolean(lua, &m, "compliance", mctx)? {
-            frame.compliance = c;
-        }
-        frame.arm_stiffness = num(lua, &m, "arm_stiffness", mctx)?;
-        if let Some(x) = num(lua, &m, "slope", mctx)? {
-            frame.slope = x;
-        }
-        frame.ligament = ligament(lua, m.raw_get("ligament")?)?;
-    }
+    let (implant, frame) = match table(lua, t, "model", ctx)? {
+        Some(m) => protocol_model(lua, &m)?,
+        None => ("ps_medium".to_string(), FrameOptions::default()),
+    };
     let method = method_from_name(
         &string(lua, t, "solver", ctx)?.unwrap_or_else(|| "quasi-static".into()),
         num(lua, t, "tol", ctx)?.unwrap_or(1e-6),
@@ -1007,110 +990,10 @@ fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
                 ),
             ));
         };
-        let pname = string(lua, &pt, "name", &format!("tkr.protocol: phases[{k}]"))?
-            .unwrap_or_else(|| format!("phase {k}"));
-        let pctx = format!("tkr.protocol: phase {k} ('{pname}')");
-        check_keys(lua, &pt, &PHASE_KEYS, &pctx)?;
-        let duration = req_num(lua, &pt, "duration", &pctx)?;
-        let mut paxial = profile_of(
-            lua,
-            &pt.raw_get::<Value>("axial")?,
-            &format!("{pctx}: axial"),
-        )?;
-        if k == 1 && paxial.is_none() {
-            paxial = axial.clone();
-        }
-        let mut drivers = Vec::new();
-        if let Some(d) = table(lua, &pt, "drive", &pctx)? {
-            check_keys(lua, &d, &DRIVABLE, &format!("{pctx}: drive"))?;
-            for pair in d.pairs::<String, Value>() {
-                let (coord, v) = pair?;
-                let dctx = format!("{pctx}: drive.{coord}");
-                let driver = match &v {
-                    Value::String(s) if s.to_string_lossy() == "free" => Driver::Free,
-                    Value::String(s) if s.to_string_lossy() == "lock" => Driver::Lock(None),
-                    Value::Number(_) | Value::Integer(_) => {
-                        Driver::Lock(num_value(lua, &v, &dctx, "value")?)
-                    }
-                    Value::UserData(u) if u.is::<LDriver>() => u.borrow::<LDriver>()?.0.clone(),
-                    Value::UserData(u) if u.is::<LProfile>() => {
-                        return Err(err(
-                            lua,
-                            format!("{dctx}: a bare profile is ambiguous; wrap it in tkr.prescribe(...) (motion) or tkr.load(...) (force)"),
-                        ))
-                    }
-                    other => {
-                        return Err(err(
-                            lua,
-                            format!(
-                                "{dctx}: expected \"free\", \"lock\", a number (lock there) or a driver (tkr.prescribe, tkr.load, tkr.controlled), got {}",
-                                type_of(other)
-                            ),
-                        ))
-                    }
-                };
-                drivers.push((coord, driver));
-            }
-            // Table iteration order is not defined: fix it.
-            drivers.sort_by_key(|(c, _)| DRIVABLE.iter().position(|n| n == c));
-        }
-        let mut stops = Vec::new();
-        match pt.raw_get::<Value>("stop")? {
-            Value::Nil => {}
-            Value::UserData(u) if u.is::<LStop>() => stops.push(u.borrow::<LStop>()?.0.clone()),
-            Value::Table(list) => {
-                for i in 1..=list.raw_len() {
-                    match list.raw_get::<Value>(i)? {
-                        Value::UserData(u) if u.is::<LStop>() => {
-                            stops.push(u.borrow::<LStop>()?.0.clone())
-                        }
-                        other => {
-                            return Err(err(
-                                lua,
-                                format!(
-                                    "{pctx}: stop[{i}] must be a tkr.when(...) rule, got {}",
-                                    type_of(&other)
-                                ),
-                            ))
-                        }
-                    }
-                }
-            }
-            other => {
-                return Err(err(
-                    lua,
-                    format!(
-                        "{pctx}: `stop` must be a tkr.when(...) rule or a list of them, got {}",
-                        type_of(&other)
-                    ),
-                ))
-            }
-        }
-        let hook = match pt.raw_get::<Value>("hook")? {
-            Value::Nil => None,
-            Value::Function(f) => {
-                let mut s = st.borrow_mut();
-                s.hooks.push(f);
-                Some(s.hooks.len() - 1)
-            }
-            other => {
-                return Err(err(
-                    lua,
-                    format!(
-                        "{pctx}: `hook` must be a function(t, channels, phase), got {}",
-                        type_of(&other)
-                    ),
-                ))
-            }
-        };
-        phases.push(Phase {
-            name: pname,
-            duration,
-            axial: paxial,
-            drivers,
-            stops,
-            hook,
-        });
+        // The protocol's axial profile starts the first phase unless it
+        // sets its own.
+        let default_axial = if k == 1 { axial.as_ref() } else { None };
+        phases.push(protocol_phase(lua, st, k, &pt, default_axial)?);
     }
     let record = match t.raw_get::<Value>("record")? {
         Value::Nil => None,
@@ -1129,6 +1012,160 @@ fn protocol(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<Protocol> {
     };
     p.validate().map_err(|e| engine(lua, e))?;
     Ok(p)
+}
+
+/// The implant name and frame options of a protocol's `model` table.
+fn protocol_model(lua: &Lua, m: &Table) -> mlua::Result<(String, FrameOptions)> {
+    let mut frame = FrameOptions::default();
+    let mut implant = "ps_medium".to_string();
+    let mctx = "tkr.protocol: model";
+    check_keys(lua, m, &MODEL_KEYS, mctx)?;
+    if let Some(i) = string(lua, m, "implant", mctx)? {
+        implant = i;
+    }
+    if let Some(f) = num(lua, m, "flexion", mctx)? {
+        frame.flexion = f;
+    }
+    if let Some(h) = num(lua, m, "vv_axis_height", mctx)? {
+        frame.vv_axis_height = h;
+    }
+    if let Some(c) = boolean(lua, m, "compliance", mctx)? {
+        frame.compliance = c;
+    }
+    frame.arm_stiffness = num(lua, m, "arm_stiffness", mctx)?;
+    if let Some(x) = num(lua, m, "slope", mctx)? {
+        frame.slope = x;
+    }
+    frame.ligament = ligament(lua, m.raw_get("ligament")?)?;
+    Ok((implant, frame))
+}
+
+/// Phase `k` (1-based) of a protocol from its table `pt`; `default_axial`
+/// is its axial profile when it sets none.
+fn protocol_phase(
+    lua: &Lua,
+    st: &Shared,
+    k: usize,
+    pt: &Table,
+    default_axial: Option<&Profile>,
+) -> mlua::Result<Phase> {
+    let pname = string(lua, pt, "name", &format!("tkr.protocol: phases[{k}]"))?
+        .unwrap_or_else(|| format!("phase {k}"));
+    let pctx = format!("tkr.protocol: phase {k} ('{pname}')");
+    check_keys(lua, pt, &PHASE_KEYS, &pctx)?;
+    let duration = req_num(lua, pt, "duration", &pctx)?;
+    let mut paxial = profile_of(
+        lua,
+        &pt.raw_get::<Value>("axial")?,
+        &format!("{pctx}: axial"),
+    )?;
+    if paxial.is_none() {
+        paxial = default_axial.cloned();
+    }
+    let drivers = match table(lua, pt, "drive", &pctx)? {
+        Some(d) => phase_drivers(lua, &d, &pctx)?,
+        None => Vec::new(),
+    };
+    let stops = phase_stops(lua, pt.raw_get::<Value>("stop")?, &pctx)?;
+    let hook = match pt.raw_get::<Value>("hook")? {
+        Value::Nil => None,
+        Value::Function(f) => {
+            let mut s = st.borrow_mut();
+            s.hooks.push(f);
+            Some(s.hooks.len() - 1)
+        }
+        other => {
+            return Err(err(
+                lua,
+                format!(
+                    "{pctx}: `hook` must be a function(t, channels, phase), got {}",
+                    type_of(&other)
+                ),
+            ))
+        }
+    };
+    Ok(Phase {
+        name: pname,
+        duration,
+        axial: paxial,
+        drivers,
+        stops,
+        hook,
+    })
+}
+
+/// The drivers of a phase's `drive` table `d`, in [`DRIVABLE`] order.
+fn phase_drivers(lua: &Lua, d: &Table, pctx: &str) -> mlua::Result<Vec<(String, Driver)>> {
+    check_keys(lua, d, &DRIVABLE, &format!("{pctx}: drive"))?;
+    let mut drivers = Vec::new();
+    for pair in d.pairs::<String, Value>() {
+        let (coord, v) = pair?;
+        let dctx = format!("{pctx}: drive.{coord}");
+        let driver = match &v {
+            Value::String(s) if s.to_string_lossy() == "free" => Driver::Free,
+            Value::String(s) if s.to_string_lossy() == "lock" => Driver::Lock(None),
+            Value::Number(_) | Value::Integer(_) => {
+                Driver::Lock(num_value(lua, &v, &dctx, "value")?)
+            }
+            Value::UserData(u) if u.is::<LDriver>() => u.borrow::<LDriver>()?.0.clone(),
+            Value::UserData(u) if u.is::<LProfile>() => {
+                return Err(err(
+                    lua,
+                    format!("{dctx}: a bare profile is ambiguous; wrap it in tkr.prescribe(...) (motion) or tkr.load(...) (force)"),
+                ))
+            }
+            other => {
+                return Err(err(
+                    lua,
+                    format!(
+                        "{dctx}: expected \"free\", \"lock\", a number (lock there) or a driver (tkr.prescribe, tkr.load, tkr.controlled), got {}",
+                        type_of(other)
+                    ),
+                ))
+            }
+        };
+        drivers.push((coord, driver));
+    }
+    // Table iteration order is not defined: fix it.
+    drivers.sort_by_key(|(c, _)| DRIVABLE.iter().position(|n| n == c));
+    Ok(drivers)
+}
+
+/// The stop rules of a phase's `stop` value: nil, one rule or a list.
+fn phase_stops(lua: &Lua, v: Value, pctx: &str) -> mlua::Result<Vec<StopRule>> {
+    let mut stops = Vec::new();
+    match v {
+        Value::Nil => {}
+        Value::UserData(u) if u.is::<LStop>() => stops.push(u.borrow::<LStop>()?.0.clone()),
+        Value::Table(list) => {
+            for i in 1..=list.raw_len() {
+                match list.raw_get::<Value>(i)? {
+                    Value::UserData(u) if u.is::<LStop>() => {
+                        stops.push(u.borrow::<LStop>()?.0.clone())
+                    }
+                    other => {
+                        return Err(err(
+                            lua,
+                            format!(
+                                "{pctx}: stop[{i}] must be a tkr.when(...) rule, got {}",
+                                type_of(&other)
+                            ),
+                        ))
+                    }
+                }
+            }
+        }
+        other => {
+            return Err(err(
+                lua,
+                format!(
+                    "{pctx}: `stop` must be a tkr.when(...) rule or a list of them, got {}",
+                    type_of(&other)
+                ),
+            ))
+        }
+    }
+    Ok(stops)
 }
 
 fn sweep(lua: &Lua, t: &Table) -> mlua::Result<Sweep> {

@@ -135,6 +135,34 @@ fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
     let ctx = "tkr.rig";
     check_keys(lua, t, &RIG_KEYS, ctx)?;
     let name = string(lua, t, "name", ctx)?.unwrap_or_else(|| st.borrow().stem.clone());
+    let (rig_name, button) = rig_model(lua, t, ctx)?;
+    let path = rig_path(lua, st, &rig_name)?;
+    let mut p = RigProtocol::squat(&name, path, button);
+    p.origin = origin;
+    p.activity = rig_activity(lua, t, ctx, &p.activity)?;
+    rig_settings(lua, t, ctx, &mut p)?;
+    if has(t, "record")? {
+        return Err(err(
+            lua,
+            format!(
+                "{ctx}: `record`: a rig run records every rig channel (docs/rig.md); leave it out"
+            ),
+        ));
+    }
+    p.dynamic = dynamic(lua, t, ctx)?;
+    p.params = st.borrow().resolved.clone();
+    p.validate().map_err(|e| engine(lua, e))?;
+    Ok(p)
+}
+
+/// Whether `t` sets key `k`.
+fn has(t: &Table, k: &str) -> mlua::Result<bool> {
+    Ok(!t.raw_get::<Value>(k)?.is_nil())
+}
+
+/// The rig name and patellar button of `tkr.rig`'s `model` table
+/// (`oxford_rig` and the implant's button without one).
+fn rig_model(lua: &Lua, t: &Table, ctx: &str) -> mlua::Result<(String, ButtonDesign)> {
     let mut rig_name = "oxford_rig".to_string();
     let mut button = ButtonDesign::Implant;
     if let Some(m) = table(lua, t, "model", ctx)? {
@@ -147,17 +175,19 @@ fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
             button = ButtonDesign::parse(&b).map_err(|e| engine(lua, e))?;
         }
     }
-    let path = rig_path(lua, st, &rig_name)?;
-    let mut p = RigProtocol::squat(&name, path, button);
-    p.origin = origin;
+    Ok((rig_name, button))
+}
+
+/// The activity `t` asks for (`squat`, `poses` or `drive`), from its keys
+/// and the squat defaults `squat`; keys of another activity are errors.
+fn rig_activity(lua: &Lua, t: &Table, ctx: &str, squat: &Activity) -> mlua::Result<Activity> {
     let activity = string(lua, t, "activity", ctx)?.unwrap_or_else(|| "squat".into());
     let squat_only = ["from", "to", "step", "rate"];
     let poses_only = ["poses", "match_tension"];
     let drive_only = ["quadriceps", "profile", "duration", "dt"];
-    let has = |k: &str| -> mlua::Result<bool> { Ok(!t.raw_get::<Value>(k)?.is_nil()) };
     if activity != "drive" {
         for k in drive_only {
-            if has(k)? {
+            if has(t, k)? {
                 return Err(err(
                     lua,
                     format!("{ctx}: `{k}` belongs to activity = \"drive\", not {activity}"),
@@ -165,90 +195,46 @@ fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
             }
         }
     }
+    let &Activity::Squat {
+        start,
+        end,
+        step,
+        rate,
+    } = squat
+    else {
+        unreachable!("RigProtocol::squat builds a squat")
+    };
     match activity.as_str() {
         "drive" => {
             for k in poses_only.iter().chain(&["to", "step", "rate"]) {
-                if has(k)? {
+                if has(t, k)? {
                     return Err(err(
                         lua,
                         format!("{ctx}: `{k}` does not belong to activity = \"drive\""),
                     ));
                 }
             }
-            let q = string(lua, t, "quadriceps", ctx)?.ok_or_else(|| {
-                err(
-                    lua,
-                    format!("{ctx}: activity = \"drive\" needs `quadriceps` = \"excursion\" (m, + pulled in) or \"force\" (N)"),
-                )
-            })?;
-            let quantity = match q.as_str() {
-                "excursion" => QuadQuantity::Excursion,
-                "force" => QuadQuantity::Force,
-                other => {
-                    return Err(err(
-                        lua,
-                        format!(
-                            "{ctx}: quadriceps \"{other}\": expected \"excursion\" or \"force\""
-                        ),
-                    ))
-                }
-            };
-            let profile = profile_of(lua, &t.raw_get::<Value>("profile")?, &format!("{ctx}: profile"))?
-                .ok_or_else(|| {
-                    err(
-                        lua,
-                        format!("{ctx}: activity = \"drive\" needs `profile` (a tkr profile or a number: the {q} in time from the start)"),
-                    )
-                })?;
-            let duration = num(lua, t, "duration", ctx)?.or(profile.duration()).ok_or_else(|| {
-                err(
-                    lua,
-                    format!("{ctx}: activity = \"drive\" needs `duration` (s; this profile has no end of its own)"),
-                )
-            })?;
-            let Activity::Squat { start, .. } = p.activity else {
-                unreachable!("RigProtocol::squat builds a squat")
-            };
-            p.activity = Activity::Drive {
-                start: num(lua, t, "from", ctx)?.unwrap_or(start),
-                quantity,
-                profile,
-                duration,
-                dt: num(lua, t, "dt", ctx)?.unwrap_or(0.04),
-            };
+            drive_activity(lua, t, ctx, start)
         }
         "squat" => {
             for k in poses_only {
-                if has(k)? {
+                if has(t, k)? {
                     return Err(err(
                         lua,
                         format!("{ctx}: `{k}` belongs to activity = \"poses\", not a squat"),
                     ));
                 }
             }
-            let Activity::Squat {
-                mut start,
-                mut end,
-                mut step,
-                mut rate,
-            } = p.activity
-            else {
-                unreachable!("RigProtocol::squat builds a squat")
-            };
-            start = num(lua, t, "from", ctx)?.unwrap_or(start);
-            end = num(lua, t, "to", ctx)?.unwrap_or(end);
-            step = num(lua, t, "step", ctx)?.unwrap_or(step);
-            rate = num(lua, t, "rate", ctx)?.unwrap_or(rate);
-            p.activity = Activity::Squat {
-                start,
-                end,
-                step,
-                rate,
-            };
+            Ok(Activity::Squat {
+                start: num(lua, t, "from", ctx)?.unwrap_or(start),
+                end: num(lua, t, "to", ctx)?.unwrap_or(end),
+                step: num(lua, t, "step", ctx)?.unwrap_or(step),
+                rate: num(lua, t, "rate", ctx)?.unwrap_or(rate),
+            })
         }
         "poses" => {
             for k in squat_only {
-                if has(k)? {
+                if has(t, k)? {
                     return Err(err(
                         lua,
                         format!("{ctx}: `{k}` belongs to activity = \"squat\", not static poses"),
@@ -266,18 +252,61 @@ fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
                     ))
                 }
             };
-            p.activity = Activity::Poses {
+            Ok(Activity::Poses {
                 flexions,
                 match_tension: boolean(lua, t, "match_tension", ctx)?.unwrap_or(true),
-            };
+            })
         }
+        other => Err(err(
+            lua,
+            format!("{ctx}: activity \"{other}\": expected \"squat\", \"poses\" or \"drive\""),
+        )),
+    }
+}
+
+/// `activity = "drive"`: the quadriceps quantity, its profile and duration,
+/// from flexion `start` unless `from` is given.
+fn drive_activity(lua: &Lua, t: &Table, ctx: &str, start: f64) -> mlua::Result<Activity> {
+    let q = string(lua, t, "quadriceps", ctx)?.ok_or_else(|| {
+        err(
+            lua,
+            format!("{ctx}: activity = \"drive\" needs `quadriceps` = \"excursion\" (m, + pulled in) or \"force\" (N)"),
+        )
+    })?;
+    let quantity = match q.as_str() {
+        "excursion" => QuadQuantity::Excursion,
+        "force" => QuadQuantity::Force,
         other => {
             return Err(err(
                 lua,
-                format!("{ctx}: activity \"{other}\": expected \"squat\", \"poses\" or \"drive\""),
+                format!("{ctx}: quadriceps \"{other}\": expected \"excursion\" or \"force\""),
             ))
         }
-    }
+    };
+    let profile = profile_of(lua, &t.raw_get::<Value>("profile")?, &format!("{ctx}: profile"))?
+        .ok_or_else(|| {
+            err(
+                lua,
+                format!("{ctx}: activity = \"drive\" needs `profile` (a tkr profile or a number: the {q} in time from the start)"),
+            )
+        })?;
+    let duration = num(lua, t, "duration", ctx)?.or(profile.duration()).ok_or_else(|| {
+        err(
+            lua,
+            format!("{ctx}: activity = \"drive\" needs `duration` (s; this profile has no end of its own)"),
+        )
+    })?;
+    Ok(Activity::Drive {
+        start: num(lua, t, "from", ctx)?.unwrap_or(start),
+        quantity,
+        profile,
+        duration,
+        dt: num(lua, t, "dt", ctx)?.unwrap_or(0.04),
+    })
+}
+
+/// The loads, setup and labels of a rig run that `t` sets, into `p`.
+fn rig_settings(lua: &Lua, t: &Table, ctx: &str, p: &mut RigProtocol) -> mlua::Result<()> {
     if let Some(x) = num(lua, t, "body_mass", ctx)? {
         p.body_mass = x;
     }
@@ -306,18 +335,7 @@ fn rig(lua: &Lua, st: &Shared, t: &Table) -> mlua::Result<RigProtocol> {
     if let Some(c) = string(lua, t, "condition", ctx)? {
         p.condition = c;
     }
-    if has("record")? {
-        return Err(err(
-            lua,
-            format!(
-                "{ctx}: `record`: a rig run records every rig channel (docs/rig.md); leave it out"
-            ),
-        ));
-    }
-    p.dynamic = dynamic(lua, t, ctx)?;
-    p.params = st.borrow().resolved.clone();
-    p.validate().map_err(|e| engine(lua, e))?;
-    Ok(p)
+    Ok(())
 }
 
 fn study(lua: &Lua, t: &Table) -> mlua::Result<RigStudy> {
