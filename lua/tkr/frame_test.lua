@@ -76,6 +76,10 @@ end
 
 -- The protocol `name` with parameters `p` (M.defaults) and its one phase.
 function M.protocol(name, p, phase)
+  if not (p.axial_n >= 0 and p.axial_n < math.huge) then
+    error("axial_n = " .. tostring(p.axial_n)
+      .. ": expected an axial compression >= 0 N (the frame's actuator presses the components together)", 2)
+  end
   return tkr.protocol {
     name = name,
     model = {

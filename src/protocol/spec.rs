@@ -272,6 +272,7 @@ impl Protocol {
             crate::error::require_positive(&pctx, "duration", ph.duration)?;
             if let Some(a) = &ph.axial {
                 a.validate(&format!("{pctx}: axial"))?;
+                check_compressive(a, ph.duration, &pctx)?;
             }
             for (i, (name, d)) in ph.drivers.iter().enumerate() {
                 if !DRIVABLE.contains(&name.as_str()) {
@@ -337,6 +338,27 @@ impl Protocol {
     pub fn has_hooks(&self) -> bool {
         self.phases.iter().any(|p| p.hook.is_some())
     }
+}
+
+/// The frame's axial actuator only compresses the implant: a tensile
+/// (negative) axial load anywhere in a phase is a parameter error, not a
+/// run that ends "dislocated" when it pulls the components apart. Checked
+/// at 1001 evenly spaced times of the phase (its ends included).
+fn check_compressive(axial: &Profile, duration: f64, context: &str) -> Result<()> {
+    const POINTS: usize = 1000;
+    for k in 0..=POINTS {
+        let t = duration * k as f64 / POINTS as f64;
+        let w = axial.eval(t).0;
+        if w < 0.0 {
+            return Err(Error::parameter(
+                context,
+                "axial",
+                format!("{w} N at t = {t} s"),
+                "an axial compression >= 0 N (the frame's actuator presses the components together)",
+            ));
+        }
+    }
+    Ok(())
 }
 
 impl Sweep {
