@@ -1,245 +1,31 @@
-//! tkr.so through its C ABI, loaded with libloading the way a host loads it:
+//! tkr.so through its C ABI, loaded the way a host loads it (common/host.rs):
 //! the co-simulation life cycle, calls in the wrong state, FMU states (a
 //! restored state continues bit for bit, also after serialisation), reset,
 //! several instances on several threads, and bad input, each an fmi2Error
 //! with a logged message naming the variable or file.
 
-use std::ffi::{c_char, c_int, c_void, CStr, CString};
+use std::ffi::{c_char, c_int, c_void};
 use std::path::PathBuf;
-use std::sync::{Mutex, OnceLock};
-
-use libloading::{Library, Symbol};
 
 mod common;
+use common::host::{fmu, resources_uri, sym, vr, Comp, Inst, DISCARD, ERROR, OK};
 
-const OK: c_int = 0;
-const DISCARD: c_int = 2;
-const ERROR: c_int = 3;
-
-#[repr(C)]
-struct Callbacks {
-    logger: Option<unsafe extern "C" fn()>,
-    allocate: *const c_void,
-    free: *const c_void,
-    step_finished: *const c_void,
-    env: *mut c_void,
-}
-
-/// Messages logged by the FMU (the environment pointer is a Mutex<Vec>).
-unsafe extern "C" fn logger(
-    env: *mut c_void,
-    _name: *const c_char,
-    status: c_int,
-    cat: *const c_char,
-    fmt: *const c_char,
-    msg: *const c_char,
-) {
-    let log = unsafe { &*(env as *const Mutex<Vec<String>>) };
-    let fmt = unsafe { CStr::from_ptr(fmt) }.to_string_lossy();
-    assert_eq!(fmt, "%s", "the FMU passes its message as a %s argument");
-    let m = unsafe { CStr::from_ptr(msg) }.to_string_lossy().to_string();
-    let c = unsafe { CStr::from_ptr(cat) }.to_string_lossy().to_string();
-    log.lock().unwrap().push(format!("[{status} {c}] {m}"));
-}
-
-struct Fmu {
-    lib: Library,
-    dir: PathBuf,
-    guid: String,
-}
-
-/// The FMU packed from the cdylib of this build, unpacked once.
-fn fmu() -> &'static Fmu {
-    static F: OnceLock<Fmu> = OnceLock::new();
-    F.get_or_init(|| {
-        let p = common::packed("fmu-abi");
-        let lib = unsafe { Library::new(p.dir.join("binaries/linux64/tkr.so")) }.unwrap();
-        Fmu {
-            lib,
-            dir: p.dir,
-            guid: p.guid,
-        }
-    })
-}
-
-fn vr(name: &str) -> u32 {
-    let text = std::fs::read_to_string(fmu().dir.join("resources/variables.tsv")).unwrap();
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find(|l| l.split('\t').nth(1) == Some(name))
-        .unwrap_or_else(|| panic!("no variable {name}"))
-        .split('\t')
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap()
-}
-
-type Comp = *mut c_void;
-
-struct Inst {
-    c: Comp,
-    log: Box<Mutex<Vec<String>>>,
-    _cb: Box<Callbacks>,
-}
-
-macro_rules! sym {
-    ($name:literal, $ty:ty) => {{
-        let s: Symbol<$ty> = unsafe { fmu().lib.get($name) }.unwrap();
-        *s
-    }};
-}
-
-type Instantiate = unsafe extern "C" fn(
-    *const c_char,
-    c_int,
-    *const c_char,
-    *const c_char,
-    *const Callbacks,
-    c_int,
-    c_int,
-) -> Comp;
-
-fn instantiate_at(resources: &str, guid: &str) -> Inst {
-    instantiate_raw(resources, Some(guid))
-}
-
-/// fmi2Instantiate with `guid` NULL when None.
-fn instantiate_raw(resources: &str, guid: Option<&str>) -> Inst {
-    let log = Box::new(Mutex::new(Vec::new()));
-    // The FMI logger is variadic; on x86-64 System V a variadic call passes
-    // these six pointer/integer arguments exactly as a plain call does, so a
-    // plain function serves (stable Rust cannot define a variadic one).
-    type Plain = unsafe extern "C" fn(
-        *mut c_void,
-        *const c_char,
-        c_int,
-        *const c_char,
-        *const c_char,
-        *const c_char,
-    );
-    let f: Plain = logger;
-    let cb = Box::new(Callbacks {
-        logger: Some(unsafe { std::mem::transmute::<Plain, unsafe extern "C" fn()>(f) }),
-        allocate: std::ptr::null(),
-        free: std::ptr::null(),
-        step_finished: std::ptr::null(),
-        env: &*log as *const Mutex<Vec<String>> as *mut c_void,
-    });
-    let name = CString::new("t").unwrap();
-    let g = guid.map(|g| CString::new(g).unwrap());
-    let r = CString::new(resources).unwrap();
-    let inst = sym!(b"fmi2Instantiate", Instantiate);
-    let gp = g.as_ref().map_or(std::ptr::null(), |g| g.as_ptr());
-    let c = unsafe { inst(name.as_ptr(), 1, gp, r.as_ptr(), &*cb, 0, 0) };
-    Inst { c, log, _cb: cb }
-}
-
-fn instantiate() -> Inst {
-    let uri = format!("file://{}", fmu().dir.join("resources").display());
-    instantiate_at(&uri, &fmu().guid)
-}
-
-impl Inst {
-    fn set_real(&self, name: &str, v: f64) -> c_int {
-        let f = sym!(
-            b"fmi2SetReal",
-            unsafe extern "C" fn(Comp, *const u32, usize, *const f64) -> c_int
-        );
-        unsafe { f(self.c, &vr(name), 1, &v) }
-    }
-    fn set_int(&self, name: &str, v: c_int) -> c_int {
-        let f = sym!(
-            b"fmi2SetInteger",
-            unsafe extern "C" fn(Comp, *const u32, usize, *const c_int) -> c_int
-        );
-        unsafe { f(self.c, &vr(name), 1, &v) }
-    }
-    fn set_string(&self, name: &str, v: &str) -> c_int {
-        let f = sym!(
-            b"fmi2SetString",
-            unsafe extern "C" fn(Comp, *const u32, usize, *const *const c_char) -> c_int
-        );
-        let s = CString::new(v).unwrap();
-        unsafe { f(self.c, &vr(name), 1, &s.as_ptr()) }
-    }
-    fn get_real_vr(&self, r: u32) -> (c_int, f64) {
-        let f = sym!(
-            b"fmi2GetReal",
-            unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int
-        );
-        let mut v = f64::NAN;
-        let s = unsafe { f(self.c, &r, 1, &mut v) };
-        (s, v)
-    }
-    fn get_real(&self, name: &str) -> f64 {
-        let (s, v) = self.get_real_vr(vr(name));
-        assert_eq!(s, OK, "{:?}", self.log());
-        v
-    }
-    fn call(&self, name: &[u8]) -> c_int {
-        let f: Symbol<unsafe extern "C" fn(Comp) -> c_int> =
-            unsafe { fmu().lib.get(name) }.unwrap();
-        unsafe { f(self.c) }
-    }
-    fn init(&self) -> c_int {
-        let setup = sym!(
-            b"fmi2SetupExperiment",
-            unsafe extern "C" fn(Comp, c_int, f64, f64, c_int, f64) -> c_int
-        );
-        assert_eq!(unsafe { setup(self.c, 0, 0.0, 0.0, 0, 0.0) }, OK);
-        assert_eq!(self.call(b"fmi2EnterInitializationMode"), OK);
-        self.call(b"fmi2ExitInitializationMode")
-    }
-    fn step(&self, t: f64, h: f64) -> c_int {
-        let f = sym!(
-            b"fmi2DoStep",
-            unsafe extern "C" fn(Comp, f64, f64, c_int) -> c_int
-        );
-        unsafe { f(self.c, t, h, 1) }
-    }
-    fn outputs(&self) -> Vec<f64> {
-        ["ap", "ap_force", "si", "vv", "contact_force_y"]
-            .iter()
-            .map(|n| self.get_real(n))
-            .collect()
-    }
-    fn log(&self) -> Vec<String> {
-        self.log.lock().unwrap().clone()
-    }
-    fn last_log(&self) -> String {
-        self.log().last().cloned().unwrap_or_default()
-    }
-}
-
-impl Drop for Inst {
-    fn drop(&mut self) {
-        let f = sym!(b"fmi2FreeInstance", unsafe extern "C" fn(Comp));
-        unsafe { f(self.c) };
-    }
-}
-
-type GetState = unsafe extern "C" fn(Comp, *mut *mut c_void) -> c_int;
-type SetState = unsafe extern "C" fn(Comp, *mut c_void) -> c_int;
-
-/// fmi2GetFMUstate, fmi2SetFMUstate, fmi2FreeFMUstate.
-fn state_fns() -> (GetState, SetState, GetState) {
-    (
-        sym!(b"fmi2GetFMUstate", GetState),
-        sym!(b"fmi2SetFMUstate", SetState),
-        sym!(b"fmi2FreeFMUstate", GetState),
-    )
+fn outputs(i: &Inst) -> Vec<f64> {
+    ["ap", "ap_force", "si", "vv", "contact_force_y"]
+        .iter()
+        .map(|n| i.real(n))
+        .collect()
 }
 
 fn short(i: &Inst, axial: f64) {
-    assert_eq!(i.set_real("cycles", 0.5), OK);
-    assert_eq!(i.set_real("dt", 0.2), OK);
-    assert_eq!(i.set_real("axial_n", axial), OK);
+    assert_eq!(i.set_real(vr("cycles"), 0.5), OK);
+    assert_eq!(i.set_real(vr("dt"), 0.2), OK);
+    assert_eq!(i.set_real(vr("axial_n"), axial), OK);
 }
 
 /// Run to the end at h = 0.2 s; every step's outputs.
 fn run_all(i: &Inst) -> Vec<Vec<f64>> {
-    let mut out = vec![i.outputs()];
+    let mut out = vec![outputs(i)];
     let mut t = 0.0;
     loop {
         let s = i.step(t, 0.2);
@@ -248,7 +34,7 @@ fn run_all(i: &Inst) -> Vec<Vec<f64>> {
         }
         assert_eq!(s, OK, "{:?}", i.log());
         t += 0.2;
-        out.push(i.outputs());
+        out.push(outputs(i));
         assert!(out.len() < 1000);
     }
     out
@@ -256,48 +42,41 @@ fn run_all(i: &Inst) -> Vec<Vec<f64>> {
 
 #[test]
 fn life_cycle_to_the_end_of_the_protocol() {
-    let i = instantiate();
+    let i = Inst::new();
     assert!(!i.c.is_null(), "{:?}", i.log());
     short(&i, 300.0);
-    assert_eq!(i.init(), OK, "{:?}", i.log());
+    assert_eq!(i.init_to_exit(), OK, "{:?}", i.log());
     let rows = run_all(&i);
     // (0.5 cycles + two quarter-period ramps) at 0.125 Hz = 8 s, 0.2 s steps.
     assert_eq!(rows.len(), 41);
     assert!(rows.iter().flatten().all(|v| v.is_finite()));
     let peak = rows.iter().fold(0.0f64, |m, r| m.max(r[1].abs()));
     assert!(peak > 10.0, "AP force peak {peak} N");
-    let f = sym!(
-        b"fmi2GetBooleanStatus",
-        unsafe extern "C" fn(Comp, c_int, *mut c_int) -> c_int
-    );
+    let f = sym::<unsafe extern "C" fn(Comp, c_int, *mut c_int) -> c_int>("fmi2GetBooleanStatus");
     let mut term = 0;
     assert_eq!(unsafe { f(i.c, 3, &mut term) }, OK);
     assert_eq!(term, 1, "fmi2Terminated after the protocol ended");
-    let g = sym!(
-        b"fmi2GetRealStatus",
-        unsafe extern "C" fn(Comp, c_int, *mut f64) -> c_int
-    );
-    let mut last = 0.0;
-    assert_eq!(unsafe { g(i.c, 2, &mut last) }, OK);
+    let (s, last) = i.last_successful_time();
+    assert_eq!(s, OK);
     assert!((last - 8.0).abs() < 1e-9, "{last}");
-    assert_eq!(i.call(b"fmi2Terminate"), OK);
+    assert_eq!(i.call("fmi2Terminate"), OK);
 }
 
 #[test]
 fn calls_in_the_wrong_state_are_errors_and_the_instance_survives() {
-    let i = instantiate();
+    let i = Inst::new();
     assert_eq!(i.step(0.0, 0.1), ERROR, "doStep before initialisation");
     assert!(i.last_log().contains("not allowed"), "{}", i.last_log());
-    assert_eq!(i.call(b"fmi2ExitInitializationMode"), ERROR);
+    assert_eq!(i.call("fmi2ExitInitializationMode"), ERROR);
     short(&i, 300.0);
-    assert_eq!(i.init(), OK);
+    assert_eq!(i.init_to_exit(), OK);
     assert_eq!(
-        i.set_real("axial_n", 500.0),
+        i.set_real(vr("axial_n"), 500.0),
         ERROR,
         "fixed parameter after initialisation"
     );
     assert!(i.last_log().contains("axial_n"), "{}", i.last_log());
-    let (s, _) = i.get_real_vr(987_654);
+    let (s, _) = i.get_real(987_654);
     assert_eq!(s, ERROR);
     assert!(i.last_log().contains("987654"), "{}", i.last_log());
     assert_eq!(i.step(0.5, 0.2), ERROR, "wrong communication point");
@@ -308,81 +87,65 @@ fn calls_in_the_wrong_state_are_errors_and_the_instance_survives() {
     );
     assert_eq!(i.step(0.0, -1.0), ERROR);
     // The instance went to the Error state on the failed steps; reset brings it back.
-    assert_eq!(i.call(b"fmi2Reset"), OK);
+    assert_eq!(i.call("fmi2Reset"), OK);
     short(&i, 300.0);
-    assert_eq!(i.init(), OK);
+    assert_eq!(i.init_to_exit(), OK);
     assert_eq!(i.step(0.0, 0.2), OK);
-    let null = sym!(
-        b"fmi2DoStep",
-        unsafe extern "C" fn(Comp, f64, f64, c_int) -> c_int
-    );
+    let null = sym::<unsafe extern "C" fn(Comp, f64, f64, c_int) -> c_int>("fmi2DoStep");
     assert_eq!(unsafe { null(std::ptr::null_mut(), 0.0, 0.1, 1) }, ERROR);
 }
 
 #[test]
 fn a_restored_fmu_state_continues_bit_for_bit() {
-    let i = instantiate();
+    let i = Inst::new();
     short(&i, 300.0);
-    assert_eq!(i.init(), OK);
+    assert_eq!(i.init_to_exit(), OK);
     let mut t = 0.0;
     for _ in 0..5 {
         assert_eq!(i.step(t, 0.2), OK);
         t += 0.2;
     }
-    let (get, set, free) = state_fns();
-    let size = sym!(
-        b"fmi2SerializedFMUstateSize",
-        unsafe extern "C" fn(Comp, *mut c_void, *mut usize) -> c_int
-    );
-    let ser = sym!(
-        b"fmi2SerializeFMUstate",
-        unsafe extern "C" fn(Comp, *mut c_void, *mut c_char, usize) -> c_int
-    );
-    let de = sym!(
-        b"fmi2DeSerializeFMUstate",
-        unsafe extern "C" fn(Comp, *const c_char, usize, *mut *mut c_void) -> c_int
-    );
-    let mut st: *mut c_void = std::ptr::null_mut();
-    assert_eq!(unsafe { get(i.c, &mut st) }, OK);
+    let (s, mut st) = i.get_state();
+    assert_eq!(s, OK);
     let t5 = t;
     let mut first = Vec::new();
     for _ in 0..5 {
         assert_eq!(i.step(t, 0.2), OK);
         t += 0.2;
-        first.push(i.outputs());
+        first.push(outputs(&i));
     }
-    let mut n = 0usize;
-    assert_eq!(unsafe { size(i.c, st, &mut n) }, OK);
-    let mut bytes = vec![0 as c_char; n];
-    assert_eq!(unsafe { ser(i.c, st, bytes.as_mut_ptr(), n) }, OK);
+    let (s, mut bytes) = i.serialize(st);
+    assert_eq!(s, OK);
+    let ser = sym::<unsafe extern "C" fn(Comp, *mut c_void, *mut c_char, usize) -> c_int>(
+        "fmi2SerializeFMUstate",
+    );
     assert_eq!(
-        unsafe { ser(i.c, st, bytes.as_mut_ptr(), n - 1) },
+        unsafe { ser(i.c, st, bytes.as_mut_ptr() as *mut c_char, bytes.len() - 1) },
         ERROR,
         "wrong size"
     );
     for restore in ["handle", "bytes"] {
         if restore == "handle" {
-            assert_eq!(unsafe { set(i.c, st) }, OK);
+            assert_eq!(i.set_state(st), OK);
         } else {
-            let mut st2: *mut c_void = std::ptr::null_mut();
-            assert_eq!(unsafe { de(i.c, bytes.as_ptr(), n, &mut st2) }, OK);
-            assert_eq!(unsafe { set(i.c, st2) }, OK);
-            assert_eq!(unsafe { free(i.c, &mut st2) }, OK);
+            let (s, mut st2) = i.deserialize(&bytes);
+            assert_eq!(s, OK);
+            assert_eq!(i.set_state(st2), OK);
+            assert_eq!(i.free_state(&mut st2), OK);
             assert!(st2.is_null());
         }
         let mut t = t5;
         for row in &first {
             assert_eq!(i.step(t, 0.2), OK, "{restore}: {:?}", i.log());
             t += 0.2;
-            let again = i.outputs();
+            let again = outputs(&i);
             for (a, b) in again.iter().zip(row) {
                 assert_eq!(a.to_bits(), b.to_bits(), "{restore}");
             }
         }
     }
-    let mut bad: *mut c_void = std::ptr::null_mut();
-    assert_eq!(unsafe { de(i.c, bytes.as_ptr(), 7, &mut bad) }, ERROR);
-    assert_eq!(unsafe { free(i.c, &mut st) }, OK);
+    assert_eq!(i.deserialize(&bytes[..7]).0, ERROR);
+    assert_eq!(i.free_state(&mut st), OK);
 }
 
 #[test]
@@ -390,9 +153,9 @@ fn instances_on_several_threads_do_not_interfere_and_reset_is_fresh() {
     let single: Vec<Vec<Vec<f64>>> = [300.0, 500.0]
         .iter()
         .map(|&w| {
-            let i = instantiate();
+            let i = Inst::new();
             short(&i, w);
-            assert_eq!(i.init(), OK);
+            assert_eq!(i.init_to_exit(), OK);
             run_all(&i)
         })
         .collect();
@@ -400,14 +163,14 @@ fn instances_on_several_threads_do_not_interfere_and_reset_is_fresh() {
         .into_iter()
         .map(|w| {
             std::thread::spawn(move || {
-                let i = instantiate();
+                let i = Inst::new();
                 short(&i, w);
-                assert_eq!(i.init(), OK);
+                assert_eq!(i.init_to_exit(), OK);
                 let r = run_all(&i);
                 // Reset and run again in the same instance: the same numbers.
-                assert_eq!(i.call(b"fmi2Reset"), OK);
+                assert_eq!(i.call("fmi2Reset"), OK);
                 short(&i, w);
-                assert_eq!(i.init(), OK);
+                assert_eq!(i.init_to_exit(), OK);
                 assert_eq!(run_all(&i), r);
                 r
             })
@@ -423,9 +186,9 @@ fn instances_on_several_threads_do_not_interfere_and_reset_is_fresh() {
 #[test]
 fn bad_input_is_an_error_naming_the_variable_or_file() {
     // Misspelt protocol.
-    let i = instantiate();
-    assert_eq!(i.set_string("protocol", "ap_drawr.lua"), OK);
-    assert_eq!(i.init(), ERROR);
+    let i = Inst::new();
+    assert_eq!(i.set_string(vr("protocol"), "ap_drawr.lua"), OK);
+    assert_eq!(i.init_to_exit(), ERROR);
     assert!(
         i.last_log().contains("did you mean 'ap_drawer.lua'"),
         "{}",
@@ -434,37 +197,40 @@ fn bad_input_is_an_error_naming_the_variable_or_file() {
     // A script error inside the FMU.
     let bad = fmu().dir.parent().unwrap().join("broken.lua");
     std::fs::write(&bad, "local x = \nreturn tkr.protocol{").unwrap();
-    let i = instantiate();
-    assert_eq!(i.set_string("protocol", bad.to_str().unwrap()), OK);
-    assert_eq!(i.init(), ERROR);
+    let i = Inst::new();
+    assert_eq!(i.set_string(vr("protocol"), bad.to_str().unwrap()), OK);
+    assert_eq!(i.init_to_exit(), ERROR);
     assert!(i.last_log().contains("broken.lua"), "{}", i.last_log());
     // NaN and out-of-range start values.
-    let i = instantiate();
-    assert_eq!(i.set_real("axial_n", f64::NAN), ERROR);
+    let i = Inst::new();
+    assert_eq!(i.set_real(vr("axial_n"), f64::NAN), ERROR);
     assert!(i.last_log().contains("axial_n"), "{}", i.last_log());
-    assert_eq!(i.set_int("ap_input_mode", 7), ERROR);
+    assert_eq!(i.set_int(vr("ap_input_mode"), 7), ERROR);
     assert!(i.last_log().contains("ap_input_mode"), "{}", i.last_log());
     // A parameter the script rejects (a negative load) fails initialisation.
-    assert_eq!(i.set_real("cycles", 0.3), OK);
-    assert_eq!(i.init(), ERROR);
+    assert_eq!(i.set_real(vr("cycles"), 0.3), OK);
+    assert_eq!(i.init_to_exit(), ERROR);
     assert!(i.last_log().contains("cycles"), "{}", i.last_log());
     // Unknown settings key.
-    let i = instantiate();
-    assert_eq!(i.set_string("settings", "cylces=1"), OK);
-    assert_eq!(i.init(), ERROR);
+    let i = Inst::new();
+    assert_eq!(i.set_string(vr("settings"), "cylces=1"), OK);
+    assert_eq!(i.init_to_exit(), ERROR);
     assert!(
         i.last_log().contains("did you mean 'cycles'"),
         "{}",
         i.last_log()
     );
     // A missing resources folder: no instance, a logged message.
-    let i = instantiate_at("file:///no/such/dir/resources", &fmu().guid);
+    let i = Inst::at("file:///no/such/dir/resources", Some(&fmu().guid));
     assert!(i.c.is_null());
     assert!(
         i.last_log().contains("/no/such/dir/resources"),
         "{:?}",
         i.log()
     );
+    // Dropping a NULL instance skips fmi2FreeInstance; FMI 2.0 has the FMU
+    // ignore a NULL there, so pass it once on purpose.
+    i.free();
 }
 
 /// The GUID is always checked: a wrong one or a NULL one is refused, with
@@ -477,25 +243,25 @@ fn bad_input_is_an_error_naming_the_variable_or_file() {
 fn the_guid_is_always_checked() {
     let wrong = "{00000000-0000-0000-0000-000000000000}";
     let refuses = |uri: &str, files: &str| {
-        let i = instantiate_at(uri, wrong);
+        let i = Inst::at(uri, Some(wrong));
         assert!(i.c.is_null(), "{files}: a wrong GUID");
         let m = i.last_log();
         assert!(
             m.contains("fmuGUID") && m.contains(wrong) && m.contains(&fmu().guid),
             "{files}: {m}"
         );
-        let i = instantiate_raw(uri, None);
+        let i = Inst::at(uri, None);
         assert!(i.c.is_null(), "{files}: a NULL GUID");
         let m = i.last_log();
         assert!(
             m.contains("fmuGUID") && m.contains("NULL") && m.contains(&fmu().guid),
             "{files}: {m}"
         );
-        let i = instantiate_at(uri, &fmu().guid);
+        let i = Inst::at(uri, Some(&fmu().guid));
         assert!(!i.c.is_null(), "{files}: the right GUID: {:?}", i.log());
     };
     let real = fmu().dir.join("resources");
-    refuses(&format!("file://{}", real.display()), "both files");
+    refuses(&resources_uri(), "both files");
     let base = fmu().dir.parent().unwrap().join("guid-check");
     let _ = std::fs::remove_dir_all(&base);
     // fmpy's layout: the resources (a link to the real ones), no
@@ -513,7 +279,7 @@ fn the_guid_is_always_checked() {
         std::os::unix::fs::symlink(real.join(f), none.join("resources").join(f)).unwrap();
     }
     let none_uri = format!("file://{}", none.join("resources").display());
-    let i = instantiate_at(&none_uri, &fmu().guid);
+    let i = Inst::at(&none_uri, Some(&fmu().guid));
     assert!(i.c.is_null(), "no GUID to check against");
     let m = i.last_log();
     assert!(
@@ -537,7 +303,7 @@ fn the_guid_is_always_checked() {
         md.replace(&fmu().guid, wrong),
     )
     .unwrap();
-    let i = instantiate_at(&only_res_uri, &fmu().guid);
+    let i = Inst::at(&only_res_uri, Some(&fmu().guid));
     assert!(i.c.is_null(), "two GUIDs");
     let m = i.last_log();
     assert!(m.contains("two builds") && m.contains(wrong), "{m}");
@@ -558,16 +324,12 @@ fn assert_named_once(msg: &str, func: &str) {
 /// used to read "fmi2DoStep: fmi2DoStep: parameter ...").
 #[test]
 fn errors_name_their_function_once() {
-    let i = instantiate();
+    let i = Inst::new();
     short(&i, 300.0);
-    let setup = sym!(
-        b"fmi2SetupExperiment",
-        unsafe extern "C" fn(Comp, c_int, f64, f64, c_int, f64) -> c_int
-    );
-    assert_eq!(unsafe { setup(i.c, 0, 0.0, f64::NAN, 0, 0.0) }, ERROR);
+    assert_eq!(i.setup(f64::NAN), ERROR);
     assert_named_once(&i.last_log(), "fmi2SetupExperiment");
     assert!(i.last_log().contains("startTime"), "{}", i.last_log());
-    assert_eq!(i.init(), OK, "{:?}", i.log());
+    assert_eq!(i.init_to_exit(), OK, "{:?}", i.log());
     assert_eq!(i.step(0.0, -1.0), ERROR);
     let m = i.last_log();
     assert_named_once(&m, "fmi2DoStep");
@@ -577,9 +339,9 @@ fn errors_name_their_function_once() {
         ),
         "{m}"
     );
-    assert_eq!(i.call(b"fmi2Reset"), OK);
+    assert_eq!(i.call("fmi2Reset"), OK);
     short(&i, 300.0);
-    assert_eq!(i.init(), OK);
+    assert_eq!(i.init_to_exit(), OK);
     assert_eq!(i.step(0.4, 0.2), ERROR);
     assert_named_once(&i.last_log(), "fmi2DoStep");
     assert!(
@@ -588,32 +350,23 @@ fn errors_name_their_function_once() {
         i.last_log()
     );
     // A NULL array, a NULL state, a bad state image, a call in the wrong state.
-    let get = sym!(
-        b"fmi2GetReal",
-        unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int
-    );
+    let get =
+        sym::<unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int>("fmi2GetReal");
     let mut v = [0.0; 2];
     assert_eq!(
         unsafe { get(i.c, std::ptr::null(), 2, v.as_mut_ptr()) },
         ERROR
     );
     assert_named_once(&i.last_log(), "fmi2GetReal");
-    let (_, set, _) = state_fns();
-    assert_eq!(unsafe { set(i.c, std::ptr::null_mut()) }, ERROR);
+    assert_eq!(i.set_state(std::ptr::null_mut()), ERROR);
     assert_named_once(&i.last_log(), "fmi2SetFMUstate");
-    let de = sym!(
-        b"fmi2DeSerializeFMUstate",
-        unsafe extern "C" fn(Comp, *const c_char, usize, *mut *mut c_void) -> c_int
-    );
-    let junk = [7 as c_char; 40];
-    let mut st: *mut c_void = std::ptr::null_mut();
-    assert_eq!(unsafe { de(i.c, junk.as_ptr(), 40, &mut st) }, ERROR);
+    assert_eq!(i.deserialize(&[7; 40]).0, ERROR);
     assert_named_once(&i.last_log(), "fmi2DeSerializeFMUstate");
     assert!(i.last_log().contains("byte 0"), "{}", i.last_log());
-    assert_eq!(i.call(b"fmi2EnterInitializationMode"), ERROR);
+    assert_eq!(i.call("fmi2EnterInitializationMode"), ERROR);
     assert_named_once(&i.last_log(), "fmi2EnterInitializationMode");
     // fmi2Instantiate's own errors too.
-    let i = instantiate_at("file:///no/such/dir/resources", &fmu().guid);
+    let i = Inst::at("file:///no/such/dir/resources", Some(&fmu().guid));
     assert_named_once(&i.last_log(), "fmi2Instantiate");
 }
 
@@ -623,25 +376,25 @@ fn errors_name_their_function_once() {
 /// and the bundle sums add up to the total.
 #[test]
 fn the_pcl_protocol_runs_with_its_ligament_outputs() {
-    let i = instantiate();
-    assert_eq!(i.set_string("protocol", "pcl_laxity.lua"), OK);
+    let i = Inst::new();
+    assert_eq!(i.set_string(vr("protocol"), "pcl_laxity.lua"), OK);
     assert_eq!(
         i.set_string(
-            "settings",
+            vr("settings"),
             "travel_mm=2;dt=0.2;threshold_n=20;flexion_deg=30"
         ),
         OK
     );
-    assert_eq!(i.init(), OK, "{:?}", i.log());
+    assert_eq!(i.init_to_exit(), OK, "{:?}", i.log());
     let mut t = 0.0;
     for _ in 0..5 {
         assert_eq!(i.step(t, 0.2), OK, "{:?}", i.log());
         t += 0.2;
     }
     let (total, al, pm) = (
-        i.get_real("pcl_force"),
-        i.get_real("pcl_AL_force"),
-        i.get_real("pcl_PM_force"),
+        i.real("pcl_force"),
+        i.real("pcl_AL_force"),
+        i.real("pcl_PM_force"),
     );
     assert!(total > 0.0, "pcl_force {total}");
     assert!(
@@ -652,7 +405,7 @@ fn the_pcl_protocol_runs_with_its_ligament_outputs() {
         "AL-1", "AL-2", "AL-3", "AL-4", "AL-5", "AL-6", "AL-7", "PM-1", "PM-2", "PM-3", "PM-4",
     ]
     .iter()
-    .map(|e| i.get_real(&format!("pcl_{e}_force")))
+    .map(|e| i.real(&format!("pcl_{e}_force")))
     .sum();
     assert!(
         (elements - total).abs() <= 1e-9 * total,
@@ -682,16 +435,16 @@ fn resource_locations_parse_in_every_form() {
         .display()
         .to_string()
         .replace('-', "%2D");
-    let i = instantiate_at(&format!("file:{dir}"), &fmu().guid);
+    let i = Inst::at(&format!("file:{dir}"), Some(&fmu().guid));
     assert!(!i.c.is_null(), "{:?}", i.log());
 }
 
 #[test]
 fn a_knee_rig_squat_runs_under_the_quadriceps_input_and_restores() {
-    let i = instantiate();
-    assert_eq!(i.set_string("protocol", "squat.lua"), OK);
-    assert_eq!(i.set_string("settings", "start_deg=40;end_deg=30"), OK);
-    assert_eq!(i.init(), OK, "{:?}", i.log());
+    let i = Inst::new();
+    assert_eq!(i.set_string(vr("protocol"), "squat.lua"), OK);
+    assert_eq!(i.set_string(vr("settings"), "start_deg=40;end_deg=30"), OK);
+    assert_eq!(i.init_to_exit(), OK, "{:?}", i.log());
     let rig = |i: &Inst| {
         [
             "knee_flexion",
@@ -701,14 +454,14 @@ fn a_knee_rig_squat_runs_under_the_quadriceps_input_and_restores() {
             "tf_force",
         ]
         .iter()
-        .map(|n| i.get_real(n))
+        .map(|n| i.real(n))
         .collect::<Vec<f64>>()
     };
     let r0 = rig(&i);
     assert!((r0[0].to_degrees() - 40.0).abs() < 1e-6, "{r0:?}");
     assert!(r0[1] > 100.0 && r0[4] > 50.0, "{r0:?}");
     // Test-frame channels read 0 in a rig protocol.
-    assert_eq!(i.get_real("ap_force"), 0.0);
+    assert_eq!(i.real("ap_force"), 0.0);
     // The script extends the knee at 7.5 deg/s.
     let mut t = 0.0;
     assert_eq!(i.step(t, 0.2), OK, "{:?}", i.log());
@@ -720,11 +473,10 @@ fn a_knee_rig_squat_runs_under_the_quadriceps_input_and_restores() {
     );
     // Then the actuator, commanded 1 mm further than it is, gets there in
     // 0.2 s at its 5 mm/s.
-    assert_eq!(i.set_int("quadriceps_input_mode", 1), OK);
-    assert_eq!(i.set_real("quadriceps_input", r1[2] + 1e-3), OK);
-    let (get, set, free) = state_fns();
-    let mut st: *mut c_void = std::ptr::null_mut();
-    assert_eq!(unsafe { get(i.c, &mut st) }, OK);
+    assert_eq!(i.set_int(vr("quadriceps_input_mode"), 1), OK);
+    assert_eq!(i.set_real(vr("quadriceps_input"), r1[2] + 1e-3), OK);
+    let (s, mut st) = i.get_state();
+    assert_eq!(s, OK);
     let mut first = Vec::new();
     let t1 = t;
     for _ in 0..2 {
@@ -737,14 +489,14 @@ fn a_knee_rig_squat_runs_under_the_quadriceps_input_and_restores() {
     // Pulled in: the knee extends.
     assert!(first[1][0] < r1[0], "{first:?}");
     // A force command: the tension is the command.
-    assert_eq!(i.set_int("quadriceps_input_mode", 2), OK);
-    assert_eq!(i.set_real("quadriceps_input", first[1][1]), OK);
+    assert_eq!(i.set_int(vr("quadriceps_input_mode"), 2), OK);
+    assert_eq!(i.set_real(vr("quadriceps_input"), first[1][1]), OK);
     assert_eq!(i.step(t, 0.1), OK, "{:?}", i.log());
     let r3 = rig(&i);
     assert!((r3[1] - first[1][1]).abs() < 1e-9, "{r3:?}");
     assert!((r3[0] - first[1][0]).abs() < 0.05f64.to_radians(), "{r3:?}");
     // Back to the saved state: the same steps, bit for bit.
-    assert_eq!(unsafe { set(i.c, st) }, OK);
+    assert_eq!(i.set_state(st), OK);
     let mut t = t1;
     for row in &first {
         assert_eq!(i.step(t, 0.1), OK, "{:?}", i.log());
@@ -754,9 +506,9 @@ fn a_knee_rig_squat_runs_under_the_quadriceps_input_and_restores() {
             assert_eq!(a.to_bits(), b.to_bits());
         }
     }
-    assert_eq!(unsafe { free(i.c, &mut st) }, OK);
+    assert_eq!(i.free_state(&mut st), OK);
     // A bad mode is named.
-    assert_eq!(i.set_int("quadriceps_input_mode", 5), ERROR);
+    assert_eq!(i.set_int(vr("quadriceps_input_mode"), 5), ERROR);
     assert!(
         i.last_log().contains("quadriceps_input_mode"),
         "{}",
@@ -770,22 +522,22 @@ fn a_rig_study_or_static_poses_are_refused_by_name() {
         ("chair_rise.lua", "activity"),
         ("patellar_height_study.lua", "tkr.rig"),
     ] {
-        let i = instantiate();
-        assert_eq!(i.set_string("protocol", proto), OK);
-        assert_eq!(i.init(), ERROR, "{proto}");
+        let i = Inst::new();
+        assert_eq!(i.set_string(vr("protocol"), proto), OK);
+        assert_eq!(i.init_to_exit(), ERROR, "{proto}");
         assert!(i.last_log().contains(want), "{proto}: {}", i.last_log());
     }
 }
 
 #[test]
 fn a_dynamic_rig_squat_steps_in_time_and_restores_bit_for_bit() {
-    let i = instantiate();
-    assert_eq!(i.set_string("protocol", "squat.lua"), OK);
+    let i = Inst::new();
+    assert_eq!(i.set_string(vr("protocol"), "squat.lua"), OK);
     assert_eq!(
-        i.set_string("settings", "start_deg=40;end_deg=37;dynamic=1"),
+        i.set_string(vr("settings"), "start_deg=40;end_deg=37;dynamic=1"),
         OK
     );
-    assert_eq!(i.init(), OK, "{:?}", i.log());
+    assert_eq!(i.init_to_exit(), OK, "{:?}", i.log());
     let rig = |i: &Inst| {
         [
             "knee_flexion",
@@ -794,7 +546,7 @@ fn a_dynamic_rig_squat_steps_in_time_and_restores_bit_for_bit() {
             "ankle_force_y",
         ]
         .iter()
-        .map(|n| i.get_real(n))
+        .map(|n| i.real(n))
         .collect::<Vec<f64>>()
     };
     let mut t = 0.0;
@@ -802,9 +554,8 @@ fn a_dynamic_rig_squat_steps_in_time_and_restores_bit_for_bit() {
         assert_eq!(i.step(t, 0.04), OK, "{:?}", i.log());
         t += 0.04;
     }
-    let (get, set, free) = state_fns();
-    let mut st: *mut c_void = std::ptr::null_mut();
-    assert_eq!(unsafe { get(i.c, &mut st) }, OK);
+    let (s, mut st) = i.get_state();
+    assert_eq!(s, OK);
     let t5 = t;
     let mut first = Vec::new();
     for _ in 0..5 {
@@ -816,7 +567,7 @@ fn a_dynamic_rig_squat_steps_in_time_and_restores_bit_for_bit() {
     // has started to extend.
     let r = first.last().unwrap();
     assert!(r[0] < 40f64.to_radians() && r[3] > 50.0, "{r:?}");
-    assert_eq!(unsafe { set(i.c, st) }, OK);
+    assert_eq!(i.set_state(st), OK);
     let mut t = t5;
     for row in &first {
         assert_eq!(i.step(t, 0.04), OK, "{:?}", i.log());
@@ -825,5 +576,5 @@ fn a_dynamic_rig_squat_steps_in_time_and_restores_bit_for_bit() {
             assert_eq!(a.to_bits(), b.to_bits());
         }
     }
-    assert_eq!(unsafe { free(i.c, &mut st) }, OK);
+    assert_eq!(i.free_state(&mut st), OK);
 }

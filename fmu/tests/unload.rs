@@ -8,26 +8,13 @@
 //! (never dropped, and a fresh copy after every dlopen) grows by an implant
 //! per cycle. Its own test binary, so no other test holds the library open.
 
-use std::ffi::{c_char, c_int, c_void, CString};
 use std::path::Path;
 use std::time::Instant;
 
 use libloading::Library;
 
 mod common;
-
-const OK: c_int = 0;
-
-#[repr(C)]
-struct Callbacks {
-    logger: *const c_void,
-    allocate: *const c_void,
-    free: *const c_void,
-    step_finished: *const c_void,
-    env: *mut c_void,
-}
-
-type Comp = *mut c_void;
+use common::host::{variables, vr_in, Instance, Vars, OK};
 
 /// Resident set size of this process in MiB (/proc/self/statm: pages).
 fn rss_mib() -> f64 {
@@ -46,97 +33,45 @@ fn mapped(lib: &Path) -> bool {
     maps.contains(lib.to_str().expect("a UTF-8 path"))
 }
 
-fn vr(dir: &Path, name: &str) -> u32 {
-    let text = std::fs::read_to_string(dir.join("resources/variables.tsv")).unwrap();
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find(|l| l.split('\t').nth(1) == Some(name))
-        .unwrap_or_else(|| panic!("no variable {name}"))
-        .split('\t')
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap()
-}
-
 /// One host cycle: dlopen, instantiate, initialise, `steps` steps of 0.2 s,
 /// terminate, free, dlclose. Returns the last AP force (a sanity check that
 /// the run really ran).
-fn cycle(so: &Path, dir: &Path, guid: &str, steps: usize) -> f64 {
+fn cycle(so: &Path, dir: &Path, guid: &str, vars: &Vars, steps: usize) -> f64 {
+    // A library of its own, not the shared host's: that one is loaded once
+    // for the whole process and never unloaded, and this test is about what
+    // dlclose leaves behind.
     let lib = unsafe { Library::new(so) }.expect("dlopen tkr.so");
-    unsafe {
-        let inst: libloading::Symbol<
-            unsafe extern "C" fn(
-                *const c_char,
-                c_int,
-                *const c_char,
-                *const c_char,
-                *const Callbacks,
-                c_int,
-                c_int,
-            ) -> Comp,
-        > = lib.get(b"fmi2Instantiate").unwrap();
-        let set_real: libloading::Symbol<
-            unsafe extern "C" fn(Comp, *const u32, usize, *const f64) -> c_int,
-        > = lib.get(b"fmi2SetReal").unwrap();
-        let get_real: libloading::Symbol<
-            unsafe extern "C" fn(Comp, *const u32, usize, *mut f64) -> c_int,
-        > = lib.get(b"fmi2GetReal").unwrap();
-        let setup: libloading::Symbol<
-            unsafe extern "C" fn(Comp, c_int, f64, f64, c_int, f64) -> c_int,
-        > = lib.get(b"fmi2SetupExperiment").unwrap();
-        let enter: libloading::Symbol<unsafe extern "C" fn(Comp) -> c_int> =
-            lib.get(b"fmi2EnterInitializationMode").unwrap();
-        let exit: libloading::Symbol<unsafe extern "C" fn(Comp) -> c_int> =
-            lib.get(b"fmi2ExitInitializationMode").unwrap();
-        let terminate: libloading::Symbol<unsafe extern "C" fn(Comp) -> c_int> =
-            lib.get(b"fmi2Terminate").unwrap();
-        let step: libloading::Symbol<unsafe extern "C" fn(Comp, f64, f64, c_int) -> c_int> =
-            lib.get(b"fmi2DoStep").unwrap();
-        let free: libloading::Symbol<unsafe extern "C" fn(Comp)> =
-            lib.get(b"fmi2FreeInstance").unwrap();
-        let cb = Callbacks {
-            logger: std::ptr::null(),
-            allocate: std::ptr::null(),
-            free: std::ptr::null(),
-            step_finished: std::ptr::null(),
-            env: std::ptr::null_mut(),
-        };
-        let name = CString::new("cycle").unwrap();
-        let g = CString::new(guid).unwrap();
-        let r = CString::new(format!("file://{}", dir.join("resources").display())).unwrap();
-        let c = inst(name.as_ptr(), 1, g.as_ptr(), r.as_ptr(), &cb, 0, 0);
-        assert!(!c.is_null(), "fmi2Instantiate");
-        for (n, v) in [("cycles", 0.5), ("dt", 0.2)] {
-            assert_eq!(set_real(c, &vr(dir, n), 1, &v), OK, "{n}");
-        }
-        assert_eq!(setup(c, 0, 0.0, 0.0, 0, 0.0), OK);
-        assert_eq!(enter(c), OK);
-        assert_eq!(exit(c), OK, "fmi2ExitInitializationMode");
-        let mut t = 0.0;
-        for _ in 0..steps {
-            assert_eq!(step(c, t, 0.2, 1), OK, "fmi2DoStep at {t}");
-            t += 0.2;
-        }
-        let mut f = f64::NAN;
-        assert_eq!(get_real(c, &vr(dir, "ap_force"), 1, &mut f), OK);
-        assert_eq!(terminate(c), OK);
-        free(c);
-        f
+    let uri = format!("file://{}", dir.join("resources").display());
+    let i = Instance::in_lib(&lib, &uri, Some(guid));
+    assert!(!i.c.is_null(), "fmi2Instantiate: {:?}", i.log());
+    for (n, v) in [("cycles", 0.5), ("dt", 0.2)] {
+        assert_eq!(i.set_real(vr_in(vars, n), v), OK, "{n}");
     }
+    assert_eq!(i.init_to_exit(), OK, "fmi2ExitInitializationMode");
+    let mut t = 0.0;
+    for _ in 0..steps {
+        assert_eq!(i.step(t, 0.2), OK, "fmi2DoStep at {t}");
+        t += 0.2;
+    }
+    let (s, f) = i.get_real(vr_in(vars, "ap_force"));
+    assert_eq!(s, OK);
+    assert_eq!(i.call("fmi2Terminate"), OK);
+    i.free();
+    f
 }
 
 #[test]
 fn a_hundred_load_run_unload_cycles_keep_memory_bounded() {
     let p = common::packed("fmu-unload");
     let so = p.dir.join("binaries/linux64/tkr.so");
+    let vars = variables(&p.dir);
     let cycles = 100;
     let warm = 3;
     let mut rss = vec![rss_mib()];
     let started = Instant::now();
     let mut force = Vec::new();
     for k in 0..cycles {
-        force.push(cycle(&so, &p.dir, &p.guid, 3));
+        force.push(cycle(&so, &p.dir, &p.guid, &vars, 3));
         assert!(
             !mapped(&so),
             "cycle {}: tkr.so is still mapped after dlclose (the test must really unload it)",
