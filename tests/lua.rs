@@ -667,6 +667,12 @@ fn a_tensile_axial_load_is_refused_by_name() {
     // 100 N/s over 4 s crosses 0 at 3 s) is refused naming the phase.
     let src = r#"return tkr.protocol { name = "pull", axial = tkr.table { t = { 0, 4 }, v = { 300, -100 } },
         phases = { { name = "hold", duration = 4, drive = { ap = tkr.lock(0) } } } }"#;
-    let e = load_src(src, &[], Limits::default()).map(|_| ()).unwrap_err().to_string();
-    assert!(e.contains("phase 1 ('hold')") && e.contains("axial") && e.contains(">= 0 N"), "{e}");
+    let e = load_src(src, &[], Limits::default())
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("phase 1 ('hold')") && e.contains("axial") && e.contains(">= 0 N"),
+        "{e}"
+    );
 }

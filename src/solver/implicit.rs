@@ -39,7 +39,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 
-const NAME: &str = "trbdf2";
+pub(crate) const NAME: &str = "trbdf2";
 const SQRT2: f64 = std::f64::consts::SQRT_2;
 /// Trapezoidal stage fraction `g = 2 - sqrt(2)`.
 const G: f64 = 2.0 - SQRT2;

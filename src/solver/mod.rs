@@ -568,12 +568,23 @@ pub(crate) fn non_finite_rhs_error(name: &str, t: f64, dy: &DVector<f64>) -> Err
     )
 }
 
+/// The remedy a step-size failure suggests: the implicit solver for a
+/// stiff system, unless it is the one that failed.
+fn stiff_hint(name: &str) -> &'static str {
+    if name == implicit::NAME {
+        "the implicit solver is already in use, so stiffness is not the cause"
+    } else {
+        "if the system is stiff use the implicit solver (trbdf2)"
+    }
+}
+
 /// The error for a step size that fell below the floor.
 pub(crate) fn underflow_error(name: &str, t: f64, h: f64, floor: f64, cause: &str) -> Error {
     Error::numerical(
         format!("solver {name}"),
         format!(
-            "at t = {t}: step size h = {h:e} fell below the minimum {floor:e} ({cause}): the solution may blow up or have a singularity or discontinuity here; if the system is stiff use the implicit solver (trbdf2), otherwise loosen rtol/atol or check the model near this time"
+            "at t = {t}: step size h = {h:e} fell below the minimum {floor:e} ({cause}): the solution may blow up or have a singularity or discontinuity here; {}; otherwise loosen rtol/atol or check the model near this time",
+            stiff_hint(name)
         ),
     )
 }
@@ -583,7 +594,27 @@ pub(crate) fn max_steps_error(name: &str, t: f64, h: f64, t_out: f64, max_steps:
     Error::numerical(
         format!("solver {name}"),
         format!(
-            "at t = {t}: more than max_steps = {max_steps} steps on the way to t_out = {t_out} (last step size h = {h:e}): the system is probably stiff (use the implicit solver trbdf2) or the tolerance is too tight; raise max_steps if this is expected"
+            "at t = {t}: more than max_steps = {max_steps} steps on the way to t_out = {t_out} (last step size h = {h:e}): the tolerance may be too tight ({}); raise max_steps if this is expected",
+            stiff_hint(name)
         ),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failure_never_suggests_the_solver_that_failed() {
+        let implicit = underflow_error(implicit::NAME, 1.0, 1e-14, 1e-13, "Newton").to_string();
+        assert!(!implicit.contains("use the implicit solver"), "{implicit}");
+        assert!(implicit.contains("already in use"), "{implicit}");
+        let steps = max_steps_error(implicit::NAME, 1.0, 1e-3, 2.0, 10).to_string();
+        assert!(!steps.contains("use the implicit solver"), "{steps}");
+        let explicit = underflow_error("dopri5", 1.0, 1e-14, 1e-13, "error").to_string();
+        assert!(
+            explicit.contains("use the implicit solver (trbdf2)"),
+            "{explicit}"
+        );
+    }
 }
