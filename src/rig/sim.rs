@@ -362,6 +362,14 @@ pub(crate) struct Frozen {
     pf_base: Wrench,
 }
 
+/// The unknowns a Newton step starts from, to try steps from and to go back
+/// to: coordinates, quadriceps tension and ankle force.
+struct StepStart {
+    q: DVector<f64>,
+    tension: f64,
+    ankle: Vec3,
+}
+
 /// Contact wrenches of a residual evaluation.
 #[derive(Clone, Copy)]
 pub(crate) enum Contacts {
@@ -959,54 +967,8 @@ impl<'m> RigSim<'m> {
     /// `iters`.
     fn solve_counted(&mut self, drive: Drive, tol: f64, iters: &mut usize) -> Result<usize> {
         let m = self.model;
-        match drive {
-            Drive::Flexion(f) if !f.is_finite() => {
-                return Err(Error::parameter(
-                    "knee rig",
-                    "flexion",
-                    f,
-                    "a finite angle (rad)",
-                ))
-            }
-            Drive::Force(t) if !(t.is_finite() && t >= 0.0) => {
-                return Err(Error::parameter(
-                    "knee rig",
-                    "quadriceps force",
-                    t,
-                    "a finite tension >= 0 (N)",
-                ))
-            }
-            Drive::Excursion(l) if !(l.is_finite() && l > 0.0) => {
-                return Err(Error::parameter(
-                    "knee rig",
-                    "quadriceps unstretched length",
-                    l,
-                    "a finite length > 0 (m)",
-                ))
-            }
-            Drive::Fixture { flexion, tension }
-                if !(flexion.is_finite() && tension.is_finite() && tension >= 0.0) =>
-            {
-                return Err(Error::parameter(
-                    "knee rig",
-                    "fixture",
-                    format!("flexion {flexion} rad, tension {tension} N"),
-                    "a finite flexion and a finite quadriceps tension >= 0",
-                ))
-            }
-            _ => {}
-        }
-        self.drive = drive;
-        self.set_rows();
-        match drive {
-            Drive::Flexion(f) => self.data.q[m.c.knee[0].index()] = f,
-            Drive::Force(t) => self.quad_tension = t,
-            Drive::Excursion(_) => {}
-            Drive::Fixture { flexion, tension } => {
-                self.data.q[m.c.knee[0].index()] = flexion;
-                self.quad_tension = tension;
-            }
-        }
+        Self::check_drive(drive)?;
+        self.prescribe(drive);
         // The new prescribed flexion (or a predicted state) opens the ankle
         // loop: close it kinematically first, with the pelvis and hip.
         fwd_position(&m.mb, &mut self.data);
@@ -1014,23 +976,7 @@ impl<'m> RigSim<'m> {
             self.close_loop()?;
         }
         let free = self.free();
-        // Which contact pairs a change of each free coordinate moves (the
-        // femur is the target of both; the tibiofemoral and patellar
-        // coordinates sit below it, in separate branches).
-        let moved: Vec<fn(Frozen) -> Contacts> = free
-            .iter()
-            .map(|&j| {
-                let c = &m.c;
-                let is = |ids: &[crate::multibody::CoordId]| ids.iter().any(|x| x.index() == j);
-                if is(&c.tf_translation) || is(&c.knee) {
-                    Contacts::Tf as fn(Frozen) -> Contacts
-                } else if is(&c.patella_translation) || is(&c.patella_rotation) {
-                    Contacts::Pf
-                } else {
-                    |_| Contacts::Fresh
-                }
-            })
-            .collect();
+        let moved = self.moved_contacts(&free);
         let has_t = matches!(drive, Drive::Flexion(_));
         let nf = free.len();
         let nu = nf + usize::from(has_t) + 3;
@@ -1052,150 +998,19 @@ impl<'m> RigSim<'m> {
             if r.amax() <= tol && c.amax() <= 1e-9 {
                 return Ok(it);
             }
-            // Newton matrix.
             *iters += 1;
             if full_fd {
                 work::add(&self.model.work.full_fd_iterations, 1);
             }
-            let mut a = DMatrix::zeros(nr, nu);
-            let frozen = self.frozen();
-            let kc = {
-                let k1 = self.contact_matrix(m.b.insert, false);
-                let k2 = self.contact_matrix(m.b.patella, true);
-                k1 + k2
-            };
-            let saved = full_fd.then(|| (self.tf.clone(), self.pf.clone()));
-            for (col, &j) in free.iter().enumerate() {
-                let h = if m
-                    .mb
-                    .coord_is_rotational(crate::multibody::CoordId(j as u32))
-                {
-                    1e-7
-                } else {
-                    1e-8
-                };
-                let q0 = self.data.q[j];
-                let fz = if full_fd {
-                    moved[col](frozen)
-                } else {
-                    Contacts::Frozen(frozen)
-                };
-                self.data.q[j] = q0 + h;
-                let (rp, cp) = self.residual_with(fz)?;
-                self.data.q[j] = q0 - h;
-                let (rm, cm) = self.residual_with(fz)?;
-                self.data.q[j] = q0;
-                for (row, &i) in self.rows.iter().enumerate() {
-                    let kij = if full_fd { 0.0 } else { kc[(i, j)] };
-                    a[(row, col)] = (rp[row] - rm[row]) / (2.0 * h) - kij;
-                }
-                for k in 0..3 {
-                    a[(self.rows.len() + k, col)] = (cp[k] - cm[k]) / (2.0 * h);
-                }
-            }
-            if let Some((tf, pf)) = saved {
-                // Back to the contact evaluation of the current point (a
-                // fresh one would give the same bits).
-                self.tf = tf;
-                self.pf = pf;
-                fwd_position(&m.mb, &mut self.data);
-            }
-            // Columns linear in their unknown: unit increments, exact.
-            let (r0, _) = self.residual(Some(frozen))?;
-            let mut col = nf;
-            if has_t {
-                let t0 = self.quad_tension;
-                self.quad_tension = t0 + 1.0;
-                let (rt, _) = self.residual(Some(frozen))?;
-                self.quad_tension = t0;
-                for row in 0..self.rows.len() {
-                    a[(row, col)] = rt[row] - r0[row];
-                }
-                col += 1;
-            }
-            for k in 0..3 {
-                let l0 = self.ankle_force;
-                self.ankle_force[k] += 1.0;
-                let (rl, _) = self.residual(Some(frozen))?;
-                self.ankle_force = l0;
-                for row in 0..self.rows.len() {
-                    a[(row, col + k)] = rl[row] - r0[row];
-                }
-            }
-            // Regularise coordinates nothing holds yet (open contact).
-            let scale = (0..nf).map(|i| a[(i, i)].abs()).fold(1.0, f64::max);
-            for (k, &j) in free.iter().enumerate() {
-                let row = self
-                    .rows
-                    .iter()
-                    .position(|&i| i == j)
-                    .expect("free is a row");
-                a[(row, k)] -= 1e-9 * scale;
-            }
-            let mut rhs = DVector::zeros(nr);
-            for i in 0..self.rows.len() {
-                rhs[i] = -r[i];
-            }
-            for k in 0..3 {
-                rhs[self.rows.len() + k] = -c[k];
-            }
-            // Newton step, scaled down uniformly to the step limits (coordinates
-            // as in the test frame; tension and ankle force 200 N). After a
-            // step without decrease, Levenberg-Marquardt damping `mu` of the
-            // free coordinates (and of the quadriceps tension, against the
-            // flexion row it balances, as if through a 5 cm lever) until a
-            // step decreases the merit again: the patella held by a few
-            // springs has nearly free tilt and spin, along which plain
-            // Newton overshoots.
+            let (mut a, scale) = self.newton_matrix(&free, &moved, has_t, full_fd)?;
+            let rhs = self.newton_rhs(&r, &c);
             if mu > 0.0 {
-                for (k, &j) in free.iter().enumerate() {
-                    let row = self
-                        .rows
-                        .iter()
-                        .position(|&i| i == j)
-                        .expect("free is a row");
-                    let d = a[(row, k)].abs().max(1e-4 * scale);
-                    a[(row, k)] -= mu * d;
-                }
-                if has_t {
-                    let flex = m.c.knee[0].index();
-                    let row = self
-                        .rows
-                        .iter()
-                        .position(|&i| i == flex)
-                        .expect("flexion is a row");
-                    a[(row, nf)] -= mu * 0.05 * 1e-4 * scale;
-                }
+                self.damp(&mut a, &free, has_t, mu, scale);
             }
-            let dz = a.lu().solve(&rhs).ok_or_else(|| {
-                Error::numerical(
-                    "knee rig",
-                    "singular equilibrium matrix: a coordinate is held by nothing (patella out of its groove or a slack tendon?)",
-                )
-            })?;
-            let mut f: f64 = 1.0;
-            for (k, &j) in free.iter().enumerate() {
-                f = f.min(self.step_limit(j) / dz[k].abs().max(1e-300));
-            }
-            for k in nf..nu {
-                f = f.min(200.0 / dz[k].abs().max(1e-300));
-            }
-            let dz = dz * f.min(1.0);
-            // Backtracking on the merit |R| + 1e5 |C|.
+            let dz = self.limited_step(a, &rhs, &free)?;
             let m0 = Self::merit(&r, &c);
-            let q_save = self.data.q.clone();
-            let (t_save, l_save) = (self.quad_tension, self.ankle_force);
-            let mut s = 1.0;
-            let mut accepted = None;
-            for _ in 0..12 {
-                self.apply(&free, has_t, &dz, s, &q_save, t_save, l_save);
-                let (r1, c1) = self.residual(None)?;
-                if Self::merit(&r1, &c1) < m0 && self.penetration_ok() {
-                    accepted = Some((r1, c1));
-                    break;
-                }
-                s *= 0.5;
-            }
+            let start = self.step_start();
+            let accepted = self.backtrack(&free, has_t, &dz, m0, &start)?;
             full_fd = full_fd || accepted.is_none();
             let (r1, c1) = match accepted {
                 Some(x) => {
@@ -1206,9 +1021,7 @@ impl<'m> RigSim<'m> {
                     // No decrease along the Newton direction (a kink of the
                     // contact law, where springs engage): back to the last
                     // point with more damping.
-                    self.data.q.copy_from(&q_save);
-                    self.quad_tension = t_save;
-                    self.ankle_force = l_save;
+                    self.restart_from(&start);
                     mu = (mu * 10.0).max(1e-3);
                     if mu > 1e8 {
                         break;
@@ -1224,8 +1037,311 @@ impl<'m> RigSim<'m> {
                 best_it = it + 1;
             }
         }
-        let flex = self.data.q[m.c.knee[0].index()].to_degrees();
-        Err(Error::numerical(
+        Err(self.stall_error(&r, &c))
+    }
+
+    /// Rejects a drive with a non-finite or out-of-range value.
+    fn check_drive(drive: Drive) -> Result<()> {
+        match drive {
+            Drive::Flexion(f) if !f.is_finite() => Err(Error::parameter(
+                "knee rig",
+                "flexion",
+                f,
+                "a finite angle (rad)",
+            )),
+            Drive::Force(t) if !(t.is_finite() && t >= 0.0) => Err(Error::parameter(
+                "knee rig",
+                "quadriceps force",
+                t,
+                "a finite tension >= 0 (N)",
+            )),
+            Drive::Excursion(l) if !(l.is_finite() && l > 0.0) => Err(Error::parameter(
+                "knee rig",
+                "quadriceps unstretched length",
+                l,
+                "a finite length > 0 (m)",
+            )),
+            Drive::Fixture { flexion, tension }
+                if !(flexion.is_finite() && tension.is_finite() && tension >= 0.0) =>
+            {
+                Err(Error::parameter(
+                    "knee rig",
+                    "fixture",
+                    format!("flexion {flexion} rad, tension {tension} N"),
+                    "a finite flexion and a finite quadriceps tension >= 0",
+                ))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Makes `drive` current: its residual rows and its prescribed flexion
+    /// or quadriceps tension.
+    fn prescribe(&mut self, drive: Drive) {
+        let m = self.model;
+        self.drive = drive;
+        self.set_rows();
+        match drive {
+            Drive::Flexion(f) => self.data.q[m.c.knee[0].index()] = f,
+            Drive::Force(t) => self.quad_tension = t,
+            Drive::Excursion(_) => {}
+            Drive::Fixture { flexion, tension } => {
+                self.data.q[m.c.knee[0].index()] = flexion;
+                self.quad_tension = tension;
+            }
+        }
+    }
+
+    /// For each free coordinate, which contact pairs a change of it moves
+    /// (the femur is the target of both; the tibiofemoral and patellar
+    /// coordinates sit below it, in separate branches).
+    fn moved_contacts(&self, free: &[usize]) -> Vec<fn(Frozen) -> Contacts> {
+        let c = &self.model.c;
+        free.iter()
+            .map(|&j| {
+                let is = |ids: &[crate::multibody::CoordId]| ids.iter().any(|x| x.index() == j);
+                if is(&c.tf_translation) || is(&c.knee) {
+                    Contacts::Tf as fn(Frozen) -> Contacts
+                } else if is(&c.patella_translation) || is(&c.patella_rotation) {
+                    Contacts::Pf
+                } else {
+                    |_| Contacts::Fresh
+                }
+            })
+            .collect()
+    }
+
+    /// Newton matrix at the current point, regularised, and the scale of
+    /// its diagonal (for the damping). `full_fd`: central differences of
+    /// the contact too instead of its analytic stiffness.
+    fn newton_matrix(
+        &mut self,
+        free: &[usize],
+        moved: &[fn(Frozen) -> Contacts],
+        has_t: bool,
+        full_fd: bool,
+    ) -> Result<(DMatrix<f64>, f64)> {
+        let m = self.model;
+        let nf = free.len();
+        let nu = nf + usize::from(has_t) + 3;
+        let nr = self.rows.len() + 3;
+        let mut a = DMatrix::zeros(nr, nu);
+        let frozen = self.frozen();
+        let kc = {
+            let k1 = self.contact_matrix(m.b.insert, false);
+            let k2 = self.contact_matrix(m.b.patella, true);
+            k1 + k2
+        };
+        let saved = full_fd.then(|| (self.tf.clone(), self.pf.clone()));
+        self.coordinate_columns(&mut a, free, moved, frozen, &kc, full_fd)?;
+        if let Some((tf, pf)) = saved {
+            // Back to the contact evaluation of the current point (a
+            // fresh one would give the same bits).
+            self.tf = tf;
+            self.pf = pf;
+            fwd_position(&m.mb, &mut self.data);
+        }
+        self.linear_columns(&mut a, nf, has_t, frozen)?;
+        // Regularise coordinates nothing holds yet (open contact).
+        let scale = (0..nf).map(|i| a[(i, i)].abs()).fold(1.0, f64::max);
+        for (k, &j) in free.iter().enumerate() {
+            let row = self
+                .rows
+                .iter()
+                .position(|&i| i == j)
+                .expect("free is a row");
+            a[(row, k)] -= 1e-9 * scale;
+        }
+        Ok((a, scale))
+    }
+
+    /// Columns of the free coordinates: central differences of the residual
+    /// with the contact wrenches frozen, less the analytic contact stiffness
+    /// `kc` (or, with `full_fd`, with the contact pairs each coordinate moves
+    /// evaluated).
+    fn coordinate_columns(
+        &mut self,
+        a: &mut DMatrix<f64>,
+        free: &[usize],
+        moved: &[fn(Frozen) -> Contacts],
+        frozen: Frozen,
+        kc: &DMatrix<f64>,
+        full_fd: bool,
+    ) -> Result<()> {
+        let m = self.model;
+        for (col, &j) in free.iter().enumerate() {
+            let h = if m
+                .mb
+                .coord_is_rotational(crate::multibody::CoordId(j as u32))
+            {
+                1e-7
+            } else {
+                1e-8
+            };
+            let q0 = self.data.q[j];
+            let fz = if full_fd {
+                moved[col](frozen)
+            } else {
+                Contacts::Frozen(frozen)
+            };
+            self.data.q[j] = q0 + h;
+            let (rp, cp) = self.residual_with(fz)?;
+            self.data.q[j] = q0 - h;
+            let (rm, cm) = self.residual_with(fz)?;
+            self.data.q[j] = q0;
+            for (row, &i) in self.rows.iter().enumerate() {
+                let kij = if full_fd { 0.0 } else { kc[(i, j)] };
+                a[(row, col)] = (rp[row] - rm[row]) / (2.0 * h) - kij;
+            }
+            for k in 0..3 {
+                a[(self.rows.len() + k, col)] = (cp[k] - cm[k]) / (2.0 * h);
+            }
+        }
+        Ok(())
+    }
+
+    /// Columns linear in their unknown (the quadriceps tension when the
+    /// flexion is prescribed, then the ankle force), from column `nf`: unit
+    /// increments, exact.
+    fn linear_columns(
+        &mut self,
+        a: &mut DMatrix<f64>,
+        nf: usize,
+        has_t: bool,
+        frozen: Frozen,
+    ) -> Result<()> {
+        let (r0, _) = self.residual(Some(frozen))?;
+        let mut col = nf;
+        if has_t {
+            let t0 = self.quad_tension;
+            self.quad_tension = t0 + 1.0;
+            let (rt, _) = self.residual(Some(frozen))?;
+            self.quad_tension = t0;
+            for row in 0..self.rows.len() {
+                a[(row, col)] = rt[row] - r0[row];
+            }
+            col += 1;
+        }
+        for k in 0..3 {
+            let l0 = self.ankle_force;
+            self.ankle_force[k] += 1.0;
+            let (rl, _) = self.residual(Some(frozen))?;
+            self.ankle_force = l0;
+            for row in 0..self.rows.len() {
+                a[(row, col + k)] = rl[row] - r0[row];
+            }
+        }
+        Ok(())
+    }
+
+    /// Right-hand side of the Newton system: minus the residual, then minus
+    /// the closure error.
+    fn newton_rhs(&self, r: &DVector<f64>, c: &Vec3) -> DVector<f64> {
+        let mut rhs = DVector::zeros(self.rows.len() + 3);
+        for i in 0..self.rows.len() {
+            rhs[i] = -r[i];
+        }
+        for k in 0..3 {
+            rhs[self.rows.len() + k] = -c[k];
+        }
+        rhs
+    }
+
+    /// Levenberg-Marquardt damping `mu` of the free coordinates and of the
+    /// quadriceps tension (against the flexion row it balances, as if through
+    /// a 5 cm lever): the patella held by a few springs has nearly free tilt
+    /// and spin, along which plain Newton overshoots.
+    fn damp(&self, a: &mut DMatrix<f64>, free: &[usize], has_t: bool, mu: f64, scale: f64) {
+        for (k, &j) in free.iter().enumerate() {
+            let row = self
+                .rows
+                .iter()
+                .position(|&i| i == j)
+                .expect("free is a row");
+            let d = a[(row, k)].abs().max(1e-4 * scale);
+            a[(row, k)] -= mu * d;
+        }
+        if has_t {
+            let flex = self.model.c.knee[0].index();
+            let row = self
+                .rows
+                .iter()
+                .position(|&i| i == flex)
+                .expect("flexion is a row");
+            a[(row, free.len())] -= mu * 0.05 * 1e-4 * scale;
+        }
+    }
+
+    /// Newton step, scaled down uniformly to the step limits (coordinates as
+    /// in the test frame; tension and ankle force 200 N).
+    fn limited_step(
+        &self,
+        a: DMatrix<f64>,
+        rhs: &DVector<f64>,
+        free: &[usize],
+    ) -> Result<DVector<f64>> {
+        let dz = a.lu().solve(rhs).ok_or_else(|| {
+            Error::numerical(
+                "knee rig",
+                "singular equilibrium matrix: a coordinate is held by nothing (patella out of its groove or a slack tendon?)",
+            )
+        })?;
+        let nf = free.len();
+        let mut f: f64 = 1.0;
+        for (k, &j) in free.iter().enumerate() {
+            f = f.min(self.step_limit(j) / dz[k].abs().max(1e-300));
+        }
+        for k in nf..dz.len() {
+            f = f.min(200.0 / dz[k].abs().max(1e-300));
+        }
+        Ok(dz * f.min(1.0))
+    }
+
+    /// The unknowns a Newton step starts from.
+    fn step_start(&self) -> StepStart {
+        StepStart {
+            q: self.data.q.clone(),
+            tension: self.quad_tension,
+            ankle: self.ankle_force,
+        }
+    }
+
+    /// Back to the unknowns of `start`.
+    fn restart_from(&mut self, start: &StepStart) {
+        self.data.q.copy_from(&start.q);
+        self.quad_tension = start.tension;
+        self.ankle_force = start.ankle;
+    }
+
+    /// Backtracking along `dz` from `start` on the merit |R| + 1e5 |C|, at
+    /// most 12 halvings: the residual of the first trial below `m0` that
+    /// passes the fall-through guard, or `None` (the state left at the last
+    /// trial).
+    fn backtrack(
+        &mut self,
+        free: &[usize],
+        has_t: bool,
+        dz: &DVector<f64>,
+        m0: f64,
+        start: &StepStart,
+    ) -> Result<Option<(DVector<f64>, Vec3)>> {
+        let mut s = 1.0;
+        for _ in 0..12 {
+            self.apply(free, has_t, dz, s, &start.q, start.tension, start.ankle);
+            let (r1, c1) = self.residual(None)?;
+            if Self::merit(&r1, &c1) < m0 && self.penetration_ok() {
+                return Ok(Some((r1, c1)));
+            }
+            s *= 0.5;
+        }
+        Ok(None)
+    }
+
+    /// The error of a Newton solve that stalled at residual `r` and closure
+    /// error `c`.
+    fn stall_error(&self, r: &DVector<f64>, c: &Vec3) -> Error {
+        let flex = self.data.q[self.model.c.knee[0].index()].to_degrees();
+        Error::numerical(
             "knee rig",
             format!(
                 "no equilibrium (Newton stalled: no halving of the residual in {STALL_ITER} iterations, or {MAX_ITER} iterations) at {flex:.2} deg knee flexion (residual {:.3e}, closure {:.3e} m, TF springs {}, PF springs {}): the patella may be out of its groove or the knee dislocated",
@@ -1234,7 +1350,7 @@ impl<'m> RigSim<'m> {
                 self.tf.engaged,
                 self.pf.engaged
             ),
-        ))
+        )
     }
 
     #[allow(clippy::too_many_arguments)]
