@@ -205,31 +205,20 @@ impl ContactPair {
         mode: SearchMode,
         damping_matrix: bool,
     ) -> Result<()> {
-        check_finite("target pose", target_pose, target_vel)?;
-        check_finite("base pose", base_pose, base_vel)?;
-        if state.seed.len() != self.layer.len() {
-            return Err(Error::numerical(
-                "contact",
-                "search state belongs to another spring layer",
-            ));
-        }
-        // Work in the base frame, where the springs are fixed.
-        let rel = base_pose.inverse() * target_pose;
-        let to_target = rel.inverse();
-        // A rotation matrix applies in fewer operations than the quaternion
-        // (15 against about 30 per spring).
-        let to_target_rot = to_target.rotation.to_rotation_matrix();
-        let to_target_t = to_target.translation.vector;
+        self.check_inputs(state, target_pose, target_vel, base_pose, base_vel)?;
+        let BaseView {
+            rel,
+            to_target_rot,
+            to_target_t,
+            rb,
+            o_t,
+            v_b,
+            w_b,
+            v_t,
+            w_t,
+        } = BaseView::new(target_pose, target_vel, base_pose, base_vel);
         let r_max = self.target.max_radius();
         state.advance(&rel, r_max);
-        let rb = base_pose.rotation;
-        let rb_t = rb.inverse();
-        // Velocities in the base frame, about the base origin.
-        let o_t = rel.translation.vector; // target origin in the base frame
-        let v_b = rb_t * base_vel.v;
-        let w_b = rb_t * base_vel.w;
-        let v_t = rb_t * target_vel.v;
-        let w_t = rb_t * target_vel.w;
 
         let mut f_sum = Vec3::zeros();
         let mut m_sum = Vec3::zeros(); // about the base origin, base frame
@@ -237,21 +226,7 @@ impl ContactPair {
         let mut c_acc = Mat6::zeros();
         let mut stats = SearchStats::default();
         let mut engaged = 0;
-        for r in &mut out.regions {
-            r.clear();
-        }
-        let n = self.layer.len();
-        if out.spring_force.len() != n || out.spring_penetration.len() != n {
-            return Err(Error::numerical(
-                "contact",
-                "contact result belongs to another spring layer",
-            ));
-        }
-        for &i in &out.touched {
-            out.spring_force[i as usize] = 0.0;
-            out.spring_penetration[i as usize] = 0.0;
-        }
-        out.touched.clear();
+        self.reset_result(out)?;
         let want_c = damping_matrix;
         let mu = self.params.friction;
         let max_pen = self.params.max_penetration;
@@ -272,66 +247,22 @@ impl ContactPair {
                 }
                 let p = layer.points[i];
                 let q = to_target_rot * p + to_target_t;
-                if warm_mode && state.skip_by_anchor(i, &q, r_max) {
-                    stats.skipped += 1;
+                if let Some(shortcut) = self.warm_skip(state, i, &q, r_max, max_pen, warm_mode) {
+                    match shortcut {
+                        Shortcut::Anchor => stats.skipped += 1,
+                        Shortcut::Plane => stats.plane += 1,
+                        Shortcut::Lattice => stats.lattice += 1,
+                    }
                     continue;
                 }
-                if warm_mode && state.plane_patch[i] != NO_SEED {
-                    let c = self.plane_clearance(state, i, &q, max_pen);
-                    if c > 0.0 {
-                        state.record(i, &q, c, r_max);
-                        stats.plane += 1;
-                        continue;
-                    }
+                let (closest, search) = self.closest(state, i, &q, warm_mode);
+                match search {
+                    Search::Kept => stats.kept += 1,
+                    Search::Warm => stats.warm += 1,
+                    Search::Cold => stats.cold += 1,
                 }
-                if warm_mode && state.clearance[i] > 0.0 {
-                    let c = self.lattice_clearance(state, i, &q, max_pen);
-                    if c > 0.0 {
-                        state.record(i, &q, c, r_max);
-                        stats.lattice += 1;
-                        continue;
-                    }
-                }
-                let seed = state.seed[i];
-                let kept = warm_mode
-                    && seed != NO_SEED
-                    && (q - state.keep_point[i]).norm() < state.keep_radius[i];
-                let closest = if kept {
-                    stats.kept += 1;
-                    self.target.closest_on(seed, &q)
-                } else if warm_mode && seed != NO_SEED {
-                    // A spring last found behind the surface (no plane
-                    // patch) may be deep in it: the wider certificate.
-                    let reach = if state.plane_patch[i] == NO_SEED {
-                        Reach::Deep
-                    } else {
-                        Reach::Near
-                    };
-                    let (c, warm, keep) = self.target.closest_warm_kept(&q, seed, reach);
-                    if warm {
-                        stats.warm += 1;
-                    } else {
-                        stats.cold += 1;
-                    }
-                    // A spring in contact is queried again at the next Newton
-                    // iterate, micrometres away: keep its triangle while it is
-                    // provably still the closest.
-                    state.keep_radius[i] = keep;
-                    state.keep_point[i] = q;
-                    c
-                } else {
-                    stats.cold += 1;
-                    state.keep_radius[i] = 0.0;
-                    self.target.closest_cold(&q)
-                };
-                state.seed[i] = closest.triangle;
+                self.note_closest(state, i, &q, &closest, r_max, max_pen);
                 let d = closest.distance;
-                state.plane_patch[i] = if d > 0.0 {
-                    self.target.patch_of(closest.triangle)
-                } else {
-                    NO_SEED
-                };
-                state.record(i, &q, self.clearance_of(&q, &closest, max_pen), r_max);
                 if d >= 0.0 || d <= -max_pen {
                     continue;
                 }
@@ -384,7 +315,171 @@ impl ContactPair {
         for r in &mut out.regions {
             r.finish();
         }
+        stats.nodes = state.lattice.len() - nodes_before;
+        state.stats = stats;
+        let sums = Sums {
+            rb,
+            force: f_sum,
+            moment: m_sum,
+            stiffness: k_acc,
+            damping: want_c.then_some(c_acc),
+            engaged,
+            stats,
+        };
+        Self::finish(out, &sums, base_pose, target_pose)
+    }
 
+    /// Rejects non-finite poses or velocities and a search state of another
+    /// layer.
+    fn check_inputs(
+        &self,
+        state: &SearchState,
+        target_pose: &Pose,
+        target_vel: &Velocity,
+        base_pose: &Pose,
+        base_vel: &Velocity,
+    ) -> Result<()> {
+        check_finite("target pose", target_pose, target_vel)?;
+        check_finite("base pose", base_pose, base_vel)?;
+        if state.seed.len() != self.layer.len() {
+            return Err(Error::numerical(
+                "contact",
+                "search state belongs to another spring layer",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Clears `out` for a new evaluation: the region summaries and the
+    /// spring entries the last one set. An error when `out` belongs to
+    /// another layer.
+    fn reset_result(&self, out: &mut ContactResult) -> Result<()> {
+        for r in &mut out.regions {
+            r.clear();
+        }
+        let n = self.layer.len();
+        if out.spring_force.len() != n || out.spring_penetration.len() != n {
+            return Err(Error::numerical(
+                "contact",
+                "contact result belongs to another spring layer",
+            ));
+        }
+        for &i in &out.touched {
+            out.spring_force[i as usize] = 0.0;
+            out.spring_penetration[i as usize] = 0.0;
+        }
+        out.touched.clear();
+        Ok(())
+    }
+
+    /// Warm-mode skips of spring `i` at `q` (target frame), none unless
+    /// `warm_mode`: the anchor's bound, then its plane certificate, then its
+    /// lattice bound. The one that proves it clear (recorded in `state`).
+    #[inline]
+    fn warm_skip(
+        &self,
+        state: &mut SearchState,
+        i: usize,
+        q: &Pt3,
+        r_max: f64,
+        max_pen: f64,
+        warm_mode: bool,
+    ) -> Option<Shortcut> {
+        if warm_mode && state.skip_by_anchor(i, q, r_max) {
+            return Some(Shortcut::Anchor);
+        }
+        if warm_mode && state.plane_patch[i] != NO_SEED {
+            let c = self.plane_clearance(state, i, q, max_pen);
+            if c > 0.0 {
+                state.record(i, q, c, r_max);
+                return Some(Shortcut::Plane);
+            }
+        }
+        if warm_mode && state.clearance[i] > 0.0 {
+            let c = self.lattice_clearance(state, i, q, max_pen);
+            if c > 0.0 {
+                state.record(i, q, c, r_max);
+                return Some(Shortcut::Lattice);
+            }
+        }
+        None
+    }
+
+    /// Closest target point to spring `i` at `q` (target frame), and how it
+    /// was found: on its kept triangle while that provably stays the
+    /// closest, else by a warm search from its seed, else by a cold one.
+    #[inline]
+    fn closest(
+        &self,
+        state: &mut SearchState,
+        i: usize,
+        q: &Pt3,
+        warm_mode: bool,
+    ) -> (Closest, Search) {
+        let seed = state.seed[i];
+        let kept =
+            warm_mode && seed != NO_SEED && (q - state.keep_point[i]).norm() < state.keep_radius[i];
+        if kept {
+            (self.target.closest_on(seed, q), Search::Kept)
+        } else if warm_mode && seed != NO_SEED {
+            // A spring last found behind the surface (no plane
+            // patch) may be deep in it: the wider certificate.
+            let reach = if state.plane_patch[i] == NO_SEED {
+                Reach::Deep
+            } else {
+                Reach::Near
+            };
+            let (c, warm, keep) = self.target.closest_warm_kept(q, seed, reach);
+            // A spring in contact is queried again at the next Newton
+            // iterate, micrometres away: keep its triangle while it is
+            // provably still the closest.
+            state.keep_radius[i] = keep;
+            state.keep_point[i] = *q;
+            (c, if warm { Search::Warm } else { Search::Cold })
+        } else {
+            state.keep_radius[i] = 0.0;
+            (self.target.closest_cold(q), Search::Cold)
+        }
+    }
+
+    /// Keeps the closest point of spring `i` at `q` for the next search: its
+    /// triangle as the seed, the plane patch when outside, and its clearance.
+    #[inline]
+    fn note_closest(
+        &self,
+        state: &mut SearchState,
+        i: usize,
+        q: &Pt3,
+        closest: &Closest,
+        r_max: f64,
+        max_pen: f64,
+    ) {
+        state.seed[i] = closest.triangle;
+        state.plane_patch[i] = if closest.distance > 0.0 {
+            self.target.patch_of(closest.triangle)
+        } else {
+            NO_SEED
+        };
+        state.record(i, q, self.clearance_of(q, closest, max_pen), r_max);
+    }
+
+    /// Writes the sums of an evaluation to `out`, in the world frame; an
+    /// error when the net force or moment is not finite.
+    fn finish(
+        out: &mut ContactResult,
+        sums: &Sums,
+        base_pose: &Pose,
+        target_pose: &Pose,
+    ) -> Result<()> {
+        let Sums {
+            rb,
+            force: f_sum,
+            moment: m_sum,
+            stiffness: k_acc,
+            damping: c_acc,
+            engaged,
+            stats,
+        } = *sums;
         // Back to the world frame.
         let f_w = rb * f_sum;
         let m_base_w = rb * m_sum;
@@ -396,15 +491,12 @@ impl ContactPair {
         out.moment_on_base = -m_base_w;
         let rot6 = block_rotation(&rb.to_rotation_matrix().into_inner());
         out.stiffness = rot6 * k_acc * rot6.transpose();
-        out.damping = if want_c {
-            rot6 * c_acc * rot6.transpose()
-        } else {
-            Mat6::zeros()
+        out.damping = match c_acc {
+            Some(c_acc) => rot6 * c_acc * rot6.transpose(),
+            None => Mat6::zeros(),
         };
         out.engaged = engaged;
-        stats.nodes = state.lattice.len() - nodes_before;
         out.stats = stats;
-        state.stats = stats;
         if !(out
             .force_on_target
             .iter()
@@ -468,6 +560,87 @@ impl ContactPair {
         };
         c_node - (q - node).norm()
     }
+}
+
+/// The warm-mode bound that proved a spring clear of the target.
+#[derive(Clone, Copy)]
+enum Shortcut {
+    /// Its anchor's motion bound.
+    Anchor,
+    /// Its plane certificate.
+    Plane,
+    /// A lattice node's clearance.
+    Lattice,
+}
+
+/// How a spring's closest point was found.
+#[derive(Clone, Copy)]
+enum Search {
+    /// On its kept triangle, no search.
+    Kept,
+    /// By the warm walk from its seed.
+    Warm,
+    /// By a BVH query.
+    Cold,
+}
+
+/// The base-frame view of one evaluation, where the springs are fixed: the
+/// target pose relative to the base, its inverse that maps spring points
+/// into the target frame, and both bodies' velocities about the base origin.
+struct BaseView {
+    rel: Pose,
+    /// A rotation matrix applies in fewer operations than the quaternion
+    /// (15 against about 30 per spring).
+    to_target_rot: nalgebra::Rotation3<f64>,
+    to_target_t: Vec3,
+    /// Base orientation in the world.
+    rb: nalgebra::UnitQuaternion<f64>,
+    /// Target origin in the base frame.
+    o_t: Vec3,
+    v_b: Vec3,
+    w_b: Vec3,
+    v_t: Vec3,
+    w_t: Vec3,
+}
+
+impl BaseView {
+    /// The view for the given world poses and velocities.
+    fn new(
+        target_pose: &Pose,
+        target_vel: &Velocity,
+        base_pose: &Pose,
+        base_vel: &Velocity,
+    ) -> BaseView {
+        let rel = base_pose.inverse() * target_pose;
+        let to_target = rel.inverse();
+        let rb = base_pose.rotation;
+        let rb_t = rb.inverse();
+        BaseView {
+            rel,
+            to_target_rot: to_target.rotation.to_rotation_matrix(),
+            to_target_t: to_target.translation.vector,
+            rb,
+            o_t: rel.translation.vector,
+            v_b: rb_t * base_vel.v,
+            w_b: rb_t * base_vel.w,
+            v_t: rb_t * target_vel.v,
+            w_t: rb_t * target_vel.w,
+        }
+    }
+}
+
+/// What the spring loop of an evaluation sums, in the base frame (moment
+/// about the base origin), with the base orientation to take it to the world.
+#[derive(Clone, Copy)]
+struct Sums {
+    rb: nalgebra::UnitQuaternion<f64>,
+    force: Vec3,
+    moment: Vec3,
+    stiffness: Mat6,
+    /// `None` when the damping matrix was not asked for.
+    damping: Option<Mat6>,
+    engaged: usize,
+    stats: SearchStats,
 }
 
 fn block_rotation(r: &nalgebra::Matrix3<f64>) -> Mat6 {

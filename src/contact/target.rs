@@ -330,66 +330,11 @@ impl TargetMesh {
             .collect();
         let bvh = TriMesh::new(verts, mesh.triangles().to_vec())
             .map_err(|e| Error::mesh(mesh.name(), "mesh", format!("cannot build the BVH: {e}")))?;
-        let tris: Vec<Tri> = (0..mesh.num_triangles())
-            .map(|t| {
-                let [a, b, c] = mesh.triangle(t);
-                let centre = (a.coords + b.coords + c.coords) / 3.0;
-                let radius = [a, b, c]
-                    .iter()
-                    .map(|p| (p.coords - centre).norm())
-                    .fold(0.0, f64::max);
-                Tri {
-                    a: a.coords,
-                    ab: b - a,
-                    ac: c - a,
-                    n: mesh.face_normals()[t],
-                    centre,
-                    radius,
-                }
-            })
-            .collect();
+        let tris = triangles(&mesh);
 
-        let (vstart, vfaces) = mesh.vertex_faces();
-        let mut ring_start = Vec::with_capacity(tris.len() + 1);
-        let mut ring = Vec::with_capacity(tris.len() * 13);
-        ring_start.push(0u32);
-        for tri in mesh.triangles() {
-            let first = ring.len();
-            for &v in tri {
-                for &f in &vfaces[vstart[v as usize] as usize..vstart[v as usize + 1] as usize] {
-                    if !ring[first..].contains(&f) {
-                        ring.push(f);
-                    }
-                }
-            }
-            ring[first..].sort_unstable();
-            ring_start.push(ring.len() as u32);
-        }
+        let (ring_start, ring) = triangle_rings(&mesh);
 
-        // Angle-weighted vertex pseudo-normals; edge pseudo-normals as the sum of
-        // the two face normals (a boundary edge keeps its one face normal).
-        let mut vertex_normals = vec![Vec3::zeros(); mesh.vertices().len()];
-        let mut edge_normals: FastMap<(u32, u32), Vec3> = FastMap::default();
-        for (t, tri) in mesh.triangles().iter().enumerate() {
-            let n = mesh.face_normals()[t];
-            for k in 0..3 {
-                let (i, j, l) = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]);
-                let p = mesh.vertices()[i as usize];
-                let e1 = (mesh.vertices()[j as usize] - p).normalize();
-                let e2 = (mesh.vertices()[l as usize] - p).normalize();
-                let angle = e1.dot(&e2).clamp(-1.0, 1.0).acos();
-                vertex_normals[i as usize] += n * angle;
-                *edge_normals
-                    .entry((i.min(j), i.max(j)))
-                    .or_insert_with(Vec3::zeros) += n;
-            }
-        }
-        for n in vertex_normals.iter_mut().chain(edge_normals.values_mut()) {
-            let len = n.norm();
-            if len > 0.0 {
-                *n /= len;
-            }
-        }
+        let (vertex_normals, edge_normals) = pseudo_normals(&mesh);
 
         let max_radius = mesh
             .vertices()
@@ -414,49 +359,9 @@ impl TargetMesh {
         let patch_radius_max = patch_info.iter().map(|p| p.radius).fold(0.0, f64::max);
         let patch_grid =
             CellGrid::of_points(patch_info.iter().map(|p| p.origin.coords), PLANE_REACH);
-        let mut rim_vertex = vec![false; mesh.vertices().len()];
-        let mut rim_edge = FastSet::default();
-        let nb = mesh.edge_neighbors();
-        for (t, tri) in mesh.triangles().iter().enumerate() {
-            for k in 0..3 {
-                if nb[t][k] == crate::geometry::mesh::NONE {
-                    let (i, j) = (tri[k], tri[(k + 1) % 3]);
-                    rim_vertex[i as usize] = true;
-                    rim_vertex[j as usize] = true;
-                    rim_edge.insert((i.min(j), i.max(j)));
-                }
-            }
-        }
-        let rim = match &rim_line {
-            Some(line) => tris
-                .iter()
-                .map(|tri| {
-                    let c = PVec::new(tri.centre.x, tri.centre.y, tri.centre.z);
-                    (line.distance_to_local_point(c, false) - tri.radius).max(0.0)
-                })
-                .collect(),
-            None => vec![f64::INFINITY; tris.len()],
-        };
-        let tri_edge_normal = mesh
-            .triangles()
-            .iter()
-            .map(|tri| {
-                std::array::from_fn(|k| {
-                    let (i, j) = (tri[k], tri[(k + 1) % 3]);
-                    edge_normals[&(i.min(j), i.max(j))]
-                })
-            })
-            .collect();
-        let tri_edge_rim = mesh
-            .triangles()
-            .iter()
-            .map(|tri| {
-                std::array::from_fn(|k| {
-                    let (i, j) = (tri[k], tri[(k + 1) % 3]);
-                    rim_edge.contains(&(i.min(j), i.max(j)))
-                })
-            })
-            .collect();
+        let (rim_vertex, rim_edge) = rim_edges(&mesh);
+        let rim = rim_clearances(&tris, rim_line.as_ref());
+        let (tri_edge_normal, tri_edge_rim) = triangle_edges(&mesh, &edge_normals, &rim_edge);
         Ok(TargetMesh {
             mesh,
             bvh,
@@ -1254,6 +1159,144 @@ fn seg_seg_sq(p1: &Vec3, q1: &Vec3, p2: &Vec3, q2: &Vec3) -> f64 {
         }
     }
     ((p1 + d1 * s) - (p2 + d2 * t)).norm_squared()
+}
+
+/// The triangles of `mesh` with their edges, normals, centres and radii.
+fn triangles(mesh: &Mesh) -> Vec<Tri> {
+    (0..mesh.num_triangles())
+        .map(|t| {
+            let [a, b, c] = mesh.triangle(t);
+            let centre = (a.coords + b.coords + c.coords) / 3.0;
+            let radius = [a, b, c]
+                .iter()
+                .map(|p| (p.coords - centre).norm())
+                .fold(0.0, f64::max);
+            Tri {
+                a: a.coords,
+                ab: b - a,
+                ac: c - a,
+                n: mesh.face_normals()[t],
+                centre,
+                radius,
+            }
+        })
+        .collect()
+}
+
+/// Each triangle's one-ring (the triangles sharing a vertex with it, itself
+/// included), sorted: triangle t's is `ring[ring_start[t]..ring_start[t + 1]]`.
+fn triangle_rings(mesh: &Mesh) -> (Vec<u32>, Vec<u32>) {
+    let (vstart, vfaces) = mesh.vertex_faces();
+    let mut ring_start = Vec::with_capacity(mesh.num_triangles() + 1);
+    let mut ring = Vec::with_capacity(mesh.num_triangles() * 13);
+    ring_start.push(0u32);
+    for tri in mesh.triangles() {
+        let first = ring.len();
+        for &v in tri {
+            for &f in &vfaces[vstart[v as usize] as usize..vstart[v as usize + 1] as usize] {
+                if !ring[first..].contains(&f) {
+                    ring.push(f);
+                }
+            }
+        }
+        ring[first..].sort_unstable();
+        ring_start.push(ring.len() as u32);
+    }
+    (ring_start, ring)
+}
+
+/// Angle-weighted vertex pseudo-normals, and edge pseudo-normals (keyed by
+/// the sorted vertex pair) as the sum of the two face normals (a boundary
+/// edge keeps its one face normal), all normalised.
+fn pseudo_normals(mesh: &Mesh) -> (Vec<Vec3>, FastMap<(u32, u32), Vec3>) {
+    let mut vertex_normals = vec![Vec3::zeros(); mesh.vertices().len()];
+    let mut edge_normals: FastMap<(u32, u32), Vec3> = FastMap::default();
+    for (t, tri) in mesh.triangles().iter().enumerate() {
+        let n = mesh.face_normals()[t];
+        for k in 0..3 {
+            let (i, j, l) = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]);
+            let p = mesh.vertices()[i as usize];
+            let e1 = (mesh.vertices()[j as usize] - p).normalize();
+            let e2 = (mesh.vertices()[l as usize] - p).normalize();
+            let angle = e1.dot(&e2).clamp(-1.0, 1.0).acos();
+            vertex_normals[i as usize] += n * angle;
+            *edge_normals
+                .entry((i.min(j), i.max(j)))
+                .or_insert_with(Vec3::zeros) += n;
+        }
+    }
+    for n in vertex_normals.iter_mut().chain(edge_normals.values_mut()) {
+        let len = n.norm();
+        if len > 0.0 {
+            *n /= len;
+        }
+    }
+    (vertex_normals, edge_normals)
+}
+
+/// The open boundary of `mesh`: which vertices are on it, and its edges as
+/// sorted vertex pairs.
+fn rim_edges(mesh: &Mesh) -> (Vec<bool>, FastSet<(u32, u32)>) {
+    let mut rim_vertex = vec![false; mesh.vertices().len()];
+    let mut rim_edge = FastSet::default();
+    let nb = mesh.edge_neighbors();
+    for (t, tri) in mesh.triangles().iter().enumerate() {
+        for k in 0..3 {
+            if nb[t][k] == crate::geometry::mesh::NONE {
+                let (i, j) = (tri[k], tri[(k + 1) % 3]);
+                rim_vertex[i as usize] = true;
+                rim_vertex[j as usize] = true;
+                rim_edge.insert((i.min(j), i.max(j)));
+            }
+        }
+    }
+    (rim_vertex, rim_edge)
+}
+
+/// Per triangle, a lower bound on the distance of its points to the rim
+/// (infinite for a closed mesh).
+fn rim_clearances(tris: &[Tri], rim_line: Option<&Polyline>) -> Vec<f64> {
+    match rim_line {
+        Some(line) => tris
+            .iter()
+            .map(|tri| {
+                let c = PVec::new(tri.centre.x, tri.centre.y, tri.centre.z);
+                (line.distance_to_local_point(c, false) - tri.radius).max(0.0)
+            })
+            .collect(),
+        None => vec![f64::INFINITY; tris.len()],
+    }
+}
+
+/// Per triangle and edge, the edge pseudo-normal and whether the edge is on
+/// the rim.
+#[allow(clippy::type_complexity)]
+fn triangle_edges(
+    mesh: &Mesh,
+    edge_normals: &FastMap<(u32, u32), Vec3>,
+    rim_edge: &FastSet<(u32, u32)>,
+) -> (Vec<[Vec3; 3]>, Vec<[bool; 3]>) {
+    let tri_edge_normal = mesh
+        .triangles()
+        .iter()
+        .map(|tri| {
+            std::array::from_fn(|k| {
+                let (i, j) = (tri[k], tri[(k + 1) % 3]);
+                edge_normals[&(i.min(j), i.max(j))]
+            })
+        })
+        .collect();
+    let tri_edge_rim = mesh
+        .triangles()
+        .iter()
+        .map(|tri| {
+            std::array::from_fn(|k| {
+                let (i, j) = (tri[k], tri[(k + 1) % 3]);
+                rim_edge.contains(&(i.min(j), i.max(j)))
+            })
+        })
+        .collect();
+    (tri_edge_normal, tri_edge_rim)
 }
 
 /// The boundary edges of an open mesh as a polyline (None if closed).
