@@ -369,7 +369,31 @@ impl MultibodyBuilder {
                 "finite components (m/s^2)",
             ));
         }
-        // Bodies.
+        self.check_bodies(&model_ctx)?;
+        let mut coord_names: Vec<&str> = Vec::new();
+        for (i, j) in self.joints.iter().enumerate() {
+            let ctx = format!("{model_ctx}: joint `{}`", j.name);
+            self.check_joint(i, &ctx)?;
+            Self::check_coords(j, &ctx, &mut coord_names)?;
+        }
+        // Every body needs a parent joint.
+        for b in &self.bodies {
+            if !self.joints.iter().any(|j| j.child == b.name) {
+                return Err(Error::parameter(
+                    format!("{model_ctx}: body `{}`", b.name),
+                    "parent joint",
+                    "none",
+                    "a joint with this body as child (use a fixed joint to weld it)",
+                ));
+            }
+        }
+        let order = self.topological_order(&model_ctx)?;
+        Ok(self.expand(&order))
+    }
+
+    /// Checks each body's name (non-empty, not `ground`, unique) and mass
+    /// properties.
+    fn check_bodies(&self, model_ctx: &str) -> Result<()> {
         for (i, b) in self.bodies.iter().enumerate() {
             let ctx = format!("{model_ctx}: body `{}`", b.name);
             if b.name.is_empty() || b.name == GROUND {
@@ -399,124 +423,130 @@ impl MultibodyBuilder {
             }
             check_inertia(&ctx, &b.inertia)?;
         }
-        // Joints: names, kinds, coordinates, axes.
-        let mut coord_names: Vec<&str> = Vec::new();
-        for (i, j) in self.joints.iter().enumerate() {
-            let ctx = format!("{model_ctx}: joint `{}`", j.name);
-            if j.name.is_empty() || self.joints[..i].iter().any(|o| o.name == j.name) {
+        Ok(())
+    }
+
+    /// Checks joint `i` (error context `ctx`): a unique name, a parent and a
+    /// child that exist and differ, a child with no other parent joint,
+    /// finite frames and as many coordinates as the kind has degrees of
+    /// freedom.
+    fn check_joint(&self, i: usize, ctx: &str) -> Result<()> {
+        let j = &self.joints[i];
+        if j.name.is_empty() || self.joints[..i].iter().any(|o| o.name == j.name) {
+            return Err(Error::parameter(
+                ctx,
+                "name",
+                format!("\"{}\"", j.name),
+                "a unique, non-empty joint name",
+            ));
+        }
+        if j.parent != GROUND && !self.bodies.iter().any(|b| b.name == j.parent) {
+            return Err(Error::parameter(
+                ctx,
+                "parent",
+                format!("\"{}\"", j.parent),
+                format!("`ground` or one of the bodies {}", self.body_list()),
+            ));
+        }
+        if !self.bodies.iter().any(|b| b.name == j.child) {
+            return Err(Error::parameter(
+                ctx,
+                "child",
+                format!("\"{}\"", j.child),
+                format!("one of the bodies {}", self.body_list()),
+            ));
+        }
+        if j.parent == j.child {
+            return Err(Error::parameter(
+                ctx,
+                "child",
+                format!("\"{}\"", j.child),
+                "a body other than the parent",
+            ));
+        }
+        if let Some(o) = self.joints[..i].iter().find(|o| o.child == j.child) {
+            return Err(Error::parameter(
+                ctx,
+                "child",
+                format!("\"{}\"", j.child),
+                format!(
+                    "a body with no other parent joint (joint `{}` already has it as child; \
+                     the bodies must form a tree)",
+                    o.name
+                ),
+            ));
+        }
+        for (which, f) in [
+            ("parent_frame", &j.parent_frame),
+            ("child_frame", &j.child_frame),
+        ] {
+            let ok = f.translation.vector.iter().all(|x| x.is_finite())
+                && f.rotation.coords.iter().all(|x| x.is_finite());
+            if !ok {
+                return Err(Error::parameter(ctx, which, "non-finite", "a finite pose"));
+            }
+        }
+        if j.coords.len() != j.kind.dof() {
+            return Err(Error::parameter(
+                ctx,
+                "coords",
+                j.coords.len(),
+                format!(
+                    "{} coordinate(s) for a {} joint",
+                    j.kind.dof(),
+                    j.kind.name()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Checks the coordinates of joint `j` (error context `ctx`): names
+    /// unique across the model (`coord_names`, the names seen so far, which
+    /// this extends), mutually perpendicular axes, non-negative damping and
+    /// stiffness, finite rest and initial values.
+    fn check_coords<'a>(j: &'a JointSpec, ctx: &str, coord_names: &mut Vec<&'a str>) -> Result<()> {
+        for (k, c) in j.coords.iter().enumerate() {
+            let cctx = format!("{ctx}: coordinate `{}`", c.name);
+            if c.name.is_empty() || coord_names.contains(&c.name.as_str()) {
                 return Err(Error::parameter(
-                    &ctx,
+                    &cctx,
                     "name",
-                    format!("\"{}\"", j.name),
-                    "a unique, non-empty joint name",
+                    format!("\"{}\"", c.name),
+                    "a unique, non-empty coordinate name",
                 ));
             }
-            if j.parent != GROUND && !self.bodies.iter().any(|b| b.name == j.parent) {
-                return Err(Error::parameter(
-                    &ctx,
-                    "parent",
-                    format!("\"{}\"", j.parent),
-                    format!("`ground` or one of the bodies {}", self.body_list()),
-                ));
-            }
-            if !self.bodies.iter().any(|b| b.name == j.child) {
-                return Err(Error::parameter(
-                    &ctx,
-                    "child",
-                    format!("\"{}\"", j.child),
-                    format!("one of the bodies {}", self.body_list()),
-                ));
-            }
-            if j.parent == j.child {
-                return Err(Error::parameter(
-                    &ctx,
-                    "child",
-                    format!("\"{}\"", j.child),
-                    "a body other than the parent",
-                ));
-            }
-            if let Some(o) = self.joints[..i].iter().find(|o| o.child == j.child) {
-                return Err(Error::parameter(
-                    &ctx,
-                    "child",
-                    format!("\"{}\"", j.child),
-                    format!(
-                        "a body with no other parent joint (joint `{}` already has it as child; \
-                         the bodies must form a tree)",
-                        o.name
-                    ),
-                ));
-            }
-            for (which, f) in [
-                ("parent_frame", &j.parent_frame),
-                ("child_frame", &j.child_frame),
-            ] {
-                let ok = f.translation.vector.iter().all(|x| x.is_finite())
-                    && f.rotation.coords.iter().all(|x| x.is_finite());
-                if !ok {
-                    return Err(Error::parameter(&ctx, which, "non-finite", "a finite pose"));
-                }
-            }
-            if j.coords.len() != j.kind.dof() {
-                return Err(Error::parameter(
-                    &ctx,
-                    "coords",
-                    j.coords.len(),
-                    format!(
-                        "{} coordinate(s) for a {} joint",
-                        j.kind.dof(),
-                        j.kind.name()
-                    ),
-                ));
-            }
-            for (k, c) in j.coords.iter().enumerate() {
-                let cctx = format!("{ctx}: coordinate `{}`", c.name);
-                if c.name.is_empty() || coord_names.contains(&c.name.as_str()) {
+            coord_names.push(&c.name);
+            check_axis(&cctx, &c.axis)?;
+            for prev in &j.coords[..k] {
+                if c.axis.dot(&prev.axis).abs() > 1e-6 {
                     return Err(Error::parameter(
                         &cctx,
-                        "name",
-                        format!("\"{}\"", c.name),
-                        "a unique, non-empty coordinate name",
+                        "axis",
+                        format!("{:?}", c.axis.as_slice()),
+                        format!(
+                            "an axis perpendicular to the axis of `{}` (a {} joint's axes \
+                             are mutually perpendicular)",
+                            prev.name,
+                            j.kind.name()
+                        ),
                     ));
                 }
-                coord_names.push(&c.name);
-                check_axis(&cctx, &c.axis)?;
-                for prev in &j.coords[..k] {
-                    if c.axis.dot(&prev.axis).abs() > 1e-6 {
-                        return Err(Error::parameter(
-                            &cctx,
-                            "axis",
-                            format!("{:?}", c.axis.as_slice()),
-                            format!(
-                                "an axis perpendicular to the axis of `{}` (a {} joint's axes \
-                                 are mutually perpendicular)",
-                                prev.name,
-                                j.kind.name()
-                            ),
-                        ));
-                    }
-                }
-                crate::error::require_non_negative(&cctx, "damping", c.damping)?;
-                crate::error::require_non_negative(&cctx, "stiffness", c.stiffness)?;
-                for (n, v) in [("rest", c.rest), ("initial", c.initial)] {
-                    if !v.is_finite() {
-                        return Err(Error::parameter(&cctx, n, v, "a finite value"));
-                    }
+            }
+            crate::error::require_non_negative(&cctx, "damping", c.damping)?;
+            crate::error::require_non_negative(&cctx, "stiffness", c.stiffness)?;
+            for (n, v) in [("rest", c.rest), ("initial", c.initial)] {
+                if !v.is_finite() {
+                    return Err(Error::parameter(&cctx, n, v, "a finite value"));
                 }
             }
         }
-        // Every body needs a parent joint.
-        for b in &self.bodies {
-            if !self.joints.iter().any(|j| j.child == b.name) {
-                return Err(Error::parameter(
-                    format!("{model_ctx}: body `{}`", b.name),
-                    "parent joint",
-                    "none",
-                    "a joint with this body as child (use a fixed joint to weld it)",
-                ));
-            }
-        }
-        // Topological order from ground; what is not reached is on a cycle.
+        Ok(())
+    }
+
+    /// Joint indices in topological order from ground (a parent body's joint
+    /// before its children's); what is not reached is on a cycle, an error.
+    fn topological_order(&self, model_ctx: &str) -> Result<Vec<usize>> {
         let mut order: Vec<usize> = Vec::new(); // joint indices
         let mut placed = vec![false; self.bodies.len()];
         let body_index = |name: &str| self.bodies.iter().position(|b| b.name == name);
@@ -555,12 +585,19 @@ impl MultibodyBuilder {
                 ),
             ));
         }
-        // Expand into links.
+        Ok(order)
+    }
+
+    /// Expands the joints, in `order`, into elementary links (one per
+    /// coordinate, or one fixed link), with each body's mass properties on
+    /// the last link of its joint.
+    fn expand(&self, order: &[usize]) -> MultibodyModel {
+        let body_index = |name: &str| self.bodies.iter().position(|b| b.name == name);
         let mut bodies: Vec<BodyInfo> = Vec::new();
         let mut joints: Vec<JointSpec> = Vec::new();
         let mut coords: Vec<CoordInfo> = Vec::new();
         let mut links: Vec<Link> = Vec::new();
-        for &ji in &order {
+        for &ji in order {
             let j = &self.joints[ji];
             let jid = joints.len();
             let (mut parent_link, mut x_tree) = if j.parent == GROUND {
@@ -622,14 +659,14 @@ impl MultibodyBuilder {
             });
             joints.push(j.clone());
         }
-        Ok(MultibodyModel {
+        MultibodyModel {
             name: self.name.clone(),
             gravity: self.gravity,
             bodies,
             joints,
             coords,
             links,
-        })
+        }
     }
 
     fn body_list(&self) -> String {
