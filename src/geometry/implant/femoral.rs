@@ -255,6 +255,18 @@ impl FemoralParams {
 
     /// Check every parameter; `context` names the model file and table.
     pub fn validate(&self, context: &str) -> Result<()> {
+        self.validate_sizes(context)?;
+        self.validate_sagittal(context)?;
+        self.validate_coronal(context)?;
+        self.validate_trochlea(context)?;
+        if let Some(cam) = &self.cam {
+            self.validate_cam(context, cam)?;
+        }
+        Ok(())
+    }
+
+    /// The source, the dimensions, the element size and the fillet radii.
+    fn validate_sizes(&self, context: &str) -> Result<()> {
         check_source(context, &self.source)?;
         for (name, v) in [
             ("distal_radius", self.distal_radius),
@@ -286,6 +298,12 @@ impl FemoralParams {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// The sagittal J-curve: a posterior radius below the distal one and
+    /// the arcs' angles in order.
+    fn validate_sagittal(&self, context: &str) -> Result<()> {
         if self.posterior_radius >= self.distal_radius {
             return Err(Error::parameter(
                 context,
@@ -331,6 +349,12 @@ impl FemoralParams {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The coronal arc: it spans the condyle width without folding the
+    /// surface, and the condyles do not overlap.
+    fn validate_coronal(&self, context: &str) -> Result<()> {
         if self.condyle_width >= 2.0 * self.coronal_radius {
             return Err(Error::parameter(
                 context,
@@ -367,6 +391,11 @@ impl FemoralParams {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The trochlear groove: its position, facet angles and depth.
+    fn validate_trochlea(&self, context: &str) -> Result<()> {
         let half = 0.5 * self.trochlea_width;
         if self.groove_z.abs() >= 0.5 * half || !self.groove_z.is_finite() {
             return Err(Error::parameter(
@@ -402,26 +431,29 @@ impl FemoralParams {
                 ),
             ));
         }
-        if let Some(cam) = &self.cam {
-            require_dimension(context, "cam.radius", cam.radius)?;
-            require_dimension(context, "cam.width", cam.width)?;
-            if !(cam.centre_x.is_finite() && cam.centre_y.is_finite()) {
-                return Err(Error::parameter(
-                    context,
-                    "cam.centre_x/centre_y",
-                    format!("({}, {})", cam.centre_x, cam.centre_y),
-                    "finite coordinates",
-                ));
-            }
-            let notch = self.condyle_spacing - self.condyle_width;
-            if cam.width > notch + 1e-12 {
-                return Err(Error::parameter(
-                    context,
-                    "cam.width",
-                    cam.width,
-                    format!("at most the notch width condyle_spacing - condyle_width = {notch}"),
-                ));
-            }
+        Ok(())
+    }
+
+    /// The PS cam: finite, and no wider than the notch.
+    fn validate_cam(&self, context: &str, cam: &CamParams) -> Result<()> {
+        require_dimension(context, "cam.radius", cam.radius)?;
+        require_dimension(context, "cam.width", cam.width)?;
+        if !(cam.centre_x.is_finite() && cam.centre_y.is_finite()) {
+            return Err(Error::parameter(
+                context,
+                "cam.centre_x/centre_y",
+                format!("({}, {})", cam.centre_x, cam.centre_y),
+                "finite coordinates",
+            ));
+        }
+        let notch = self.condyle_spacing - self.condyle_width;
+        if cam.width > notch + 1e-12 {
+            return Err(Error::parameter(
+                context,
+                "cam.width",
+                cam.width,
+                format!("at most the notch width condyle_spacing - condyle_width = {notch}"),
+            ));
         }
         Ok(())
     }
@@ -430,10 +462,21 @@ impl FemoralParams {
     /// `trochlea` and (PS) `cam`. `name` labels the mesh in errors.
     pub fn generate(&self, name: &str) -> Result<Component> {
         self.validate(name)?;
-        let h = self.element_size;
         let mut b = SurfaceBuilder::default();
+        self.condyles(&mut b);
+        self.trochlea(&mut b);
+        if let Some(cam) = &self.cam {
+            add_cam(&mut b, cam, self.element_size);
+            b.finish(name, &FEMORAL_REGIONS_PS)
+        } else {
+            b.finish(name, &FEMORAL_REGIONS_CR)
+        }
+    }
 
-        // Condyles: label 0 medial (z < 0), 1 lateral (z > 0).
+    /// The condyles' surfaces, label 0 medial (z < 0) and 1 lateral
+    /// (z > 0), with their rounded notch edges.
+    fn condyles(&self, b: &mut SurfaceBuilder) {
+        let h = self.element_size;
         let prof = self.condyle_profile();
         let ss = spaced(&prof.breakpoints(), h);
         let rc = self.coronal_radius;
@@ -481,37 +524,49 @@ impl FemoralParams {
                 -Vec3::y(),
             );
         }
-        // Rounded notch edges: from each condyle's inner edge (phi_e) the
-        // section continues on a circle of radius rn tangent to the coronal
-        // arc, its normal turning on to the notch wall (psi = +-90 deg).
         if rn > 0.0 {
-            let turn = std::f64::consts::FRAC_PI_2 - phi_f;
-            let npsi = ((turn * rn / h).ceil() as usize).max(2);
-            for (label, zc, sgn) in [
-                (0u16, -0.5 * self.condyle_spacing, 1.0),
-                (1u16, 0.5 * self.condyle_spacing, -1.0),
-            ] {
-                let phi_e = sgn * phi_f;
-                let psis: Vec<f64> = (0..=npsi)
-                    .map(|j| sgn * (phi_f + turn * j as f64 / npsi as f64))
-                    .collect();
-                b.grid(
-                    &ss,
-                    &psis,
-                    false,
-                    |s, psi| {
-                        let (c, n) = prof.eval(s);
-                        let k = -rc * (1.0 - phi_e.cos()) + rn * (psi.cos() - phi_e.cos());
-                        let z = zc + rc * phi_e.sin() + rn * (psi.sin() - phi_e.sin());
-                        Pt3::new(c.x + k * n.x, c.y + k * n.y, z)
-                    },
-                    label,
-                    Vec3::z() * sgn,
-                );
-            }
+            self.notch_edges(b, &prof, &ss, phi_f);
         }
+    }
 
-        // Trochlea: envelope offset inward by the groove recess g(z).
+    /// Rounded notch edges: from each condyle's inner edge (phi_e, where
+    /// the coronal arc stops at `phi_f`) the section continues on a circle
+    /// of radius `notch_edge_radius` tangent to the coronal arc, its normal
+    /// turning on to the notch wall (psi = +-90 deg).
+    fn notch_edges(&self, b: &mut SurfaceBuilder, prof: &SegmentChain, ss: &[f64], phi_f: f64) {
+        let h = self.element_size;
+        let rc = self.coronal_radius;
+        let rn = self.notch_edge_radius;
+        let turn = std::f64::consts::FRAC_PI_2 - phi_f;
+        let npsi = ((turn * rn / h).ceil() as usize).max(2);
+        for (label, zc, sgn) in [
+            (0u16, -0.5 * self.condyle_spacing, 1.0),
+            (1u16, 0.5 * self.condyle_spacing, -1.0),
+        ] {
+            let phi_e = sgn * phi_f;
+            let psis: Vec<f64> = (0..=npsi)
+                .map(|j| sgn * (phi_f + turn * j as f64 / npsi as f64))
+                .collect();
+            b.grid(
+                ss,
+                &psis,
+                false,
+                |s, psi| {
+                    let (c, n) = prof.eval(s);
+                    let k = -rc * (1.0 - phi_e.cos()) + rn * (psi.cos() - phi_e.cos());
+                    let z = zc + rc * phi_e.sin() + rn * (psi.sin() - phi_e.sin());
+                    Pt3::new(c.x + k * n.x, c.y + k * n.y, z)
+                },
+                label,
+                Vec3::z() * sgn,
+            );
+        }
+    }
+
+    /// The trochlea (label 2): the envelope offset inward by the groove
+    /// recess g(z), and the rounded groove end.
+    fn trochlea(&self, b: &mut SurfaceBuilder) {
+        let h = self.element_size;
         let tp = self.trochlea_profile();
         let ts = spaced(&tp.breakpoints(), h);
         let half = 0.5 * self.trochlea_width;
@@ -544,91 +599,97 @@ impl FemoralParams {
             2,
             Vec3::x(),
         );
-        // Rounded groove end: between the notch walls the groove's section
-        // at its distal start runs on over a sagittal circle of radius rg
-        // tangent to the distal arc, its normal turning 90 deg distally (the
-        // notch's anterior wall faces posteriorly).
-        let rg_end = self.groove_end_radius;
-        if rg_end > 0.0 {
-            let t0 = self.trochlea_start_deg.to_radians();
-            // The notch is centred on the midline, the groove floor at zg.
-            let wall = 0.5 * (self.condyle_spacing - self.condyle_width);
-            let zs_end = if zg.abs() < wall {
-                spaced(&[-wall, zg, wall], h)
-            } else {
-                spaced(&[-wall, wall], h)
-            };
-            let npsi = ((std::f64::consts::FRAC_PI_2 * rg_end / h).ceil() as usize).max(2);
-            let alphas: Vec<f64> = (0..=npsi)
-                .map(|j| t0 + std::f64::consts::FRAC_PI_2 * j as f64 / npsi as f64)
-                .collect();
-            let (e0, n0) = tp.eval(0.0);
-            b.grid(
-                &alphas,
-                &zs_end,
-                false,
-                |a, z| {
-                    let g = recess(z);
-                    let n = arc_normal(a);
-                    Pt3::new(
-                        e0.x - g * n0.x + rg_end * (n.x - n0.x),
-                        e0.y - g * n0.y + rg_end * (n.y - n0.y),
-                        z,
-                    )
-                },
-                2,
-                -Vec3::y(),
-            );
+        if self.groove_end_radius > 0.0 {
+            self.groove_end(b, &tp, recess);
         }
+    }
 
-        if let Some(cam) = &self.cam {
-            let circ = 2.0 * std::f64::consts::PI * cam.radius;
-            let npsi = (circ / h).ceil().max(8.0) as usize;
-            let psis: Vec<f64> = (0..npsi)
-                .map(|i| 2.0 * std::f64::consts::PI * i as f64 / npsi as f64)
-                .collect();
-            let zs = spaced(&[-0.5 * cam.width, 0.5 * cam.width], h);
-            // A cylinder: orient each half separately by its own outward side
-            // would be ambiguous, so orient by a sample: the grid's summed
-            // normal cancels; use the explicit per-vertex construction below.
-            let mut cb = SurfaceBuilder::default();
-            cb.grid(
-                &psis,
-                &zs,
-                true,
-                |psi, z| {
-                    Pt3::new(
-                        cam.centre_x + cam.radius * psi.cos(),
-                        cam.centre_y + cam.radius * psi.sin(),
-                        z,
-                    )
-                },
-                3,
-                Vec3::zeros(),
-            );
-            // Fix the winding from the first triangle against the radial
-            // direction at its centroid.
-            let [a, bb, c] = cb.triangles[0].map(|i| cb.vertices[i as usize]);
-            let nrm = (bb - a).cross(&(c - a));
-            let radial = Vec3::new(
-                (a.x + bb.x + c.x) / 3.0 - cam.centre_x,
-                (a.y + bb.y + c.y) / 3.0 - cam.centre_y,
-                0.0,
-            );
-            let flip = nrm.dot(&radial) < 0.0;
-            let off = b.vertices.len() as u32;
-            b.vertices.extend(cb.vertices);
-            for mut t in cb.triangles {
-                if flip {
-                    t.swap(1, 2);
-                }
-                b.triangles.push(t.map(|i| i + off));
-                b.labels.push(3);
-            }
-            b.finish(name, &FEMORAL_REGIONS_PS)
+    /// Rounded groove end: between the notch walls the groove's section at
+    /// its distal start runs on over a sagittal circle of radius
+    /// `groove_end_radius` tangent to the distal arc, its normal turning 90
+    /// deg distally (the notch's anterior wall faces posteriorly). `recess`
+    /// is the groove recess g(z).
+    fn groove_end(&self, b: &mut SurfaceBuilder, tp: &SegmentChain, recess: impl Fn(f64) -> f64) {
+        let h = self.element_size;
+        let zg = self.groove_z;
+        let rg_end = self.groove_end_radius;
+        let t0 = self.trochlea_start_deg.to_radians();
+        // The notch is centred on the midline, the groove floor at zg.
+        let wall = 0.5 * (self.condyle_spacing - self.condyle_width);
+        let zs_end = if zg.abs() < wall {
+            spaced(&[-wall, zg, wall], h)
         } else {
-            b.finish(name, &FEMORAL_REGIONS_CR)
+            spaced(&[-wall, wall], h)
+        };
+        let npsi = ((std::f64::consts::FRAC_PI_2 * rg_end / h).ceil() as usize).max(2);
+        let alphas: Vec<f64> = (0..=npsi)
+            .map(|j| t0 + std::f64::consts::FRAC_PI_2 * j as f64 / npsi as f64)
+            .collect();
+        let (e0, n0) = tp.eval(0.0);
+        b.grid(
+            &alphas,
+            &zs_end,
+            false,
+            |a, z| {
+                let g = recess(z);
+                let n = arc_normal(a);
+                Pt3::new(
+                    e0.x - g * n0.x + rg_end * (n.x - n0.x),
+                    e0.y - g * n0.y + rg_end * (n.y - n0.y),
+                    z,
+                )
+            },
+            2,
+            -Vec3::y(),
+        );
+    }
+}
+
+/// Adds the PS cam (label 3) to `b`: a cylinder across the notch, wound
+/// outward, of element size `h`.
+fn add_cam(b: &mut SurfaceBuilder, cam: &CamParams, h: f64) {
+    let circ = 2.0 * std::f64::consts::PI * cam.radius;
+    let npsi = (circ / h).ceil().max(8.0) as usize;
+    let psis: Vec<f64> = (0..npsi)
+        .map(|i| 2.0 * std::f64::consts::PI * i as f64 / npsi as f64)
+        .collect();
+    let zs = spaced(&[-0.5 * cam.width, 0.5 * cam.width], h);
+    // A cylinder: orient each half separately by its own outward side
+    // would be ambiguous, so orient by a sample: the grid's summed
+    // normal cancels; use the explicit per-vertex construction below.
+    let mut cb = SurfaceBuilder::default();
+    cb.grid(
+        &psis,
+        &zs,
+        true,
+        |psi, z| {
+            Pt3::new(
+                cam.centre_x + cam.radius * psi.cos(),
+                cam.centre_y + cam.radius * psi.sin(),
+                z,
+            )
+        },
+        3,
+        Vec3::zeros(),
+    );
+    // Fix the winding from the first triangle against the radial
+    // direction at its centroid.
+    let [a, bb, c] = cb.triangles[0].map(|i| cb.vertices[i as usize]);
+    let nrm = (bb - a).cross(&(c - a));
+    let radial = Vec3::new(
+        (a.x + bb.x + c.x) / 3.0 - cam.centre_x,
+        (a.y + bb.y + c.y) / 3.0 - cam.centre_y,
+        0.0,
+    );
+    let flip = nrm.dot(&radial) < 0.0;
+    let off = b.vertices.len() as u32;
+    b.vertices.extend(cb.vertices);
+    for mut t in cb.triangles {
+        if flip {
+            t.swap(1, 2);
         }
+        b.triangles.push(t.map(|i| i + off));
+        b.labels.push(3);
     }
 }
 
