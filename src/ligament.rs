@@ -570,6 +570,166 @@ impl FemurFrame {
     }
 }
 
+/// The file's correction of its femoral insertions (none when absent).
+fn femur_frame(spec: Option<&FemurFrameSpec>, file: &str) -> Result<FemurFrame> {
+    match spec {
+        None => Ok(FemurFrame::default()),
+        Some(f) => {
+            if f.offset.iter().any(|x| !x.is_finite()) {
+                return Err(Error::parameter(
+                    format!("{file}: femur_frame"),
+                    "offset",
+                    format!("{:?}", f.offset),
+                    "finite offsets in metres",
+                ));
+            }
+            Ok(FemurFrame {
+                mirror_z: f.mirror_z,
+                offset: Vec3::from(f.offset),
+            })
+        }
+    }
+}
+
+/// Element `i` of the file, checked; `earlier` are the elements before it
+/// (its name must differ from theirs).
+fn element_data(
+    i: usize,
+    e: &ElementSpec,
+    earlier: &[ElementSpec],
+    femur_frame: &FemurFrame,
+    file: &str,
+) -> Result<ElementData> {
+    let ctx = format!("{file}: element {} `{}`", i + 1, e.name);
+    if earlier.iter().any(|o| o.name == e.name) {
+        return Err(Error::parameter(
+            &ctx,
+            "name",
+            &e.name,
+            "a unique element name",
+        ));
+    }
+    let law = element_law(e, &ctx)?;
+    law.validate(&ctx)?;
+    require_positive(&ctx, "slack_normal", e.slack_normal)?;
+    require_positive(&ctx, "slack_tight", e.slack_tight)?;
+    let femur = Pt3::from(e.femur);
+    let tibia = Pt3::from(e.tibia);
+    if femur
+        .coords
+        .iter()
+        .chain(tibia.coords.iter())
+        .any(|x| !x.is_finite())
+    {
+        return Err(Error::parameter(
+            &ctx,
+            "femur/tibia",
+            "non-finite",
+            "finite coordinates",
+        ));
+    }
+    Ok(ElementData {
+        name: e.name.clone(),
+        bundle: e.bundle.clone(),
+        femur: femur_frame.apply(&femur),
+        femur_source: femur,
+        tibia,
+        law,
+        slack_normal: e.slack_normal,
+        slack_tight: e.slack_tight,
+    })
+}
+
+/// The force law of element `e`: its parameters must match the law.
+fn element_law(e: &ElementSpec, ctx: &str) -> Result<ForceLaw> {
+    match e.law {
+        LawTag::Quadratic => {
+            if e.transition_strain.is_some() || e.damping.is_some() {
+                return Err(Error::parameter(
+                    ctx,
+                    "transition_strain/damping",
+                    "given",
+                    "no toe or damping parameters for the quadratic law",
+                ));
+            }
+            Ok(ForceLaw::Quadratic {
+                stiffness: e.stiffness,
+            })
+        }
+        LawTag::Blankevoort => Ok(ForceLaw::Blankevoort {
+            stiffness: e.stiffness,
+            transition_strain: e.transition_strain.ok_or_else(|| {
+                Error::parameter(ctx, "transition_strain", "missing", "a strain > 0")
+            })?,
+            damping: e.damping.unwrap_or(0.0),
+        }),
+    }
+}
+
+/// The tight slack factor of each bundle, checked; every element's bundle
+/// must have one.
+fn tight_factors(
+    spec: &std::collections::BTreeMap<String, f64>,
+    elements: &[ElementData],
+    file: &str,
+) -> Result<Vec<(String, f64)>> {
+    let mut tight_factor = Vec::new();
+    for (b, f) in spec {
+        require_positive(&format!("{file}: tight_factor"), b, *f)?;
+        tight_factor.push((b.clone(), *f));
+    }
+    for e in elements {
+        if !tight_factor.iter().any(|(b, _)| *b == e.bundle) {
+            return Err(Error::parameter(
+                format!("{file}: element `{}`", e.name),
+                "bundle",
+                &e.bundle,
+                "a bundle listed in tight_factor",
+            ));
+        }
+    }
+    Ok(tight_factor)
+}
+
+/// The cumulative release steps: the first `release_counts[k]` elements of
+/// `release_order`, each a known element and the counts increasing.
+fn release_steps(
+    release_order: &[String],
+    release_counts: &[usize],
+    elements: &[ElementData],
+    file: &str,
+) -> Result<Vec<Vec<String>>> {
+    for n in release_order {
+        if !elements.iter().any(|e| e.name == *n) {
+            let known: Vec<&str> = elements.iter().map(|e| e.name.as_str()).collect();
+            return Err(Error::parameter(
+                format!("{file}: release_order"),
+                "element",
+                n,
+                format!("one of {known:?}"),
+            ));
+        }
+    }
+    let mut release_steps = Vec::new();
+    let mut prev = 0;
+    for &c in release_counts {
+        if c <= prev || c > release_order.len() {
+            return Err(Error::parameter(
+                format!("{file}: release_counts"),
+                "count",
+                c,
+                format!(
+                    "increasing counts up to {} (the length of release_order)",
+                    release_order.len()
+                ),
+            ));
+        }
+        release_steps.push(release_order[..c].to_vec());
+        prev = c;
+    }
+    Ok(release_steps)
+}
+
 /// One element as read from a data file, before a slack length is chosen.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ElementData {
@@ -654,128 +814,14 @@ impl LigamentData {
                 "at least one [[element]]",
             ));
         }
-        let femur_frame = match &spec.femur_frame {
-            None => FemurFrame::default(),
-            Some(f) => {
-                if f.offset.iter().any(|x| !x.is_finite()) {
-                    return Err(Error::parameter(
-                        format!("{file}: femur_frame"),
-                        "offset",
-                        format!("{:?}", f.offset),
-                        "finite offsets in metres",
-                    ));
-                }
-                FemurFrame {
-                    mirror_z: f.mirror_z,
-                    offset: Vec3::from(f.offset),
-                }
-            }
-        };
+        let femur_frame = femur_frame(spec.femur_frame.as_ref(), &file)?;
         let mut elements = Vec::with_capacity(spec.element.len());
         for (i, e) in spec.element.iter().enumerate() {
-            let ctx = format!("{file}: element {} `{}`", i + 1, e.name);
-            if spec.element[..i].iter().any(|o| o.name == e.name) {
-                return Err(Error::parameter(
-                    &ctx,
-                    "name",
-                    &e.name,
-                    "a unique element name",
-                ));
-            }
-            let law = match e.law {
-                LawTag::Quadratic => {
-                    if e.transition_strain.is_some() || e.damping.is_some() {
-                        return Err(Error::parameter(
-                            &ctx,
-                            "transition_strain/damping",
-                            "given",
-                            "no toe or damping parameters for the quadratic law",
-                        ));
-                    }
-                    ForceLaw::Quadratic {
-                        stiffness: e.stiffness,
-                    }
-                }
-                LawTag::Blankevoort => ForceLaw::Blankevoort {
-                    stiffness: e.stiffness,
-                    transition_strain: e.transition_strain.ok_or_else(|| {
-                        Error::parameter(&ctx, "transition_strain", "missing", "a strain > 0")
-                    })?,
-                    damping: e.damping.unwrap_or(0.0),
-                },
-            };
-            law.validate(&ctx)?;
-            require_positive(&ctx, "slack_normal", e.slack_normal)?;
-            require_positive(&ctx, "slack_tight", e.slack_tight)?;
-            let femur = Pt3::from(e.femur);
-            let tibia = Pt3::from(e.tibia);
-            if femur
-                .coords
-                .iter()
-                .chain(tibia.coords.iter())
-                .any(|x| !x.is_finite())
-            {
-                return Err(Error::parameter(
-                    &ctx,
-                    "femur/tibia",
-                    "non-finite",
-                    "finite coordinates",
-                ));
-            }
-            elements.push(ElementData {
-                name: e.name.clone(),
-                bundle: e.bundle.clone(),
-                femur: femur_frame.apply(&femur),
-                femur_source: femur,
-                tibia,
-                law,
-                slack_normal: e.slack_normal,
-                slack_tight: e.slack_tight,
-            });
+            elements.push(element_data(i, e, &spec.element[..i], &femur_frame, &file)?);
         }
-        let mut tight_factor = Vec::new();
-        for (b, f) in &spec.tight_factor {
-            require_positive(&format!("{file}: tight_factor"), b, *f)?;
-            tight_factor.push((b.clone(), *f));
-        }
-        for e in &elements {
-            if !tight_factor.iter().any(|(b, _)| *b == e.bundle) {
-                return Err(Error::parameter(
-                    format!("{file}: element `{}`", e.name),
-                    "bundle",
-                    &e.bundle,
-                    "a bundle listed in tight_factor",
-                ));
-            }
-        }
-        for n in &spec.release_order {
-            if !elements.iter().any(|e| e.name == *n) {
-                let known: Vec<&str> = elements.iter().map(|e| e.name.as_str()).collect();
-                return Err(Error::parameter(
-                    format!("{file}: release_order"),
-                    "element",
-                    n,
-                    format!("one of {known:?}"),
-                ));
-            }
-        }
-        let mut release_steps = Vec::new();
-        let mut prev = 0;
-        for &c in &spec.release_counts {
-            if c <= prev || c > spec.release_order.len() {
-                return Err(Error::parameter(
-                    format!("{file}: release_counts"),
-                    "count",
-                    c,
-                    format!(
-                        "increasing counts up to {} (the length of release_order)",
-                        spec.release_order.len()
-                    ),
-                ));
-            }
-            release_steps.push(spec.release_order[..c].to_vec());
-            prev = c;
-        }
+        let tight_factor = tight_factors(&spec.tight_factor, &elements, &file)?;
+        let release_steps =
+            release_steps(&spec.release_order, &spec.release_counts, &elements, &file)?;
         if !spec.reference_flexion_deg.is_finite() {
             return Err(Error::parameter(
                 &file,

@@ -423,16 +423,7 @@ impl RigModel {
     /// the implant's relative path.
     pub fn from_toml(text: &str, path: &Path, button: ButtonDesign) -> Result<RigModel> {
         let file = path.display().to_string();
-        let mut f: RigFile = toml::from_str(text).map_err(|e| Error::Model {
-            file: file.clone(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
-        if f.name.is_empty() {
-            f.name = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default();
-        }
+        let f = parse_rig_file(text, path, &file)?;
         let ctx = |t: &str| format!("{file}: [{t}]");
         let k = check_parameters(&f, &file)?;
         let q = &f.quadriceps;
@@ -440,33 +431,8 @@ impl RigModel {
         let t = &f.patellar_tendon;
         let h = &f.hamstrings;
 
-        // ---- implant with the chosen button -------------------------------
-        let models = path
-            .parent()
-            .and_then(|p| p.parent())
-            .map(Path::to_path_buf)
-            .unwrap_or_else(models_dir);
-        let implant_path = resolve_implant_in(&models, &f.implant)
-            .or_else(|_| resolve_implant_in(&models_dir(), &f.implant))
-            .map_err(|e| e.context(format!("{file}: implant")))?;
-        let implant = load_implant_with_button(&implant_path, button)?;
-        if implant.patellofemoral.is_none() {
-            return Err(Error::parameter(
-                format!("{file}: implant"),
-                "patella",
-                implant_path.display(),
-                "an implant model with a [patella] button and [[springs.patella]] layers",
-            ));
-        }
-        let (flex_point, flex_dir) = implant.flexion_axis;
-        if (flex_dir - Vec3::z()).norm() > 1e-9 {
-            return Err(Error::parameter(
-                format!("{file}: implant"),
-                "flexion_axis.direction",
-                format!("{:?}", flex_dir.as_slice()),
-                "the femoral ML axis [0, 0, 1] (the rig's knee angles are about it)",
-            ));
-        }
+        let (implant, implant_path) = rig_implant(&f, path, button, &file)?;
+        let (flex_point, _) = implant.flexion_axis;
 
         // ---- tree -----------------------------------------------------------
         let slope = k.slope_deg.to_radians();
@@ -484,51 +450,9 @@ impl RigModel {
             pcl,
             ..
         } = k;
-        let fc = |n: &str| mb.find_coord(n);
-        let c = RigCoords {
-            pelvis_y: fc("pelvis_y")?,
-            hip: [fc("hip_rot")?, fc("hip_flexion")?, fc("hip_adduction")?],
-            tf_translation: [fc("tf_ap")?, fc("tf_si")?, fc("tf_ml")?],
-            knee: [
-                fc("knee_flexion")?,
-                fc("knee_adduction")?,
-                fc("knee_internal")?,
-            ],
-            patella_translation: [fc("patella_ap")?, fc("patella_si")?, fc("patella_ml")?],
-            patella_rotation: [
-                fc("patella_flexion")?,
-                fc("patella_spin")?,
-                fc("patella_tilt")?,
-            ],
-        };
-        let bodies = RigBodies {
-            pelvis: mb.find_body("pelvis")?,
-            femur: mb.find_body("femur")?,
-            tibia: mb.find_body("tibia")?,
-            insert: mb.find_body("insert")?,
-            patella: mb.find_body("patella")?,
-        };
-        // Quadriceps mount: `mount_height` above the joint line, `mount_ap`
-        // anterior, and lateral so that the line from the patella's
-        // reference attachment makes the quadriceps angle with the shaft.
-        let att_ref = p_ref + p_quad;
-        let rise = q.mount_height - att_ref.y;
-        if rise <= 0.0 {
-            return Err(Error::parameter(
-                &qc,
-                "mount_height",
-                q.mount_height,
-                format!(
-                    "a mount above the patella's quadriceps attachment ({:.4} m in the femoral frame)",
-                    att_ref.y
-                ),
-            ));
-        }
-        let quad_mount = Pt3::new(
-            q.mount_ap,
-            q.mount_height,
-            att_ref.z + rise * q.q_angle_deg.to_radians().tan(),
-        );
+        let c = RigCoords::find(&mb)?;
+        let bodies = RigBodies::find(&mb)?;
+        let quad_mount = quadriceps_mount(q, p_ref + p_quad, &qc)?;
         let total_mass = mb.total_mass();
         let joint_line_points = dish_bottoms(&implant.insert.mesh, &mount).ok_or_else(|| {
             Error::parameter(
@@ -610,6 +534,119 @@ impl RigModel {
     }
 }
 
+/// Parses the rig file `text`; a file without a name takes its file stem.
+fn parse_rig_file(text: &str, path: &Path, file: &str) -> Result<RigFile> {
+    let mut f: RigFile = toml::from_str(text).map_err(|e| Error::Model {
+        file: file.to_string(),
+        message: e.to_string().trim_end().to_string(),
+    })?;
+    if f.name.is_empty() {
+        f.name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+    }
+    Ok(f)
+}
+
+/// The rig's implant with the chosen button, and its path: looked up next
+/// to the rig file's models folder, then in the built-in one. It must have
+/// a patellofemoral pair and its flexion axis along the femoral ML axis.
+fn rig_implant(
+    f: &RigFile,
+    path: &Path,
+    button: ButtonDesign,
+    file: &str,
+) -> Result<(Implant, PathBuf)> {
+    let models = path
+        .parent()
+        .and_then(|p| p.parent())
+        .map(Path::to_path_buf)
+        .unwrap_or_else(models_dir);
+    let implant_path = resolve_implant_in(&models, &f.implant)
+        .or_else(|_| resolve_implant_in(&models_dir(), &f.implant))
+        .map_err(|e| e.context(format!("{file}: implant")))?;
+    let implant = load_implant_with_button(&implant_path, button)?;
+    if implant.patellofemoral.is_none() {
+        return Err(Error::parameter(
+            format!("{file}: implant"),
+            "patella",
+            implant_path.display(),
+            "an implant model with a [patella] button and [[springs.patella]] layers",
+        ));
+    }
+    let (_, flex_dir) = implant.flexion_axis;
+    if (flex_dir - Vec3::z()).norm() > 1e-9 {
+        return Err(Error::parameter(
+            format!("{file}: implant"),
+            "flexion_axis.direction",
+            format!("{:?}", flex_dir.as_slice()),
+            "the femoral ML axis [0, 0, 1] (the rig's knee angles are about it)",
+        ));
+    }
+    Ok((implant, implant_path))
+}
+
+/// The quadriceps mount: `mount_height` above the joint line, `mount_ap`
+/// anterior, and lateral so that the line from the patella's reference
+/// attachment `att_ref` (femoral frame) makes the quadriceps angle with the
+/// shaft. An error when it is not above the attachment.
+fn quadriceps_mount(q: &QuadricepsFile, att_ref: Vec3, qc: &str) -> Result<Pt3> {
+    let rise = q.mount_height - att_ref.y;
+    if rise <= 0.0 {
+        return Err(Error::parameter(
+            qc,
+            "mount_height",
+            q.mount_height,
+            format!(
+                "a mount above the patella's quadriceps attachment ({:.4} m in the femoral frame)",
+                att_ref.y
+            ),
+        ));
+    }
+    Ok(Pt3::new(
+        q.mount_ap,
+        q.mount_height,
+        att_ref.z + rise * q.q_angle_deg.to_radians().tan(),
+    ))
+}
+
+impl RigCoords {
+    /// The rig's coordinates in the compiled tree `mb`.
+    fn find(mb: &MultibodyModel) -> Result<RigCoords> {
+        let fc = |n: &str| mb.find_coord(n);
+        Ok(RigCoords {
+            pelvis_y: fc("pelvis_y")?,
+            hip: [fc("hip_rot")?, fc("hip_flexion")?, fc("hip_adduction")?],
+            tf_translation: [fc("tf_ap")?, fc("tf_si")?, fc("tf_ml")?],
+            knee: [
+                fc("knee_flexion")?,
+                fc("knee_adduction")?,
+                fc("knee_internal")?,
+            ],
+            patella_translation: [fc("patella_ap")?, fc("patella_si")?, fc("patella_ml")?],
+            patella_rotation: [
+                fc("patella_flexion")?,
+                fc("patella_spin")?,
+                fc("patella_tilt")?,
+            ],
+        })
+    }
+}
+
+impl RigBodies {
+    /// The rig's bodies in the compiled tree `mb`.
+    fn find(mb: &MultibodyModel) -> Result<RigBodies> {
+        Ok(RigBodies {
+            pelvis: mb.find_body("pelvis")?,
+            femur: mb.find_body("femur")?,
+            tibia: mb.find_body("tibia")?,
+            insert: mb.find_body("insert")?,
+            patella: mb.find_body("patella")?,
+        })
+    }
+}
+
 /// The rig's kinematic tree: pelvis on its vertical slider, the femur on
 /// the hip, the tibia on the knee's sliders and ball, the insert on its
 /// sloped mount, the patella on its sliders and ball (docs/rig.md).
@@ -624,32 +661,7 @@ fn rig_tree(
 ) -> Result<MultibodyModel> {
     let mut b = MultibodyBuilder::new(&f.name);
     b.gravity(k.gravity);
-    b.add_body(body(
-        "pelvis",
-        f.pelvis.mass,
-        Vec3::zeros(),
-        [1e-3, 1e-3, 1e-3],
-    ));
-    b.add_body(body("femur", f.femur.mass, k.femur_com, f.femur.inertia));
-    for n in ["tf_link_x", "tf_link_y", "tf_link_z"] {
-        b.add_body(link_body(n));
-    }
-    b.add_body(body("tibia", f.tibia.mass, k.tibia_com, f.tibia.inertia));
-    b.add_body(body(
-        "insert",
-        f.tibia.insert_mass,
-        Vec3::zeros(),
-        [1e-5, 1e-5, 1e-5],
-    ));
-    for n in ["pf_link_x", "pf_link_y", "pf_link_z"] {
-        b.add_body(link_body(n));
-    }
-    b.add_body(body(
-        "patella",
-        f.patella.mass,
-        Vec3::zeros(),
-        [2e-6, 2e-6, 2e-6],
-    ));
+    add_rig_bodies(&mut b, f, k);
     let id = Pose::identity();
     let cs = |n: &str, a: Vec3| CoordSpec::new(n, a);
     b.add_joint(joint(
@@ -677,6 +689,49 @@ fn rig_tree(
             cs("hip_adduction", Vec3::x()),
         ],
     ));
+    add_tibiofemoral_joints(&mut b, slope, mount, flex_point);
+    add_patellofemoral_joints(&mut b, k.p_ref);
+    b.compile()
+        .map_err(|e| e.context(format!("{file}: rig tree")))
+}
+
+/// The rig's bodies, in topological order: pelvis, femur, the tibiofemoral
+/// links, tibia, insert, the patellofemoral links, patella.
+fn add_rig_bodies(b: &mut MultibodyBuilder, f: &RigFile, k: &Checked) {
+    b.add_body(body(
+        "pelvis",
+        f.pelvis.mass,
+        Vec3::zeros(),
+        [1e-3, 1e-3, 1e-3],
+    ));
+    b.add_body(body("femur", f.femur.mass, k.femur_com, f.femur.inertia));
+    for n in ["tf_link_x", "tf_link_y", "tf_link_z"] {
+        b.add_body(link_body(n));
+    }
+    b.add_body(body("tibia", f.tibia.mass, k.tibia_com, f.tibia.inertia));
+    b.add_body(body(
+        "insert",
+        f.tibia.insert_mass,
+        Vec3::zeros(),
+        [1e-5, 1e-5, 1e-5],
+    ));
+    for n in ["pf_link_x", "pf_link_y", "pf_link_z"] {
+        b.add_body(link_body(n));
+    }
+    b.add_body(body(
+        "patella",
+        f.patella.mass,
+        Vec3::zeros(),
+        [2e-6, 2e-6, 2e-6],
+    ));
+}
+
+/// The knee: the tibia on three sliders from the femur's flexion point
+/// `flex_point` and a ball, and the insert fixed on its mount (sloped by
+/// `slope`).
+fn add_tibiofemoral_joints(b: &mut MultibodyBuilder, slope: f64, mount: Pose, flex_point: Pt3) {
+    let id = Pose::identity();
+    let cs = |n: &str, a: Vec3| CoordSpec::new(n, a);
     b.add_joint(joint(
         "tf_x",
         JointKind::Slider,
@@ -730,12 +785,19 @@ fn rig_tree(
         id,
         vec![],
     ));
+}
+
+/// The patella on three sliders from its reference point `p_ref` on the
+/// femur and a ball.
+fn add_patellofemoral_joints(b: &mut MultibodyBuilder, p_ref: Vec3) {
+    let id = Pose::identity();
+    let cs = |n: &str, a: Vec3| CoordSpec::new(n, a);
     b.add_joint(joint(
         "pf_x",
         JointKind::Slider,
         "femur",
         "pf_link_x",
-        at(k.p_ref),
+        at(p_ref),
         id,
         vec![cs("patella_ap", Vec3::x())],
     ));
@@ -770,8 +832,6 @@ fn rig_tree(
             cs("patella_tilt", Vec3::y()),
         ],
     ));
-    b.compile()
-        .map_err(|e| e.context(format!("{file}: rig tree")))
 }
 
 /// The rig file's parameters checked (each named in its table when it is
