@@ -919,8 +919,7 @@ fn pcl_study(quick: bool, opts: SweepOptions, out: &std::path::Path) -> Result<(
 
 fn run_test(test: RunTest) -> Result<()> {
     use tkr::lua::frame_tests::run_test;
-    use tkr::testframe::test_spec::{channels, Secondary, TestSpec};
-    use tkr::testframe::{FrameOptions, TestFrame};
+    use tkr::testframe::test_spec::{channels, TestSpec};
     let mut detect = false;
     let (args, mut spec, out, third, name) = match test {
         RunTest::Script(args) => return run_script(args),
@@ -952,32 +951,7 @@ fn run_test(test: RunTest) -> Result<()> {
             "ie-rotation",
         ),
     };
-    let mut free = Secondary {
-        ml: false,
-        vv: false,
-        third: false,
-    };
-    for dof in args
-        .free
-        .split(',')
-        .map(str::trim)
-        .filter(|d| !d.is_empty())
-    {
-        match dof {
-            "ml" => free.ml = true,
-            "vv" => free.vv = true,
-            d if d == third => free.third = true,
-            other => {
-                return Err(tkr::error::Error::parameter(
-                    "--free",
-                    "dof",
-                    other,
-                    format!("a comma-separated list of ml, vv, {third}"),
-                ))
-            }
-        }
-    }
-    spec.secondary = free;
+    spec.secondary = free_dofs(&args.free, third)?;
     if let Some(path) = &args.axial_csv {
         spec.axial = tkr::protocol::profile::Profile::from_csv(path, "time", &args.axial_column)?;
     }
@@ -985,39 +959,9 @@ fn run_test(test: RunTest) -> Result<()> {
     spec.cycles = args.cycles;
     spec.sample_interval = args.dt;
     let method = method_named(&args.solver, args.rtol, args.atol, args.velocity_atol)?;
-    let implant = load(&args.implant)?;
-    let frame = TestFrame::new(
-        implant,
-        FrameOptions {
-            flexion: args.flexion.to_radians(),
-            vv_axis_height: args.vv_axis_height,
-            compliance: args.compliance,
-            arm_stiffness: None,
-            slope: 0.0,
-            ligament: None,
-        },
-    )?;
+    let frame = test_frame(&args)?;
     if detect {
-        let (lo, hi) = match spec.test {
-            tkr::testframe::test_spec::Test::ApDrawer {
-                anterior,
-                posterior,
-            } => (anterior, posterior),
-            _ => unreachable!("only the AP drawer detects limits"),
-        };
-        let (ant, post) =
-            tkr::testframe::test_spec::detect_ap_limits(&frame, &spec, 2.5e-4, lo.max(hi))?;
-        println!(
-            "limits: anterior {:.2} mm ({}), posterior {:.2} mm ({})",
-            ant.limit * 1e3,
-            ant.reason,
-            post.limit * 1e3,
-            post.reason
-        );
-        spec.test = tkr::testframe::test_spec::Test::ApDrawer {
-            anterior: ant.limit,
-            posterior: post.limit,
-        };
+        detect_limits(&frame, &mut spec)?;
     }
     let defs = channels(&frame);
     let set = tkr::output::ChannelSet::of(&defs)?;
@@ -1063,6 +1007,94 @@ fn run_test(test: RunTest) -> Result<()> {
     if let Some(reason) = &outcome.stopped {
         println!("stopped early: {reason}");
     }
+    write_plots(&out, name, &frame, &args, &method, &csv_path)
+}
+
+/// The secondary degrees of freedom left free by `--free` (a
+/// comma-separated list of ml, vv and `third`, the other drive's).
+fn free_dofs(free_list: &str, third: &str) -> Result<tkr::testframe::test_spec::Secondary> {
+    use tkr::testframe::test_spec::Secondary;
+    let mut free = Secondary {
+        ml: false,
+        vv: false,
+        third: false,
+    };
+    for dof in free_list
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+    {
+        match dof {
+            "ml" => free.ml = true,
+            "vv" => free.vv = true,
+            d if d == third => free.third = true,
+            other => {
+                return Err(tkr::error::Error::parameter(
+                    "--free",
+                    "dof",
+                    other,
+                    format!("a comma-separated list of ml, vv, {third}"),
+                ))
+            }
+        }
+    }
+    Ok(free)
+}
+
+/// The test frame of `args`: its implant at its flexion angle.
+fn test_frame(args: &FrameArgs) -> Result<tkr::testframe::TestFrame> {
+    use tkr::testframe::{FrameOptions, TestFrame};
+    let implant = load(&args.implant)?;
+    TestFrame::new(
+        implant,
+        FrameOptions {
+            flexion: args.flexion.to_radians(),
+            vv_axis_height: args.vv_axis_height,
+            compliance: args.compliance,
+            arm_stiffness: None,
+            slope: 0.0,
+            ligament: None,
+        },
+    )
+}
+
+/// Replaces the AP drawer's travel in `spec` by the limits detected on
+/// `frame` (within the requested travel), and prints them.
+fn detect_limits(
+    frame: &tkr::testframe::TestFrame,
+    spec: &mut tkr::testframe::test_spec::TestSpec,
+) -> Result<()> {
+    let (lo, hi) = match spec.test {
+        tkr::testframe::test_spec::Test::ApDrawer {
+            anterior,
+            posterior,
+        } => (anterior, posterior),
+        _ => unreachable!("only the AP drawer detects limits"),
+    };
+    let (ant, post) = tkr::testframe::test_spec::detect_ap_limits(frame, spec, 2.5e-4, lo.max(hi))?;
+    println!(
+        "limits: anterior {:.2} mm ({}), posterior {:.2} mm ({})",
+        ant.limit * 1e3,
+        ant.reason,
+        post.limit * 1e3,
+        post.reason
+    );
+    spec.test = tkr::testframe::test_spec::Test::ApDrawer {
+        anterior: ant.limit,
+        posterior: post.limit,
+    };
+    Ok(())
+}
+
+/// Plots the run's CSV `csv_path` into `out` and prints what was written.
+fn write_plots(
+    out: &std::path::Path,
+    name: &str,
+    frame: &tkr::testframe::TestFrame,
+    args: &FrameArgs,
+    method: &tkr::testframe::run::Method,
+    csv_path: &std::path::Path,
+) -> Result<()> {
     let title = format!(
         "{}: {name}, {} N, {} deg flexion ({})",
         frame.implant.name,
@@ -1070,9 +1102,9 @@ fn run_test(test: RunTest) -> Result<()> {
         args.flexion,
         method.name()
     );
-    let rec = tkr::output::Recording::read_csv(&csv_path)?;
+    let rec = tkr::output::Recording::read_csv(csv_path)?;
     let drive = if name == "ap-drawer" { "ap" } else { "ie" };
-    let plots = report::run_plots(&out, name, &title, &rec, Some(drive))?;
+    let plots = report::run_plots(out, name, &title, &rec, Some(drive))?;
     let mut wrote = vec![csv_path.display().to_string()];
     wrote.extend(plots.iter().map(|p| p.display().to_string()));
     println!("wrote {}", wrote.join(", "));

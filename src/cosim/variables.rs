@@ -153,11 +153,25 @@ pub fn build_table(
     models: &Path,
 ) -> Result<(Vec<Variable>, DefaultExperiment)> {
     let (s, p, ch) = script_channels(script, models)?;
-    let mut v = Vec::new();
     let fname = script
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_default();
+    let mut v = control_variables(fname);
+    push_param_variables(&mut v, &s);
+    push_channel_variables(&mut v, &ch, extra, models)?;
+    let ex = DefaultExperiment {
+        start: 0.0,
+        stop: p.duration(),
+        step: p.sample_interval,
+    };
+    Ok((v, ex))
+}
+
+/// The variables before the script's parameters: the protocol (`fname`)
+/// and settings parameters, the inputs, and the status outputs.
+fn control_variables(fname: String) -> Vec<Variable> {
+    let mut v = Vec::new();
     v.push(Variable {
         vr: 1,
         name: "protocol".into(),
@@ -180,6 +194,47 @@ pub fn build_table(
         description: "more script parameters as key=value;key=value (as tkr run --set)".into(),
         role: Role::Settings,
     });
+    push_input_variables(&mut v);
+    v.push(Variable {
+        vr: 20,
+        name: "finished".into(),
+        ty: VarType::Boolean,
+        causality: "output",
+        variability: "discrete",
+        start: None,
+        unit: String::new(),
+        description: "the protocol has ended (complete, a stop rule or dislocation)".into(),
+        role: Role::Finished,
+    });
+    // What a result depends on besides the parameters (the Dask sweep's
+    // record key): the engine and the packed scripts and models.
+    v.push(Variable {
+        vr: 21,
+        name: "engine_build".into(),
+        ty: VarType::String,
+        causality: "output",
+        variability: "constant",
+        start: Some(crate::build_id().to_string()),
+        unit: String::new(),
+        description: "the engine build of the FMU's binary (version and a digest of its sources, as tkr --version)".into(),
+        role: Role::EngineBuild,
+    });
+    v.push(Variable {
+        vr: 22,
+        name: "resources_digest".into(),
+        ty: VarType::String,
+        causality: "output",
+        variability: "constant",
+        start: Some(String::new()),
+        unit: String::new(),
+        description: "SHA-256 of the FMU's binary and of every packed script and model file".into(),
+        role: Role::ResourcesDigest,
+    });
+    v
+}
+
+/// The inputs, one per [`InputVar`], from value reference 10.
+fn push_input_variables(v: &mut Vec<Variable>) {
     let inputs: [(&str, VarType, &str, &str); 10] = [
         (
             "0",
@@ -259,41 +314,10 @@ pub fn build_table(
             role: Role::Input(*iv),
         });
     }
-    v.push(Variable {
-        vr: 20,
-        name: "finished".into(),
-        ty: VarType::Boolean,
-        causality: "output",
-        variability: "discrete",
-        start: None,
-        unit: String::new(),
-        description: "the protocol has ended (complete, a stop rule or dislocation)".into(),
-        role: Role::Finished,
-    });
-    // What a result depends on besides the parameters (the Dask sweep's
-    // record key): the engine and the packed scripts and models.
-    v.push(Variable {
-        vr: 21,
-        name: "engine_build".into(),
-        ty: VarType::String,
-        causality: "output",
-        variability: "constant",
-        start: Some(crate::build_id().to_string()),
-        unit: String::new(),
-        description: "the engine build of the FMU's binary (version and a digest of its sources, as tkr --version)".into(),
-        role: Role::EngineBuild,
-    });
-    v.push(Variable {
-        vr: 22,
-        name: "resources_digest".into(),
-        ty: VarType::String,
-        causality: "output",
-        variability: "constant",
-        start: Some(String::new()),
-        unit: String::new(),
-        description: "SHA-256 of the FMU's binary and of every packed script and model file".into(),
-        role: Role::ResourcesDigest,
-    });
+}
+
+/// The default script's parameters, from value reference 100.
+fn push_param_variables(v: &mut Vec<Variable>, s: &Script) {
     for (k, (name, default)) in s.params().iter().enumerate() {
         let (ty, start) = match default {
             ParamValue::Number(x) => (VarType::Real, format!("{x}")),
@@ -312,34 +336,45 @@ pub fn build_table(
             role: Role::ScriptParam(name.clone()),
         });
     }
-    // A channel as an output: a physical quantity a continuous Real (a
-    // dimensionless "1" has no FMI unit), a count a discrete Integer (FMI
-    // 2.0 gives Integer no unit; the description says it is a count).
-    let channel = |vr: u32, c: &Channel, description: String| {
-        let count = c.kind == Kind::Integer;
-        Variable {
-            vr,
-            name: c.name.clone(),
-            ty: if count {
-                VarType::Integer
-            } else {
-                VarType::Real
-            },
-            causality: "output",
-            variability: if count { "discrete" } else { "continuous" },
-            start: None,
-            unit: if c.unit == "1" {
-                String::new()
-            } else {
-                c.unit.clone()
-            },
-            description,
-            role: Role::Channel(c.name.clone()),
-        }
-    };
+}
+
+/// A channel as an output: a physical quantity a continuous Real (a
+/// dimensionless "1" has no FMI unit), a count a discrete Integer (FMI
+/// 2.0 gives Integer no unit; the description says it is a count).
+fn channel_variable(vr: u32, c: &Channel, description: String) -> Variable {
+    let count = c.kind == Kind::Integer;
+    Variable {
+        vr,
+        name: c.name.clone(),
+        ty: if count {
+            VarType::Integer
+        } else {
+            VarType::Real
+        },
+        causality: "output",
+        variability: if count { "discrete" } else { "continuous" },
+        start: None,
+        unit: if c.unit == "1" {
+            String::new()
+        } else {
+            c.unit.clone()
+        },
+        description,
+        role: Role::Channel(c.name.clone()),
+    }
+}
+
+/// The outputs: the default script's channels from value reference 1000,
+/// then those of the `extra` scripts and of the knee rig that it lacks.
+fn push_channel_variables(
+    v: &mut Vec<Variable>,
+    ch: &Channels,
+    extra: &[PathBuf],
+    models: &Path,
+) -> Result<()> {
     for (k, c) in ch.all.iter().enumerate() {
         if c.name != "time" {
-            v.push(channel(1000 + k as u32, c, c.description.clone()));
+            v.push(channel_variable(1000 + k as u32, c, c.description.clone()));
         }
     }
     let mut next = v.iter().map(|x| x.vr).max().unwrap_or(1000) + 1;
@@ -357,7 +392,7 @@ pub fn build_table(
                 "{} (with {fname}; 0 in protocols without it)",
                 c.description
             );
-            v.push(channel(next, c, d));
+            v.push(channel_variable(next, c, d));
             next += 1;
         }
     }
@@ -371,15 +406,10 @@ pub fn build_table(
             "{} (knee-rig protocols; 0 in test-frame protocols)",
             c.description
         );
-        v.push(channel(next, c, d));
+        v.push(channel_variable(next, c, d));
         next += 1;
     }
-    let ex = DefaultExperiment {
-        start: 0.0,
-        stop: p.duration(),
-        step: p.sample_interval,
-    };
-    Ok((v, ex))
+    Ok(())
 }
 
 fn esc(s: &str) -> String {
