@@ -208,3 +208,47 @@ fn ap_limits_are_detected_at_cam_spine_engagement_or_dislocation() {
         assert!(engaged_at(post.limit, &mut sim) > 0);
     }
 }
+
+#[test]
+fn the_neutral_search_settles_only_ap_and_ml() {
+    // MODEL_SPEC 1.3: "let AP and ML settle". VV stays at 0 during the
+    // search, so a drawer with VV and ML locked starts in equilibrium: the
+    // AP force holding the insert at neutral is 0 (to the search's 1e-6
+    // tolerance) at t = 0, on the asymmetric DM implant too.
+    use tkr::lua::frame_tests::run_test;
+    use tkr::testframe::test_spec::{Secondary, TestSpec};
+    for name in ["ps_medium", "grand_challenge_dm"] {
+        let implant = Implant::load(&resolve_implant(name).unwrap()).unwrap();
+        let frame = TestFrame::new(
+            implant,
+            FrameOptions {
+                flexion: 30f64.to_radians(),
+                ..FrameOptions::default()
+            },
+        )
+        .unwrap();
+        let mut spec = TestSpec::ap_drawer(0.002, 0.002, 300.0);
+        spec.settle_load = 300.0;
+        spec.cycles = 0.5;
+        spec.sample_interval = 0.5;
+        spec.secondary = Secondary {
+            ml: false,
+            vv: false,
+            third: false,
+        };
+        let mut first = None;
+        run_test(
+            &frame,
+            &spec,
+            &Method::QuasiStatic { tol: 1e-6 },
+            &mut |r| {
+                first.get_or_insert((r[1], r[2], r[7]));
+                Ok(())
+            },
+        )
+        .unwrap();
+        let (ap, f, vv) = first.unwrap();
+        assert_eq!((ap, vv), (0.0, 0.0), "{name}");
+        assert!(f.abs() < 1e-3, "{name}: AP force {f} N at neutral");
+    }
+}

@@ -48,7 +48,7 @@ fn run() -> &'static Run {
         spec.sample_interval = 0.05;
         let dir = scratch("drawer");
         let mut rows = Vec::new();
-        let (o, header) = tkr::view::record::run_test_recorded(
+        let (o, _, header) = tkr::view::record::run_test_recorded(
             &frame,
             &spec,
             &Method::QuasiStatic { tol: 1e-6 },

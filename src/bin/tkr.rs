@@ -187,6 +187,9 @@ struct FrameArgs {
     /// Output sample interval, s.
     #[arg(long, default_value_t = 0.04)]
     dt: f64,
+    /// Axial load of the neutral search, newtons (MODEL_SPEC 1.3: 50).
+    #[arg(long, default_value_t = 50.0)]
+    settle_load: f64,
     /// Also record body poses and contact pressures for `tkr view`
     /// (`<name>.replay.toml` + `.bin`, docs/viewer.md).
     #[arg(long)]
@@ -665,6 +668,12 @@ fn run_script(args: Vec<String>) -> Result<()> {
                 started.elapsed(),
                 outcome.work.join("; ")
             );
+            println!("{}", outcome.neutral.describe(protocol.settle_load));
+            let neutral_csv = out.join(format!("{}_neutral.csv", protocol.name));
+            outcome
+                .neutral
+                .write_csv(&neutral_csv, protocol.settle_load)?;
+            println!("wrote {}", neutral_csv.display());
             if let Some(reason) = &outcome.stopped {
                 println!("stopped early: {reason}");
             }
@@ -958,6 +967,7 @@ fn run_test(test: RunTest) -> Result<()> {
     spec.freq = args.freq;
     spec.cycles = args.cycles;
     spec.sample_interval = args.dt;
+    spec.settle_load = args.settle_load;
     let method = method_named(&args.solver, args.rtol, args.atol, args.velocity_atol)?;
     let frame = test_frame(&args)?;
     if detect {
@@ -988,22 +998,26 @@ fn run_test(test: RunTest) -> Result<()> {
     };
     let result = if args.record {
         tkr::view::record::run_test_recorded(&frame, &spec, &method, &out, name, &mut each_row).map(
-            |(o, replay)| {
+            |(o, n, replay)| {
                 println!("recorded {}", replay.display());
-                (o, ())
+                (o, n)
             },
         )
     } else {
-        run_test(&frame, &spec, &method, &mut each_row).map(|(o, _)| (o, ()))
+        run_test(&frame, &spec, &method, &mut each_row)
     };
     let csv_path = sink.finish()?;
-    let (outcome, _) = result?;
+    let (outcome, neutral) = result?;
     println!(
         "{name}: {} samples in {:.2?} ({})",
         outcome.samples,
         started.elapsed(),
         outcome.work
     );
+    println!("{}", neutral.describe(spec.settle_load));
+    let neutral_csv = out.join(format!("{name}_neutral.csv"));
+    neutral.write_csv(&neutral_csv, spec.settle_load)?;
+    println!("wrote {}", neutral_csv.display());
     if let Some(reason) = &outcome.stopped {
         println!("stopped early: {reason}");
     }

@@ -79,11 +79,21 @@ pub fn find_neutral(sim: &mut FrameSim, settle_load: f64, tol: f64) -> Result<(f
 
 /// The neutral position of MODEL_SPEC 1.3 for a fresh `sim`: IE held at
 /// 0, the insert settled under `settle_load` ([`find_neutral`]); the
-/// insert's AP and ML and the femur's SI there.
+/// insert's AP and ML and the femur's SI there. Only AP and ML settle (the
+/// spec: "let AP and ML settle"): VV and the fixture-compliance hinge are
+/// held at 0 during the search and get their own modes back after it, so
+/// a protocol that locks VV starts in equilibrium.
 pub fn settle_to_neutral(sim: &mut FrameSim, settle_load: f64) -> Result<Neutral> {
     let c = sim.frame.c;
     sim.set_mode(c.ie, CoordMode::Locked(0.0));
-    let (ap, ml) = find_neutral(sim, settle_load, 1e-6)?;
+    let saved_vv = sim.modes().0[c.vv.index()].clone();
+    let saved_arm = sim.modes().0[c.arm.index()].clone();
+    sim.set_mode(c.vv, CoordMode::Locked(0.0));
+    sim.set_mode(c.arm, CoordMode::Locked(0.0));
+    let found = find_neutral(sim, settle_load, 1e-6);
+    sim.set_mode(c.vv, saved_vv);
+    sim.set_mode(c.arm, saved_arm);
+    let (ap, ml) = found?;
     Ok(Neutral {
         ap,
         ml,

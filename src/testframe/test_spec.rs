@@ -136,12 +136,37 @@ impl TestSpec {
     }
 }
 
-/// Neutral position the drive is measured from.
+/// Neutral position the drive is measured from, in the frame's
+/// coordinates: the insert's AP and ML slider positions and the femur's SI,
+/// m. Zero on each is the implant as assembled (the insert's and the
+/// femoral component's meshes in their common implant frame), so these
+/// are the insert's position relative to the femoral component there.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Neutral {
     pub ap: f64,
     pub ml: f64,
     pub si: f64,
+}
+
+impl Neutral {
+    /// One line for a run's summary.
+    pub fn describe(&self, settle_load: f64) -> String {
+        format!(
+            "neutral under {settle_load} N: insert AP {:+.4} mm, ML {:+.4} mm, femur SI {:+.4} mm (from the implant as assembled)",
+            self.ap * 1e3,
+            self.ml * 1e3,
+            self.si * 1e3
+        )
+    }
+
+    /// Write it as a one-row CSV (columns with units) at `path`.
+    pub fn write_csv(&self, path: &std::path::Path, settle_load: f64) -> Result<()> {
+        let text = format!(
+            "settle_load [N],ap [m],ml [m],si [m]\n{settle_load:e},{:e},{:e},{:e}\n",
+            self.ap, self.ml, self.si
+        );
+        std::fs::write(path, text).map_err(|e| Error::io(path, e))
+    }
 }
 
 /// Set up the simulation of `spec` on `frame`: settle to neutral, lock or

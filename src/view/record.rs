@@ -540,7 +540,11 @@ pub fn run_test_recorded(
     dir: &Path,
     name: &str,
     out: &mut dyn FnMut(&[f64]) -> Result<()>,
-) -> Result<(crate::testframe::run::RunOutcome, PathBuf)> {
+) -> Result<(
+    crate::testframe::run::RunOutcome,
+    crate::testframe::test_spec::Neutral,
+    PathBuf,
+)> {
     use crate::testframe::test_spec::{channels, Test};
     spec.validate()?;
     let p = crate::lua::frame_tests::protocol_of(spec, frame, method)?;
@@ -567,6 +571,7 @@ pub fn run_test_recorded(
             stopped: o.stopped,
             work: o.work.join("; "),
         },
+        o.neutral,
         path,
     ))
 }
