@@ -97,5 +97,8 @@ return tkr.sweep {
     { title = "PCL force at posterior drawer [N]", channel = { "pcl_force", "ap_force" }, reduce = "at", level = at },
     { title = "AL force at posterior drawer [N]", channel = { "pcl_AL_force", "ap_force" }, reduce = "at", level = at },
     { title = "PM force at posterior drawer [N]", channel = { "pcl_PM_force", "ap_force" }, reduce = "at", level = at },
+    { title = "anterior laxity, implant frame [mm]", channel = { "ap_implant", "ap_force" }, reduce = "laxity_anterior", level = th, scale = 1000 },
+    { title = "posterior laxity, implant frame [mm]", channel = { "ap_implant", "ap_force" }, reduce = "laxity_posterior", level = th, scale = 1000 },
+    { title = "neutral point, implant frame [mm]", channel = { "ap_implant", "ap_force" }, reduce = "laxity_neutral", level = th, scale = 1000 },
   },
 }

@@ -424,3 +424,53 @@ fn grid_files_reject_unknown_parameters_before_running() {
     let e = Grid::load(&g).unwrap_err().to_string();
     assert!(e.contains("g.toml") && e.contains("gird"), "{e}");
 }
+
+#[test]
+fn the_neutral_point_in_the_implant_frame_follows_flexion_and_the_pcl() {
+    // MODEL_SPEC 3.3's neutral point is the insert's AP position at 0 N: a
+    // relative position of tibia and femur that the flexion angle and the
+    // PCL's tension change. From each run's own neutral it is near 0 by
+    // construction; in the implant frame it moves.
+    let grid = tmp("neutral-grid");
+    std::fs::create_dir_all(&grid).unwrap();
+    let g = grid.join("n.toml");
+    let col = |title: &str, ch: &str| {
+        format!(
+            "[[summary]]\ntitle = \"{title}\"\nchannel = [\"{ch}\", \"ap_force\"]\nreduce = \"laxity_neutral\"\nlevel = 40\nscale = 1000\n"
+        )
+    };
+    std::fs::write(
+        &g,
+        format!(
+            "name = \"n\"\nscript = \"{}\"\n[set]\nthreshold_n = 40\ndt = 0.1\ntravel_mm = 8\n[grid]\npcl = [\"normal\", \"tight\"]\nflexion_deg = [0, 90]\n{}{}",
+            root().join("lua/pcl_laxity.lua").display(),
+            col("neutral [mm]", "ap"),
+            col("neutral, implant frame [mm]", "ap_implant"),
+        ),
+    )
+    .unwrap();
+    let sweep = Grid::load(&g).unwrap().to_sweep().unwrap();
+    let out = grid.join("out");
+    let (rows, _) = run_sweep(&sweep, &out, SweepOptions::default(), &quiet).unwrap();
+    let mut fixed = Vec::new();
+    for r in &rows {
+        assert!(r.error.is_none() && r.values.iter().all(|v| v.is_finite()), "{r:?}");
+        // The settled pose, from the run's own rows: `ap` is from neutral,
+        // `ap_implant` the insert's coordinate, so their difference is the
+        // neutral AP the run settled to.
+        let rec = tkr::output::Recording::read_csv(&out.join(format!("{}.csv", r.name))).unwrap();
+        let (ap, abs) = (rec.column("ap").unwrap(), rec.column("ap_implant").unwrap());
+        let settled = abs[0] - ap[0];
+        assert!(ap.iter().zip(abs).all(|(a, b)| ((b - a) - settled).abs() < 1e-12));
+        let (rel, fx) = (r.values[0], r.values[1]);
+        assert!((fx - (rel + settled * 1e3)).abs() < 1e-6, "{}: {fx} vs {rel} + {settled}", r.name);
+        fixed.push(fx);
+    }
+    // Runs in grid order: (normal, 0), (normal, 90), (tight, 0), (tight, 90)
+    // or flexion first; either way each pair differs by more than 0.1 mm.
+    for i in 0..fixed.len() {
+        for j in i + 1..fixed.len() {
+            assert!((fixed[i] - fixed[j]).abs() > 0.1, "{fixed:?}");
+        }
+    }
+}

@@ -16,13 +16,16 @@ use crate::protocol::sweep::{format_summary_value, RunSummary, SweepOptions, Swe
 use crate::report::write_text;
 
 /// Summary columns of `lua/pcl_study.lua`, in its order.
-pub const COLUMNS: [&str; 6] = [
+pub const COLUMNS: [&str; 9] = [
     "anterior laxity [mm]",
     "posterior laxity [mm]",
     "neutral point [mm]",
     "PCL force at posterior drawer [N]",
     "AL force at posterior drawer [N]",
     "PM force at posterior drawer [N]",
+    "anterior laxity, implant frame [mm]",
+    "posterior laxity, implant frame [mm]",
+    "neutral point, implant frame [mm]",
 ];
 
 /// What `run` wrote.
@@ -144,10 +147,15 @@ type ByFlexion<'a> = BTreeMap<i64, &'a RunSummary>;
 /// The conditions of the main grid (no sensitivity change), in table order.
 type MainGrid<'a, 'b> = [(&'b Condition, &'b ByFlexion<'a>)];
 
-/// Positions in [`COLUMNS`] of the laxity measures.
+/// Positions in [`COLUMNS`] of the laxity measures: from each run's neutral
+/// position, and in the implant frame (the insert relative to the femoral
+/// component, zero as assembled: comparable across conditions).
 const ANTERIOR: usize = 0;
 const POSTERIOR: usize = 1;
 const NEUTRAL: usize = 2;
+const ANTERIOR_FIXED: usize = 6;
+const POSTERIOR_FIXED: usize = 7;
+const NEUTRAL_FIXED: usize = 8;
 
 /// Write the study tables and plots into `out`; returns their paths.
 pub fn write_tables(summaries: &[RunSummary], out: &Path) -> Result<Vec<PathBuf>> {
@@ -208,7 +216,7 @@ fn group_by_condition(summaries: &[RunSummary]) -> BTreeMap<Condition, ByFlexion
 /// laxity.csv: one row per condition and angle.
 fn laxity_csv(main: &MainGrid) -> String {
     let mut long = String::from(
-        "implant,pcl,release,slope_deg,flexion_deg,anterior_laxity [mm],posterior_laxity [mm],neutral_point [mm],notes\n",
+        "implant,pcl,release,slope_deg,flexion_deg,anterior_laxity [mm],posterior_laxity [mm],neutral_point [mm],anterior_laxity_implant [mm],posterior_laxity_implant [mm],neutral_point_implant [mm],notes\n",
     );
     for (c, m) in main {
         for (f, s) in m.iter() {
@@ -221,7 +229,7 @@ fn laxity_csv(main: &MainGrid) -> String {
                 .chain(s.error.as_deref())
                 .collect();
             long += &format!(
-                "{},{},{},{},{f},{},{},{},\"{}\"\n",
+                "{},{},{},{},{f},{},{},{},{},{},{},\"{}\"\n",
                 c.implant,
                 c.pcl,
                 c.release,
@@ -229,6 +237,9 @@ fn laxity_csv(main: &MainGrid) -> String {
                 value_text(s, ANTERIOR),
                 value_text(s, POSTERIOR),
                 value_text(s, NEUTRAL),
+                value_text(s, ANTERIOR_FIXED),
+                value_text(s, POSTERIOR_FIXED),
+                value_text(s, NEUTRAL_FIXED),
                 notes.join("; ").replace('"', "'")
             );
         }
@@ -241,12 +252,15 @@ fn laxity_md(main: &MainGrid, angles: &[i64]) -> String {
     let mut header = vec!["condition".to_string()];
     header.extend(angles.iter().map(|a| format!("{a} deg")));
     let mut md = String::from(
-        "# PCL study: AP laxity and neutral point vs flexion\n\nDisplacements of the insert from its settled position, mm (+ anterior). \"edge\": the threshold was not reached before the insert's edge or a dislocation; \"failed\": the run failed (see summary.md).\n",
+        "# PCL study: AP laxity and neutral point vs flexion\n\nDisplacements of the insert, mm (+ anterior): in the implant frame (the insert relative to the femoral component, zero where the implant sits as assembled; comparable across conditions and angles) and from each run's settled neutral position. \"edge\": the threshold was not reached before the insert's edge or a dislocation; \"failed\": the run failed (see summary.md).\n",
     );
     for (title, col) in [
-        ("Anterior laxity (+70 N) [mm]", ANTERIOR),
-        ("Posterior laxity (-70 N) [mm]", POSTERIOR),
-        ("Neutral point (0 N) [mm]", NEUTRAL),
+        ("Neutral point (0 N), implant frame [mm]", NEUTRAL_FIXED),
+        ("Anterior laxity (+70 N), implant frame [mm]", ANTERIOR_FIXED),
+        ("Posterior laxity (-70 N), implant frame [mm]", POSTERIOR_FIXED),
+        ("Anterior laxity (+70 N) from neutral [mm]", ANTERIOR),
+        ("Posterior laxity (-70 N) from neutral [mm]", POSTERIOR),
+        ("Neutral point (0 N) from neutral [mm]", NEUTRAL),
     ] {
         let rows: Vec<Vec<String>> = main
             .iter()

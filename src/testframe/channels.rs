@@ -32,7 +32,7 @@ pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<'static, Sample> {
     r.real(
         "ap_force",
         "N",
-        "AP actuator force on the insert carriage (+ anterior)",
+        "AP actuator force on the insert carriage (+ anterior): the contact's AP reaction plus the frame's AP bearing damper (its damping times the drive's velocity, also in quasi-static runs)",
         move |s| s.actuator[ap],
     );
     let ie = c.ie.index();
@@ -147,6 +147,13 @@ pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<'static, Sample> {
             |s| s.ligament_tension.iter().sum(),
         );
     }
+    // Last, so that the columns before it keep their places.
+    r.real(
+        "ap_implant",
+        "m",
+        "insert AP position relative to the femoral component (+ anterior): the insert's implant-frame origin along the tibial AP axis, zero where the implant sits as assembled (a fixed frame, unlike `ap`, which is from each run's neutral)",
+        move |s| s.q[ap],
+    );
     r
 }
 
