@@ -454,16 +454,26 @@ fn the_neutral_point_in_the_implant_frame_follows_flexion_and_the_pcl() {
     let (rows, _) = run_sweep(&sweep, &out, SweepOptions::default(), &quiet).unwrap();
     let mut fixed = Vec::new();
     for r in &rows {
-        assert!(r.error.is_none() && r.values.iter().all(|v| v.is_finite()), "{r:?}");
+        assert!(
+            r.error.is_none() && r.values.iter().all(|v| v.is_finite()),
+            "{r:?}"
+        );
         // The settled pose, from the run's own rows: `ap` is from neutral,
         // `ap_implant` the insert's coordinate, so their difference is the
         // neutral AP the run settled to.
         let rec = tkr::output::Recording::read_csv(&out.join(format!("{}.csv", r.name))).unwrap();
         let (ap, abs) = (rec.column("ap").unwrap(), rec.column("ap_implant").unwrap());
         let settled = abs[0] - ap[0];
-        assert!(ap.iter().zip(abs).all(|(a, b)| ((b - a) - settled).abs() < 1e-12));
+        assert!(ap
+            .iter()
+            .zip(abs)
+            .all(|(a, b)| ((b - a) - settled).abs() < 1e-12));
         let (rel, fx) = (r.values[0], r.values[1]);
-        assert!((fx - (rel + settled * 1e3)).abs() < 1e-6, "{}: {fx} vs {rel} + {settled}", r.name);
+        assert!(
+            (fx - (rel + settled * 1e3)).abs() < 1e-6,
+            "{}: {fx} vs {rel} + {settled}",
+            r.name
+        );
         fixed.push(fx);
     }
     // Runs in grid order: (normal, 0), (normal, 90), (tight, 0), (tight, 90)

@@ -256,8 +256,14 @@ fn laxity_md(main: &MainGrid, angles: &[i64]) -> String {
     );
     for (title, col) in [
         ("Neutral point (0 N), implant frame [mm]", NEUTRAL_FIXED),
-        ("Anterior laxity (+70 N), implant frame [mm]", ANTERIOR_FIXED),
-        ("Posterior laxity (-70 N), implant frame [mm]", POSTERIOR_FIXED),
+        (
+            "Anterior laxity (+70 N), implant frame [mm]",
+            ANTERIOR_FIXED,
+        ),
+        (
+            "Posterior laxity (-70 N), implant frame [mm]",
+            POSTERIOR_FIXED,
+        ),
         ("Anterior laxity (+70 N) from neutral [mm]", ANTERIOR),
         ("Posterior laxity (-70 N) from neutral [mm]", POSTERIOR),
         ("Neutral point (0 N) from neutral [mm]", NEUTRAL),
