@@ -76,7 +76,9 @@ end
 
 -- The protocol `name` with parameters `p` (M.defaults) and its one phase.
 function M.protocol(name, p, phase)
-  if not (p.axial_n >= 0 and p.axial_n < math.huge) then
+  -- A number is checked here, by its parameter's name; a profile (a
+  -- script may pass one) is checked by tkr.protocol at every time.
+  if type(p.axial_n) == "number" and not (p.axial_n >= 0 and p.axial_n < math.huge) then
     error("axial_n = " .. tostring(p.axial_n)
       .. ": expected an axial compression >= 0 N (the frame's actuator presses the components together)", 2)
   end
