@@ -6,7 +6,7 @@ use tkr::testframe::run::Method;
 
 #[test]
 fn study_lists_every_lock_combination_and_the_vv_and_compliance_runs() {
-    let c = cases(0.005, 0.35, 3.0);
+    let c = cases(0.005, 0.35, 3.0, &["cr_condylar".to_string()]);
     assert_eq!(c.len(), 8 * 2 + 4 + 4);
     let names: std::collections::HashSet<_> = c.iter().map(|c| c.name.clone()).collect();
     assert_eq!(names.len(), c.len(), "unique run names");
@@ -23,7 +23,7 @@ fn study_lists_every_lock_combination_and_the_vv_and_compliance_runs() {
 
 #[test]
 fn study_is_bit_identical_on_one_and_two_threads() {
-    let mut c: Vec<_> = cases(0.003, 0.1, 0.5)
+    let mut c: Vec<_> = cases(0.003, 0.1, 0.5, &["cr_condylar".to_string()])
         .into_iter()
         .filter(|c| c.name == "cr_ap_locked" || c.name == "cr_ie_free-vv")
         .collect();
@@ -60,4 +60,47 @@ fn study_is_bit_identical_on_one_and_two_threads() {
     assert!(std::fs::read_to_string(dir("one").join("summary.md"))
         .unwrap()
         .contains("cr_ap_locked"));
+}
+
+#[test]
+fn on_the_dm_the_lock_combinations_differ() {
+    // The parametric CR is mirror-symmetric and loaded on its midline, so
+    // under a pure AP drive nothing drives ML, VV or IE and every lock
+    // combination gives the same AP force. The real DM design is not
+    // symmetric: freeing the secondary DOFs changes the force and lets
+    // them move.
+    let dm = ["grand_challenge_dm".to_string()];
+    let c: Vec<_> = cases(0.005, 0.35, 0.5, &dm)
+        .into_iter()
+        .filter(|c| {
+            c.name == "grand_challenge_dm_ap_locked"
+                || c.name == "grand_challenge_dm_ap_free-ml-vv-ie"
+        })
+        .collect();
+    assert_eq!(c.len(), 2);
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("tkr-study-dm-{}", std::process::id()));
+    let (s, _) = run_study(&c, &Method::QuasiStatic { tol: 1e-6 }, &d).unwrap();
+    let (locked, free) = (&s[0], &s[1]);
+    assert!(locked.error.is_none() && free.error.is_none(), "{s:?}");
+    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs());
+    assert!(
+        rel(locked.peak_posterior_force, free.peak_posterior_force) > 0.02,
+        "{s:?}"
+    );
+    assert!(
+        free.max_secondary_displacement > locked.max_secondary_displacement + 0.5e-3,
+        "{s:?}"
+    );
+    assert!(free.max_secondary_rotation > 0.5f64.to_radians(), "{s:?}");
+    // And the symmetric CR's do not (to 5 digits).
+    let cr: Vec<_> = cases(0.005, 0.35, 0.5, &["cr_condylar".to_string()])
+        .into_iter()
+        .filter(|c| c.name == "cr_ap_locked" || c.name == "cr_ap_free-ml-vv-ie")
+        .collect();
+    let (s, _) = run_study(&cr, &Method::QuasiStatic { tol: 1e-6 }, &d.join("cr")).unwrap();
+    assert!(
+        rel(s[0].peak_anterior_force, s[1].peak_anterior_force) < 1e-4,
+        "{s:?}"
+    );
 }

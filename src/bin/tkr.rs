@@ -291,6 +291,11 @@ enum StudyKind {
         /// quasi-static, trbdf2, dopri5 or merson.
         #[arg(long, default_value = "quasi-static")]
         solver: String,
+        /// Implant of the lock-combination and VV-axis runs (name or .toml
+        /// path; repeat for several, e.g. --implant cr_condylar --implant
+        /// grand_challenge_dm). The PS validation pair stays on ps_medium.
+        #[arg(long, default_value = "cr_condylar")]
+        implant: Vec<String>,
         /// Output folder.
         #[arg(long, default_value = "results/secondary-dof")]
         out: PathBuf,
@@ -416,6 +421,7 @@ fn run(cli: Cli) -> Result<()> {
                     ie_amplitude,
                     cycles,
                     solver,
+                    implant,
                     out,
                 },
         } => {
@@ -423,6 +429,7 @@ fn run(cli: Cli) -> Result<()> {
                 ap_limit * 1e-3,
                 ie_amplitude.to_radians(),
                 cycles,
+                &implant,
             );
             eprintln!(
                 "secondary-DOF study: {} runs with {solver} on {} threads ...",

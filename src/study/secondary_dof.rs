@@ -48,8 +48,27 @@ pub struct CaseSummary {
 }
 
 /// The study's runs. `ap_limit` (m) and `ie_amplitude` (rad) are the drive
-/// limits; `cycles` the cycles per run.
-pub fn cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
+/// limits; `cycles` the cycles per run; `cr_implants` (names or .toml
+/// paths) the implants of the lock-combination and VV-axis runs (MODEL_SPEC
+/// 1.4's CR design: `cr_condylar`; a real design such as
+/// `grand_challenge_dm` too). The PS validation pair stays on `ps_medium`.
+pub fn cases(ap_limit: f64, ie_amplitude: f64, cycles: f64, cr_implants: &[String]) -> Vec<Case> {
+    let mut v = Vec::new();
+    for implant in cr_implants {
+        // cr_condylar keeps the study's original run names.
+        let tag = match std::path::Path::new(implant).file_stem() {
+            Some(s) if s != "cr_condylar" => s.to_string_lossy().to_string(),
+            _ => "cr".to_string(),
+        };
+        v.extend(cr_cases(implant, &tag, ap_limit, ie_amplitude, cycles));
+    }
+    v.extend(ps_cases(ap_limit, ie_amplitude, cycles));
+    v
+}
+
+/// Every lock / free combination and the VV axis moved, on `implant`;
+/// run names start with `tag`.
+fn cr_cases(implant: &str, tag: &str, ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
     let mut v = Vec::new();
     let base = FrameOptions::default();
     for bits in 0..8u8 {
@@ -74,8 +93,8 @@ pub fn cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
         ap.secondary = s;
         ap.cycles = cycles;
         v.push(Case {
-            name: format!("cr_ap_{}", label("ie")),
-            implant: "cr_condylar".into(),
+            name: format!("{tag}_ap_{}", label("ie")),
+            implant: implant.into(),
             spec: ap,
             options: base.clone(),
         });
@@ -83,8 +102,8 @@ pub fn cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
         ie.secondary = s;
         ie.cycles = cycles;
         v.push(Case {
-            name: format!("cr_ie_{}", label("ap")),
-            implant: "cr_condylar".into(),
+            name: format!("{tag}_ie_{}", label("ap")),
+            implant: implant.into(),
             spec: ie,
             options: base.clone(),
         });
@@ -99,7 +118,7 @@ pub fn cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
             vv_axis_height: base.vv_axis_height + dh,
             ..base.clone()
         };
-        let tag = if dh < 0.0 {
+        let axis = if dh < 0.0 {
             "vv_axis_minus5cm"
         } else {
             "vv_axis_plus5cm"
@@ -108,8 +127,8 @@ pub fn cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
         ap.secondary = all;
         ap.cycles = cycles;
         v.push(Case {
-            name: format!("cr_ap_{tag}"),
-            implant: "cr_condylar".into(),
+            name: format!("{tag}_ap_{axis}"),
+            implant: implant.into(),
             spec: ap,
             options: opts.clone(),
         });
@@ -117,12 +136,20 @@ pub fn cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
         ie.secondary = all;
         ie.cycles = cycles;
         v.push(Case {
-            name: format!("cr_ie_{tag}"),
-            implant: "cr_condylar".into(),
+            name: format!("{tag}_ie_{axis}"),
+            implant: implant.into(),
             spec: ie,
             options: opts,
         });
     }
+    v
+}
+
+/// The PS validation pair (MODEL_SPEC 1.3): the AP drawer and IE rotation
+/// with and without fixture compliance.
+fn ps_cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
+    let mut v = Vec::new();
+    let base = FrameOptions::default();
     for compliance in [false, true] {
         let opts = FrameOptions {
             compliance,
