@@ -104,3 +104,53 @@ fn on_the_dm_the_lock_combinations_differ() {
         "{s:?}"
     );
 }
+
+#[test]
+fn the_ps_compliance_pair_engages_the_spine_and_the_arm_deflects() {
+    // MODEL_SPEC 1.3: the drawer goes to its limits, "dislocation or
+    // cam-spine engagement"; at a fixed +-5 mm the spine never touched, so
+    // the compliant arm had nothing to bend against.
+    let mut c: Vec<_> = cases(0.005, 0.35, 0.5, &[])
+        .into_iter()
+        .filter(|c| c.name.starts_with("ps_ap_"))
+        .collect();
+    for case in &mut c {
+        case.spec.sample_interval = 0.2;
+    }
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("tkr-study-ps-{}", std::process::id()));
+    let (s, _) = run_study(&c, &Method::QuasiStatic { tol: 1e-6 }, &d).unwrap();
+    let arm = |name: &str| {
+        let rec = tkr::output::Recording::read_csv(&d.join(format!("{name}.csv"))).unwrap();
+        rec.column("arm_deflection")
+            .unwrap()
+            .iter()
+            .fold(0.0f64, |m, x| m.max(x.abs()))
+    };
+    for r in &s {
+        assert!(r.error.is_none(), "{r:?}");
+        let (a, p, why) = r.ap_limits.clone().unwrap();
+        assert!(why.matches("cam-spine engagement").count() == 2, "{why}");
+        assert!(a > 0.005 && p > 0.005, "{r:?}");
+        assert!(
+            r.max_engaged_spine > 0,
+            "{}: no spine springs engaged",
+            r.name
+        );
+    }
+    assert_eq!(
+        s[0].ap_limits, s[1].ap_limits,
+        "the same drive with and without compliance"
+    );
+    assert_eq!(arm("ps_ap_rigid"), 0.0);
+    assert!(
+        arm("ps_ap_compliant") > 1e-4,
+        "{} rad",
+        arm("ps_ap_compliant")
+    );
+    // The rigid arm carries the cam-spine load without giving: more force.
+    assert!(
+        s[0].peak_anterior_force > 1.5 * s[1].peak_anterior_force,
+        "{s:?}"
+    );
+}

@@ -15,7 +15,7 @@ use crate::implants::{resolve_implant, Implant};
 use crate::lua::frame_tests::run_test;
 use crate::output::{markdown_table, ChannelSet, CsvSink};
 use crate::testframe::run::Method;
-use crate::testframe::test_spec::{channels, Secondary, Test, TestSpec};
+use crate::testframe::test_spec::{channels, detect_ap_limits, Secondary, Test, TestSpec};
 use crate::testframe::{FrameOptions, TestFrame};
 
 /// One run of the study.
@@ -25,6 +25,10 @@ pub struct Case {
     pub implant: String,
     pub spec: TestSpec,
     pub options: FrameOptions,
+    /// Drive an AP drawer to the limits MODEL_SPEC 1.3 names (cam-spine
+    /// engagement or dislocation), found on the compliant frame
+    /// ([`detect_ap_limits`]), instead of the spec's fixed limits.
+    pub detect_limits: bool,
 }
 
 /// What the summary table reports for one run (SI units).
@@ -41,6 +45,12 @@ pub struct CaseSummary {
     pub max_secondary_rotation: f64,
     pub min_engaged_medial: usize,
     pub min_engaged_lateral: usize,
+    /// Most springs engaged on the insert's spine (0 without a spine).
+    pub max_engaged_spine: usize,
+    /// The AP drawer's anterior and posterior limits driven to, m, and why
+    /// each is where it is (fixed, or the detected engagement or
+    /// dislocation).
+    pub ap_limits: Option<(f64, f64, String)>,
     pub lift_off: bool,
     /// Samples written; an error message if the run failed part-way.
     pub samples: usize,
@@ -97,6 +107,7 @@ fn cr_cases(implant: &str, tag: &str, ap_limit: f64, ie_amplitude: f64, cycles: 
             implant: implant.into(),
             spec: ap,
             options: base.clone(),
+            detect_limits: false,
         });
         let mut ie = TestSpec::ie_rotation(ie_amplitude, 712.0);
         ie.secondary = s;
@@ -106,6 +117,7 @@ fn cr_cases(implant: &str, tag: &str, ap_limit: f64, ie_amplitude: f64, cycles: 
             implant: implant.into(),
             spec: ie,
             options: base.clone(),
+            detect_limits: false,
         });
     }
     let all = Secondary {
@@ -131,6 +143,7 @@ fn cr_cases(implant: &str, tag: &str, ap_limit: f64, ie_amplitude: f64, cycles: 
             implant: implant.into(),
             spec: ap,
             options: opts.clone(),
+            detect_limits: false,
         });
         let mut ie = TestSpec::ie_rotation(ie_amplitude, 712.0);
         ie.secondary = all;
@@ -140,6 +153,7 @@ fn cr_cases(implant: &str, tag: &str, ap_limit: f64, ie_amplitude: f64, cycles: 
             implant: implant.into(),
             spec: ie,
             options: opts,
+            detect_limits: false,
         });
     }
     v
@@ -163,6 +177,7 @@ fn ps_cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
             implant: "ps_medium".into(),
             spec: ap,
             options: opts.clone(),
+            detect_limits: true,
         });
         let mut ie = TestSpec::ie_rotation(ie_amplitude, 300.0);
         ie.cycles = cycles;
@@ -171,6 +186,7 @@ fn ps_cases(ap_limit: f64, ie_amplitude: f64, cycles: f64) -> Vec<Case> {
             implant: "ps_medium".into(),
             spec: ie,
             options: opts,
+            detect_limits: false,
         });
     }
     v
@@ -217,6 +233,8 @@ pub fn run_study(
         "max secondary rotation [deg]",
         "fewest engaged medial",
         "fewest engaged lateral",
+        "most engaged spine",
+        "AP limits [mm]",
         "lift-off",
         "samples",
         "error",
@@ -237,6 +255,14 @@ pub fn run_study(
                 format!("{:.3}", s.max_secondary_rotation.to_degrees()),
                 s.min_engaged_medial.to_string(),
                 s.min_engaged_lateral.to_string(),
+                s.max_engaged_spine.to_string(),
+                match &s.ap_limits {
+                    None => String::new(),
+                    Some((a, p, why)) if why == "fixed" => {
+                        format!("+{:.2} / -{:.2}", a * 1e3, p * 1e3)
+                    }
+                    Some((a, p, why)) => format!("+{:.2} / -{:.2} ({why})", a * 1e3, p * 1e3),
+                },
                 if s.lift_off {
                     "yes".into()
                 } else {
@@ -263,12 +289,51 @@ pub fn run_study(
     Ok((summaries, md))
 }
 
+/// Limit search step and range of a detected AP drawer, m.
+const LIMIT_STEP: f64 = 0.25e-3;
+const LIMIT_MAX: f64 = 15e-3;
+
+/// `case`'s test, with the AP limits found on the compliant frame when it
+/// asks for them, and the limits driven to. The same limits serve the
+/// rigid and the compliant run, so their curves compare; they are found
+/// with compliance because the lab's limits were those of its real,
+/// compliant frame (MODEL_SPEC 1.2), where the arm's give moves the cam's
+/// engagement further out.
+fn drive_of(case: &Case, implant: &Arc<Implant>) -> Result<(TestSpec, Option<(f64, f64, String)>)> {
+    let mut spec = case.spec.clone();
+    let Test::ApDrawer {
+        anterior,
+        posterior,
+    } = spec.test
+    else {
+        return Ok((spec, None));
+    };
+    if !case.detect_limits {
+        return Ok((spec, Some((anterior, posterior, "fixed".into()))));
+    }
+    let compliant = TestFrame::new(
+        implant.clone(),
+        FrameOptions {
+            compliance: true,
+            ..case.options.clone()
+        },
+    )?;
+    let (a, p) = detect_ap_limits(&compliant, &spec, LIMIT_STEP, LIMIT_MAX)?;
+    spec.test = Test::ApDrawer {
+        anterior: a.limit,
+        posterior: p.limit,
+    };
+    let why = format!("anterior: {}; posterior: {}", a.reason, p.reason);
+    Ok((spec, Some((a.limit, p.limit, why))))
+}
+
 fn run_case(
     case: &Case,
     implant: Arc<Implant>,
     method: &Method,
     out: &Path,
 ) -> Result<CaseSummary> {
+    let (spec, ap_limits) = drive_of(case, &implant)?;
     let frame = TestFrame::new(implant, case.options.clone())?;
     let defs = channels(&frame);
     let set = ChannelSet::of(&defs)?;
@@ -292,7 +357,11 @@ fn run_case(
         .iter()
         .position(|r| r == "lateral")
         .map(|r| idx(&format!("engaged_springs_{}", regions[r])));
-    let is_ap = matches!(case.spec.test, Test::ApDrawer { .. });
+    let i_spine = regions
+        .iter()
+        .position(|r| r == "spine")
+        .map(|r| idx(&format!("engaged_springs_{}", regions[r])));
+    let is_ap = matches!(spec.test, Test::ApDrawer { .. });
     let mut sink = CsvSink::create(&out.join(format!("{}.csv", case.name)), &set)?;
     let mut s = CaseSummary {
         name: case.name.clone(),
@@ -304,11 +373,13 @@ fn run_case(
         max_secondary_rotation: 0.0,
         min_engaged_medial: usize::MAX,
         min_engaged_lateral: usize::MAX,
+        max_engaged_spine: 0,
+        ap_limits,
         lift_off: false,
         samples: 0,
         error: None,
     };
-    let r = run_test(&frame, &case.spec, method, &mut |row| {
+    let r = run_test(&frame, &spec, method, &mut |row| {
         sink.write_row(row)?;
         s.samples += 1;
         s.peak_anterior_force = s.peak_anterior_force.max(row[i_fap]);
@@ -335,6 +406,9 @@ fn run_case(
         }
         if let Some(i) = i_lat {
             s.min_engaged_lateral = s.min_engaged_lateral.min(row[i] as usize);
+        }
+        if let Some(i) = i_spine {
+            s.max_engaged_spine = s.max_engaged_spine.max(row[i] as usize);
         }
         Ok(())
     });
