@@ -31,6 +31,16 @@ pub struct Case {
     pub detect_limits: bool,
 }
 
+/// The anterior and posterior limits an AP drawer is driven to, m, and why
+/// they are where they are ("fixed", or the detected engagement or
+/// dislocation).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ApLimits {
+    pub anterior: f64,
+    pub posterior: f64,
+    pub reason: String,
+}
+
 /// What the summary table reports for one run (SI units).
 #[derive(Clone, Debug, PartialEq)]
 pub struct CaseSummary {
@@ -47,10 +57,8 @@ pub struct CaseSummary {
     pub min_engaged_lateral: usize,
     /// Most springs engaged on the insert's spine (0 without a spine).
     pub max_engaged_spine: usize,
-    /// The AP drawer's anterior and posterior limits driven to, m, and why
-    /// each is where it is (fixed, or the detected engagement or
-    /// dislocation).
-    pub ap_limits: Option<(f64, f64, String)>,
+    /// The AP drawer's limits driven to (None for IE rotation).
+    pub ap_limits: Option<ApLimits>,
     pub lift_off: bool,
     /// Samples written; an error message if the run failed part-way.
     pub samples: usize,
@@ -258,10 +266,14 @@ pub fn run_study(
                 s.max_engaged_spine.to_string(),
                 match &s.ap_limits {
                     None => String::new(),
-                    Some((a, p, why)) if why == "fixed" => {
-                        format!("+{:.2} / -{:.2}", a * 1e3, p * 1e3)
+                    Some(l) => {
+                        let mm = format!("+{:.2} / -{:.2}", l.anterior * 1e3, l.posterior * 1e3);
+                        if l.reason == "fixed" {
+                            mm
+                        } else {
+                            format!("{mm} ({})", l.reason)
+                        }
                     }
-                    Some((a, p, why)) => format!("+{:.2} / -{:.2} ({why})", a * 1e3, p * 1e3),
                 },
                 if s.lift_off {
                     "yes".into()
@@ -299,7 +311,7 @@ const LIMIT_MAX: f64 = 15e-3;
 /// with compliance because the lab's limits were those of its real,
 /// compliant frame (MODEL_SPEC 1.2), where the arm's give moves the cam's
 /// engagement further out.
-fn drive_of(case: &Case, implant: &Arc<Implant>) -> Result<(TestSpec, Option<(f64, f64, String)>)> {
+fn drive_of(case: &Case, implant: &Arc<Implant>) -> Result<(TestSpec, Option<ApLimits>)> {
     let mut spec = case.spec.clone();
     let Test::ApDrawer {
         anterior,
@@ -309,7 +321,12 @@ fn drive_of(case: &Case, implant: &Arc<Implant>) -> Result<(TestSpec, Option<(f6
         return Ok((spec, None));
     };
     if !case.detect_limits {
-        return Ok((spec, Some((anterior, posterior, "fixed".into()))));
+        let fixed = ApLimits {
+            anterior,
+            posterior,
+            reason: "fixed".into(),
+        };
+        return Ok((spec, Some(fixed)));
     }
     let compliant = TestFrame::new(
         implant.clone(),
@@ -323,8 +340,12 @@ fn drive_of(case: &Case, implant: &Arc<Implant>) -> Result<(TestSpec, Option<(f6
         anterior: a.limit,
         posterior: p.limit,
     };
-    let why = format!("anterior: {}; posterior: {}", a.reason, p.reason);
-    Ok((spec, Some((a.limit, p.limit, why))))
+    let found = ApLimits {
+        anterior: a.limit,
+        posterior: p.limit,
+        reason: format!("anterior: {}; posterior: {}", a.reason, p.reason),
+    };
+    Ok((spec, Some(found)))
 }
 
 fn run_case(
