@@ -12,9 +12,14 @@ use crate::geometry::springs::SpringLayer;
 /// Columns of the region summary CSV: name, unit, extractor.
 type Column = (&'static str, &'static str, fn(&RegionSummary) -> f64);
 
-const COLUMNS: [Column; 8] = [
+/// `normal_force` is the sum of the springs' normal-force magnitudes;
+/// `axial_force` the region's share of the axial (+Y) load, the +Y
+/// component of its resultant on the femoral component (smaller, since the
+/// springs' normals tilt away from the axis).
+const COLUMNS: [Column; 9] = [
     ("engaged_springs", "1", |r| r.engaged as f64),
     ("normal_force", "N", |r| r.normal_force),
+    ("axial_force", "N", |r| r.force.y),
     ("contact_area", "m^2", |r| r.area),
     ("peak_pressure", "Pa", |r| r.peak_pressure),
     ("mean_pressure", "Pa", |r| {
@@ -49,17 +54,18 @@ pub fn region_csv(result: &ContactResult) -> String {
 /// A console table in engineering units (N, mm^2, MPa, mm).
 pub fn region_table(result: &ContactResult) -> String {
     let mut s = format!(
-        "{:<10} {:>8} {:>10} {:>10} {:>10} {:>24}\n",
-        "region", "engaged", "force N", "area mm2", "peak MPa", "centre of pressure mm"
+        "{:<10} {:>8} {:>10} {:>10} {:>10} {:>10} {:>24}\n",
+        "region", "engaged", "normal N", "axial N", "area mm2", "peak MPa", "centre of pressure mm"
     );
     for r in &result.regions {
         let c = r.centre_of_pressure;
         let _ = writeln!(
             s,
-            "{:<10} {:>8} {:>10.2} {:>10.2} {:>10.3} {:>8.2} {:>7.2} {:>7.2}",
+            "{:<10} {:>8} {:>10.2} {:>10.2} {:>10.2} {:>10.3} {:>8.2} {:>7.2} {:>7.2}",
             r.name,
             r.engaged,
             r.normal_force,
+            r.force.y,
             r.area * 1e6,
             r.peak_pressure * 1e-6,
             c.x * 1e3,

@@ -151,4 +151,23 @@ fn a_protocol_records_the_registry_and_its_phase() {
         );
         assert_eq!(r[counts[3]], 1.0);
     }
+    // The regions' axial shares carry the axial load (SI is free, so the
+    // femur is in equilibrium along it: a force balance, not the sum the
+    // extractor forms), and each is at most its normal-force sum.
+    let col = |n: &str| names.iter().position(|c| *c == n).unwrap();
+    for r in &rows {
+        let fy: f64 = ["medial", "lateral", "spine"]
+            .iter()
+            .map(|g| r[col(&format!("contact_fy_{g}"))])
+            .sum();
+        let w = r[col("axial_load")];
+        assert!((fy - w).abs() < 1e-3 * w, "t = {}: {fy} N vs {w} N", r[0]);
+        for g in ["medial", "lateral", "spine"] {
+            let (a, n) = (
+                r[col(&format!("contact_fy_{g}"))],
+                r[col(&format!("contact_force_{g}"))],
+            );
+            assert!(a <= n + 1e-9, "{g}: axial {a} > normal {n}");
+        }
+    }
 }

@@ -100,7 +100,7 @@ pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<'static, Sample> {
         r.real(
             format!("contact_force_{region}"),
             "N",
-            format!("normal contact force on the insert's {region} region"),
+            format!("sum of the spring normal-force magnitudes on the insert's {region} region (not its axial share: contact_fy_{region})"),
             move |s| s.region_force[k],
         );
     }
@@ -154,6 +154,21 @@ pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<'static, Sample> {
         "insert AP position relative to the femoral component (+ anterior): the insert's implant-frame origin along the tibial AP axis, zero where the implant sits as assembled (a fixed frame, unlike `ap`, which is from each run's neutral)",
         move |s| s.q[ap],
     );
+    for (k, region) in frame
+        .implant
+        .tibiofemoral
+        .layer()
+        .region_names
+        .iter()
+        .enumerate()
+    {
+        r.real(
+            format!("contact_fy_{region}"),
+            "N",
+            format!("axial (+Y) share of the contact force on the femoral component from the insert's {region} region"),
+            move |s| s.region_fy[k],
+        );
+    }
     r
 }
 

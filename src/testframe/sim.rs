@@ -42,6 +42,9 @@ pub struct Sample {
     /// Engaged springs and normal force per insert region.
     pub engaged: Vec<usize>,
     pub region_force: Vec<f64>,
+    /// Axial (+Y) component of each region's resultant on the femoral
+    /// component, N.
+    pub region_fy: Vec<f64>,
     /// Tension (N) and strain of each ligament element, in the ligament's
     /// order (empty without a ligament).
     pub ligament_tension: Vec<f64>,
@@ -565,6 +568,7 @@ impl<'f> FrameSim<'f> {
                 .iter()
                 .map(|r| r.normal_force)
                 .collect(),
+            region_fy: self.contact.regions.iter().map(|r| r.force.y).collect(),
             ligament_tension: self.ligament.elements.iter().map(|e| e.tension).collect(),
             ligament_strain: self.ligament.elements.iter().map(|e| e.strain).collect(),
         }
