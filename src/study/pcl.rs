@@ -128,10 +128,20 @@ fn value_text(s: &RunSummary, col: usize) -> String {
     match s.values.get(col) {
         Some(v) if v.is_finite() => format_summary_value(*v, Some(2)),
         _ => {
-            // Say which way it failed rather than only "n/a".
+            // Say which way it failed rather than only "n/a". A solver that
+            // found no equilibrium is not evidence of an edge: it is
+            // "stalled" (summary.md has the contact state), and a side the
+            // run never reached is "not driven".
             let why = s.notes.get(col).map(String::as_str).unwrap_or("");
+            // The posterior laxities and the PCL forces under the posterior
+            // drawer (columns 3-5) are read in the posterior phase.
+            let posterior = matches!(col, POSTERIOR | POSTERIOR_FIXED | 3..=5);
             if s.error.is_some() {
                 "failed".into()
+            } else if posterior && why.contains("phase 1 ('anterior')") {
+                "not driven".into()
+            } else if why.contains("no equilibrium") {
+                "stalled".into()
             } else if why.contains("stopped") || why.contains("edge") {
                 "edge".into()
             } else {
@@ -252,7 +262,7 @@ fn laxity_md(main: &MainGrid, angles: &[i64]) -> String {
     let mut header = vec!["condition".to_string()];
     header.extend(angles.iter().map(|a| format!("{a} deg")));
     let mut md = String::from(
-        "# PCL study: AP laxity and neutral point vs flexion\n\nDisplacements of the insert, mm (+ anterior): in the implant frame (the insert relative to the femoral component, zero where the implant sits as assembled; comparable across conditions and angles) and from each run's settled neutral position. \"edge\": the threshold was not reached before the insert's edge or a dislocation; \"failed\": the run failed (see summary.md).\n",
+        "# PCL study: AP laxity and neutral point vs flexion\n\nDisplacements of the insert, mm (+ anterior): in the implant frame (the insert relative to the femoral component, zero where the implant sits as assembled; comparable across conditions and angles) and from each run's settled neutral position. \"edge\": the threshold was not reached before the insert's edge or a dislocation; \"stalled\": the quasi-static solver found no equilibrium before the threshold (not an edge; summary.md has the time and the contact state); \"not driven\": the run stopped before this side was driven; \"failed\": the run failed (see summary.md).\n",
     );
     for (title, col) in [
         ("Neutral point (0 N), implant frame [mm]", NEUTRAL_FIXED),
@@ -440,4 +450,41 @@ fn laxity_series(
         }
     }
     owned
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(notes: [&str; 9], error: Option<&str>) -> RunSummary {
+        RunSummary {
+            name: "r".into(),
+            params: Vec::new(),
+            samples: 10,
+            values: vec![f64::NAN; 9],
+            notes: notes.iter().map(|n| n.to_string()).collect(),
+            stopped: None,
+            error: error.map(String::from),
+            reused: false,
+            rerun: None,
+        }
+    }
+
+    #[test]
+    fn a_newton_stall_is_never_an_edge() {
+        let stall = "posterior 70 N not reached before the run stopped: phase 2 ('posterior'): stopped at t = 5.4 s: no equilibrium at t = 5.4 s after 400 Newton iterations";
+        let early = "posterior 70 N not reached before the run stopped: phase 1 ('anterior'): stopped at t = 3.8 s: no equilibrium at t = 3.8 s after 400 Newton iterations";
+        let edge = "anterior 70 N not reached (force peaks at 60.00 N): the insert's edge or the drive's travel limit comes first";
+        let r = run([edge, stall, "", early, "", "", early, early, ""], None);
+        assert_eq!(value_text(&r, ANTERIOR), "edge");
+        assert_eq!(value_text(&r, POSTERIOR), "stalled");
+        // A stall in the anterior push: the posterior side was never driven
+        // (its laxity and the forces under the posterior drawer), the
+        // anterior side stalled.
+        assert_eq!(value_text(&r, 3), "not driven");
+        assert_eq!(value_text(&r, ANTERIOR_FIXED), "stalled");
+        assert_eq!(value_text(&r, POSTERIOR_FIXED), "not driven");
+        assert_eq!(value_text(&r, NEUTRAL), "n/a");
+        assert_eq!(value_text(&run([""; 9], Some("bad")), 0), "failed");
+    }
 }
