@@ -82,14 +82,7 @@ pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<'static, Sample> {
             move |s| s.contact_force[k],
         );
     }
-    for (k, region) in frame
-        .implant
-        .tibiofemoral
-        .layer()
-        .region_names
-        .iter()
-        .enumerate()
-    {
+    for (k, region) in regions(frame) {
         r.add(
             format!("engaged_springs_{region}"),
             "1",
@@ -104,6 +97,39 @@ pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<'static, Sample> {
             move |s| s.region_force[k],
         );
     }
+    ligament_channels(&mut r, frame);
+    // Last, so that the columns before it keep their places.
+    r.real(
+        "ap_implant",
+        "m",
+        "insert AP position relative to the femoral component (+ anterior): the insert's implant-frame origin along the tibial AP axis, zero where the implant sits as assembled (a fixed frame, unlike `ap`, which is from each run's neutral)",
+        move |s| s.q[ap],
+    );
+    for (k, region) in regions(frame) {
+        r.real(
+            format!("contact_fy_{region}"),
+            "N",
+            format!("axial (+Y) share of the contact force on the femoral component from the insert's {region} region"),
+            move |s| s.region_fy[k],
+        );
+    }
+    r
+}
+
+/// The insert's regions with their index in a sample's per-region lists.
+fn regions(frame: &TestFrame) -> impl Iterator<Item = (usize, &String)> {
+    frame
+        .implant
+        .tibiofemoral
+        .layer()
+        .region_names
+        .iter()
+        .enumerate()
+}
+
+/// The ligament's channels, when the frame has one: each element's tension
+/// and strain, each bundle's and the whole ligament's tension.
+fn ligament_channels(r: &mut Registry<'static, Sample>, frame: &TestFrame) {
     if let Some(fl) = &frame.ligament {
         let l = &fl.ligament;
         let n = &l.name;
@@ -147,29 +173,6 @@ pub fn registry(frame: &TestFrame, n: Neutral) -> Registry<'static, Sample> {
             |s| s.ligament_tension.iter().sum(),
         );
     }
-    // Last, so that the columns before it keep their places.
-    r.real(
-        "ap_implant",
-        "m",
-        "insert AP position relative to the femoral component (+ anterior): the insert's implant-frame origin along the tibial AP axis, zero where the implant sits as assembled (a fixed frame, unlike `ap`, which is from each run's neutral)",
-        move |s| s.q[ap],
-    );
-    for (k, region) in frame
-        .implant
-        .tibiofemoral
-        .layer()
-        .region_names
-        .iter()
-        .enumerate()
-    {
-        r.real(
-            format!("contact_fy_{region}"),
-            "N",
-            format!("axial (+Y) share of the contact force on the femoral component from the insert's {region} region"),
-            move |s| s.region_fy[k],
-        );
-    }
-    r
 }
 
 /// The channels of a frame run, in row order (their names and units do
