@@ -1145,12 +1145,7 @@ impl<'m> RigSim<'m> {
         // Regularise coordinates nothing holds yet (open contact).
         let scale = (0..nf).map(|i| a[(i, i)].abs()).fold(1.0, f64::max);
         for (k, &j) in free.iter().enumerate() {
-            let row = self
-                .rows
-                .iter()
-                .position(|&i| i == j)
-                .expect("free is a row");
-            a[(row, k)] -= 1e-9 * scale;
+            a[(self.row_of(j), k)] -= 1e-9 * scale;
         }
         Ok((a, scale))
     }
@@ -1247,17 +1242,22 @@ impl<'m> RigSim<'m> {
         rhs
     }
 
+    /// The residual row of free coordinate `j` (every free coordinate has
+    /// one).
+    fn row_of(&self, j: usize) -> usize {
+        self.rows
+            .iter()
+            .position(|&i| i == j)
+            .expect("free is a row")
+    }
+
     /// Levenberg-Marquardt damping `mu` of the free coordinates and of the
     /// quadriceps tension (against the flexion row it balances, as if through
     /// a 5 cm lever): the patella held by a few springs has nearly free tilt
     /// and spin, along which plain Newton overshoots.
     fn damp(&self, a: &mut DMatrix<f64>, free: &[usize], has_t: bool, mu: f64, scale: f64) {
         for (k, &j) in free.iter().enumerate() {
-            let row = self
-                .rows
-                .iter()
-                .position(|&i| i == j)
-                .expect("free is a row");
+            let row = self.row_of(j);
             let d = a[(row, k)].abs().max(1e-4 * scale);
             a[(row, k)] -= mu * d;
         }
