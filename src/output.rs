@@ -108,11 +108,7 @@ impl<'a, T> Registry<'a, T> {
 
     /// The channels as a [`ChannelSet`] (a CSV header, FMU outputs).
     pub fn set(&self) -> Result<ChannelSet> {
-        let mut set = ChannelSet::new();
-        for c in &self.entries {
-            set.add_kind(&c.name, c.unit, &c.description, c.kind)?;
-        }
-        Ok(set)
+        ChannelSet::of(&self.defs())
     }
 
     /// The row of a sample: each channel's value, in order.

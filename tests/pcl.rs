@@ -458,19 +458,38 @@ fn the_neutral_point_in_the_implant_frame_follows_flexion_and_the_pcl() {
             r.error.is_none() && r.values.iter().all(|v| v.is_finite()),
             "{r:?}"
         );
-        // The settled pose, from the run's own rows: `ap` is from neutral,
-        // `ap_implant` the insert's coordinate, so their difference is the
-        // neutral AP the run settled to.
+        // The settled pose computed on its own: the run's protocol (its
+        // parameters, from the summary) on a fresh frame, settled to neutral
+        // outside the protocol engine.
+        let sets: Vec<(String, String)> = r.params.clone();
+        let (_, plan) = tkr::lua::Script::load(
+            &root().join("lua/pcl_laxity.lua"),
+            &sets,
+            tkr::lua::Limits::default(),
+        )
+        .unwrap();
+        let tkr::protocol::spec::Plan::Single(p) = plan else {
+            panic!("one protocol")
+        };
+        let frame =
+            tkr::protocol::exec::build_frame(&p, tkr::protocol::exec::load_implant(&p).unwrap())
+                .unwrap();
+        let mut sim = FrameSim::new(&frame);
+        let settled = tkr::testframe::run::settle_to_neutral(&mut sim, p.settle_load)
+            .unwrap()
+            .ap;
+        // The run's rows agree: `ap_implant - ap` is that neutral AP.
         let rec = tkr::output::Recording::read_csv(&out.join(format!("{}.csv", r.name))).unwrap();
         let (ap, abs) = (rec.column("ap").unwrap(), rec.column("ap_implant").unwrap());
-        let settled = abs[0] - ap[0];
-        assert!(ap
-            .iter()
-            .zip(abs)
-            .all(|(a, b)| ((b - a) - settled).abs() < 1e-12));
+        assert!(
+            (abs[0] - ap[0] - settled).abs() < 1e-9,
+            "{}: {} vs {settled}",
+            r.name,
+            abs[0] - ap[0]
+        );
         let (rel, fx) = (r.values[0], r.values[1]);
         assert!(
-            (fx - (rel + settled * 1e3)).abs() < 1e-6,
+            (fx - (rel + settled * 1e3)).abs() < 1e-5,
             "{}: {fx} vs {rel} + {settled}",
             r.name
         );

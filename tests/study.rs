@@ -130,10 +130,8 @@ fn the_ps_compliance_pair_engages_the_spine_and_the_arm_deflects() {
     for r in &s {
         assert!(r.error.is_none(), "{r:?}");
         let l = r.ap_limits.clone().unwrap();
-        assert!(
-            l.reason.matches("cam-spine engagement").count() == 2,
-            "{l:?}"
-        );
+        let why = l.detected.as_deref().unwrap_or("");
+        assert!(why.matches("cam-spine engagement").count() == 2, "{l:?}");
         assert!(l.anterior > 0.005 && l.posterior > 0.005, "{r:?}");
         assert!(
             r.max_engaged_spine > 0,

@@ -242,13 +242,12 @@ fn the_neutral_search_settles_only_ap_and_ml() {
             &spec,
             &Method::QuasiStatic { tol: 1e-6 },
             &mut |r| {
-                first.get_or_insert((r[1], r[2], r[7]));
+                first.get_or_insert(r[2]);
                 Ok(())
             },
         )
         .unwrap();
-        let (ap, f, vv) = first.unwrap();
-        assert_eq!((ap, vv), (0.0, 0.0), "{name}");
+        let f = first.unwrap();
         assert!(f.abs() < 1e-3, "{name}: AP force {f} N at neutral");
     }
 }

@@ -675,12 +675,7 @@ fn run_script(args: Vec<String>) -> Result<()> {
                 started.elapsed(),
                 outcome.work.join("; ")
             );
-            println!("{}", outcome.neutral.describe(protocol.settle_load));
-            let neutral_csv = out.join(format!("{}_neutral.csv", protocol.name));
-            outcome
-                .neutral
-                .write_csv(&neutral_csv, protocol.settle_load)?;
-            println!("wrote {}", neutral_csv.display());
+            report_neutral(&outcome.neutral, protocol.settle_load, &out, &protocol.name)?;
             if let Some(reason) = &outcome.stopped {
                 println!("stopped early: {reason}");
             }
@@ -1021,14 +1016,25 @@ fn run_test(test: RunTest) -> Result<()> {
         started.elapsed(),
         outcome.work
     );
-    println!("{}", neutral.describe(spec.settle_load));
-    let neutral_csv = out.join(format!("{name}_neutral.csv"));
-    neutral.write_csv(&neutral_csv, spec.settle_load)?;
-    println!("wrote {}", neutral_csv.display());
+    report_neutral(&neutral, spec.settle_load, &out, name)?;
     if let Some(reason) = &outcome.stopped {
         println!("stopped early: {reason}");
     }
     write_plots(&out, name, &frame, &args, &method, &csv_path)
+}
+
+/// Print a run's neutral pose and write it as `<name>_neutral.csv` in `out`.
+fn report_neutral(
+    n: &tkr::testframe::test_spec::Neutral,
+    settle_load: f64,
+    out: &std::path::Path,
+    name: &str,
+) -> Result<()> {
+    println!("{}", n.describe(settle_load));
+    let csv = out.join(format!("{name}_neutral.csv"));
+    n.write_csv(&csv, settle_load)?;
+    println!("wrote {}", csv.display());
+    Ok(())
 }
 
 /// The secondary degrees of freedom left free by `--free` (a

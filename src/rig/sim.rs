@@ -1242,13 +1242,13 @@ impl<'m> RigSim<'m> {
         rhs
     }
 
-    /// The residual row of free coordinate `j` (every free coordinate has
-    /// one).
+    /// The residual row of coordinate `j` (every free coordinate and the
+    /// knee flexion have one).
     fn row_of(&self, j: usize) -> usize {
         self.rows
             .iter()
             .position(|&i| i == j)
-            .expect("free is a row")
+            .expect("a free coordinate or the flexion is a row")
     }
 
     /// Levenberg-Marquardt damping `mu` of the free coordinates and of the
@@ -1262,12 +1262,7 @@ impl<'m> RigSim<'m> {
             a[(row, k)] -= mu * d;
         }
         if has_t {
-            let flex = self.model.c.knee[0].index();
-            let row = self
-                .rows
-                .iter()
-                .position(|&i| i == flex)
-                .expect("flexion is a row");
+            let row = self.row_of(self.model.c.knee[0].index());
             a[(row, free.len())] -= mu * 0.05 * 1e-4 * scale;
         }
     }

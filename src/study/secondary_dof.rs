@@ -31,14 +31,14 @@ pub struct Case {
     pub detect_limits: bool,
 }
 
-/// The anterior and posterior limits an AP drawer is driven to, m, and why
-/// they are where they are ("fixed", or the detected engagement or
-/// dislocation).
+/// The anterior and posterior limits an AP drawer is driven to, m, and,
+/// when they were detected, why they are where they are (the engagement or
+/// dislocation found; `None`: the study's fixed limits).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ApLimits {
     pub anterior: f64,
     pub posterior: f64,
-    pub reason: String,
+    pub detected: Option<String>,
 }
 
 /// What the summary table reports for one run (SI units).
@@ -268,10 +268,9 @@ pub fn run_study(
                     None => String::new(),
                     Some(l) => {
                         let mm = format!("+{:.2} / -{:.2}", l.anterior * 1e3, l.posterior * 1e3);
-                        if l.reason == "fixed" {
-                            mm
-                        } else {
-                            format!("{mm} ({})", l.reason)
+                        match &l.detected {
+                            None => mm,
+                            Some(why) => format!("{mm} ({why})"),
                         }
                     }
                 },
@@ -324,7 +323,7 @@ fn drive_of(case: &Case, implant: &Arc<Implant>) -> Result<(TestSpec, Option<ApL
         let fixed = ApLimits {
             anterior,
             posterior,
-            reason: "fixed".into(),
+            detected: None,
         };
         return Ok((spec, Some(fixed)));
     }
@@ -343,7 +342,7 @@ fn drive_of(case: &Case, implant: &Arc<Implant>) -> Result<(TestSpec, Option<ApL
     let found = ApLimits {
         anterior: a.limit,
         posterior: p.limit,
-        reason: format!("anterior: {}; posterior: {}", a.reason, p.reason),
+        detected: Some(format!("anterior: {}; posterior: {}", a.reason, p.reason)),
     };
     Ok((spec, Some(found)))
 }

@@ -161,11 +161,14 @@ impl Neutral {
 
     /// Write it as a one-row CSV (columns with units) at `path`.
     pub fn write_csv(&self, path: &std::path::Path, settle_load: f64) -> Result<()> {
-        let text = format!(
-            "settle_load [N],ap [m],ml [m],si [m]\n{settle_load:e},{:e},{:e},{:e}\n",
-            self.ap, self.ml, self.si
-        );
-        std::fs::write(path, text).map_err(|e| Error::io(path, e))
+        let mut set = crate::output::ChannelSet::new();
+        set.add("settle_load", "N", "axial load of the neutral search")?;
+        set.add("ap", "m", "insert AP from the implant as assembled")?;
+        set.add("ml", "m", "insert ML from the implant as assembled")?;
+        set.add("si", "m", "femur SI from the implant as assembled")?;
+        let mut sink = crate::output::CsvSink::create(path, &set)?;
+        sink.write_row(&[settle_load, self.ap, self.ml, self.si])?;
+        sink.finish().map(|_| ())
     }
 }
 
