@@ -218,17 +218,39 @@ pub fn run_study(
             ));
         }
     }
+    let implant_of = |case: &Case| {
+        implants
+            .iter()
+            .find(|(n, _)| n == &case.implant)
+            .expect("every case's implant is loaded")
+            .1
+            .clone()
+    };
+    // Each limit search once: the rigid and the compliant run of a pair
+    // search the same compliant frame.
+    let mut drives: Vec<(TestSpec, Option<ApLimits>)> = Vec::with_capacity(cases.len());
+    for (k, case) in cases.iter().enumerate() {
+        let searched = |c: &Case| FrameOptions {
+            compliance: true,
+            ..c.options.clone()
+        };
+        let same = cases[..k].iter().position(|c| {
+            case.detect_limits
+                && c.detect_limits
+                && c.implant == case.implant
+                && c.spec == case.spec
+                && searched(c) == searched(case)
+        });
+        let d = match same {
+            Some(j) => drives[j].clone(),
+            None => drive_of(case, &implant_of(case))?,
+        };
+        drives.push(d);
+    }
     let results: Vec<Result<CaseSummary>> = cases
         .par_iter()
-        .map(|case| {
-            let implant = implants
-                .iter()
-                .find(|(n, _)| n == &case.implant)
-                .unwrap()
-                .1
-                .clone();
-            run_case(case, implant, method, out)
-        })
+        .zip(drives)
+        .map(|(case, drive)| run_case(case, drive, implant_of(case), method, out))
         .collect();
     let summaries = results.into_iter().collect::<Result<Vec<_>>>()?;
     let header: Vec<String> = [
@@ -347,13 +369,15 @@ fn drive_of(case: &Case, implant: &Arc<Implant>) -> Result<(TestSpec, Option<ApL
     Ok((spec, Some(found)))
 }
 
+/// Run `case` with its drive (the test as driven and its AP limits, from
+/// [`drive_of`]).
 fn run_case(
     case: &Case,
+    (spec, ap_limits): (TestSpec, Option<ApLimits>),
     implant: Arc<Implant>,
     method: &Method,
     out: &Path,
 ) -> Result<CaseSummary> {
-    let (spec, ap_limits) = drive_of(case, &implant)?;
     let frame = TestFrame::new(implant, case.options.clone())?;
     let defs = channels(&frame);
     let set = ChannelSet::of(&defs)?;

@@ -31,7 +31,7 @@ use crate::multibody::{BodyId, CoordId, MultibodyBuilder, MultibodyModel};
 pub use ligament::{FrameLigament, LigamentSpec, SlackMode};
 
 /// How the frame is set up around an implant.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct FrameOptions {
     /// Flexion angle of the FE block, rad.
     pub flexion: f64,
